@@ -1,0 +1,59 @@
+"""The ``dsip`` command line.
+
+Each verb lives in its own module under ``dsip_ros.commands`` and exposes
+``register(subparsers)``; ``dsip bench`` targets live in ``dsip_ros/commands/bench_<target>.py``
+and expose ``register_bench(bench_subparsers)``. Modules are discovered, so adding a verb never
+touches this file. Verbs import their heavy dependencies (torch, rclpy, libsumo) lazily.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import pkgutil
+import sys
+
+from dsip_ros import __version__, commands
+
+
+class CliError(Exception):
+    """A user-facing error: printed as ``dsip: <message>`` with exit code 2, no traceback."""
+
+
+def _modules(prefix: str = "") -> list[str]:
+    names = sorted(m.name for m in pkgutil.iter_modules(commands.__path__))
+    return [n for n in names if n.startswith(prefix) and not n.startswith("_")]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="dsip", description="dsip-ros: signal-free intersections on ROS 2")
+    parser.add_argument("--version", action="version", version=f"dsip-ros {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    bench_modules = _modules("bench_")
+    if bench_modules:
+        bench = sub.add_parser("bench", help="benchmarks (latency, quality)")
+        bench_sub = bench.add_subparsers(dest="target", metavar="TARGET", required=True)
+        for name in bench_modules:
+            importlib.import_module(f"dsip_ros.commands.{name}").register_bench(bench_sub)
+    for name in _modules():
+        if name.startswith("bench_"):
+            continue
+        importlib.import_module(f"dsip_ros.commands.{name}").register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except CliError as exc:
+        print(f"dsip: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("dsip: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

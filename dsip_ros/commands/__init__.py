@@ -1,0 +1,1 @@
+"""``dsip`` verbs: one module each, discovered by ``dsip_ros.cli``."""

@@ -1,0 +1,60 @@
+"""QoS profiles of every dsip-ros topic, named once and passed to constructors.
+
+The plan topic carries a deadline tied to the planning period (4 steps of 0.1 s = 0.4 s), so a
+missed planning cycle is visible to both sides as a requested/offered deadline miss event.
+Deadlines are wall-clock, so they are meaningful in realtime mode; in lockstep the bridge's own
+timeout makes a miss visible instead.
+"""
+
+from __future__ import annotations
+
+from rclpy.duration import Duration
+from rclpy.qos import (
+    DurabilityPolicy,
+    HistoryPolicy,
+    QoSProfile,
+    ReliabilityPolicy,
+)
+
+PLANNING_PERIOD_S = 0.4
+
+CLOCK_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
+)
+
+STATES_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=10,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
+)
+
+MAP_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+
+
+def plan_qos(planning_period_s: float = PLANNING_PERIOD_S, slack: float = 1.5) -> QoSProfile:
+    """Plan QoS with a deadline of ``slack`` planning periods."""
+    if planning_period_s <= 0 or slack < 1:
+        raise ValueError(
+            f"planning period must be > 0 and slack >= 1, got {planning_period_s} and {slack}"
+        )
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=2,
+        reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
+        deadline=Duration(nanoseconds=int(planning_period_s * slack * 1e9)),
+    )
+
+
+PLAN_QOS = plan_qos()
+
+STATUS_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=10,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
+)
+
+COMMANDS_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=50,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
+)
