@@ -1,0 +1,1 @@
+"""Per-vehicle executors: trajectory execution (pure core) and the executor host process."""
