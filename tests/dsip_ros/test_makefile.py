@@ -1,0 +1,35 @@
+"""The Makefile's set-up says what to install when a system tool is missing."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.mark.skipif(shutil.which("make") is None, reason="make is not installed")
+def test_missing_python_names_what_to_install(tmp_path: Path) -> None:
+    shutil.copy(ROOT / "Makefile", tmp_path / "Makefile")
+    (tmp_path / "pyproject.toml").write_text("")
+    result = subprocess.run(
+        ["make", "-s", "setup", "PYTHON=/nonexistent/python3.11"], cwd=tmp_path,
+        capture_output=True, text=True, check=False,
+    )
+    assert result.returncode != 0
+    assert "needs Python 3.11" in result.stdout + result.stderr
+
+
+@pytest.mark.skipif(shutil.which("make") is None, reason="make is not installed")
+def test_wrong_python_version_is_refused(tmp_path: Path) -> None:
+    other = shutil.which("python3.12") or shutil.which("python3.10") or "/bin/true"
+    shutil.copy(ROOT / "Makefile", tmp_path / "Makefile")
+    (tmp_path / "pyproject.toml").write_text("")
+    result = subprocess.run(
+        ["make", "-s", "setup", f"PYTHON={other}"], cwd=tmp_path, capture_output=True, text=True, check=False,
+    )
+    assert result.returncode != 0
+    assert "Python 3.11" in result.stdout + result.stderr
