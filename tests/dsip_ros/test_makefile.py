@@ -25,7 +25,9 @@ def test_missing_python_names_what_to_install(tmp_path: Path) -> None:
 
 @pytest.mark.skipif(shutil.which("make") is None, reason="make is not installed")
 def test_wrong_python_version_is_refused(tmp_path: Path) -> None:
-    other = shutil.which("python3.12") or shutil.which("python3.10") or "/bin/true"
+    other = tmp_path / "python3.10"  # stands in for an interpreter whose version check fails
+    other.write_text("#!/bin/sh\nexit 1\n")
+    other.chmod(0o755)
     shutil.copy(ROOT / "Makefile", tmp_path / "Makefile")
     (tmp_path / "pyproject.toml").write_text("")
     result = subprocess.run(
