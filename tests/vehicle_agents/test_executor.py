@@ -1,0 +1,131 @@
+"""The pure executor: interpolation, clipping, heading, speed and every fallback reason."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from dsip_ros.types import MODE_SUMO, MODE_TRAJECTORY, Trajectory
+from vehicle_agents import executor as ex
+
+BOUNDS = ex.Bounds(-100.0, -100.0, 100.0, 100.0)
+
+
+def straight(
+    vehicle_id: str = "v0", start_s: float = 10.0, n: int = 11, vx: float = 10.0, **kw
+) -> Trajectory:
+    t = np.arange(n) * 0.1
+    pts = np.stack([vx * t, np.zeros(n)], axis=1)
+    return Trajectory(
+        vehicle_id=vehicle_id, plan_id=kw.pop("plan_id", 3), start_time_s=start_s, time_step_s=0.1,
+        points_xy_m=pts, valid_until_s=kw.pop("valid_until_s", start_s + 1.0), **kw,
+    )
+
+
+def test_target_at_a_grid_point_and_between_points() -> None:
+    traj = straight()
+    cmd = ex.command_for_step("v0", 100, 10.1, traj, BOUNDS)
+    assert cmd.mode == MODE_TRAJECTORY and cmd.step == 100 and cmd.plan_id == 3
+    assert cmd.x_m == pytest.approx(1.0) and cmd.y_m == pytest.approx(0.0)
+    assert cmd.speed_mps == pytest.approx(10.0)
+    assert cmd.heading_rad == pytest.approx(0.0)
+    mid = ex.target_at(traj, 10.15)
+    assert mid is not None and mid.x_m == pytest.approx(1.5)
+
+
+def test_heading_from_adjacent_points_northward() -> None:
+    pts = np.array([[0.0, 0.0], [0.0, 1.0], [0.0, 2.0]])
+    traj = Trajectory("v", 1, 0.0, 0.1, pts, 1.0)
+    cmd = ex.command_for_step("v", 0, 0.1, traj, BOUNDS)
+    assert cmd.heading_rad == pytest.approx(math.pi / 2)
+    # the last point takes the last segment's heading
+    end = ex.target_at(traj, 0.2)
+    assert end is not None and end.heading_rad == pytest.approx(math.pi / 2)
+
+
+def test_stationary_segment_keeps_previous_heading_and_never_moving_uses_current() -> None:
+    pts = np.array([[0.0, 0.0], [-1.0, 0.0], [-1.0, 0.0], [-1.0, 0.0]])
+    traj = Trajectory("v", 1, 0.0, 0.1, pts, 1.0)
+    tgt = ex.target_at(traj, 0.25)
+    assert tgt is not None and abs(tgt.heading_rad) == pytest.approx(math.pi) and tgt.speed_mps == 0.0
+    still = Trajectory("v", 1, 0.0, 0.1, np.zeros((3, 2)), 1.0)
+    tgt = ex.target_at(still, 0.1, fallback_heading_rad=1.25)
+    assert tgt is not None and tgt.heading_rad == pytest.approx(1.25)
+
+
+def test_carried_headings_and_speeds_are_used() -> None:
+    pts = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]])
+    traj = Trajectory("v", 1, 0.0, 0.1, pts, 1.0, headings_rad=np.array([0.0, 0.2, 0.4]),
+                      speeds_mps=np.array([1.0, 2.0, 3.0]))
+    tgt = ex.target_at(traj, 0.15)
+    assert tgt is not None
+    assert tgt.heading_rad == pytest.approx(0.3) and tgt.speed_mps == pytest.approx(2.5)
+
+
+def test_heading_interpolation_across_pi() -> None:
+    pts = np.array([[0.0, 0.0], [-1.0, 0.0]])
+    traj = Trajectory("v", 1, 0.0, 0.1, pts, 1.0, headings_rad=np.array([3.0, -3.0]))
+    tgt = ex.target_at(traj, 0.05)
+    assert tgt is not None and abs(tgt.heading_rad) == pytest.approx(math.pi, abs=1e-9)
+
+
+def test_target_is_clipped_to_map_bounds() -> None:
+    traj = straight(vx=2000.0)
+    cmd = ex.command_for_step("v0", 1, 10.1, traj, BOUNDS)
+    assert cmd.mode == MODE_TRAJECTORY and cmd.x_m == 100.0
+    assert BOUNDS.clip(150.0, -150.0) == (100.0, -100.0, True)
+    assert BOUNDS.clip(1.0, 2.0) == (1.0, 2.0, False)
+
+
+@pytest.mark.parametrize(
+    ("trajectory", "time_s", "reason"),
+    [
+        (None, 10.1, ex.REASON_NO_TRAJECTORY),
+        (straight(valid_until_s=10.05), 10.1, ex.REASON_STALE),
+        (straight(), 9.5, ex.REASON_NOT_COVERED),
+        (straight(valid_until_s=50.0), 12.0, ex.REASON_NOT_COVERED),
+        (straight(vehicle_id="other"), 10.1, ex.REASON_MALFORMED),
+    ],
+)
+def test_fallbacks_are_mode_sumo_with_a_reason(trajectory, time_s, reason) -> None:
+    cmd = ex.command_for_step("v0", 7, time_s, trajectory, BOUNDS)
+    assert cmd.mode == MODE_SUMO and cmd.step == 7
+    assert ex.reason_key(cmd.reason) == reason
+
+
+def test_malformed_points_and_time_steps() -> None:
+    pts = np.array([[0.0, 0.0], [np.nan, 1.0]])
+    bad = Trajectory("v", 1, 0.0, 0.1, pts, 1.0)
+    assert "NaN" in (ex.trajectory_problem(bad) or "")
+    assert ex.command_for_step("v", 0, 0.1, bad, BOUNDS).mode == MODE_SUMO
+    zero_dt = Trajectory("v", 1, 0.0, 0.0, np.zeros((3, 2)), 1.0)
+    assert ex.trajectory_problem(zero_dt) is not None
+    single = Trajectory("v", 1, 0.0, 0.1, np.zeros((1, 2)), 1.0)
+    assert ex.trajectory_problem(single) is not None
+    neg = Trajectory("v", 1, 0.0, 0.1, np.zeros((2, 2)), 1.0, speeds_mps=np.array([1.0, -1.0]))
+    assert ex.trajectory_problem(neg) == "negative speeds"
+
+
+def test_no_map_falls_back() -> None:
+    cmd = ex.command_for_step("v0", 1, 10.1, straight(), None)
+    assert cmd.mode == MODE_SUMO and cmd.reason == ex.REASON_NO_MAP
+
+
+def test_bounds_validation() -> None:
+    with pytest.raises(ValueError, match="empty"):
+        ex.Bounds(1.0, 0.0, 0.0, 1.0)
+    with pytest.raises(ValueError, match="finite"):
+        ex.Bounds(0.0, 0.0, math.inf, 1.0)
+
+
+def test_vehicle_executor_keeps_newest_plan_and_counts_fallbacks() -> None:
+    v = ex.VehicleExecutor("v0")
+    assert v.command(0, 10.1, BOUNDS).mode == MODE_SUMO
+    assert v.offer(straight(plan_id=5))
+    assert not v.offer(straight(plan_id=4)), "an older plan must not replace a newer one"
+    assert not v.offer(straight(vehicle_id="v1", plan_id=9))
+    assert v.trajectory is not None and v.trajectory.plan_id == 5
+    assert v.command(1, 10.1, BOUNDS).mode == MODE_TRAJECTORY
+    assert (v.commands_sent, v.fallbacks) == (2, 1)

@@ -1,0 +1,234 @@
+"""Pure trajectory execution: one vehicle's latest trajectory -> the command for the next step.
+
+The seed (Section IV-B, Algorithm 1) executes a stored trajectory step by step: read the target
+position for the time of the next simulation step, clip it to the map bounds, take the heading from
+adjacent planned points, and move the vehicle there (TraCI ``moveToXY``) while it keeps its route.
+The step-wise speed is the displacement between adjacent planned points divided by the step (eq. 19).
+
+Fallback (our choice, stated): whenever there is no valid trajectory for the time asked (none yet,
+stale past ``valid_until``, malformed, not covering that time) the command is ``MODE_SUMO``: the
+vehicle is released to SUMO's own car-following and lane logic for that step, which keeps it on its
+route and safe with respect to the vehicle ahead. The reason travels in the command.
+
+No ROS imports; numbers in, :class:`~dsip_ros.types.VehicleCommand` out.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from dsip_ros.types import MODE_SUMO, MODE_TRAJECTORY, Trajectory, VehicleCommand
+
+# Fallback reasons (the ``reason`` field of a MODE_SUMO command).
+REASON_NO_TRAJECTORY = "no_trajectory"
+REASON_STALE = "stale"
+REASON_MALFORMED = "malformed"
+REASON_NOT_COVERED = "not_covered"
+REASON_NO_MAP = "no_map"
+REASON_CONTROLLER = "controller"   # a non-planner controller (fixed-time, sumo-unregulated)
+
+FALLBACK_REASONS = (
+    REASON_NO_TRAJECTORY, REASON_STALE, REASON_MALFORMED, REASON_NOT_COVERED, REASON_NO_MAP,
+    REASON_CONTROLLER,
+)
+
+# Tolerance on times (floating point sums of 0.1 s steps), s.
+_TIME_EPS_S = 1e-6
+
+
+@dataclass(frozen=True)
+class Bounds:
+    """Map bounds the targets are clipped to, m."""
+
+    min_x_m: float
+    min_y_m: float
+    max_x_m: float
+    max_y_m: float
+
+    def __post_init__(self) -> None:
+        values = (self.min_x_m, self.min_y_m, self.max_x_m, self.max_y_m)
+        if not all(math.isfinite(v) for v in values):
+            raise ValueError(f"map bounds must be finite, got {values}")
+        if self.min_x_m > self.max_x_m or self.min_y_m > self.max_y_m:
+            raise ValueError(f"map bounds are empty: {values}")
+
+    @classmethod
+    def from_tuple(cls, bounds_m: tuple[float, float, float, float]) -> Bounds:
+        return cls(*(float(b) for b in bounds_m))
+
+    def clip(self, x_m: float, y_m: float) -> tuple[float, float, bool]:
+        """Clipped point and whether clipping changed it."""
+        cx = min(max(x_m, self.min_x_m), self.max_x_m)
+        cy = min(max(y_m, self.min_y_m), self.max_y_m)
+        return cx, cy, (cx != x_m or cy != y_m)
+
+
+def trajectory_problem(traj: Trajectory, vehicle_id: str | None = None) -> str | None:
+    """Why ``traj`` cannot be executed at all (None when it is well formed)."""
+    if vehicle_id is not None and traj.vehicle_id != vehicle_id:
+        return f"trajectory is for {traj.vehicle_id!r}, not {vehicle_id!r}"
+    if not (math.isfinite(traj.time_step_s) and traj.time_step_s > 0):
+        return f"time step {traj.time_step_s} is not a positive finite number"
+    if not (math.isfinite(traj.start_time_s) and math.isfinite(traj.valid_until_s)):
+        return "start_time or valid_until is not finite"
+    if traj.num_points < 2 and traj.headings_rad is None:
+        return "a single point without heading gives no direction"
+    if not np.isfinite(traj.points_xy_m).all():
+        return "points contain NaN or inf"
+    for name in ("headings_rad", "speeds_mps"):
+        arr = getattr(traj, name)
+        if arr is not None and not np.isfinite(arr).all():
+            return f"{name} contain NaN or inf"
+    if traj.speeds_mps is not None and (traj.speeds_mps < 0).any():
+        return "negative speeds"
+    return None
+
+
+@dataclass(frozen=True)
+class Target:
+    """The interpolated point of a trajectory at one time."""
+
+    x_m: float
+    y_m: float
+    heading_rad: float
+    speed_mps: float
+
+
+def _interp_angle(a: float, b: float, frac: float) -> float:
+    d = math.atan2(math.sin(b - a), math.cos(b - a))
+    return math.atan2(math.sin(a + frac * d), math.cos(a + frac * d))
+
+
+def target_at(traj: Trajectory, time_s: float, fallback_heading_rad: float = 0.0) -> Target | None:
+    """The trajectory's target at ``time_s`` (linear interpolation); None when it does not cover it.
+
+    Heading: the trajectory's own headings when it carries them, else the direction of the planned
+    segment that contains ``time_s`` (the last segment at the final point); a segment that does not
+    move keeps the direction of the previous moving one, and a trajectory that never moves keeps
+    ``fallback_heading_rad`` (the vehicle's current heading). Speed: the trajectory's speeds when set,
+    else that segment's length / time step (the seed's eq. 19).
+    """
+    u = (time_s - traj.start_time_s) / traj.time_step_s
+    n = traj.num_points
+    eps = _TIME_EPS_S / traj.time_step_s
+    if u < -eps or u > (n - 1) + eps:
+        return None
+    u = min(max(u, 0.0), float(n - 1))
+    pts = traj.points_xy_m
+    if n == 1:
+        heading = float(traj.headings_rad[0]) if traj.headings_rad is not None else fallback_heading_rad
+        speed = float(traj.speeds_mps[0]) if traj.speeds_mps is not None else 0.0
+        return Target(float(pts[0, 0]), float(pts[0, 1]), heading, speed)
+    j = min(math.floor(u), n - 2)      # segment j: points j -> j + 1
+    frac = u - j
+    p = pts[j] + frac * (pts[j + 1] - pts[j])
+    if traj.headings_rad is not None:
+        heading = _interp_angle(float(traj.headings_rad[j]), float(traj.headings_rad[j + 1]), frac)
+    else:
+        heading = _segment_heading(pts, j, fallback_heading_rad)
+    if traj.speeds_mps is not None:
+        speed = float(traj.speeds_mps[j] + frac * (traj.speeds_mps[j + 1] - traj.speeds_mps[j]))
+    else:
+        seg = pts[j + 1] - pts[j]
+        speed = math.hypot(float(seg[0]), float(seg[1])) / traj.time_step_s
+    return Target(float(p[0]), float(p[1]), heading, speed)
+
+
+_MOVING_EPS_M = 1e-6
+
+
+def _segment_heading(pts: np.ndarray, j: int, fallback_heading_rad: float) -> float:
+    """Direction of segment j, or of the closest earlier (then later) moving segment."""
+    d = np.diff(pts, axis=0)
+    moving = np.hypot(d[:, 0], d[:, 1]) > _MOVING_EPS_M
+    if moving[j]:
+        return math.atan2(float(d[j, 1]), float(d[j, 0]))
+    earlier = np.flatnonzero(moving[:j])
+    if earlier.size:
+        k = int(earlier[-1])
+        return math.atan2(float(d[k, 1]), float(d[k, 0]))
+    later = np.flatnonzero(moving[j + 1:])
+    if later.size:
+        k = j + 1 + int(later[0])
+        return math.atan2(float(d[k, 1]), float(d[k, 0]))
+    return fallback_heading_rad
+
+
+def fallback_command(vehicle_id: str, step: int, reason: str, plan_id: int = 0) -> VehicleCommand:
+    """MODE_SUMO: hand the vehicle to SUMO's car-following for this step."""
+    return VehicleCommand(vehicle_id=vehicle_id, step=step, mode=MODE_SUMO, plan_id=plan_id, reason=reason)
+
+
+def command_for_step(
+    vehicle_id: str,
+    step: int,
+    target_time_s: float,
+    trajectory: Trajectory | None,
+    bounds: Bounds | None,
+    current_heading_rad: float = 0.0,
+) -> VehicleCommand:
+    """The command that moves ``vehicle_id`` to its planned point at ``target_time_s``.
+
+    ``step`` is the simulation step whose states the command answers (the bridge applies it before
+    stepping to ``step + 1``); ``target_time_s`` is the simulation time after that next step.
+    """
+    if trajectory is None:
+        return fallback_command(vehicle_id, step, REASON_NO_TRAJECTORY)
+    problem = trajectory_problem(trajectory, vehicle_id)
+    if problem is not None:
+        return fallback_command(vehicle_id, step, f"{REASON_MALFORMED}: {problem}", trajectory.plan_id)
+    if target_time_s > trajectory.valid_until_s + _TIME_EPS_S:
+        return fallback_command(vehicle_id, step, REASON_STALE, trajectory.plan_id)
+    target = target_at(trajectory, target_time_s, current_heading_rad)
+    if target is None:
+        return fallback_command(vehicle_id, step, REASON_NOT_COVERED, trajectory.plan_id)
+    if bounds is None:
+        return fallback_command(vehicle_id, step, REASON_NO_MAP, trajectory.plan_id)
+    x, y, _ = bounds.clip(target.x_m, target.y_m)
+    return VehicleCommand(
+        vehicle_id=vehicle_id, step=step, mode=MODE_TRAJECTORY, x_m=x, y_m=y,
+        heading_rad=target.heading_rad, speed_mps=target.speed_mps, plan_id=trajectory.plan_id,
+    )
+
+
+def reason_key(reason: str) -> str:
+    """The counting key of a fallback reason ("malformed: ..." -> "malformed")."""
+    return reason.split(":", 1)[0]
+
+
+class VehicleExecutor:
+    """The executor state of one vehicle: its latest trajectory, and what it last did.
+
+    Mutable by design (it lives as long as its vehicle); the decisions are the pure functions above.
+    """
+
+    def __init__(self, vehicle_id: str) -> None:
+        self.vehicle_id = vehicle_id
+        self.trajectory: Trajectory | None = None
+        self.commands_sent = 0
+        self.fallbacks = 0
+        self.last_reason = ""
+
+    def offer(self, trajectory: Trajectory) -> bool:
+        """Keep ``trajectory`` when it is at least as new as the current one (by plan id)."""
+        if trajectory.vehicle_id != self.vehicle_id:
+            return False
+        if self.trajectory is not None and trajectory.plan_id < self.trajectory.plan_id:
+            return False
+        self.trajectory = trajectory
+        return True
+
+    def command(
+        self, step: int, target_time_s: float, bounds: Bounds | None, current_heading_rad: float = 0.0
+    ) -> VehicleCommand:
+        cmd = command_for_step(
+            self.vehicle_id, step, target_time_s, self.trajectory, bounds, current_heading_rad
+        )
+        self.commands_sent += 1
+        if cmd.mode == MODE_SUMO:
+            self.fallbacks += 1
+        self.last_reason = cmd.reason
+        return cmd
