@@ -1,0 +1,226 @@
+"""Frozen run configuration: what `dsip run` asks for, and what each node process gets.
+
+Pure (no ROS imports). Every value is validated when the dataclass is built; a bad value raises
+ValueError naming the field, what it got and what is allowed. Nodes build their config from their
+declared ROS parameters with ``from_mapping`` right after declaring them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+LAYOUTS = {4: 2, 6: 3, 8: 4}            # two-way lanes -> lanes per direction
+DENSITIES = ("MinD", "LowD", "MedD", "HigD", "MaxD")
+CONTROLLERS = ("fixed-time", "sumo-unregulated", "dsip")
+PLANNER_CONTROLLERS = ("dsip",)          # controllers driven by the roadside planner
+SYNC_MODES = ("lockstep", "realtime")
+STEP_LENGTH_S = 0.1
+
+
+def _choice(name: str, value: Any, allowed: tuple | dict) -> None:
+    if value not in allowed:
+        raise ValueError(f"{name} must be one of {', '.join(map(str, allowed))}; got {value!r}")
+
+
+def _positive(name: str, value: float) -> None:
+    if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+
+
+def _int_range(name: str, value: int, lo: int, hi: int) -> None:
+    if not (isinstance(value, int) and not isinstance(value, bool) and lo <= value <= hi):
+        raise ValueError(f"{name} must be an integer in [{lo}, {hi}], got {value!r}")
+
+
+@dataclass(frozen=True)
+class ScenarioChoice:
+    """The scenario of a run: layout preset, demand, controller, seed and horizon."""
+
+    layout: int = 4
+    density: str = "MedD"
+    controller: str = "fixed-time"
+    seed: int = 0
+    duration_s: float = 300.0
+
+    def __post_init__(self) -> None:
+        _choice("layout", self.layout, LAYOUTS)
+        _choice("density", self.density, DENSITIES)
+        _choice("controller", self.controller, CONTROLLERS)
+        _int_range("seed", self.seed, 0, 2**31 - 1)
+        _positive("duration_s", self.duration_s)
+        if self.duration_s < STEP_LENGTH_S:
+            raise ValueError(
+                f"duration_s must cover at least one {STEP_LENGTH_S} s step, got {self.duration_s}"
+            )
+
+    @property
+    def lanes_per_direction(self) -> int:
+        return LAYOUTS[self.layout]
+
+    @property
+    def planner_driven(self) -> bool:
+        return self.controller in PLANNER_CONTROLLERS
+
+    @property
+    def num_steps(self) -> int:
+        return round(self.duration_s / STEP_LENGTH_S)
+
+    def label(self) -> str:
+        return f"layout{self.layout}-{self.density}-{self.controller}-seed{self.seed}"
+
+
+@dataclass(frozen=True)
+class BridgeConfig:
+    """Settings of the bridge node (``dsip-bridge``)."""
+
+    scenario: ScenarioChoice
+    out_dir: Path
+    sync: str = "lockstep"
+    executor_hosts: int = 1
+    lockstep_timeout_s: float = 2.0
+    realtime_factor: float = 1.0
+    expected_subscribers: int = 1      # matched subscriptions of the states topic before step 0
+    startup_timeout_s: float = 60.0
+    settle_s: float = 1.0              # extra wait after discovery matched (endpoint matching lags)
+    progress_interval_s: float = 5.0   # simulated seconds between PROGRESS lines on stdout
+
+    def __post_init__(self) -> None:
+        _choice("sync", self.sync, SYNC_MODES)
+        _int_range("executor_hosts", self.executor_hosts, 0, 32)
+        _positive("lockstep_timeout_s", self.lockstep_timeout_s)
+        _positive("realtime_factor", self.realtime_factor)
+        _int_range("expected_subscribers", self.expected_subscribers, 0, 64)
+        _positive("startup_timeout_s", self.startup_timeout_s)
+        if not (math.isfinite(self.settle_s) and self.settle_s >= 0):
+            raise ValueError(f"settle_s must be >= 0, got {self.settle_s}")
+        _positive("progress_interval_s", self.progress_interval_s)
+        if not str(self.out_dir):
+            raise ValueError("out_dir must name a directory")
+
+    @classmethod
+    def from_mapping(cls, values: Mapping[str, Any]) -> BridgeConfig:
+        """Build from flat parameter values (scenario fields and bridge fields side by side)."""
+        scenario_fields = {f.name for f in dataclasses.fields(ScenarioChoice)}
+        scenario = ScenarioChoice(**{k: v for k, v in values.items() if k in scenario_fields})
+        rest = {k: v for k, v in values.items() if k not in scenario_fields}
+        if "out_dir" in rest:
+            rest["out_dir"] = Path(rest["out_dir"])
+        unknown = set(rest) - {f.name for f in dataclasses.fields(cls)}
+        if unknown:
+            raise ValueError(f"unknown bridge settings: {', '.join(sorted(unknown))}")
+        return cls(scenario=scenario, **rest)
+
+
+@dataclass(frozen=True)
+class HostConfig:
+    """Settings of one executor host (``dsip-executor-host``)."""
+
+    host_index: int = 0
+    num_hosts: int = 1
+    controller: str = "fixed-time"
+    sync: str = "lockstep"
+    vehicle_nodes: bool = True         # one rclpy node per active vehicle (False: measure without)
+    plan_wait_s: float = 5.0           # lockstep: how long a planning step waits for its plan
+
+    def __post_init__(self) -> None:
+        _int_range("num_hosts", self.num_hosts, 1, 32)
+        _int_range("host_index", self.host_index, 0, self.num_hosts - 1)
+        _choice("controller", self.controller, CONTROLLERS)
+        _choice("sync", self.sync, SYNC_MODES)
+        _positive("plan_wait_s", self.plan_wait_s)
+
+    @property
+    def planner_driven(self) -> bool:
+        return self.controller in PLANNER_CONTROLLERS
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """One `dsip run`: the scenario plus how the deployment is started."""
+
+    scenario: ScenarioChoice
+    out_dir: Path
+    sync: str = "lockstep"
+    record: bool = False
+    executor_hosts: int = 1
+    lockstep_timeout_s: float = 2.0
+    realtime_factor: float = 1.0
+    startup_timeout_s: float = 60.0
+    vehicle_nodes: bool = True
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        _choice("sync", self.sync, SYNC_MODES)
+        _int_range("executor_hosts", self.executor_hosts, 1, 32)
+        _positive("lockstep_timeout_s", self.lockstep_timeout_s)
+        _positive("realtime_factor", self.realtime_factor)
+        _positive("startup_timeout_s", self.startup_timeout_s)
+
+    @property
+    def expected_subscribers(self) -> int:
+        """States subscribers the bridge waits for: hosts + planner + recorder."""
+        return self.executor_hosts + int(self.scenario.planner_driven) + int(self.record)
+
+    def bridge_config(self) -> BridgeConfig:
+        return BridgeConfig(
+            scenario=self.scenario, out_dir=self.out_dir, sync=self.sync,
+            executor_hosts=self.executor_hosts, lockstep_timeout_s=self.lockstep_timeout_s,
+            realtime_factor=self.realtime_factor, expected_subscribers=self.expected_subscribers,
+            startup_timeout_s=self.startup_timeout_s,
+        )
+
+    def host_config(self, host_index: int) -> HostConfig:
+        return HostConfig(
+            host_index=host_index, num_hosts=self.executor_hosts, controller=self.scenario.controller,
+            sync=self.sync, vehicle_nodes=self.vehicle_nodes,
+            plan_wait_s=max(self.lockstep_timeout_s, 0.1),
+        )
+
+    def to_json_dict(self) -> dict[str, Any]:
+        return {
+            **dataclasses.asdict(self.scenario), "out_dir": str(self.out_dir), "sync": self.sync,
+            "record": self.record, "executor_hosts": self.executor_hosts,
+            "lockstep_timeout_s": self.lockstep_timeout_s, "realtime_factor": self.realtime_factor,
+            "vehicle_nodes": self.vehicle_nodes,
+        }
+
+
+def ros_param_args(values: Mapping[str, Any]) -> list[str]:
+    """``--ros-args -p k:=v ...`` for a child process (booleans as true/false, paths as strings)."""
+    args = ["--ros-args"]
+    for key, value in values.items():
+        if isinstance(value, bool):
+            text = "true" if value else "false"
+        elif isinstance(value, float):
+            text = repr(value)
+        elif isinstance(value, int):
+            text = str(value)
+        else:
+            text = str(value)
+            if not text or any(c in text for c in ":'\" "):
+                text = "'" + text.replace("'", "") + "'"
+        args += ["-p", f"{key}:={text}"]
+    return args
+
+
+def bridge_param_values(config: BridgeConfig) -> dict[str, Any]:
+    """The flat parameter values of a bridge config (inverse of ``BridgeConfig.from_mapping``)."""
+    values: dict[str, Any] = dataclasses.asdict(config.scenario)
+    values["duration_s"] = float(values["duration_s"])
+    for f in dataclasses.fields(BridgeConfig):
+        if f.name == "scenario":
+            continue
+        v = getattr(config, f.name)
+        values[f.name] = str(v) if isinstance(v, Path) else (float(v) if f.type == "float" else v)
+    return values
+
+
+def host_param_values(config: HostConfig) -> dict[str, Any]:
+    values = dataclasses.asdict(config)
+    values["plan_wait_s"] = float(values["plan_wait_s"])
+    return values

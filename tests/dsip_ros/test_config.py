@@ -1,0 +1,76 @@
+"""Run configuration: validation with clear reasons, and the round trip to node parameters."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from dsip_ros import config as c
+
+
+def test_defaults_are_valid_and_derived_values() -> None:
+    s = c.ScenarioChoice()
+    assert (s.layout, s.density, s.controller, s.duration_s) == (4, "MedD", "fixed-time", 300.0)
+    assert s.lanes_per_direction == 2 and s.num_steps == 3000 and not s.planner_driven
+    assert c.ScenarioChoice(layout=8, controller="dsip").lanes_per_direction == 4
+    assert c.ScenarioChoice(controller="dsip").planner_driven
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"layout": 5}, "layout"),
+        ({"density": "medd"}, "density"),
+        ({"controller": "rl"}, "controller"),
+        ({"seed": -1}, "seed"),
+        ({"seed": 1.5}, "seed"),
+        ({"duration_s": 0.0}, "duration_s"),
+        ({"duration_s": float("nan")}, "duration_s"),
+        ({"duration_s": 0.01}, "step"),
+    ],
+)
+def test_bad_scenarios_name_the_field(kwargs, match) -> None:
+    with pytest.raises(ValueError, match=match):
+        c.ScenarioChoice(**kwargs)
+
+
+def test_bad_bridge_and_host_settings() -> None:
+    s = c.ScenarioChoice()
+    with pytest.raises(ValueError, match="sync"):
+        c.BridgeConfig(scenario=s, out_dir=Path("x"), sync="fast")
+    with pytest.raises(ValueError, match="lockstep_timeout_s"):
+        c.BridgeConfig(scenario=s, out_dir=Path("x"), lockstep_timeout_s=-1.0)
+    with pytest.raises(ValueError, match="host_index"):
+        c.HostConfig(host_index=2, num_hosts=2)
+    with pytest.raises(ValueError, match="executor_hosts"):
+        c.RunConfig(scenario=s, out_dir=Path("x"), executor_hosts=0)
+
+
+def test_expected_subscribers_count_hosts_planner_and_recorder() -> None:
+    run = c.RunConfig(scenario=c.ScenarioChoice(controller="dsip"), out_dir=Path("o"),
+                      executor_hosts=3, record=True)
+    assert run.expected_subscribers == 5
+    assert run.bridge_config().expected_subscribers == 5
+    plain = c.RunConfig(scenario=c.ScenarioChoice(), out_dir=Path("o"))
+    assert plain.expected_subscribers == 1
+    h = run.host_config(2)
+    assert (h.host_index, h.num_hosts, h.controller, h.planner_driven) == (2, 3, "dsip", True)
+
+
+def test_bridge_config_round_trips_through_flat_parameters() -> None:
+    run = c.RunConfig(scenario=c.ScenarioChoice(layout=6, density="HigD", seed=7, duration_s=42.0),
+                      out_dir=Path("/tmp/r un"), sync="realtime", executor_hosts=2)
+    cfg = run.bridge_config()
+    values = c.bridge_param_values(cfg)
+    assert isinstance(values["duration_s"], float) and isinstance(values["lockstep_timeout_s"], float)
+    assert c.BridgeConfig.from_mapping(values) == cfg
+    with pytest.raises(ValueError, match="unknown bridge settings: bogus"):
+        c.BridgeConfig.from_mapping({**values, "bogus": 1})
+
+
+def test_ros_param_args_types() -> None:
+    args = c.ros_param_args({"a": True, "b": 2, "c": 2.0, "d": "MedD", "e": "/x y", "f": ""})
+    assert args[0] == "--ros-args"
+    assert args[1:] == ["-p", "a:=true", "-p", "b:=2", "-p", "c:=2.0", "-p", "d:=MedD",
+                        "-p", "e:='/x y'", "-p", "f:=''"]
