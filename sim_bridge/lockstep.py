@@ -14,6 +14,7 @@ next timer tick is applied, the rest is counted as missed.
 from __future__ import annotations
 
 import math
+import struct
 from collections import Counter
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
@@ -188,3 +189,25 @@ def wait_budget_s(timeout_s: float) -> float:
     if not (math.isfinite(timeout_s) and timeout_s > 0):
         raise ValueError(f"lockstep timeout must be a positive number of seconds, got {timeout_s}")
     return timeout_s
+
+
+def plan_header_from_cdr(data: bytes) -> tuple[int, int]:
+    """(plan_id, step) of a serialized dsip_msgs/Plan, read without deserializing the trajectories.
+
+    The bridge only needs to know THAT the plan of a step arrived; deserializing hundreds of
+    trajectories per plan in the process that owns the simulation would cost it wall time. Layout
+    (XCDR1): 4-byte encapsulation, header.stamp (int32 sec, uint32 nanosec), header.frame_id
+    (uint32 length incl. NUL + bytes), then uint64 plan_id and uint64 step aligned to 8 from the
+    end of the encapsulation. Raises ValueError on data too short or with an unknown encapsulation.
+    """
+    if len(data) < 16 or data[0] != 0 or data[1] not in (0, 1):
+        raise ValueError("not a CDR-encapsulated message")
+    endian = "<" if data[1] == 1 else ">"
+    (str_len,) = struct.unpack_from(endian + "I", data, 12)
+    rel = 12 + 4 + str_len - 4
+    rel = (rel + 7) & ~7
+    off = rel + 4
+    if off + 16 > len(data):
+        raise ValueError(f"Plan message of {len(data)} bytes is truncated")
+    plan_id, step = struct.unpack_from(endian + "QQ", data, off)
+    return int(plan_id), int(step)

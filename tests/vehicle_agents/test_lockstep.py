@@ -87,3 +87,21 @@ def test_plan_arriving_before_its_step_begins_counts() -> None:
 def test_finish_before_begin_is_an_error() -> None:
     with pytest.raises(RuntimeError):
         StepTracker(1).finish(timed_out=False)
+
+
+@pytest.mark.parametrize("frame", ["", "map", "a_longer_frame_id"])
+def test_plan_header_is_read_from_cdr_bytes(frame: str) -> None:
+    from dsip_msgs.msg import Plan, Trajectory
+    from rclpy.serialization import serialize_message
+
+    from sim_bridge.lockstep import plan_header_from_cdr
+
+    msg = Plan(plan_id=77, step=2**40 + 5, trajectories=[Trajectory(vehicle_id="x")])
+    msg.header.frame_id = frame
+    msg.header.stamp.sec = 12
+    data = serialize_message(msg)
+    assert plan_header_from_cdr(data) == (77, 2**40 + 5)
+    with pytest.raises(ValueError):
+        plan_header_from_cdr(data[:20])
+    with pytest.raises(ValueError):
+        plan_header_from_cdr(b"\x07" * 40)

@@ -1,0 +1,310 @@
+"""``dsip-executor-host``: one process hosting an rclpy node per active vehicle it owns.
+
+Design (see docs/deployment.md):
+- The host owns vehicles by a stable hash of their id (``vehicle_agents.assignment``), the same
+  function the bridge uses to know whose commands to wait for.
+- ONE host node (``executor_host_<i>``) holds the DDS endpoints: it subscribes once to the states,
+  the plans and the map, and publishes ONE VehicleCommandArray per step with every owned vehicle's
+  command (MODE_SUMO included), so the bridge can tell "host answered" from "host missed".
+- Each active vehicle gets its own rclpy node, named after it, created when the vehicle first
+  appears in the states and destroyed when it leaves. A vehicle node owns only its executor state
+  and two read-only local parameters (``vehicle_id``, ``host_index``); it has no publishers,
+  subscriptions, parameter services or rosout, is never spun, and ignores the process's global
+  arguments (so ``use_sim_time`` does not give it a /clock subscription). It is therefore visible in
+  the ROS graph (``get_node_names``) but adds no DDS endpoints: 350 vehicles and ~10 arrivals per
+  second cost only the graph-info updates of the one participant, not 350 x endpoint discovery.
+- lockstep: at a planning step (``step % 4 == 0``, planner-driven controllers) the host waits for
+  the plan of that step before answering (at most ``plan_wait_s`` wall seconds, then it answers with
+  the trajectories it has); other steps are answered at once from the latest trajectories.
+  realtime: every states message is answered at once from the latest trajectories.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from collections import Counter
+from dataclasses import dataclass, fields
+
+from dsip_ros.config import HostConfig
+from sim_bridge.lockstep import needs_plan
+from vehicle_agents.assignment import host_for_vehicle, host_id, vehicle_node_name
+from vehicle_agents.executor import REASON_CONTROLLER, Bounds, VehicleExecutor, fallback_command, reason_key
+
+
+@dataclass
+class _Pending:
+    step: int
+    time_s: float
+    step_length_s: float
+    headings: dict[str, float]
+    since_wall_s: float
+
+
+class HostStats:
+    """Counters of one executor host (mutable accumulator)."""
+
+    def __init__(self) -> None:
+        self.steps_answered = 0
+        self.commands = 0
+        self.trajectory_commands = 0
+        self.fallbacks: Counter = Counter()
+        self.nodes_created = 0
+        self.nodes_destroyed = 0
+        self.max_active = 0
+        self.plans_received = 0
+        self.trajectories_rejected = 0
+        self.plan_waits_timed_out = 0
+        self.steps_skipped = 0
+        self.node_create_s = 0.0
+        self.node_destroy_s = 0.0
+
+    def to_json_dict(self) -> dict:
+        return {
+            "steps_answered": self.steps_answered, "commands": self.commands,
+            "trajectory_commands": self.trajectory_commands,
+            "fallbacks": dict(sorted(self.fallbacks.items())),
+            "nodes_created": self.nodes_created, "nodes_destroyed": self.nodes_destroyed,
+            "max_active_vehicles": self.max_active, "plans_received": self.plans_received,
+            "trajectories_rejected": self.trajectories_rejected,
+            "plan_waits_timed_out": self.plan_waits_timed_out, "steps_skipped": self.steps_skipped,
+            "node_create_ms_mean": 1000 * self.node_create_s / max(self.nodes_created, 1),
+            "node_destroy_ms_mean": 1000 * self.node_destroy_s / max(self.nodes_destroyed, 1),
+        }
+
+
+def _declare_config(node, cls, defaults) -> dict:
+    values = {}
+    for f in fields(cls):
+        default = getattr(defaults, f.name)
+        values[f.name] = node.declare_parameter(f.name, default).value
+    return values
+
+
+def build_host_node(config_overrides: HostConfig | None = None):
+    """Create the host node (rclpy must be initialised). Imported lazily: rclpy stays out of the core."""
+    from dsip_msgs.msg import IntersectionMap, Plan, VehicleCommandArray, VehicleStateArray
+    from rclpy.clock import Clock, ClockType
+    from rclpy.node import Node
+
+    from dsip_ros import conversions, qos, topics
+
+    class _Host(Node):
+        def __init__(self, cfg: HostConfig) -> None:
+            super().__init__(host_id(cfg.host_index))
+            self.config = HostConfig(**_declare_config(self, HostConfig, cfg))
+            c = self.config
+            self.stats = HostStats()
+            self._executors: dict[str, VehicleExecutor] = {}
+            self._nodes: dict[str, Node] = {}
+            self._owner_cache: dict[str, bool] = {}
+            self._bounds: Bounds | None = None
+            self._pending: _Pending | None = None
+            self._plans: dict[int, Plan] = {}          # received, not yet applied, by step
+            self._last_step: int | None = None
+            self._pub = self.create_publisher(VehicleCommandArray, topics.COMMANDS, qos.COMMANDS_QOS)
+            self.create_subscription(
+                VehicleStateArray, topics.VEHICLE_STATES, self._on_states, qos.STATES_QOS
+            )
+            self.create_subscription(IntersectionMap, topics.MAP, self._on_map, qos.MAP_QOS)
+            if c.planner_driven:
+                self.create_subscription(Plan, topics.PLAN, self._on_plan, qos.PLAN_QOS)
+            self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+            self.create_timer(0.02, self._check_pending, clock=self._steady)
+
+        # --- inputs -------------------------------------------------------------------------
+        def _on_map(self, msg) -> None:
+            try:
+                self._bounds = Bounds(msg.min_x_m, msg.min_y_m, msg.max_x_m, msg.max_y_m)
+            except ValueError as exc:
+                self.get_logger().error(f"map {msg.network_id!r} rejected: {exc}")
+
+        def _on_plan(self, msg) -> None:
+            self.stats.plans_received += 1
+            self._plans[int(msg.step)] = msg
+            if self.config.sync == "realtime":
+                self._apply_plans(up_to_step=None)
+            elif self._pending is not None and int(msg.step) == self._pending.step:
+                pending, self._pending = self._pending, None
+                self._answer(pending)
+
+        def _owns(self, vid: str) -> bool:
+            owned = self._owner_cache.get(vid)
+            if owned is None:
+                owned = host_for_vehicle(vid, self.config.num_hosts) == self.config.host_index
+                self._owner_cache[vid] = owned
+            return owned
+
+        def _on_states(self, msg) -> None:
+            step = int(msg.step)
+            headings = {v.id: v.heading_rad for v in msg.vehicles if self._owns(v.id)}
+            self._sync_vehicles(headings)
+            if self._pending is not None:
+                # the bridge moved on without us (its timeout): that step is lost
+                self.stats.steps_skipped += 1
+                self._pending = None
+            pending = _Pending(step, conversions.time_from_msg(msg.header.stamp), float(msg.step_length_s),
+                               headings, time.monotonic())
+            if (self.config.sync == "lockstep" and needs_plan(step, self.config.planner_driven)
+                    and step not in self._plans):
+                self._pending = pending
+                return
+            self._answer(pending)
+
+        def _check_pending(self) -> None:
+            p = self._pending
+            if p is not None and time.monotonic() - p.since_wall_s > self.config.plan_wait_s:
+                self.stats.plan_waits_timed_out += 1
+                self.get_logger().warning(
+                    f"no plan for step {p.step} within {self.config.plan_wait_s} s: answering with the "
+                    "latest trajectories"
+                )
+                self._pending = None
+                self._answer(p)
+
+        # --- vehicles -----------------------------------------------------------------------
+        def _sync_vehicles(self, headings: dict[str, float]) -> None:
+            for vid in [v for v in self._executors if v not in headings]:
+                self._executors.pop(vid)
+                node = self._nodes.pop(vid, None)
+                if node is not None:
+                    t0 = time.perf_counter()
+                    node.destroy_node()
+                    self.stats.node_destroy_s += time.perf_counter() - t0
+                    self.stats.nodes_destroyed += 1
+                self._owner_cache.pop(vid, None)
+            for vid in headings:
+                if vid not in self._executors:
+                    self._executors[vid] = VehicleExecutor(vid)
+                    if self.config.vehicle_nodes:
+                        self._create_vehicle_node(vid)
+            self.stats.max_active = max(self.stats.max_active, len(self._executors))
+
+        def _create_vehicle_node(self, vid: str) -> None:
+            t0 = time.perf_counter()
+            try:
+                node = Node(
+                    vehicle_node_name(vid), context=self.context, use_global_arguments=False,
+                    enable_rosout=False, start_parameter_services=False,
+                    parameter_overrides=[], automatically_declare_parameters_from_overrides=False,
+                )
+            except Exception as exc:  # a bad name or a failing rcl call must not stop the host
+                self.get_logger().error(f"could not create the node of vehicle {vid!r}: {exc}")
+                return
+            node.declare_parameter("vehicle_id", vid)
+            node.declare_parameter("host_index", self.config.host_index)
+            self._nodes[vid] = node
+            self.stats.node_create_s += time.perf_counter() - t0
+            self.stats.nodes_created += 1
+
+        def _apply_plans(self, up_to_step: int | None) -> None:
+            for step in sorted(self._plans):
+                if up_to_step is not None and step > up_to_step:
+                    break
+                msg = self._plans.pop(step)
+                for tmsg in msg.trajectories:
+                    ex = self._executors.get(tmsg.vehicle_id)
+                    if ex is None:
+                        continue
+                    try:
+                        ex.offer(conversions.trajectory_from_msg(tmsg))
+                    except ValueError as exc:
+                        self.stats.trajectories_rejected += 1
+                        self.get_logger().warning(f"trajectory rejected: {exc}")
+
+        # --- output -------------------------------------------------------------------------
+        def _answer(self, p: _Pending) -> None:
+            c = self.config
+            out = VehicleCommandArray(step=p.step, host_id=host_id(c.host_index))
+            out.header.stamp = conversions.time_to_msg(p.time_s)
+            target_time_s = p.time_s + p.step_length_s
+            cmds = []
+            if c.planner_driven:
+                self._apply_plans(up_to_step=p.step)
+                for vid, heading in p.headings.items():
+                    ex = self._executors.get(vid)
+                    if ex is None:
+                        continue
+                    cmd = ex.command(p.step, target_time_s, self._bounds, heading)
+                    cmds.append(cmd)
+            else:
+                cmds = [fallback_command(vid, p.step, REASON_CONTROLLER) for vid in p.headings]
+            for cmd in cmds:
+                if cmd.reason:
+                    self.stats.fallbacks[reason_key(cmd.reason)] += 1
+                else:
+                    self.stats.trajectory_commands += 1
+            out.commands = [conversions.command_to_msg(cmd) for cmd in cmds]
+            self._pub.publish(out)
+            self.stats.steps_answered += 1
+            self.stats.commands += len(cmds)
+            self._last_step = p.step
+
+        def vehicle_node_count(self) -> int:
+            return len(self._nodes)
+
+        def close(self) -> None:
+            for node in self._nodes.values():
+                node.destroy_node()
+            self._nodes.clear()
+            self._executors.clear()
+
+    cfg = config_overrides or HostConfig()
+    return _Host(cfg)
+
+
+def _config_from_argv(argv: list[str]) -> tuple[HostConfig, str]:
+    """``--host-index i --num-hosts n`` (and the other fields) from the command line, before --ros-args."""
+    import argparse
+
+    p = argparse.ArgumentParser(prog="dsip-executor-host")
+    p.add_argument("--host-index", type=int, default=0)
+    p.add_argument("--num-hosts", type=int, default=1)
+    p.add_argument("--controller", default="fixed-time")
+    p.add_argument("--sync", default="lockstep")
+    p.add_argument("--no-vehicle-nodes", action="store_true")
+    p.add_argument("--plan-wait-s", type=float, default=HostConfig.plan_wait_s)
+    p.add_argument("--stats-file", default="")
+    ns, _ = p.parse_known_args(argv)
+    cfg = HostConfig(host_index=ns.host_index, num_hosts=ns.num_hosts, controller=ns.controller,
+                     sync=ns.sync, vehicle_nodes=not ns.no_vehicle_nodes, plan_wait_s=ns.plan_wait_s)
+    return cfg, ns.stats_file
+
+
+def main(args: list[str] | None = None) -> None:
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    argv = sys.argv[1:] if args is None else list(args)
+    ros_args = argv[argv.index("--ros-args"):] if "--ros-args" in argv else []
+    own = argv[:argv.index("--ros-args")] if "--ros-args" in argv else argv
+    try:
+        cfg, stats_file = _config_from_argv(own)
+    except ValueError as exc:
+        print(f"dsip-executor-host: {exc}", file=sys.stderr)
+        raise SystemExit(2) from exc
+    rclpy.init(args=["dsip-executor-host", *ros_args])
+    node = None
+    try:
+        node = build_host_node(cfg)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        print(f"HOST READY {host_id(cfg.host_index)}", flush=True)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            stats = node.stats.to_json_dict()
+            print("HOST STATS " + json.dumps(stats), flush=True)
+            if stats_file:
+                with open(stats_file, "w") as fh:
+                    json.dump(stats, fh, indent=2)
+            node.close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()
