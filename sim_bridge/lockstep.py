@@ -1,9 +1,14 @@
 """The lockstep protocol, pure: what one simulation step waits for, and the accounting of misses.
 
-After the bridge publishes the states of step k it waits (wall-clock timeout) for
-- the Plan with ``plan.step == k`` when the controller is planner-driven and ``k % period == 0``;
-- one VehicleCommandArray with ``step == k`` from every executor host.
-Commands for step k are applied before stepping to k + 1. A host that misses the deadline is
+Step numbering follows SumoSession: the states of step k are the vehicles AFTER the k-th
+``simulationStep`` (the first published states are step 1). A command is stamped with the step it is
+FOR, i.e. the step during which it is executed (the message's "simulation step this command is
+for"): commands answering the states of step k carry ``step == k + 1`` and are applied before
+stepping to k + 1. After the bridge publishes the states of step k it waits (wall-clock timeout) for
+- the Plan with ``plan.step == k`` (the states it was made from) when the controller is
+  planner-driven and ``k % period == 0``;
+- one VehicleCommandArray with ``step == k + 1`` from every executor host.
+A host that misses the deadline is
 counted and logged with the vehicles it owns; those vehicles (and any vehicle its host left out of
 its array) fall back to SUMO for that step. Late, duplicate and foreign arrays are counted too.
 
@@ -82,7 +87,8 @@ class LockstepStats:
 class StepTracker:
     """Collects the messages of the current step and decides when it is complete.
 
-    Usage per step: ``begin(step, vehicle_ids, needs_plan)``; feed ``on_commands`` / ``on_plan`` as
+    Usage per step: ``begin(command_step, vehicle_ids, plan_step)`` (``plan_step`` None when the step
+    needs no plan); feed ``on_commands`` / ``on_plan`` as
     messages arrive (any step; stale ones are counted and dropped); ``complete()`` tells whether to
     stop waiting; ``finish(timed_out)`` returns the :class:`StepOutcome` and updates the stats.
     """
@@ -96,7 +102,7 @@ class StepTracker:
         self._step: int | None = None
         self._vehicles_by_host: dict[str, tuple[str, ...]] = {}
         self._arrays: dict[str, tuple[VehicleCommand, ...]] = {}
-        self._needs_plan = False
+        self._plan_step: int | None = None
         self._plan_seen = False
         self._early_plans: set[int] = set()
 
@@ -104,7 +110,7 @@ class StepTracker:
     def step(self) -> int | None:
         return self._step
 
-    def begin(self, step: int, vehicle_ids: Iterable[str], plan_needed: bool) -> None:
+    def begin(self, step: int, vehicle_ids: Iterable[str], plan_step: int | None) -> None:
         by_host: dict[str, list[str]] = {h: [] for h in self._host_ids}
         if self.num_hosts:
             for vid in vehicle_ids:
@@ -112,9 +118,10 @@ class StepTracker:
         self._step = step
         self._vehicles_by_host = {h: tuple(v) for h, v in by_host.items()}
         self._arrays = {}
-        self._needs_plan = plan_needed
-        self._plan_seen = step in self._early_plans
-        self._early_plans = {s for s in self._early_plans if s > step}
+        self._plan_step = plan_step
+        self._plan_seen = plan_step is not None and plan_step in self._early_plans
+        if plan_step is not None:
+            self._early_plans = {s for s in self._early_plans if s > plan_step}
 
     def on_commands(self, step: int, sender: str, commands: Sequence[VehicleCommand]) -> bool:
         """Offer one host's array; True when it belongs to the current step and was kept."""
@@ -135,9 +142,10 @@ class StepTracker:
         return True
 
     def on_plan(self, step: int) -> None:
-        if self._step is not None and step == self._step:
+        """A plan made from the states of ``step`` arrived."""
+        if self._plan_step is not None and step == self._plan_step:
             self._plan_seen = True
-        elif self._step is None or step > self._step:
+        elif self._step is None or step >= self._step:
             self._early_plans.add(step)
         else:
             self.stats.late_plans += 1
@@ -147,7 +155,7 @@ class StepTracker:
 
     def complete(self) -> bool:
         return self._step is not None and not self.missing_hosts() and (
-            self._plan_seen or not self._needs_plan
+            self._plan_seen or self._plan_step is None
         )
 
     def finish(self, timed_out: bool) -> StepOutcome:
@@ -169,7 +177,7 @@ class StepTracker:
             absent = [v for v in owned if v not in covered]
             released.extend(absent)
             self.stats.vehicles_missing_in_array += len(absent)
-        plan_missing = self._needs_plan and not self._plan_seen
+        plan_missing = self._plan_step is not None and not self._plan_seen
         self.stats.steps += 1
         self.stats.plan_misses += int(plan_missing)
         self.stats.steps_timed_out += int(timed_out)
@@ -178,6 +186,7 @@ class StepTracker:
             released_vehicles=tuple(released), plan_missing=plan_missing, timed_out=timed_out,
         )
         self._step = None
+        self._plan_step = None
         return outcome
 
     def vehicles_of(self, sender: str) -> tuple[str, ...]:

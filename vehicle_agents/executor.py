@@ -172,8 +172,8 @@ def command_for_step(
 ) -> VehicleCommand:
     """The command that moves ``vehicle_id`` to its planned point at ``target_time_s``.
 
-    ``step`` is the simulation step whose states the command answers (the bridge applies it before
-    stepping to ``step + 1``); ``target_time_s`` is the simulation time after that next step.
+    ``step`` is the simulation step the command is executed in (the answer to the states of step
+    ``step - 1``); ``target_time_s`` is the simulation time at the end of that step.
     """
     if trajectory is None:
         return fallback_command(vehicle_id, step, REASON_NO_TRAJECTORY)

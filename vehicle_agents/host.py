@@ -13,10 +13,12 @@ Design (see docs/deployment.md):
   arguments (so ``use_sim_time`` does not give it a /clock subscription). It is therefore visible in
   the ROS graph (``get_node_names``) but adds no DDS endpoints: 350 vehicles and ~10 arrivals per
   second cost only the graph-info updates of the one participant, not 350 x endpoint discovery.
-- lockstep: at a planning step (``step % 4 == 0``, planner-driven controllers) the host waits for
-  the plan of that step before answering (at most ``plan_wait_s`` wall seconds, then it answers with
-  the trajectories it has); other steps are answered at once from the latest trajectories.
-  realtime: every states message is answered at once from the latest trajectories.
+- The states of step k are answered by commands stamped ``step = k + 1`` (the step they are
+  executed in) targeting the simulation time of step k + 1.
+- lockstep: at a planning step (``k % 4 == 0``, planner-driven controllers) the host waits for
+  the plan made from the states of step k before answering (at most ``plan_wait_s`` wall
+  seconds, then it answers with the trajectories it has); other steps are answered at once from
+  the latest trajectories. realtime: every states message is answered at once from the latest trajectories.
 """
 
 from __future__ import annotations
@@ -216,7 +218,8 @@ def build_host_node(config_overrides: HostConfig | None = None):
         # --- output -------------------------------------------------------------------------
         def _answer(self, p: _Pending) -> None:
             c = self.config
-            out = VehicleCommandArray(step=p.step, host_id=host_id(c.host_index))
+            cmd_step = p.step + 1   # commands are stamped with the step they are executed in
+            out = VehicleCommandArray(step=cmd_step, host_id=host_id(c.host_index))
             out.header.stamp = conversions.time_to_msg(p.time_s)
             target_time_s = p.time_s + p.step_length_s
             cmds = []
@@ -226,10 +229,10 @@ def build_host_node(config_overrides: HostConfig | None = None):
                     ex = self._executors.get(vid)
                     if ex is None:
                         continue
-                    cmd = ex.command(p.step, target_time_s, self._bounds, heading)
+                    cmd = ex.command(cmd_step, target_time_s, self._bounds, heading)
                     cmds.append(cmd)
             else:
-                cmds = [fallback_command(vid, p.step, REASON_CONTROLLER) for vid in p.headings]
+                cmds = [fallback_command(vid, cmd_step, REASON_CONTROLLER) for vid in p.headings]
             for cmd in cmds:
                 if cmd.reason:
                     self.stats.fallbacks[reason_key(cmd.reason)] += 1

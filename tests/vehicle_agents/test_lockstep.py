@@ -27,11 +27,11 @@ def test_needs_plan_every_fourth_step_for_planner_controllers_only() -> None:
 
 def test_step_completes_when_every_host_and_the_plan_arrived() -> None:
     tr = StepTracker(2)
-    tr.begin(8, IDS, plan_needed=True)
+    tr.begin(9, IDS, plan_step=8)
     assert not tr.complete()
-    assert tr.on_commands(8, host_id(0), cmds(8, 0, 2))
+    assert tr.on_commands(9, host_id(0), cmds(9, 0, 2))
     assert not tr.complete()
-    assert tr.on_commands(8, host_id(1), cmds(8, 1, 2))
+    assert tr.on_commands(9, host_id(1), cmds(9, 1, 2))
     assert not tr.complete(), "the plan is still missing"
     tr.on_plan(8)
     assert tr.complete()
@@ -42,7 +42,7 @@ def test_step_completes_when_every_host_and_the_plan_arrived() -> None:
 
 def test_missing_host_releases_its_vehicles_and_is_counted() -> None:
     tr = StepTracker(2)
-    tr.begin(3, IDS, plan_needed=False)
+    tr.begin(3, IDS, plan_step=None)
     tr.on_commands(3, host_id(0), cmds(3, 0, 2))
     out = tr.finish(timed_out=True)
     owned1 = sorted(v for v in IDS if host_for_vehicle(v, 2) == 1)
@@ -54,7 +54,7 @@ def test_missing_host_releases_its_vehicles_and_is_counted() -> None:
 
 def test_vehicle_left_out_of_an_array_is_released() -> None:
     tr = StepTracker(1)
-    tr.begin(0, IDS, plan_needed=False)
+    tr.begin(0, IDS, plan_step=None)
     tr.on_commands(0, host_id(0), cmds(0, 0, 1, skip="v5"))
     out = tr.finish(timed_out=False)
     assert out.released_vehicles == ("v5",) and tr.stats.vehicles_missing_in_array == 1
@@ -62,7 +62,7 @@ def test_vehicle_left_out_of_an_array_is_released() -> None:
 
 def test_late_duplicate_and_unknown_arrays_are_counted_and_dropped() -> None:
     tr = StepTracker(1)
-    tr.begin(5, IDS, plan_needed=False)
+    tr.begin(5, IDS, plan_step=None)
     assert not tr.on_commands(4, host_id(0), [])
     assert not tr.on_commands(5, "someone_else", [])
     assert tr.on_commands(5, host_id(0), cmds(5, 0, 1))
@@ -74,10 +74,10 @@ def test_late_duplicate_and_unknown_arrays_are_counted_and_dropped() -> None:
 def test_plan_arriving_before_its_step_begins_counts() -> None:
     tr = StepTracker(0)
     tr.on_plan(4)
-    tr.begin(4, IDS, plan_needed=True)
+    tr.begin(5, IDS, plan_step=4)
     assert tr.complete()
     tr.finish(timed_out=False)
-    tr.begin(8, IDS, plan_needed=True)
+    tr.begin(9, IDS, plan_step=8)
     tr.on_plan(4)
     assert tr.stats.late_plans == 1
     out = tr.finish(timed_out=True)
