@@ -1,0 +1,332 @@
+"""``SumoSession``: one libsumo simulation, stepped by its owner (the bridge node or ``run_offline``).
+
+libsumo holds one simulation per process, so a process may have one started session at a time.
+
+Steps and commands: ``step_index`` counts completed steps; the snapshot of ``step()`` has
+``step == step_index`` and ``time_s == step_index * step_length``. A command says which step it is
+for: the next one, ``next_step_index`` (= ``step_index + 1``); its target is where the vehicle should
+be after that step. ``apply_command`` validates it (``sim_bridge.validation``) and, when accepted,
+calls ``vehicle.moveToXY(id, "", -1, x, y, angle, keepRoute=3, matchThreshold=...)``:
+keepRoute bit 0 keeps the vehicle on its own route, bit 1 places it at the exact position (lateral
+offset included); SUMO derives its speed from the displacement. Managed vehicles get lane-change
+mode 0 (SUMO must not change lanes under the planner) and KEEP SUMO's default speed mode 31, so
+that a step without a command falls back to safe car-following; MODE_SUMO restores the default
+lane-change mode and releases any speed override (``setSpeed(id, -1)``).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import re
+import shutil
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import ModuleType
+
+from dsip_ros.geometry import heading_rad_to_sumo_deg, sumo_deg_to_heading_rad
+from dsip_ros.types import MODE_SUMO, IntersectionMap, StateSnapshot, VehicleCommand, VehicleState
+from sim_bridge.errors import SessionError
+from sim_bridge.netmap import load_intersection_map
+from sim_bridge.scenario import ScenarioFiles
+from sim_bridge.validation import (
+    REASON_SUMO_REFUSED,
+    RejectionCounter,
+    ValidationLimits,
+    Verdict,
+    validate_command,
+)
+
+log = logging.getLogger(__name__)
+
+_ACTIVE_SESSION: SumoSession | None = None
+
+DEFAULT_LANE_CHANGE_MODE = 0b011001010101   # SUMO's default (1621)
+MANAGED_LANE_CHANGE_MODE = 0
+KEEP_ROUTE_EXACT = 3
+MATCH_THRESHOLD_M = 10.0
+_EMERGENCY_RE = re.compile(r"performs emergency braking")
+_COLLISION_RE = re.compile(r"collision with vehicle", re.IGNORECASE)
+
+
+@dataclass(frozen=True)
+class SumoWarnings:
+    """Warnings SUMO itself issued during one step."""
+
+    emergency_braking: int = 0
+    collisions: int = 0   # new colliding pairs (a pair colliding over several steps counts once)
+
+
+@dataclass(frozen=True)
+class StepResult:
+    snapshot: StateSnapshot
+    departed_ids: tuple[str, ...]
+    arrived_ids: tuple[str, ...]
+    sumo_warnings: SumoWarnings = field(default_factory=SumoWarnings)
+    pending: int = 0   # vehicles whose depart time has passed but could not be inserted yet
+
+
+@dataclass(frozen=True)
+class CommandOutcome:
+    vehicle_id: str
+    accepted: bool
+    reason: str = ""
+    detail: str = ""
+
+
+def sumo_options(files: ScenarioFiles, tripinfo_file: Path, log_file: Path) -> list[str]:
+    spec = files.spec
+    opts = [
+        "sumo", "-n", str(files.net_file), "-r", str(files.route_file),
+        "--step-length", f"{spec.step_length_s:g}", "--begin", "0",
+        "--time-to-teleport", "-1", "--default.speeddev", "0",
+        "--collision.action", "warn", "--collision.check-junctions", "true",
+        "--tripinfo-output", str(tripinfo_file), "--tripinfo-output.write-unfinished", "true",
+        "--no-step-log", "true", "--duration-log.disable", "true",
+        "--seed", str(spec.seed), "--error-log", str(log_file), "--verbose", "false",
+    ]
+    if files.additional_files:
+        opts += ["-a", ",".join(str(p) for p in files.additional_files)]
+    return opts
+
+
+class SumoSession:
+    def __init__(self, files: ScenarioFiles, *, sumo: ModuleType | None = None,
+                 extra_args: tuple[str, ...] | list[str] = (), output_dir: Path | None = None) -> None:
+        self.files = files
+        self._sumo = sumo
+        self._extra_args = tuple(extra_args)
+        self._output_dir = output_dir
+        self._own_tmp: Path | None = None
+        self._started = False
+        self._closed = False
+        self._map: IntersectionMap | None = None
+        self._limits: ValidationLimits | None = None
+        self._step_index = 0
+        self._static: dict[str, tuple[tuple[str, ...], float, float]] = {}
+        self._positions: dict[str, tuple[float, float]] = {}
+        self._arrived: set[str] = set()
+        self._managed: set[str] = set()
+        self._colliding: set[tuple[str, str]] = set()
+        self._log_handle = None
+        self.rejections = RejectionCounter()
+        self.accepted_commands = 0
+        self.total_warnings = SumoWarnings()
+        self.tripinfo_file: Path | None = None
+        self.log_file: Path | None = None
+
+    # --- lifecycle ----------------------------------------------------------------------------
+    def start(self) -> SumoSession:
+        global _ACTIVE_SESSION
+        if self._closed:
+            raise SessionError("this SumoSession was closed; create a new one")
+        if self._started:
+            return self
+        if _ACTIVE_SESSION is not None:
+            raise SessionError(
+                "another SumoSession is running in this process (libsumo allows one); close it first"
+            )
+        if self._sumo is None:
+            try:
+                import libsumo
+            except ImportError as exc:
+                raise SessionError("libsumo is not installed: pip install libsumo") from exc
+            self._sumo = libsumo
+        if self._output_dir is None:
+            self._own_tmp = Path(tempfile.mkdtemp(prefix="dsip-sumo-"))
+            out = self._own_tmp
+        else:
+            out = Path(self._output_dir)
+            out.mkdir(parents=True, exist_ok=True)
+        self.tripinfo_file = out / "tripinfo.xml"
+        self.log_file = out / "sumo-messages.log"
+        self.log_file.write_text("")
+        self._map = load_intersection_map(self.files.net_file)
+        self._limits = ValidationLimits(bounds_m=self._map.bounds_m,
+                                        speed_limit_mps=self.files.spec.speed_limit_mps,
+                                        step_length_s=self.files.spec.step_length_s)
+        cmd = sumo_options(self.files, self.tripinfo_file, self.log_file) + list(self._extra_args)
+        try:
+            self._sumo.start(cmd)
+        except Exception as exc:  # libsumo raises its own TraCIException / FatalTraCIError
+            raise SessionError(f"SUMO failed to start ({' '.join(cmd)}): {exc}") from exc
+        _ACTIVE_SESSION = self
+        self._started = True
+        self._log_handle = self.log_file.open("r", encoding="utf-8", errors="replace")
+        return self
+
+    def close(self) -> None:
+        global _ACTIVE_SESSION
+        if self._closed:
+            return
+        self._closed = True
+        if self._started:
+            try:
+                self._sumo.close()
+            except Exception as exc:  # closing must not raise from a finally block
+                log.warning("libsumo close failed: %s", exc)
+            if _ACTIVE_SESSION is self:
+                _ACTIVE_SESSION = None
+        if self._log_handle is not None:
+            self._log_handle.close()
+            self._log_handle = None
+
+    def cleanup_files(self) -> None:
+        """Delete the session's temporary output dir (only one it created itself)."""
+        if self._own_tmp is not None and self._closed:
+            shutil.rmtree(self._own_tmp, ignore_errors=True)
+            self._own_tmp = None
+
+    def __enter__(self) -> SumoSession:
+        return self.start()
+
+    def __exit__(self, *exc_info) -> None:
+        self.close()
+
+    def _require_running(self) -> ModuleType:
+        if not self._started or self._closed:
+            raise SessionError("SumoSession is not running: call start() first (and not after close())")
+        return self._sumo
+
+    # --- properties ---------------------------------------------------------------------------
+    @property
+    def step_index(self) -> int:
+        return self._step_index
+
+    @property
+    def next_step_index(self) -> int:
+        return self._step_index + 1
+
+    @property
+    def step_length_s(self) -> float:
+        return self.files.spec.step_length_s
+
+    @property
+    def time_s(self) -> float:
+        return round(self._step_index * self.step_length_s, 9)
+
+    def intersection_map(self) -> IntersectionMap:
+        if self._map is None:
+            self._map = load_intersection_map(self.files.net_file)
+        return self._map
+
+    def pending_departures(self) -> tuple[str, ...]:
+        """Vehicles whose depart time has passed but that SUMO could not insert yet."""
+        return tuple(self._require_running().simulation.getPendingVehicles())
+
+    def active_ids(self) -> tuple[str, ...]:
+        return tuple(self._positions)
+
+    # --- stepping -----------------------------------------------------------------------------
+    def step(self) -> StepResult:
+        sumo = self._require_running()
+        tc = sumo.constants
+        try:
+            sumo.simulationStep()
+            departed = tuple(sumo.simulation.getDepartedIDList())
+            arrived = tuple(sumo.simulation.getArrivedIDList())
+            colliding = {(c.collider, c.victim) for c in sumo.simulation.getCollisions()}
+            var_ids = (tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_ACCELERATION,
+                       tc.VAR_LANE_ID, tc.VAR_ROUTE_INDEX)
+            for vid in departed:
+                sumo.vehicle.subscribe(vid, var_ids)
+                self._static[vid] = (tuple(sumo.vehicle.getRoute(vid)), float(sumo.vehicle.getLength(vid)),
+                                     float(sumo.vehicle.getWidth(vid)))
+            results = sumo.vehicle.getAllSubscriptionResults()
+            ids = sumo.vehicle.getIDList()
+            pending = len(sumo.simulation.getPendingVehicles())
+        except Exception as exc:
+            raise SessionError(f"SUMO step {self._step_index + 1} failed: {exc}") from exc
+        self._step_index += 1
+        for vid in arrived:
+            self._static.pop(vid, None)
+            self._managed.discard(vid)
+            self._arrived.add(vid)
+
+        vehicles = []
+        positions: dict[str, tuple[float, float]] = {}
+        for vid in ids:
+            r = results.get(vid)
+            if r is None:
+                continue
+            x, y = r[tc.VAR_POSITION]
+            route, length, width = self._static[vid]
+            vehicles.append(VehicleState(
+                id=vid, x_m=float(x), y_m=float(y), heading_rad=sumo_deg_to_heading_rad(r[tc.VAR_ANGLE]),
+                speed_mps=float(r[tc.VAR_SPEED]), accel_mps2=float(r[tc.VAR_ACCELERATION]),
+                lane_id=r[tc.VAR_LANE_ID], route_edges=route, route_index=int(r[tc.VAR_ROUTE_INDEX]),
+                length_m=length, width_m=width,
+            ))
+            positions[vid] = (float(x), float(y))
+        self._positions = positions
+        emergency = self._count_new_warnings()
+        # with --collision.action warn a collision persists over steps: count each pair once per episode
+        new_collisions = len(colliding - self._colliding)
+        self._colliding = colliding
+        warnings = SumoWarnings(emergency_braking=emergency, collisions=new_collisions)
+        self.total_warnings = SumoWarnings(
+            emergency_braking=self.total_warnings.emergency_braking + warnings.emergency_braking,
+            collisions=self.total_warnings.collisions + warnings.collisions,
+        )
+        snapshot = StateSnapshot(step=self._step_index, time_s=self.time_s, step_length_s=self.step_length_s,
+                                 vehicles=tuple(vehicles))
+        return StepResult(snapshot=snapshot, departed_ids=departed, arrived_ids=arrived,
+                          sumo_warnings=warnings, pending=pending)
+
+    def _count_new_warnings(self) -> int:
+        if self._log_handle is None:
+            return 0
+        text = self._log_handle.read()
+        return len(_EMERGENCY_RE.findall(text)) if text else 0
+
+    # --- commands -----------------------------------------------------------------------------
+    def validate(self, cmd: VehicleCommand) -> Verdict:
+        self._require_running()
+        return validate_command(cmd, expected_step=self.next_step_index, positions_m=self._positions,
+                                departed_ids=self._arrived, limits=self._limits)
+
+    def apply_command(self, cmd: VehicleCommand) -> CommandOutcome:
+        sumo = self._require_running()
+        verdict = self.validate(cmd)
+        if not verdict.accepted:
+            self.rejections.add(verdict.reason)
+            log.warning("rejected command for vehicle %r at step %d: %s (%s)", cmd.vehicle_id,
+                        self.next_step_index, verdict.reason, verdict.detail)
+            return CommandOutcome(cmd.vehicle_id, False, verdict.reason, verdict.detail)
+        vid = cmd.vehicle_id
+        try:
+            if cmd.mode == MODE_SUMO:
+                if vid in self._managed:
+                    sumo.vehicle.setLaneChangeMode(vid, DEFAULT_LANE_CHANGE_MODE)
+                    sumo.vehicle.setSpeed(vid, -1)
+                    self._managed.discard(vid)
+            else:
+                if vid not in self._managed:
+                    sumo.vehicle.setLaneChangeMode(vid, MANAGED_LANE_CHANGE_MODE)
+                    self._managed.add(vid)
+                angle = (heading_rad_to_sumo_deg(cmd.heading_rad) if math.isfinite(cmd.heading_rad)
+                         else sumo.constants.INVALID_DOUBLE_VALUE)
+                sumo.vehicle.moveToXY(vid, "", -1, cmd.x_m, cmd.y_m, angle, KEEP_ROUTE_EXACT,
+                                      MATCH_THRESHOLD_M)
+        except Exception as exc:  # a TraCIException for this vehicle must not end the run
+            self.rejections.add(REASON_SUMO_REFUSED)
+            log.warning("SUMO refused the command for vehicle %r at step %d: %s", vid,
+                        self.next_step_index, exc)
+            return CommandOutcome(vid, False, REASON_SUMO_REFUSED, str(exc))
+        self.accepted_commands += 1
+        return CommandOutcome(vid, True)
+
+    # --- summary ------------------------------------------------------------------------------
+    def metrics_summary(self) -> dict[str, object]:
+        """Session-level counters (the traffic metrics live in ``sim_bridge.metrics``)."""
+        return {
+            "step_index": self._step_index,
+            "time_s": self.time_s,
+            "accepted_commands": self.accepted_commands,
+            "rejected_commands": self.rejections.total,
+            "rejections_by_reason": self.rejections.as_dict(),
+            "sumo_emergency_braking_warnings": self.total_warnings.emergency_braking,
+            "sumo_collision_warnings": self.total_warnings.collisions,
+            "managed_vehicles": len(self._managed),
+        }
