@@ -1,0 +1,220 @@
+"""``dsip-recorder``: record every topic of the domain (raw CDR) into a rosbag2 MCAP bag.
+
+Thin node: polls the graph for topics (also ones that appear later), subscribes raw with a QoS
+adapted to the publishers' offers (reliable / transient-local only if every publisher offers it),
+and hands bytes to ``BagWriter``. log_time = receive time (the ROS clock with --use-sim-time),
+publish_time = the sender's source timestamp. SIGINT/SIGTERM finish the bag; the open chunk is
+flushed every ``--flush-interval`` seconds so that a SIGKILL loses at most that much.
+Prints ``RECORDER READY`` once up and ``RECORDER DONE messages=N topics=K`` after finishing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import signal
+import sys
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass
+from functools import partial
+from pathlib import Path
+
+from dsip_ros.bag import qos_yaml
+from dsip_ros.bag.errors import BagError
+from dsip_ros.bag.metadata import TopicInfo
+from dsip_ros.bag.writer import BagWriter, WriterConfig
+
+HIDDEN_PREFIX = "/_"
+
+
+@dataclass(frozen=True)
+class RecorderConfig:
+    output: Path
+    topics: tuple[str, ...] = ()            # empty: every topic
+    exclude: tuple[str, ...] = ()
+    max_bag_size_bytes: int = 0
+    max_bag_duration_s: float = 0.0
+    custom: tuple[tuple[str, str], ...] = ()
+    use_sim_time: bool = False
+    discovery_period_s: float = 0.1
+    flush_interval_s: float = 1.0
+    subscription_depth: int = 1000
+    include_hidden: bool = False
+
+    def __post_init__(self) -> None:
+        for name in (*self.topics, *self.exclude):
+            if not name.startswith("/"):
+                raise ValueError(f"topic names must be absolute (start with /), got {name!r}")
+        if self.discovery_period_s <= 0 or self.flush_interval_s <= 0:
+            raise ValueError("discovery period and flush interval must be > 0 s")
+        if self.subscription_depth < 1:
+            raise ValueError(f"subscription depth must be >= 1, got {self.subscription_depth}")
+        WriterConfig(max_bag_size_bytes=self.max_bag_size_bytes, max_bag_duration_s=self.max_bag_duration_s)
+
+    def wants(self, topic: str) -> bool:
+        if topic in self.exclude:
+            return False
+        if self.topics:
+            return topic in self.topics
+        return self.include_hidden or HIDDEN_PREFIX not in topic
+
+
+def parse_custom(items: list[str]) -> tuple[tuple[str, str], ...]:
+    pairs = []
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ValueError(f"custom data must be KEY=VALUE, got {item!r}")
+        pairs.append((key, value))
+    return tuple(pairs)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="dsip-recorder",
+                                description="record ROS 2 traffic to a rosbag2 MCAP bag")
+    p.add_argument("--output", "-o", required=True, type=Path,
+                   help="bag directory to create (never overwritten)")
+    p.add_argument("--topics", nargs="*", default=[], metavar="TOPIC",
+                   help="record only these (default: all)")
+    p.add_argument("--exclude", nargs="*", default=[], metavar="TOPIC", help="do not record these")
+    p.add_argument("--max-bag-size", type=int, default=0, metavar="BYTES", help="split files at this size")
+    p.add_argument("--max-bag-duration", type=float, default=0.0, metavar="S", help="split files after S s")
+    p.add_argument("--custom", nargs="*", default=[], metavar="KEY=VALUE", help="custom data for metadata")
+    p.add_argument("--use-sim-time", action="store_true", help="log time from /clock")
+    p.add_argument("--flush-interval", type=float, default=1.0, metavar="S",
+                   help="finish the open chunk every S s (bounds what a SIGKILL loses)")
+    p.add_argument("--include-hidden", action="store_true", help="also record hidden topics (/_...)")
+    return p
+
+
+def config_from_args(args: argparse.Namespace) -> RecorderConfig:
+    return RecorderConfig(
+        output=args.output, topics=tuple(args.topics), exclude=tuple(args.exclude),
+        max_bag_size_bytes=args.max_bag_size, max_bag_duration_s=args.max_bag_duration,
+        custom=parse_custom(args.custom), use_sim_time=args.use_sim_time,
+        flush_interval_s=args.flush_interval, include_hidden=args.include_hidden,
+    )
+
+
+def message_class(type_name: str) -> type:
+    """'pkg/msg/Type' -> generated class (ImportError/AttributeError if not installed)."""
+    pkg, namespace, name = type_name.split("/")
+    return getattr(importlib.import_module(f"{pkg}.{namespace}"), name)
+
+
+def make_recorder_node(config: RecorderConfig, writer: BagWriter):
+    """Build the recorder node (rclpy must be initialised)."""
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+
+    class Recorder(Node):
+        def __init__(self) -> None:
+            super().__init__(
+                "dsip_recorder",
+                parameter_overrides=[Parameter("use_sim_time", Parameter.Type.BOOL, config.use_sim_time)],
+            )
+            self.received: Counter[str] = Counter()
+            self.skipped: dict[str, str] = {}
+            self._raw_subs: dict[str, object] = {}
+            self.create_timer(config.discovery_period_s, self.discover)
+            self.create_timer(config.flush_interval_s, writer.flush)
+            self.discover()
+
+        def discover(self) -> None:
+            for name, types in self.get_topic_names_and_types():
+                if name in self._raw_subs or name in self.skipped or not config.wants(name):
+                    continue
+                publishers = self.get_publishers_info_by_topic(name)
+                if not publishers:
+                    continue  # only subscribers so far: subscribe when a publisher offers its QoS
+                type_name = types[0]
+                if len(types) > 1:
+                    self.get_logger().warning(f"{name} has several types {types}; recording {type_name}")
+                try:
+                    cls = message_class(type_name)
+                except (ImportError, AttributeError, ValueError) as exc:
+                    self.skipped[name] = f"type {type_name} is not installed ({exc})"
+                    self.get_logger().error(f"not recording {name}: {self.skipped[name]}")
+                    continue
+                offers = tuple(qos_yaml.from_rclpy(p.qos_profile) for p in publishers)
+                type_hash = str(publishers[0].topic_type_hash)
+                writer.add_topic(TopicInfo(name=name, type=type_name, offered_qos=offers,
+                                           type_hash=type_hash if type_hash.startswith("RIHS") else ""))
+                qos = qos_yaml.to_rclpy(qos_yaml.adapted(offers, config.subscription_depth))
+                self._raw_subs[name] = self.create_subscription(
+                    cls, name, partial(self._on_message, name), qos, raw=True,
+                )
+                self.get_logger().info(f"recording {name} ({type_name})")
+
+        def _on_message(self, topic: str, data: bytes, info: dict) -> None:
+            if config.use_sim_time:
+                log_ns = self.get_clock().now().nanoseconds
+            else:
+                log_ns = int(info.get("received_timestamp") or time.time_ns())
+            publish_ns = int(info.get("source_timestamp") or log_ns)
+            try:
+                writer.write(topic, data, log_ns, publish_ns, info.get("publication_sequence_number") or 0)
+            except (BagError, ValueError, OSError) as exc:
+                self.get_logger().error(f"could not write a message of {topic}: {exc}")
+                return
+            self.received[topic] += 1
+
+    return Recorder()
+
+
+def main(args: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if args is None else args
+    try:
+        config = config_from_args(build_parser().parse_args(argv))
+    except ValueError as exc:
+        print(f"dsip-recorder: {exc}", file=sys.stderr)
+        return 2
+    writer = BagWriter(config.output, WriterConfig(max_bag_size_bytes=config.max_bag_size_bytes,
+                                                   max_bag_duration_s=config.max_bag_duration_s),
+                       custom_data=dict(config.custom))
+    try:
+        writer.open()
+    except BagError as exc:
+        print(f"dsip-recorder: {exc}", file=sys.stderr)
+        return 2
+
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    stop = threading.Event()
+
+    def request_stop(signum: int, frame: object) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, request_stop)
+    signal.signal(signal.SIGTERM, request_stop)
+    rclpy.init(args=None, signal_handler_options=SignalHandlerOptions.NO)
+    node = None
+    try:
+        node = make_recorder_node(config, writer)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        print("RECORDER READY", flush=True)
+        while not stop.is_set():
+            executor.spin_once(timeout_sec=0.05)
+        drain_until = time.monotonic() + 0.2   # take what is already queued
+        while time.monotonic() < drain_until:
+            executor.spin_once(timeout_sec=0.02)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        metadata = writer.close()
+        if node is not None:
+            if node.skipped:
+                print(f"dsip-recorder: skipped topics: {node.skipped}", file=sys.stderr)
+            node.destroy_node()
+        rclpy.try_shutdown()
+    print(f"RECORDER DONE messages={metadata.message_count} topics={len(metadata.topics)}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
