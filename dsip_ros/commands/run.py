@@ -1,0 +1,294 @@
+"""``dsip run``: start a whole deployment (bridge, executor hosts, planner, recorder) and supervise it."""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import signal
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from dsip_ros.config import CONTROLLERS, DENSITIES, LAYOUTS, SYNC_MODES, RunConfig, ScenarioChoice
+
+DEFAULT_DURATION_S = 300.0
+RUNS_DIR = Path("runs")
+PLANNER_MODULE = "planner_node.node"
+RECORDER_MODULE = "dsip_ros.bag.recorder_node"
+
+
+def available(module: str) -> bool:
+    """Whether a node module exists (has a ``main``) in this installation."""
+    try:
+        spec = importlib.util.find_spec(module)
+    except ModuleNotFoundError:
+        return False
+    if spec is None or spec.origin is None:
+        return False
+    try:
+        return "def main(" in Path(spec.origin).read_text()
+    except OSError:
+        return False
+
+
+def best_controller() -> str:
+    return "dsip" if available(PLANNER_MODULE) else "fixed-time"
+
+
+def add_run_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--layout", type=int, choices=sorted(LAYOUTS), default=4,
+                   help="two-way lanes: 4, 6 or 8 (2, 3, 4 lanes per direction); default 4")
+    p.add_argument("--density", choices=DENSITIES, default="MedD", help="demand of Table I; default MedD")
+    p.add_argument("--controller", choices=CONTROLLERS, default=None,
+                   help="default: the best that exists (dsip once the planner exists, else fixed-time)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--duration", type=float, default=DEFAULT_DURATION_S, metavar="S",
+                   help=f"simulated seconds; default {DEFAULT_DURATION_S:.0f}")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="output directory (default runs/<scenario>-<time>)")
+    p.add_argument("--sync", choices=SYNC_MODES, default="lockstep")
+    p.add_argument("--record", action="store_true",
+                   help="record all topics into DIR/bag (needs dsip-recorder)")
+    p.add_argument("--executor-hosts", type=int, default=1, metavar="N")
+    p.add_argument("--lockstep-timeout", type=float, default=2.0, metavar="S",
+                   help="wall-clock seconds a step waits for commands/plans; default 2")
+    p.add_argument("--rtf", type=float, default=1.0, help="realtime mode: real-time factor; default 1")
+    p.add_argument("--startup-timeout", type=float, default=90.0, metavar="S")
+    p.add_argument("--no-vehicle-nodes", action="store_true",
+                   help="executor hosts without one node per vehicle (for measuring their cost)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--json", action="store_true", help="print metrics.json instead of the table")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("run", help="run a scenario through bridge, executors (and planner) over DDS")
+    add_run_arguments(p)
+    p.set_defaults(func=run)
+
+
+def config_from_args(args: argparse.Namespace) -> RunConfig:
+    from dsip_ros.cli import CliError
+
+    controller = args.controller or best_controller()
+    try:
+        scenario = ScenarioChoice(layout=args.layout, density=args.density, controller=controller,
+                                  seed=args.seed, duration_s=float(args.duration))
+        out = args.out or RUNS_DIR / f"{scenario.label()}-{time.strftime('%Y%m%d-%H%M%S')}"
+        return RunConfig(
+            scenario=scenario, out_dir=out.resolve(), sync=args.sync, record=args.record,
+            executor_hosts=args.executor_hosts, lockstep_timeout_s=args.lockstep_timeout,
+            realtime_factor=args.rtf, startup_timeout_s=args.startup_timeout,
+            vehicle_nodes=not args.no_vehicle_nodes, progress=not args.no_progress,
+        )
+    except ValueError as exc:
+        raise CliError(f"bad run settings: {exc}") from exc
+
+
+def check_components(cfg: RunConfig) -> None:
+    from dsip_ros.cli import CliError
+
+    if cfg.scenario.planner_driven and not available(PLANNER_MODULE):
+        raise CliError(
+            "--controller dsip needs the roadside planner node (planner_node/node.py, `dsip-planner`), "
+            "which is not part of this installation yet; use --controller fixed-time or sumo-unregulated"
+        )
+    if cfg.record and not available(RECORDER_MODULE):
+        raise CliError(
+            "--record needs the recorder node (dsip_ros/bag/recorder_node.py, `dsip-recorder`), which is "
+            "not part of this installation yet; run without --record"
+        )
+
+
+@dataclass
+class RunResult:
+    metrics: dict
+    out_dir: Path
+    peak_rss_mb: float
+
+
+def run(args: argparse.Namespace) -> int:
+    from dsip_ros.progress import summary_table
+
+    cfg = config_from_args(args)
+    check_components(cfg)
+    result = launch(cfg)
+    if args.json:
+        print(json.dumps(result.metrics, indent=2, sort_keys=True))
+    else:
+        print(summary_table(result.metrics))
+        print(f"outputs: {result.out_dir}/metrics.json, timeseries.csv, logs/")
+    return 0
+
+
+def _child_specs(cfg: RunConfig, python: str):
+    from dsip_ros import __version__
+    from dsip_ros.config import bridge_param_values, ros_param_args
+    from dsip_ros.launcher import ChildSpec
+
+    sim_time = ["--ros-args", "-p", "use_sim_time:=true"]
+    bridge = ChildSpec("bridge", (python, "-m", "sim_bridge.node",
+                                  *ros_param_args(bridge_param_values(cfg.bridge_config()))))
+    hosts = []
+    for i in range(cfg.executor_hosts):
+        h = cfg.host_config(i)
+        argv = [python, "-m", "vehicle_agents.host", "--host-index", str(i), "--num-hosts", str(h.num_hosts),
+                "--controller", h.controller, "--sync", h.sync, "--plan-wait-s", repr(h.plan_wait_s),
+                "--stats-file", str(cfg.out_dir / f"executor_host_{i}.json")]
+        if not h.vehicle_nodes:
+            argv.append("--no-vehicle-nodes")
+        hosts.append(ChildSpec(f"executor_host_{i}", (*argv, *sim_time), ready_marker="HOST READY"))
+    planner = None
+    if cfg.scenario.planner_driven:
+        planner = ChildSpec("planner", (python, "-m", PLANNER_MODULE, *sim_time,
+                                        "-p", f"out_dir:={cfg.out_dir}"))
+    recorder = None
+    if cfg.record:
+        s = cfg.scenario
+        custom = [f"scenario={s.label()}", f"layout={s.layout}", f"density={s.density}",
+                  f"controller={s.controller}", f"seed={s.seed}", f"duration_s={s.duration_s}",
+                  f"sync={cfg.sync}", f"executor_hosts={cfg.executor_hosts}",
+                  f"planner={'planner_node' if s.planner_driven else 'none'}", f"version={__version__}"]
+        argv = (python, "-m", RECORDER_MODULE, "--output", str(cfg.out_dir / "bag"), "--use-sim-time",
+                "--custom", *custom)
+        recorder = ChildSpec("recorder", argv, ready_marker="RECORDER READY")
+    return bridge, hosts, planner, recorder
+
+
+def launch(cfg: RunConfig) -> RunResult:
+    """Run one deployment to completion; raises CliError naming the child that failed."""
+    from dsip_ros import dds
+    from dsip_ros.cli import CliError
+    from dsip_ros.launcher import LaunchError, Supervisor
+    from dsip_ros.progress import parse_progress, render_bar
+
+    cfg.out_dir.mkdir(parents=True, exist_ok=True)
+    (cfg.out_dir / "run_config.json").write_text(json.dumps(cfg.to_json_dict(), indent=2) + "\n")
+    show = cfg.progress and sys.stderr.isatty()
+    last_print = [0.0]
+
+    def on_line(name: str, line: str) -> None:
+        if name != "bridge":
+            return
+        p = parse_progress(line)
+        if p is None:
+            return
+        if show:
+            sys.stderr.write("\r" + render_bar(p))
+            sys.stderr.flush()
+        elif cfg.progress and time.monotonic() - last_print[0] > 10.0:
+            last_print[0] = time.monotonic()
+            print(render_bar(p), file=sys.stderr, flush=True)
+
+    previous_term = signal.getsignal(signal.SIGTERM)
+
+    def on_term(signum, frame):  # SIGTERM stops the run like Ctrl-C
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, on_term)
+    peak_rss = 0.0
+    sup = None
+    try:
+        with dds.reserved_domain() as domain_id:
+            profile = dds.write_profile(cfg.out_dir / "dds")
+            env = dds.DdsEnvironment(domain_id=domain_id, profile_path=profile).apply()
+            env["PYTHONUNBUFFERED"] = "1"
+            sup = Supervisor(env, log_dir=cfg.out_dir / "logs", on_line=on_line)
+            bridge_spec, host_specs, planner_spec, recorder_spec = _child_specs(cfg, sys.executable)
+            try:
+                started = []
+                if recorder_spec is not None:
+                    rec = sup.start(recorder_spec)
+                    sup.wait_ready([rec], cfg.startup_timeout_s)
+                started += [sup.start(h) for h in host_specs]
+                planner = sup.start(planner_spec) if planner_spec is not None else None
+                bridge = sup.start(bridge_spec)
+                sup.wait_ready(started, cfg.startup_timeout_s)
+                code = _watch(sup, bridge)
+                peak_rss = max(peak_rss, _rss_mb(sup))
+                if show:
+                    sys.stderr.write("\n")
+                if code != 0:
+                    raise bridge.failure("failed")
+                order = [*[c for c in sup.children if c.name.startswith("executor_host")]]
+                if planner is not None:
+                    order.append(planner)
+                sup.stop_all(order=order)
+            except LaunchError as exc:
+                raise CliError(f"the run stopped: {exc}") from exc
+            finally:
+                peak_rss = max(peak_rss, _rss_mb(sup))
+                _stop_everything(sup)
+    except KeyboardInterrupt:
+        if sup is not None:
+            _stop_everything(sup)
+        raise
+    finally:
+        signal.signal(signal.SIGTERM, previous_term)
+        dds.clean_shm_leftovers()
+    metrics = _read_metrics(cfg.out_dir)
+    if not metrics:
+        raise CliError(
+            f"the bridge finished but wrote no {cfg.out_dir}/metrics.json (see {cfg.out_dir}/logs)"
+        )
+    metrics["peak_rss_mb_all_children"] = peak_rss
+    planner_json = cfg.out_dir / "planner.json"
+    if planner_json.exists():
+        try:
+            metrics["planner"] = json.loads(planner_json.read_text())
+        except ValueError:
+            metrics["planner"] = {"error": "planner.json is not valid JSON"}
+    (cfg.out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
+    return RunResult(metrics=metrics, out_dir=cfg.out_dir, peak_rss_mb=peak_rss)
+
+
+_RSS_SAMPLES: dict[int, float] = {}
+
+
+def _watch(sup, bridge) -> int:
+    """Wait for the bridge to finish, sampling children's memory; any other death is an error."""
+    while True:
+        code = bridge.poll()
+        if code is not None:
+            bridge.finish_reading()
+            return code
+        sup.check_alive(except_=bridge)
+        _rss_mb(sup)
+        time.sleep(0.2)
+
+
+def _rss_mb(sup) -> float:
+    """Current RSS sum of all live children (MiB); also keeps the peak seen per child."""
+    if sup is None:
+        return 0.0
+    total = 0.0
+    for child in sup.children:
+        try:
+            with open(f"/proc/{child.pid}/status") as fh:
+                for line in fh:
+                    if line.startswith("VmHWM:"):
+                        _RSS_SAMPLES[child.pid] = max(_RSS_SAMPLES.get(child.pid, 0.0),
+                                                      float(line.split()[1]) / 1024)
+        except OSError:
+            pass
+        total += _RSS_SAMPLES.get(child.pid, 0.0)
+    return total
+
+
+def _stop_everything(sup) -> None:
+    """Bridge first (it writes metrics on SIGINT), then hosts/planner, recorder last."""
+    if sup is None:
+        return
+    first = [c for c in sup.children if c.name == "bridge"]
+    middle = [c for c in sup.children if c.name not in ("bridge", "recorder")]
+    last = [c for c in sup.children if c.name == "recorder"]
+    sup.stop_all(order=[*first, *middle, *last])
+
+
+def _read_metrics(out_dir: Path) -> dict:
+    path = out_dir / "metrics.json"
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
