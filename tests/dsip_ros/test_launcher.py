@@ -1,0 +1,104 @@
+"""Process supervision: child death is reported with its name and output; no orphans survive stop."""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from dsip_ros.launcher import ChildFailedError, ChildSpec, LaunchError, Supervisor, group_alive
+from dsip_ros.progress import Progress, parse_progress, render_bar, summary_table
+
+PY = sys.executable
+
+
+def spec(name: str, code: str, marker: str | None = None) -> ChildSpec:
+    return ChildSpec(name, (PY, "-u", "-c", code), ready_marker=marker)
+
+
+def test_child_spec_validation() -> None:
+    with pytest.raises(ValueError):
+        ChildSpec("", ("x",))
+    with pytest.raises(ValueError):
+        ChildSpec("a", ())
+
+
+def test_dead_child_is_named_with_its_last_lines(tmp_path: Path) -> None:
+    sup = Supervisor(dict(os.environ), log_dir=tmp_path / "logs")
+    main = sup.start(spec("main", "import time; time.sleep(30)"))
+    sup.start(spec("worker", "print('step 1'); print('boom: bad thing'); raise SystemExit(4)"))
+    try:
+        with pytest.raises(ChildFailedError) as info:
+            sup.run_until_exit(main, poll_s=0.05)
+        err = info.value
+        assert err.name == "worker" and err.returncode == 4
+        assert "boom: bad thing" in str(err) and "exit code 4" in str(err)
+    finally:
+        sup.stop_all()
+    assert main.poll() is not None
+    assert "boom: bad thing" in (tmp_path / "logs" / "worker.log").read_text()
+
+
+def test_stop_kills_the_whole_process_group_including_grandchildren(tmp_path: Path) -> None:
+    # the child starts a grandchild that ignores SIGINT and SIGTERM; stop() must still end both
+    code = (
+        "import subprocess, sys, time, signal\n"
+        "g = subprocess.Popen([sys.executable, '-c', 'import signal, time; "
+        "signal.signal(signal.SIGINT, signal.SIG_IGN); signal.signal(signal.SIGTERM, signal.SIG_IGN); "
+        "print(\"G\", flush=True); time.sleep(60)'])\n"
+        "print('READY', g.pid, flush=True)\n"
+        "time.sleep(60)\n"
+    )
+    sup = Supervisor(dict(os.environ))
+    child = sup.start(spec("parent", code, marker="READY"))
+    sup.wait_ready([child], timeout_s=20)
+    grandchild = int(next(line for line in child.lines if line.startswith("READY")).split()[1])
+    pgid = child.pid
+    t0 = time.monotonic()
+    sup.stop(child, grace_s=1.0)
+    assert time.monotonic() - t0 < 15
+    assert child.poll() is not None
+    time.sleep(0.2)
+    assert not group_alive(pgid), "a process of the child's group survived"
+    with pytest.raises(ProcessLookupError):
+        os.kill(grandchild, 0)
+
+
+def test_ready_timeout_and_start_failure(tmp_path: Path) -> None:
+    sup = Supervisor(dict(os.environ))
+    silent = sup.start(spec("silent", "import time; time.sleep(30)", marker="READY"))
+    try:
+        with pytest.raises(ChildFailedError, match="did not report 'READY'"):
+            sup.wait_ready([silent], timeout_s=0.5)
+    finally:
+        sup.stop_all(grace_s=1.0)
+    with pytest.raises(LaunchError, match="could not start"):
+        sup.start(ChildSpec("nope", ("/nonexistent/binary",)))
+
+
+def test_killed_child_reports_the_signal() -> None:
+    sup = Supervisor(dict(os.environ))
+    main = sup.start(spec("main", "import time; time.sleep(30)"))
+    victim = sup.start(spec("victim", "import os, signal; os.kill(os.getpid(), signal.SIGKILL)"))
+    try:
+        with pytest.raises(ChildFailedError, match="killed by SIGKILL") as info:
+            sup.run_until_exit(main, poll_s=0.05)
+        assert info.value.name == "victim"
+    finally:
+        sup.stop_all(grace_s=1.0)
+    assert victim.poll() is not None
+
+
+def test_progress_lines_and_summary() -> None:
+    p = parse_progress('PROGRESS {"t": 30.0, "duration": 60.0, "active": 12, "wall": 3.0, "rtf": 10.0}')
+    assert p == Progress(30.0, 60.0, 12, 3.0, 10.0) and p.fraction == 0.5
+    assert parse_progress("PROGRESS {broken") is None and parse_progress("hello") is None
+    bar = render_bar(p, width=10)
+    assert bar.startswith("[#####-----]") and "RTF  10.0" in bar
+    table = summary_table({"controller": "fixed-time", "mean_time_loss_s": 12.345, "gap_violations": 0,
+                           "lockstep": {"host_misses_total": 2, "plan_misses": 1}})
+    assert "12.35 s" in table and "fixed-time" in table
+    assert any("lockstep misses" in line and line.rstrip("| ").endswith("3") for line in table.splitlines())
