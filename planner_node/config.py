@@ -1,0 +1,112 @@
+"""PlannerConfig: every planner setting, one frozen flat dataclass (the ROS parameters of dsip-planner).
+
+The node declares one ROS parameter per field (same name, same default) and builds the config right
+after declaring them; sub-settings of the pure modules are derived from it by the methods below.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+from planner_node.cbs import CbsSettings
+from planner_node.confirmation import ConfirmationSettings
+from planner_node.conflicts import FootprintModel
+from planner_node.fallback import FallbackProfiles
+
+LOW_LEVEL_KINDS = ("diffusion", "guidance_only")
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    # planning cadence and horizon
+    plan_every_steps: int = 4
+    horizon_points: int = 64           # points per trajectory incl. point 0 (64 x 0.1 s = 6.3 s ahead)
+    time_step_s: float = 0.1
+    # coordination
+    use_cbs: bool = True
+    cbs_budget_s: float = 0.25
+    cbs_max_expansions: int = 16
+    cbs_window_steps: int = 3
+    cbs_max_disks_per_vehicle: int = 32
+    # footprint / safety
+    clearance_m: float = 1.5
+    safety_margin_m: float = 0.1
+    disks_per_vehicle: int = 3
+    # sample validation (anything failing goes to the fallback)
+    max_lane_deviation_m: float = 2.5
+    max_speed_margin_mps: float = 0.5
+    max_accel_mps2: float = 5.0
+    # fallback
+    fallback_max_decel_mps2: float = 4.5
+    fallback_emergency_decel_mps2: float = 8.0
+    # path confirmation
+    map_margin_m: float = 5.0
+    lane_tolerance_m: float = 1.5
+    # low-level planner (helper C's sampler)
+    low_level: str = "diffusion"       # "diffusion" (learned prior + guidance) or "guidance_only"
+    checkpoint: str = ""               # "" = the shipped planner_node/models/prior.pt
+    sampler: str = "ddim"
+    denoise_steps: int = 5
+    warm_start_steps: int = 2
+    warm_start: bool = True
+    seed: int = 0
+    torch_threads: int = 2
+    # output
+    out_dir: str = ""                  # when set, the planner writes out_dir/planner.json at exit
+
+    def __post_init__(self) -> None:
+        if self.plan_every_steps < 1:
+            raise ValueError(f"plan_every_steps must be >= 1, got {self.plan_every_steps}")
+        if self.horizon_points < 8:
+            raise ValueError(f"horizon_points must be >= 8, got {self.horizon_points}")
+        for name in ("time_step_s", "cbs_budget_s", "max_lane_deviation_m", "max_accel_mps2"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and v > 0 and math.isfinite(v)):
+                raise ValueError(f"{name} must be a positive finite number, got {v!r}")
+        if not 0 < self.fallback_max_decel_mps2 <= self.fallback_emergency_decel_mps2 <= 9.0:
+            raise ValueError(
+                "need 0 < fallback_max_decel_mps2 <= fallback_emergency_decel_mps2 <= 9 m/s^2, got "
+                f"{self.fallback_max_decel_mps2} and {self.fallback_emergency_decel_mps2}"
+            )
+        if self.low_level not in LOW_LEVEL_KINDS:
+            raise ValueError(f"low_level must be one of {LOW_LEVEL_KINDS}, got {self.low_level!r}")
+        if self.denoise_steps < 1 or self.warm_start_steps < 0 or self.torch_threads < 1:
+            raise ValueError("denoise_steps and torch_threads must be >= 1, warm_start_steps >= 0")
+        # the sub-settings validate themselves
+        self.footprint()
+        self.cbs()
+        self.fallback_profiles()
+        self.confirmation()
+
+    @property
+    def horizon_s(self) -> float:
+        return (self.horizon_points - 1) * self.time_step_s
+
+    def footprint(self) -> FootprintModel:
+        return FootprintModel(clearance_m=self.clearance_m, margin_m=self.safety_margin_m,
+                              disks_per_vehicle=self.disks_per_vehicle)
+
+    def cbs(self) -> CbsSettings:
+        return CbsSettings(budget_s=self.cbs_budget_s, max_expansions=self.cbs_max_expansions,
+                           window_steps=self.cbs_window_steps,
+                           max_disks_per_vehicle=self.cbs_max_disks_per_vehicle)
+
+    def fallback_profiles(self) -> FallbackProfiles:
+        top = self.fallback_max_decel_mps2
+        stops = tuple(sorted({round(top * f, 2) for f in (0.33, 0.55, 0.78, 1.0)}))
+        emergency = () if self.fallback_emergency_decel_mps2 <= top else (self.fallback_emergency_decel_mps2,)
+        return FallbackProfiles(stop_decels_mps2=stops, emergency_decels_mps2=emergency)
+
+    def confirmation(self) -> ConfirmationSettings:
+        return ConfirmationSettings(map_margin_m=self.map_margin_m, lane_tolerance_m=self.lane_tolerance_m,
+                                    horizon_s=self.horizon_s)
+
+    @classmethod
+    def field_defaults(cls) -> list[tuple[str, object]]:
+        """(name, default) of every field, for declaring ROS parameters."""
+        return [(f.name, f.default) for f in dataclasses.fields(cls)]
+
+    def replace(self, **changes: object) -> PlannerConfig:
+        return dataclasses.replace(self, **changes)

@@ -1,0 +1,254 @@
+"""Path confirmation (Section IV-B.3 of the seed): which vehicles a query plans, and along what.
+
+Static confirmation (per route, cached): the lane chain from the vehicle's lane through the junction
+to the exit lane of its route's LAST edge; the destination is the end of that chain (the route's
+last edge), clipped to the map bounds; the start is on the route's current edge.
+Dynamic confirmation (every query, every vehicle): finite state, a lane the map knows, a position
+inside the map bounds (plus a margin) and inside its lane polygon (distance to the lane centerline
+at most half the lane width plus a tolerance), a route index that points into the route, and a
+lane chain that reaches the route's last edge. A vehicle failing any check is EXCLUDED with a reason
+(reported in the planner status) and, when its position is finite, becomes a fixed obstacle
+(constant-velocity prediction) for the others; the others are planned as usual.
+
+Output per planned vehicle: a ``VehicleTask`` with the reference path ahead (starting at its
+position), the horizon goal (where it would be accelerating to the speed limit along the path,
+capped at the destination) and its priority key (arc length left to the junction exit; negative
+once past it), used by the CBS split and the fallback order.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from dsip_ros.types import IntersectionMap, LaneShape, StateSnapshot, VehicleState
+
+EXCLUDE_NON_FINITE = "non_finite_state"
+EXCLUDE_UNKNOWN_LANE = "unknown_lane"
+EXCLUDE_OFF_MAP = "off_map"
+EXCLUDE_OFF_LANE = "off_lane"
+EXCLUDE_BAD_ROUTE = "bad_route"
+EXCLUDE_NO_PATH = "no_path_to_destination"
+EXCLUDE_DUPLICATE = "duplicate_id"
+
+
+@dataclass(frozen=True)
+class ConfirmationSettings:
+    map_margin_m: float = 5.0
+    lane_tolerance_m: float = 1.5
+    path_spacing_m: float = 1.0
+    path_reach_m: float = 120.0
+    accel_mps2: float = 2.6
+    horizon_s: float = 6.3
+
+    def __post_init__(self) -> None:
+        for name in ("path_spacing_m", "path_reach_m", "horizon_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"ConfirmationSettings.{name} must be > 0, got {getattr(self, name)}")
+        if self.map_margin_m < 0 or self.lane_tolerance_m < 0 or self.accel_mps2 < 0:
+            raise ValueError("margins, tolerances and acceleration must be >= 0")
+
+
+@dataclass(frozen=True, eq=False)
+class VehicleTask:
+    state: VehicleState
+    path_xy_m: np.ndarray        # (P, 2) from the current position onward, resampled
+    goal_xy_m: np.ndarray        # (2,) horizon goal
+    destination_xy_m: np.ndarray  # (2,) end of the route (clipped to the map)
+    speed_limit_mps: float
+    priority_key_m: float        # arc length to the junction exit (smaller = goes first)
+
+
+@dataclass(frozen=True)
+class Exclusion:
+    vehicle_id: str
+    reason: str
+    state: VehicleState | None = None
+
+
+def _polyline(points) -> np.ndarray:
+    arr = np.asarray(points, dtype=float).reshape(-1, 2)
+    keep = np.concatenate([[True], np.hypot(*np.diff(arr, axis=0).T) > 1e-6]) if len(arr) > 1 else [True]
+    return arr[keep]
+
+
+def _cum(path: np.ndarray) -> np.ndarray:
+    return np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(path, axis=0).T))])
+
+
+def project(path: np.ndarray, xy: np.ndarray) -> tuple[float, float]:
+    """(arc length of the closest point, distance to it) of one point onto a polyline."""
+    a, d = path[:-1], np.diff(path, axis=0)
+    l2 = np.maximum((d * d).sum(1), 1e-12)
+    u = np.clip(((xy - a) * d).sum(1) / l2, 0.0, 1.0)
+    foot = a + u[:, None] * d
+    dist = np.hypot(*(xy - foot).T)
+    k = int(np.argmin(dist))
+    return float(_cum(path)[k] + u[k] * math.sqrt(l2[k])), float(dist[k])
+
+
+def at_arc_length(path: np.ndarray, cum: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Points at arc lengths s along the path; straight extrapolation past the end."""
+    s = np.asarray(s, dtype=float)
+    idx = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(path) - 2)
+    u = (s - cum[idx]) / np.maximum(cum[idx + 1] - cum[idx], 1e-12)
+    return path[idx] + u[..., None] * (path[idx + 1] - path[idx])
+
+
+@dataclass(frozen=True, eq=False)
+class _Chain:
+    path: np.ndarray
+    cum: np.ndarray
+    exit_s: float           # arc length where the chain leaves the last junction-internal lane
+    destination: np.ndarray
+
+
+class MapIndex:
+    """Lookups over one IntersectionMap, plus a cache of route lane chains and their paths."""
+
+    def __init__(self, imap: IntersectionMap) -> None:
+        self.imap = imap
+        self.lanes: dict[str, LaneShape] = {ln.lane_id: ln for ln in imap.lanes}
+        self.edges: dict[str, tuple[str, ...]] = dict(imap.edges)
+        self.centerlines = {lid: _polyline(ln.centerline_xy_m) for lid, ln in self.lanes.items()}
+        self._chains: dict[tuple[str, tuple[str, ...]], _Chain | None] = {}
+        self.bounds = tuple(float(b) for b in imap.bounds_m)
+
+    def lane_chain(self, lane_id: str, remaining_edges: tuple[str, ...]) -> tuple[str, ...] | None:
+        """Lanes from lane_id through internal lanes along remaining_edges to the route's last edge."""
+        chain = [lane_id]
+        todo = list(remaining_edges)
+        current = self.lanes[lane_id]
+        for _ in range(64):
+            if not todo and not current.lane_id.startswith(":"):
+                return tuple(chain)
+            nxt = None
+            for cand_id in current.allowed_next_lanes:
+                cand = self.lanes.get(cand_id)
+                if cand is None:
+                    continue
+                if cand_id.startswith(":"):
+                    # an internal lane: follow it only when it leads onto the next route edge
+                    if self._internal_leads_to(cand, todo[0] if todo else None):
+                        nxt = cand
+                        break
+                elif todo and cand.edge_id == todo[0]:
+                    nxt = cand
+                    break
+            if nxt is None:
+                return None
+            if not nxt.lane_id.startswith(":"):
+                todo.pop(0)
+            chain.append(nxt.lane_id)
+            current = nxt
+        return None
+
+    def _internal_leads_to(self, lane: LaneShape, edge: str | None, depth: int = 0) -> bool:
+        if edge is None or depth > 8:
+            return False
+        for nid in lane.allowed_next_lanes:
+            nxt = self.lanes.get(nid)
+            if nxt is None:
+                continue
+            if nid.startswith(":"):
+                if self._internal_leads_to(nxt, edge, depth + 1):
+                    return True
+            elif nxt.edge_id == edge:
+                return True
+        return False
+
+    def chain_for(self, lane_id: str, route_edges: tuple[str, ...], route_index: int) -> _Chain | None:
+        lane = self.lanes[lane_id]
+        # on an internal lane SUMO's route index still points at the edge before the junction
+        remaining = tuple(route_edges[route_index + 1:])
+        key = (lane_id, remaining)
+        if key in self._chains:
+            return self._chains[key]
+        candidates = [lane_id]
+        if not lane_id.startswith(":"):
+            # a vehicle on a lane that does not lead on (lane change pending): try its siblings, nearest first
+            siblings = self.edges.get(lane.edge_id, ())
+            others = [s for s in siblings if s != lane_id and s in self.lanes]
+            candidates += sorted(others, key=lambda s: abs(self.lanes[s].index - lane.index))
+        result = None
+        for cand in candidates:
+            if cand not in self.lanes:
+                continue
+            lanes = self.lane_chain(cand, remaining)
+            if lanes is None:
+                continue
+            parts = [self.centerlines[lid] for lid in lanes]
+            path = _polyline(np.concatenate(parts))
+            if len(path) < 2:
+                continue
+            cum = _cum(path)
+            exit_s = 0.0
+            lengths = np.cumsum([_cum(p)[-1] for p in parts])
+            for k, lid in enumerate(lanes):
+                if lid.startswith(":"):
+                    exit_s = float(lengths[k])
+            dest = path[-1].copy()
+            dest[0] = min(max(dest[0], self.bounds[0]), self.bounds[2])
+            dest[1] = min(max(dest[1], self.bounds[1]), self.bounds[3])
+            result = _Chain(path=path, cum=cum, exit_s=exit_s, destination=dest)
+            break
+        self._chains[key] = result
+        return result
+
+
+def confirm(snapshot: StateSnapshot, index: MapIndex, settings: ConfirmationSettings
+            ) -> tuple[list[VehicleTask], list[Exclusion]]:
+    tasks: list[VehicleTask] = []
+    excluded: list[Exclusion] = []
+    seen: set[str] = set()
+    min_x, min_y, max_x, max_y = index.bounds
+    m = settings.map_margin_m
+    for st in snapshot.vehicles:
+        if st.id in seen:
+            excluded.append(Exclusion(st.id, EXCLUDE_DUPLICATE, None))
+            continue
+        seen.add(st.id)
+        if not st.is_finite():
+            excluded.append(Exclusion(st.id, EXCLUDE_NON_FINITE, st))
+            continue
+        if not (min_x - m <= st.x_m <= max_x + m and min_y - m <= st.y_m <= max_y + m):
+            excluded.append(Exclusion(st.id, EXCLUDE_OFF_MAP, st))
+            continue
+        lane = index.lanes.get(st.lane_id)
+        if lane is None:
+            excluded.append(Exclusion(st.id, EXCLUDE_UNKNOWN_LANE, st))
+            continue
+        xy = np.array([st.x_m, st.y_m])
+        center = index.centerlines[st.lane_id]
+        if len(center) >= 2:
+            _, lat = project(center, xy)
+            if lat > lane.width_m / 2 + settings.lane_tolerance_m:
+                excluded.append(Exclusion(st.id, EXCLUDE_OFF_LANE, st))
+                continue
+        if not st.route_edges or not 0 <= st.route_index < len(st.route_edges):
+            excluded.append(Exclusion(st.id, EXCLUDE_BAD_ROUTE, st))
+            continue
+        chain = index.chain_for(st.lane_id, tuple(st.route_edges), st.route_index)
+        if chain is None:
+            excluded.append(Exclusion(st.id, EXCLUDE_NO_PATH, st))
+            continue
+        s0, _ = project(chain.path, xy)
+        s = s0 + np.arange(0.0, settings.path_reach_m + 1e-9, settings.path_spacing_m)
+        ahead = at_arc_length(chain.path, chain.cum, s)
+        ahead[0] = xy
+        v_lim = float(lane.speed_limit_mps) if lane.speed_limit_mps > 0 else 13.89
+        v0 = min(max(st.speed_mps, 0.0), v_lim)
+        acc = settings.accel_mps2
+        t_acc = min(settings.horizon_s, (v_lim - v0) / acc) if acc > 0 else 0.0
+        reach = v0 * t_acc + 0.5 * settings.accel_mps2 * t_acc**2 + v_lim * (settings.horizon_s - t_acc)
+        remaining = chain.cum[-1] - s0
+        goal = at_arc_length(chain.path, chain.cum, np.array([s0 + min(reach, max(remaining, 0.0))]))[0]
+        goal[0] = min(max(goal[0], min_x), max_x)
+        goal[1] = min(max(goal[1], min_y), max_y)
+        tasks.append(VehicleTask(
+            state=st, path_xy_m=ahead, goal_xy_m=goal, destination_xy_m=chain.destination,
+            speed_limit_mps=v_lim, priority_key_m=float(chain.exit_s - s0),
+        ))
+    return tasks, excluded

@@ -1,0 +1,242 @@
+"""Vectorised conflict detection between planned trajectories: all pairs x all horizon steps.
+
+Footprint model. A SUMO vehicle is an L x W rectangle whose reported position is the FRONT bumper
+centre, its body extending backwards along the heading. We cover the rectangle with ``D`` disks
+(default 3) centred on the body axis at (k + 1/2) * L / D behind the front bumper, each of radius
+r = hypot(L / (2D), W / 2) (the half-diagonal of its 1/D slice), so the disks contain the rectangle.
+Two rectangles are then at least ``clearance_m`` apart whenever every disk pair is at least
+r_i + r_j + clearance_m apart (the distance between two sets is at least the distance between any
+covering sets). With 5 m x 1.8 m vehicles and a 1.5 m clearance the centre threshold is 3.95 m;
+queued vehicles at SUMO's 2.5 m minGap are 4.17 m apart centre-to-centre, so they do not conflict.
+
+Headings along a trajectory follow the motion (backward difference, eq. 23's displacement), held
+while the vehicle stands and seeded by the vehicle's current heading, which is also what the
+plan's trajectories carry to the executors, so the checked and the executed bodies coincide at
+every 0.1 s step.
+
+A pair already closer than the threshold at h = 0 (the current states: nothing can change them) is
+only a conflict at a later step where it gets closer still (minus ``tolerance_m``).
+
+Broad phase: the horizon is cut into chunks of ``chunk_steps`` steps, each vehicle gets one
+axis-aligned box per chunk (all its disks over the chunk), and only pairs whose boxes overlap in the
+same chunk reach the narrow phase (time-aligned disk distances). Everything is numpy, no loops
+over vehicles.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class FootprintModel:
+    clearance_m: float = 1.5       # required executed gap between footprints
+    margin_m: float = 0.1          # extra safety margin on top of the clearance
+    disks_per_vehicle: int = 3
+    chunk_steps: int = 8
+    tolerance_m: float = 0.02
+
+    def __post_init__(self) -> None:
+        if self.clearance_m < 0 or self.margin_m < 0:
+            raise ValueError("clearance_m and margin_m must be >= 0")
+        if self.disks_per_vehicle < 1 or self.chunk_steps < 1:
+            raise ValueError("disks_per_vehicle and chunk_steps must be >= 1")
+
+    @property
+    def gap_m(self) -> float:
+        return self.clearance_m + self.margin_m
+
+
+def trajectory_headings(xy: np.ndarray, start_heading_rad: np.ndarray,
+                        min_move_m: float = 1e-3) -> np.ndarray:
+    """(n, T) heading of each point: direction of arrival from the previous point, held when standing."""
+    xy = np.asarray(xy, dtype=float)
+    n, t = xy.shape[:2]
+    heading = np.empty((n, t))
+    heading[:, 0] = start_heading_rad
+    if t == 1:
+        return heading
+    d = np.diff(xy, axis=1)
+    moving = np.hypot(d[..., 0], d[..., 1]) > min_move_m
+    seg = np.arctan2(d[..., 1], d[..., 0])
+    # forward fill: index of the last moving segment at or before each step (-1 = none)
+    idx = np.where(moving, np.arange(t - 1)[None, :], -1)
+    np.maximum.accumulate(idx, axis=1, out=idx)
+    filled = np.take_along_axis(seg, np.maximum(idx, 0), axis=1)
+    heading[:, 1:] = np.where(idx >= 0, filled, np.asarray(start_heading_rad, dtype=float)[:, None])
+    return heading
+
+
+@dataclass(frozen=True, eq=False)
+class Bodies:
+    """Disk cover of every vehicle at every step: centres (n, T, D, 2), radius (n,)."""
+
+    centers: np.ndarray
+    radius: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return int(self.centers.shape[0])
+
+
+def body_disks(xy: np.ndarray, heading_rad: np.ndarray, length_m: np.ndarray, width_m: np.ndarray,
+               disks_per_vehicle: int = 3) -> Bodies:
+    xy = np.asarray(xy, dtype=float)
+    length = np.asarray(length_m, dtype=float)
+    width = np.asarray(width_m, dtype=float)
+    d = disks_per_vehicle
+    offsets = (np.arange(d) + 0.5)[None, :] * (length[:, None] / d)             # (n, D) behind the front
+    back = -np.stack([np.cos(heading_rad), np.sin(heading_rad)], axis=-1)        # (n, T, 2)
+    centers = xy[:, :, None, :] + back[:, :, None, :] * offsets[:, None, :, None]
+    radius = np.hypot(length / (2 * d), width / 2)
+    return Bodies(centers=centers, radius=radius)
+
+
+@dataclass(frozen=True, eq=False)
+class Conflicts:
+    """First conflict of each conflicting pair (i < j), sorted by step then pair."""
+
+    i: np.ndarray          # (m,) int
+    j: np.ndarray          # (m,) int
+    step: np.ndarray       # (m,) int, first conflicting step
+    distance_m: np.ndarray  # (m,) closest disk-centre distance at that step
+    center_i: np.ndarray   # (m, 2) i's disk involved, at that step
+    center_j: np.ndarray   # (m, 2)
+
+    @property
+    def count(self) -> int:
+        return int(self.i.shape[0])
+
+    def vehicles(self) -> np.ndarray:
+        return np.unique(np.concatenate([self.i, self.j]))
+
+
+def _empty() -> Conflicts:
+    z = np.zeros(0, dtype=int)
+    return Conflicts(z, z, z, np.zeros(0), np.zeros((0, 2)), np.zeros((0, 2)))
+
+
+def _chunk_boxes(bodies: Bodies, chunk: int, pad: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    n, t = bodies.centers.shape[:2]
+    n_chunks = -(-t // chunk)
+    padded = np.concatenate(
+        [bodies.centers, np.repeat(bodies.centers[:, -1:], n_chunks * chunk - t, axis=1)], axis=1
+    )
+    c = padded.reshape(n, n_chunks, chunk * padded.shape[2], 2)
+    lo = c.min(axis=2) - pad[:, None, None]
+    hi = c.max(axis=2) + pad[:, None, None]
+    return lo, hi, n_chunks
+
+
+def _box_overlap(a_lo: np.ndarray, a_hi: np.ndarray, b_lo: np.ndarray, b_hi: np.ndarray) -> np.ndarray:
+    """(n, m, ...) overlap of boxes a (n, ..., 2) and b (m, ..., 2), one comparison per axis and side."""
+    out = a_lo[:, None, ..., 0] <= b_hi[None, :, ..., 0]
+    out &= b_lo[None, :, ..., 0] <= a_hi[:, None, ..., 0]
+    out &= a_lo[:, None, ..., 1] <= b_hi[None, :, ..., 1]
+    out &= b_lo[None, :, ..., 1] <= a_hi[:, None, ..., 1]
+    return out
+
+
+def _narrow(bodies_a: Bodies, bodies_b: Bodies, ia: np.ndarray, ib: np.ndarray, steps: np.ndarray):
+    """Min disk distance for pairs (ia[m] of a, ib[m] of b) at steps (m, s): returns d (m, s), argmins."""
+    ca = bodies_a.centers[ia[:, None], steps]            # (m, s, D, 2)
+    cb = bodies_b.centers[ib[:, None], steps]
+    diff = ca[:, :, :, None, :] - cb[:, :, None, :, :]   # (m, s, D, D, 2)
+    dist = np.sqrt((diff**2).sum(-1))
+    flat = dist.reshape(dist.shape[0], dist.shape[1], -1)
+    arg = flat.argmin(-1)
+    return np.take_along_axis(flat, arg[..., None], -1)[..., 0], arg, ca, cb
+
+
+def detect_conflicts(bodies: Bodies, model: FootprintModel, pair_mask: np.ndarray | None = None) -> Conflicts:
+    """Every pair's first conflicting step, over all pairs (i < j) and horizon steps >= 1.
+
+    ``pair_mask`` (n, n) bool, optional: only pairs marked True are checked.
+    """
+    n, t, d = bodies.centers.shape[:3]
+    if n < 2 or t < 2:
+        return _empty()
+    r = bodies.radius
+    gap = model.gap_m
+    lo, hi, _ = _chunk_boxes(bodies, model.chunk_steps, r + gap / 2)
+    # whole-horizon boxes first (n x n), then per-chunk boxes for the surviving pairs only
+    g_lo, g_hi = lo.min(axis=1), hi.max(axis=1)
+    overall = _box_overlap(g_lo, g_hi, g_lo, g_hi)
+    overall &= np.triu(np.ones((n, n), dtype=bool), k=1)
+    if pair_mask is not None:
+        overall &= np.asarray(pair_mask, dtype=bool)
+    pi, pj = np.nonzero(overall)
+    per_chunk = (
+        (lo[pi, :, 0] <= hi[pj, :, 0]) & (lo[pj, :, 0] <= hi[pi, :, 0])
+        & (lo[pi, :, 1] <= hi[pj, :, 1]) & (lo[pj, :, 1] <= hi[pi, :, 1])
+    )
+    rows, cc = np.nonzero(per_chunk)
+    ci, cj = pi[rows], pj[rows]
+    if ci.size == 0:
+        return _empty()
+    steps = np.minimum(cc[:, None] * model.chunk_steps + np.arange(model.chunk_steps)[None, :], t - 1)
+    dist, arg, ca, cb = _narrow(bodies, bodies, ci, cj, steps)
+    d0, _, _, _ = _narrow(bodies, bodies, ci, cj, np.zeros((ci.size, 1), dtype=int))
+    thr = (r[ci] + r[cj] + gap)[:, None]
+    bad = (dist < thr) & (dist < d0 - model.tolerance_m) & (steps >= 1)
+    rows = np.nonzero(bad.any(axis=1))[0]
+    if rows.size == 0:
+        return _empty()
+    first = bad[rows].argmax(axis=1)
+    cand_step = steps[rows, first]
+    cand_i, cand_j = ci[rows], cj[rows]
+    # one entry per pair: the earliest step over all its chunks
+    order = np.lexsort((cand_step, cand_j, cand_i))
+    keys = cand_i[order] * n + cand_j[order]
+    keep = order[np.concatenate([[True], keys[1:] != keys[:-1]])]
+    a = arg[rows[keep], first[keep]]
+    m_rows = rows[keep]
+    fk = first[keep]
+    center_i = ca[m_rows, fk, a // d]
+    center_j = cb[m_rows, fk, a % d]
+    out_order = np.lexsort((cand_j[keep], cand_i[keep], cand_step[keep]))
+    sel = keep[out_order]
+    return Conflicts(
+        i=cand_i[sel], j=cand_j[sel], step=cand_step[sel], distance_m=dist[m_rows, fk][out_order],
+        center_i=center_i[out_order], center_j=center_j[out_order],
+    )
+
+
+def conflicts_against(cand: Bodies, others: Bodies, model: FootprintModel) -> np.ndarray:
+    """(m, c) bool: candidate row a conflicts with other b at some step >= 1.
+
+    Pairs already closer than the threshold at h = 0 (the current states) only conflict where they
+    get closer still.
+    """
+    m, t = cand.centers.shape[:2]
+    c = others.n
+    out = np.zeros((m, c), dtype=bool)
+    if m == 0 or c == 0:
+        return out
+    gap = model.gap_m
+    pad_a = cand.radius + gap / 2
+    pad_b = others.radius + gap / 2
+    a_lo = cand.centers.reshape(m, -1, 2).min(1) - pad_a[:, None]
+    a_hi = cand.centers.reshape(m, -1, 2).max(1) + pad_a[:, None]
+    b_lo = others.centers.reshape(c, -1, 2).min(1) - pad_b[:, None]
+    b_hi = others.centers.reshape(c, -1, 2).max(1) + pad_b[:, None]
+    ov = _box_overlap(a_lo, a_hi, b_lo, b_hi)
+    ia, ib = np.nonzero(ov)
+    if ia.size == 0:
+        return out
+    steps = np.broadcast_to(np.arange(t)[None, :], (ia.size, t))
+    dist, _, _, _ = _narrow(cand, others, ia, ib, steps)
+    thr = (cand.radius[ia] + others.radius[ib] + gap)[:, None]
+    bad = ((dist < thr) & (dist < dist[:, :1] - model.tolerance_m))[:, 1:].any(axis=1)
+    out[ia[bad], ib[bad]] = True
+    return out
+
+
+def first_conflict_against(cand: Bodies, others: Bodies, model: FootprintModel) -> np.ndarray:
+    """For each candidate row, the index (into ``others``) of a conflicting other, or -1 when clear."""
+    mat = conflicts_against(cand, others, model)
+    if mat.shape[1] == 0:
+        return np.full(mat.shape[0], -1, dtype=int)
+    return np.where(mat.any(axis=1), mat.argmax(axis=1), -1)

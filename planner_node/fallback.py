@@ -1,0 +1,197 @@
+"""Safe-by-construction fallback and the final verification of a whole plan set.
+
+``resolve(...)`` walks the vehicles in priority order (``priority_order``: index 0 goes first) and
+commits one trajectory per vehicle so that each committed trajectory is conflict-free against
+everything committed before it (and against fixed obstacles: vehicles that could not be planned,
+predicted at constant velocity). A vehicle keeps its diffusion sample when that sample is valid and
+clear; otherwise it yields: it follows its path (its sample's geometry when usable, else its
+reference path) with the gentlest speed profile from ``profiles`` that is clear. Stopping profiles
+end at rest inside the horizon, so a yielding vehicle never ends the horizon moving towards the
+conflict it avoids. When even the hardest stop is not clear (something will hit the vehicle from
+behind or it is already standing in another's way), the vehicle is promoted in front of the
+vehicles it conflicts with and the walk resumes from there, so those vehicles yield to it; after
+``max_promotions`` the hardest stop is kept and the pair is reported unresolved.
+
+By construction the committed set is pairwise conflict-free except for reported unresolved pairs;
+``verify`` re-checks the whole set with ``detect_conflicts`` independently of the walk.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner_node.conflicts import (
+    Bodies,
+    FootprintModel,
+    body_disks,
+    conflicts_against,
+    detect_conflicts,
+    first_conflict_against,
+    trajectory_headings,
+)
+
+
+@dataclass(frozen=True)
+class FallbackProfiles:
+    """Speed profiles tried for a yielding vehicle, in order of preference."""
+
+    keep_going_accel_mps2: tuple[float, ...] = (1.0, 0.0)    # for invalid samples without conflicts
+    stop_decels_mps2: tuple[float, ...] = (1.5, 2.5, 3.5, 4.5)
+    emergency_decels_mps2: tuple[float, ...] = (6.0, 8.0)   # last resort, never above 9 m/s^2
+    accel_max_mps2: float = 2.6
+
+    def __post_init__(self) -> None:
+        for d in (*self.stop_decels_mps2, *self.emergency_decels_mps2):
+            if not 0 < d <= 9.0:
+                raise ValueError(f"fallback deceleration {d} m/s^2 must be in (0, 9]")
+        if not self.stop_decels_mps2:
+            raise ValueError("at least one stopping deceleration is needed")
+
+
+SOURCE_SAMPLE = 0
+SOURCE_YIELD = 1
+
+
+def speed_profiles(v0_mps: float, v_limit_mps: float, n_points: int, dt_s: float,
+                   profiles: FallbackProfiles) -> tuple[np.ndarray, np.ndarray]:
+    """Arc length travelled (m, T) and whether each profile stops, for every candidate profile."""
+    v0 = float(np.clip(v0_mps, 0.0, max(v_limit_mps, 0.0)))
+    t_total = (n_points - 1) * dt_s
+    accels = []
+    stops = []
+    for a in profiles.keep_going_accel_mps2:
+        accels.append(min(a, profiles.accel_max_mps2))
+        stops.append(False)
+    for d in (*profiles.stop_decels_mps2, *profiles.emergency_decels_mps2):
+        # come to rest one step before the horizon ends
+        accels.append(-max(d, v0 / (t_total - dt_s) if t_total > dt_s else d))
+        stops.append(True)
+    a = np.asarray(accels)[:, None]
+    steps = n_points - 1
+    v = np.empty((len(accels), n_points))
+    v[:, 0] = v0
+    for k in range(steps):   # T is small (64): cheap, and keeps clamping exact per step
+        v[:, k + 1] = np.clip(v[:, k] + a[:, 0] * dt_s, 0.0, v_limit_mps)
+    s = np.concatenate([np.zeros((len(accels), 1)), np.cumsum((v[:, :-1] + v[:, 1:]) * 0.5 * dt_s, axis=1)],
+                       axis=1)
+    return s, np.asarray(stops)
+
+
+def points_along(path_xy: np.ndarray, s_m: np.ndarray) -> np.ndarray:
+    """Positions at arc lengths s (any shape) along a polyline; held at the end (never extrapolated back)."""
+    path = np.asarray(path_xy, dtype=float)
+    seg = np.hypot(*np.diff(path, axis=0).T)
+    keep = np.concatenate([[True], seg > 1e-6])
+    path = path[keep]
+    if len(path) < 2:
+        return np.broadcast_to(path[0], (*np.shape(s_m), 2)).copy()
+    cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(path, axis=0).T))])
+    s = np.asarray(s_m, dtype=float)
+    flat = s.reshape(-1)
+    idx = np.clip(np.searchsorted(cum, flat, side="right") - 1, 0, len(path) - 2)
+    u = (flat - cum[idx]) / (cum[idx + 1] - cum[idx])
+    last = len(path) - 2
+    u = np.where(idx == last, u, np.clip(u, 0.0, 1.0))   # straight extrapolation only past the end
+    u = np.maximum(u, 0.0)
+    pts = path[idx] + u[:, None] * (path[idx + 1] - path[idx])
+    return pts.reshape((*s.shape, 2))
+
+
+@dataclass(frozen=True, eq=False)
+class Resolution:
+    xy: np.ndarray              # (n, T, 2) committed trajectories
+    source: np.ndarray          # (n,) SOURCE_SAMPLE / SOURCE_YIELD
+    unresolved: np.ndarray      # (n,) bool: even the hardest stop conflicts with something
+    promotions: int
+    order: np.ndarray           # final priority order
+
+
+def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.ndarray],
+            v0_mps: np.ndarray, v_limit_mps: np.ndarray, heading0_rad: np.ndarray,
+            length_m: np.ndarray, width_m: np.ndarray, priority_order: np.ndarray,
+            model: FootprintModel, dt_s: float, profiles: FallbackProfiles,
+            obstacles: Bodies | None = None, max_promotions: int = 2) -> Resolution:
+    n, t = candidates.shape[:2]
+    d = model.disks_per_vehicle
+    cand_bodies = body_disks(candidates, trajectory_headings(candidates, heading0_rad), length_m, width_m, d)
+    n_obs = 0 if obstacles is None else obstacles.n
+    # committed storage: obstacles first, then vehicles in commit order
+    centers = np.zeros((n_obs + n, t, d, 2))
+    radius = np.zeros(n_obs + n)
+    if n_obs:
+        centers[:n_obs] = obstacles.centers
+        radius[:n_obs] = obstacles.radius
+    owner = np.full(n_obs + n, -1)            # vehicle index of each committed row (-1 = obstacle)
+    xy_out = np.array(candidates, dtype=float)
+    source = np.full(n, SOURCE_SAMPLE)
+    unresolved = np.zeros(n, dtype=bool)
+    promoted = np.zeros(n, dtype=int)
+    order = list(np.asarray(priority_order, dtype=int))
+    start_xy = candidates[:, 0]
+    pos = 0
+    promotions = 0
+    while pos < len(order):
+        v = order[pos]
+        k = n_obs + pos
+        committed = Bodies(centers=centers[:k], radius=radius[:k])
+        chosen_xy = None
+        chosen_bodies = None
+        if candidate_ok[v]:
+            single = Bodies(centers=cand_bodies.centers[v:v + 1], radius=cand_bodies.radius[v:v + 1])
+            if first_conflict_against(single, committed, model)[0] < 0:
+                chosen_xy, chosen_bodies, src = candidates[v], single, SOURCE_SAMPLE
+        if chosen_xy is None:
+            path = paths[v]
+            s, _ = speed_profiles(v0_mps[v], v_limit_mps[v], t, dt_s, profiles)
+            prof = points_along(path, s)
+            prof += (start_xy[v] - prof[:, :1])            # start exactly at the current position
+            pb = body_disks(prof, trajectory_headings(prof, np.full(len(prof), heading0_rad[v])),
+                            np.full(len(prof), length_m[v]), np.full(len(prof), width_m[v]), d)
+            hit = first_conflict_against(pb, committed, model)
+            clear = np.nonzero(hit < 0)[0]
+            if clear.size:
+                c = clear[0]
+                chosen_xy = prof[c]
+                chosen_bodies = Bodies(centers=pb.centers[c:c + 1], radius=pb.radius[c:c + 1])
+                src = SOURCE_YIELD
+            else:
+                hard = len(prof) - 1
+                hard_bodies = Bodies(centers=pb.centers[hard:hard + 1], radius=pb.radius[hard:hard + 1])
+                blockers = owner[:k][conflicts_against(hard_bodies, committed, model)[0]]
+                blockers = blockers[blockers >= 0]
+                if blockers.size and promoted[v] < max_promotions:
+                    first_pos = min(order.index(b) for b in blockers)
+                    order.pop(pos)
+                    order.insert(first_pos, v)
+                    promoted[v] += 1
+                    promotions += 1
+                    pos = first_pos
+                    continue
+                chosen_xy = prof[hard]
+                chosen_bodies = Bodies(centers=pb.centers[hard:hard + 1], radius=pb.radius[hard:hard + 1])
+                src = SOURCE_YIELD
+                unresolved[v] = True
+        xy_out[v] = chosen_xy
+        source[v] = src
+        centers[k] = chosen_bodies.centers[0]
+        radius[k] = chosen_bodies.radius[0]
+        owner[k] = v
+        pos += 1
+    return Resolution(xy=xy_out, source=source, unresolved=unresolved, promotions=promotions,
+                      order=np.asarray(order))
+
+
+def verify(xy: np.ndarray, heading0_rad: np.ndarray, length_m: np.ndarray, width_m: np.ndarray,
+           model: FootprintModel, obstacles: Bodies | None = None) -> int:
+    """Number of conflicting pairs in the whole set (vehicles and obstacles), 0 when the set is safe."""
+    bodies = body_disks(xy, trajectory_headings(xy, heading0_rad), length_m, width_m, model.disks_per_vehicle)
+    if obstacles is not None and obstacles.n:
+        bodies = Bodies(centers=np.concatenate([bodies.centers, obstacles.centers]),
+                        radius=np.concatenate([bodies.radius, obstacles.radius]))
+        n = xy.shape[0]
+        mask = np.ones((bodies.n, bodies.n), dtype=bool)
+        mask[n:, n:] = False     # obstacle-obstacle pairs are not ours to plan
+        return detect_conflicts(bodies, model, pair_mask=mask).count
+    return detect_conflicts(bodies, model).count

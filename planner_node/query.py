@@ -1,0 +1,297 @@
+"""One planning query: states -> path confirmation -> batched low-level plan -> CBS -> fallback ->
+verified Plan + report (Algorithm 1 of the seed, lines "CBS-Diffusion-Plan" and the validity check).
+
+``Planner`` keeps what lives between queries: the map index, the previous plan (warm starts), plan
+ids and the fallback count. It never imports ROS; ``planner_node.node`` wraps it.
+
+Nothing unverified leaves a query: every trajectory of the returned plan is either a diffusion
+sample that is valid (finite, inside the map, near its path, within speed and acceleration bounds)
+and clear of everything with higher priority, or a yielding fallback profile; the whole set is then
+re-verified pairwise (``QueryReport.verified_conflicts`` is the count that remains: 0 unless a
+vehicle could not be protected even by its hardest stop, which is reported as unresolved).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from dsip_ros import types as t
+from planner_node import cbs as cbs_mod
+from planner_node import fallback as fb
+from planner_node.config import PlannerConfig
+from planner_node.confirmation import Exclusion, MapIndex, VehicleTask, confirm
+from planner_node.conflicts import Bodies, body_disks, detect_conflicts, trajectory_headings
+from planner_node.lowlevel import LowLevelError, LowLevelPlanner, PlanningBatch, pad_disks
+
+REFERENCE_POINTS = 64          # reference path points passed to the low-level planner
+REFERENCE_SPACING_M = 2.0
+
+
+class PlannerError(RuntimeError):
+    """A query that could not be planned at all (no map yet, broken low-level planner)."""
+
+
+@dataclass(frozen=True)
+class QueryReport:
+    plan_id: int
+    step: int
+    latency_ms: float
+    vehicles_active: int
+    vehicles_planned: int
+    excluded: tuple[Exclusion, ...]
+    conflicts_found: int
+    conflicts_resolved: int
+    cbs_nodes_expanded: int
+    low_level_calls: int
+    fallback_ids: tuple[str, ...]
+    fallbacks_total: int
+    budget_exceeded: bool
+    verified_conflicts: int
+    unresolved_ids: tuple[str, ...] = field(default_factory=tuple)
+    stage_ms: tuple[tuple[str, float], ...] = field(default_factory=tuple)
+
+    @property
+    def fallbacks(self) -> int:
+        return len(self.fallback_ids)
+
+
+@dataclass(frozen=True)
+class QueryOutcome:
+    plan: t.Plan
+    report: QueryReport
+
+
+def _cv_prediction(state: t.VehicleState, n_points: int, dt_s: float) -> np.ndarray:
+    v = state.speed_mps if np.isfinite(state.speed_mps) else 0.0
+    h = state.heading_rad if np.isfinite(state.heading_rad) else 0.0
+    k = np.arange(n_points) * dt_s * max(v, 0.0)
+    return np.stack([state.x_m + k * np.cos(h), state.y_m + k * np.sin(h)], axis=-1)
+
+
+class Planner:
+    """Stateful planning across queries; ``plan(snapshot)`` is one query."""
+
+    def __init__(self, config: PlannerConfig, low_level: LowLevelPlanner,
+                 clock: Callable[[], float] = time.perf_counter) -> None:
+        self.config = config
+        self.low_level = low_level
+        self.clock = clock
+        self.index: MapIndex | None = None
+        self._prev: dict[str, tuple[float, np.ndarray]] = {}    # id -> (start time, (T, 2) points)
+        self._next_plan_id = 1
+        self.fallbacks_total = 0
+        self.queries = 0
+        self._footprint = config.footprint()
+        self._profiles = config.fallback_profiles()
+
+    def set_map(self, imap: t.IntersectionMap) -> None:
+        self.index = MapIndex(imap)
+
+    # --- helpers ---------------------------------------------------------------------------
+    def _warm(self, tasks: list[VehicleTask], time_s: float) -> tuple[np.ndarray, np.ndarray]:
+        cfg = self.config
+        n_pts = cfg.horizon_points
+        warm = np.zeros((len(tasks), n_pts, 2))
+        ok = np.zeros(len(tasks), dtype=bool)
+        if not cfg.warm_start:
+            return warm, ok
+        for b, task in enumerate(tasks):
+            prev = self._prev.get(task.state.id)
+            if prev is None:
+                continue
+            t0, pts = prev
+            k = round((time_s - t0) / cfg.time_step_s)
+            if k < 0 or k > n_pts - 8:
+                continue
+            part = pts[k:]
+            vel = part[-1] - part[-2] if len(part) >= 2 else np.zeros(2)
+            extra = part[-1] + vel * np.arange(1, n_pts - len(part) + 1)[:, None]
+            w = np.concatenate([part, extra])[:n_pts]
+            start = np.array([task.state.x_m, task.state.y_m])
+            if np.hypot(*(w[0] - start)) > 2.0:
+                continue
+            warm[b] = w + (start - w[0])
+            ok[b] = True
+        return warm, ok
+
+    def _batch(self, tasks: list[VehicleTask], rows: np.ndarray, disks: list[np.ndarray],
+               warm: np.ndarray, warm_ok: np.ndarray, seed: int) -> PlanningBatch:
+        cfg = self.config
+        sel = [tasks[int(r)] for r in rows]
+        d_arr, d_mask = pad_disks(disks, cfg.cbs_max_disks_per_vehicle)
+        n_path = len(sel[0].path_xy_m) if sel else 1
+        s_idx = np.minimum(np.arange(REFERENCE_POINTS) * int(REFERENCE_SPACING_M), n_path - 1)
+        return PlanningBatch(
+            vehicle_ids=tuple(task.state.id for task in sel),
+            start_xy_m=np.array([[task.state.x_m, task.state.y_m] for task in sel]).reshape(-1, 2),
+            start_heading_rad=np.array([task.state.heading_rad for task in sel]),
+            start_speed_mps=np.array([task.state.speed_mps for task in sel]),
+            goal_xy_m=np.array([task.goal_xy_m for task in sel]).reshape(-1, 2),
+            reference_xy_m=np.array([task.path_xy_m[s_idx] for task in sel]).reshape(len(sel), -1, 2),
+            disks=d_arr, disk_mask=d_mask, num_points=cfg.horizon_points, time_step_s=cfg.time_step_s,
+            speed_limit_mps=np.array([task.speed_limit_mps for task in sel]),
+            warm_start_xy_m=warm, warm_mask=warm_ok, seed=seed,
+        )
+
+    def _sample(self, batch: PlanningBatch) -> np.ndarray:
+        try:
+            out = np.asarray(self.low_level.plan(batch), dtype=float)
+        except (ValueError, RuntimeError) as exc:
+            raise LowLevelError(f"low-level planner failed on a batch of {batch.size}: {exc}") from exc
+        want = (batch.size, batch.num_points, 2)
+        if out.shape != want:
+            raise LowLevelError(f"low-level planner returned shape {out.shape}, expected {want}")
+        out = out.copy()
+        out[:, 0] = batch.start_xy_m
+        return out
+
+    def _valid(self, xy: np.ndarray, tasks: list[VehicleTask], index: MapIndex) -> np.ndarray:
+        cfg = self.config
+        min_x, min_y, max_x, max_y = index.bounds
+        m = cfg.map_margin_m
+        finite = np.isfinite(xy).all(axis=(1, 2))
+        safe = np.where(np.isfinite(xy), xy, 0.0)
+        inside = ((safe[..., 0] >= min_x - m) & (safe[..., 0] <= max_x + m)
+                  & (safe[..., 1] >= min_y - m) & (safe[..., 1] <= max_y + m)).all(axis=1)
+        v = np.hypot(*np.diff(safe, axis=1).transpose(2, 0, 1)) / cfg.time_step_s          # (n, T-1)
+        v_lim = np.array([task.speed_limit_mps for task in tasks])
+        v0 = np.array([max(task.state.speed_mps, 0.0) for task in tasks])
+        v_full = np.concatenate([v0[:, None], v], axis=1)
+        speed_ok = (v <= v_lim[:, None] + cfg.max_speed_margin_mps).all(axis=1)
+        accel_ok = (np.abs(np.diff(v_full, axis=1)) / cfg.time_step_s <= cfg.max_accel_mps2).all(axis=1)
+        # near its reference path: distance of every point to the nearest path point
+        paths = np.stack([task.path_xy_m for task in tasks])                                # (n, P, 2)
+        d2 = ((safe[:, :, None, :] - paths[:, None, :, :]) ** 2).sum(-1).min(-1)             # (n, T)
+        lane_ok = (np.sqrt(d2) <= cfg.max_lane_deviation_m).all(axis=1)
+        return finite & inside & speed_ok & accel_ok & lane_ok
+
+    # --- the query ----------------------------------------------------------------------------
+    def plan(self, snapshot: t.StateSnapshot) -> QueryOutcome:
+        if self.index is None:
+            raise PlannerError("no intersection map received yet: the planner needs /dsip/map first")
+        cfg = self.config
+        t_start = self.clock()
+        stages: list[tuple[str, float]] = []
+        tasks, excluded = confirm(snapshot, self.index, cfg.confirmation())
+        n = len(tasks)
+        n_pts = cfg.horizon_points
+        obstacles = self._obstacles(excluded)
+        stages.append(("confirm", (self.clock() - t_start) * 1e3))
+        plan_id = self._next_plan_id
+        self._next_plan_id += 1
+        self.queries += 1
+        if n == 0:
+            self._prev = {}
+            return self._outcome(snapshot, plan_id, [], np.zeros((0, n_pts, 2)), np.zeros(0, int),
+                                 excluded, 0, 0, 0, 0, False, 0, np.zeros(0, bool), stages, t_start)
+        heading0 = np.array([task.state.heading_rad for task in tasks])
+        length = np.array([task.state.length_m for task in tasks])
+        width = np.array([task.state.width_m for task in tasks])
+        priority = np.array([task.priority_key_m for task in tasks])
+        warm, warm_ok = self._warm(tasks, snapshot.time_s)
+        rows = np.arange(n)
+        t0 = self.clock()
+        root = self._sample(self._batch(tasks, rows, [np.zeros((0, 5))] * n, warm, warm_ok,
+                                        cfg.seed + snapshot.step))
+        stages.append(("root_sample", (self.clock() - t0) * 1e3))
+        footprint = self._footprint
+
+        def detect(xy: np.ndarray):
+            heads = trajectory_headings(xy, heading0)
+            bodies = body_disks(xy, heads, length, width, footprint.disks_per_vehicle)
+            return detect_conflicts(bodies, footprint)
+
+        def centers(xy: np.ndarray) -> np.ndarray:
+            h = trajectory_headings(xy, heading0)
+            return xy - np.stack([np.cos(h), np.sin(h)], axis=-1) * (length / 2)[:, None, None]
+
+        def sample(sel: np.ndarray, disks: list[np.ndarray], warm_rows: np.ndarray, it: int) -> np.ndarray:
+            return self._sample(self._batch(tasks, sel, disks, warm_rows, np.ones(len(sel), bool),
+                                            cfg.seed + snapshot.step * 1000 + it))
+
+        half_diag = np.hypot(length / 2, width / 2)
+        rho = half_diag[None, :] + footprint.gap_m + width[:, None] / 2
+        t0 = self.clock()
+        if cfg.use_cbs:
+            remaining = max(1e-3, cfg.cbs_budget_s - (self.clock() - t_start))
+            result = cbs_mod.search(root, priority, sample, detect, centers, rho,
+                                    dataclasses.replace(cfg.cbs(), budget_s=remaining),
+                                    clock=self.clock)
+            best_xy = result.best.xy
+            found, expanded, calls = result.root_conflicts, result.expansions, 1 + result.low_level_calls
+            budget_exceeded = result.budget_exceeded
+        else:
+            best_xy = root
+            found, expanded, calls, budget_exceeded = detect(root).count, 0, 1, False
+        stages.append(("cbs", (self.clock() - t0) * 1e3))
+        t0 = self.clock()
+        ok = self._valid(best_xy, tasks, self.index)
+        paths = []
+        for b, task in enumerate(tasks):
+            geom = best_xy[b] if ok[b] and np.hypot(*(best_xy[b, -1] - best_xy[b, 0])) > 1.0 else None
+            paths.append(geom if geom is not None else task.path_xy_m)
+        order = np.lexsort((np.arange(n), priority))
+        res = fb.resolve(best_xy, ok, paths, np.array([task.state.speed_mps for task in tasks]),
+                         np.array([task.speed_limit_mps for task in tasks]), heading0, length, width,
+                         order, footprint, cfg.time_step_s, self._profiles, obstacles=obstacles)
+        verified = fb.verify(res.xy, heading0, length, width, footprint, obstacles=obstacles)
+        stages.append(("fallback_verify", (self.clock() - t0) * 1e3))
+        return self._outcome(snapshot, plan_id, tasks, res.xy, res.source, excluded, found,
+                             max(0, found - verified), expanded, calls, budget_exceeded, verified,
+                             res.unresolved, stages, t_start)
+
+    def _obstacles(self, excluded: list[Exclusion]) -> Bodies | None:
+        states = [e.state for e in excluded if e.state is not None
+                  and np.isfinite(e.state.x_m) and np.isfinite(e.state.y_m)]
+        if not states:
+            return None
+        cfg = self.config
+        xy = np.stack([_cv_prediction(s, cfg.horizon_points, cfg.time_step_s) for s in states])
+        heading = np.array([s.heading_rad if np.isfinite(s.heading_rad) else 0.0 for s in states])
+        length = np.array([s.length_m if np.isfinite(s.length_m) and s.length_m > 0 else 5.0 for s in states])
+        width = np.array([s.width_m if np.isfinite(s.width_m) and s.width_m > 0 else 1.8 for s in states])
+        return body_disks(xy, np.repeat(heading[:, None], cfg.horizon_points, axis=1), length, width,
+                          cfg.disks_per_vehicle)
+
+    def _outcome(self, snapshot: t.StateSnapshot, plan_id: int, tasks: list[VehicleTask], xy: np.ndarray,
+                 source: np.ndarray, excluded: list[Exclusion], found: int, resolved: int, expanded: int,
+                 calls: int, budget_exceeded: bool, verified: int, unresolved: np.ndarray,
+                 stages: list[tuple[str, float]], t_start: float) -> QueryOutcome:
+        cfg = self.config
+        trajs = []
+        prev: dict[str, tuple[float, np.ndarray]] = {}
+        if tasks:
+            heading0 = np.array([task.state.heading_rad for task in tasks])
+            headings = trajectory_headings(xy, heading0)
+            speeds = np.concatenate(
+                [np.array([[max(task.state.speed_mps, 0.0)] for task in tasks]),
+                 np.hypot(*np.diff(xy, axis=1).transpose(2, 0, 1)) / cfg.time_step_s], axis=1)
+        for b, task in enumerate(tasks):
+            src = t.SOURCE_FALLBACK if source[b] == fb.SOURCE_YIELD else t.SOURCE_DIFFUSION
+            trajs.append(t.Trajectory(
+                vehicle_id=task.state.id, plan_id=plan_id, start_time_s=snapshot.time_s,
+                time_step_s=cfg.time_step_s, points_xy_m=xy[b],
+                valid_until_s=snapshot.time_s + cfg.horizon_s, source=src,
+                headings_rad=headings[b], speeds_mps=speeds[b],
+            ))
+            prev[task.state.id] = (snapshot.time_s, xy[b].copy())
+        self._prev = prev      # departed vehicles drop out here
+        fallback_ids = tuple(task.state.id for b, task in enumerate(tasks) if source[b] == fb.SOURCE_YIELD)
+        self.fallbacks_total += len(fallback_ids)
+        latency_ms = (self.clock() - t_start) * 1e3
+        report = QueryReport(
+            plan_id=plan_id, step=snapshot.step, latency_ms=latency_ms,
+            vehicles_active=len(snapshot.vehicles), vehicles_planned=len(tasks), excluded=tuple(excluded),
+            conflicts_found=found, conflicts_resolved=resolved, cbs_nodes_expanded=expanded,
+            low_level_calls=calls, fallback_ids=fallback_ids, fallbacks_total=self.fallbacks_total,
+            budget_exceeded=budget_exceeded, verified_conflicts=verified,
+            unresolved_ids=tuple(task.state.id for b, task in enumerate(tasks) if unresolved[b]),
+            stage_ms=tuple(stages),
+        )
+        plan = t.Plan(plan_id=plan_id, step=snapshot.step, time_s=snapshot.time_s, trajectories=tuple(trajs))
+        return QueryOutcome(plan=plan, report=report)

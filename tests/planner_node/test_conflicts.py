@@ -1,0 +1,123 @@
+import numpy as np
+import pytest
+
+from planner_node.conflicts import (
+    FootprintModel,
+    body_disks,
+    conflicts_against,
+    detect_conflicts,
+    trajectory_headings,
+)
+
+T = 64
+TT = np.arange(T) * 0.1
+
+
+def _bodies(xy, heading0):
+    xy = np.asarray(xy, dtype=float)
+    n = xy.shape[0]
+    heads = trajectory_headings(xy, np.asarray(heading0, float))
+    return body_disks(xy, heads, np.full(n, 5.0), np.full(n, 1.8))
+
+
+def _line(x0, y0, vx, vy):
+    return np.stack([x0 + vx * TT, y0 + vy * TT], axis=1)
+
+
+def rect_gap(front_a, head_a, front_b, head_b, length=5.0, width=1.8):
+    """Brute-force distance between two oriented rectangles (sampled boundary points)."""
+    def outline(front, head):
+        u = np.array([np.cos(head), np.sin(head)])
+        nrm = np.array([-u[1], u[0]])
+        s = np.linspace(0, 1, 60)
+        pts = []
+        for a in s:
+            pts.append(front - a * length * u + width / 2 * nrm)
+            pts.append(front - a * length * u - width / 2 * nrm)
+            pts.append(front - length * u + (a - 0.5) * width * nrm)
+            pts.append(front + (a - 0.5) * width * nrm)
+        return np.array(pts)
+    pa, pb = outline(front_a, head_a), outline(front_b, head_b)
+    return np.sqrt(((pa[:, None] - pb[None]) ** 2).sum(-1)).min()
+
+
+def test_headings_follow_motion_and_hold_when_standing():
+    xy = np.array([[[0, 0], [1, 0], [1, 1], [1, 1]], [[0, 0], [0, 0], [0, 0], [0, 0]]], dtype=float)
+    h = trajectory_headings(xy, np.array([0.3, 1.2]))
+    assert h[0].tolist() == pytest.approx([0.3, 0.0, np.pi / 2, np.pi / 2])
+    assert h[1].tolist() == pytest.approx([1.2] * 4)
+
+
+def test_crossing_vehicles_conflict_and_separated_ones_do_not():
+    model = FootprintModel()
+    a = _line(-30, 0, 10, 0)
+    b = _line(0, -30, 0, 10)          # reaches the origin at the same time
+    c = _line(0, -80, 0, 10)          # 5 s later: long gone
+    found = detect_conflicts(_bodies([a, b, c], [0, np.pi / 2, np.pi / 2]), model)
+    assert found.count == 1
+    assert (found.i[0], found.j[0]) == (0, 1)
+    assert 20 <= found.step[0] <= 32
+
+
+def test_disk_threshold_is_conservative_against_true_rectangle_gap():
+    """Whenever the disk test says 'no conflict', the true rectangle gap is >= the clearance."""
+    model = FootprintModel(margin_m=0.0)
+    rng = np.random.default_rng(3)
+    checked = 0
+    for _ in range(300):
+        fa, fb = rng.uniform(-6, 6, 2), rng.uniform(-6, 6, 2)
+        ha, hb = rng.uniform(-np.pi, np.pi, 2)
+        xy = np.stack([np.repeat(fa[None], 2, 0), np.repeat(fb[None], 2, 0)])
+        bodies = body_disks(xy, np.array([[ha, ha], [hb, hb]]), np.full(2, 5.0), np.full(2, 1.8))
+        d = np.sqrt(((bodies.centers[0, 0][:, None] - bodies.centers[1, 0][None]) ** 2).sum(-1)).min()
+        if d >= bodies.radius.sum() + model.clearance_m:
+            checked += 1
+            assert rect_gap(fa, ha, fb, hb) >= model.clearance_m - 0.05
+    assert checked > 20
+
+
+def test_queue_at_sumo_min_gap_is_not_a_conflict_but_closing_in_is():
+    model = FootprintModel()
+    lead = _line(0, 0, 0, 0)
+    follower = _line(-7.5, 0, 0, 0)   # 2.5 m bumper-to-bumper gap, both standing
+    assert detect_conflicts(_bodies([lead, follower], [0, 0]), model).count == 0
+    closing = _line(-7.5, 0, 1.0, 0)
+    assert detect_conflicts(_bodies([lead, closing], [0, 0]), model).count == 1
+
+
+def test_pairs_already_too_close_only_conflict_when_getting_closer():
+    model = FootprintModel()
+    lead = _line(0, 0, 0, 0)
+    stuck = _line(-6.0, 0, 0, 0)      # 1 m gap now: cannot be undone, stays put
+    assert detect_conflicts(_bodies([lead, stuck], [0, 0]), model).count == 0
+    leaving = _line(0, 0, 2.0, 0)     # the leader drives off: the gap only grows
+    assert detect_conflicts(_bodies([leaving, stuck], [0, 0]), model).count == 0
+    creeping = _line(-6.0, 0, 0.5, 0)
+    assert detect_conflicts(_bodies([lead, creeping], [0, 0]), model).count == 1
+
+
+def test_many_vehicles_match_brute_force():
+    model = FootprintModel()
+    rng = np.random.default_rng(0)
+    n = 60
+    start = rng.uniform(-60, 60, (n, 2))
+    hd = rng.uniform(-np.pi, np.pi, n)
+    v = rng.uniform(0, 13, n)
+    unit = np.stack([np.cos(hd), np.sin(hd)], -1)[:, None]
+    xy = start[:, None] + (v[:, None, None] * TT[None, :, None]) * unit
+    bodies = _bodies(xy, hd)
+    found = detect_conflicts(bodies, model)
+    c = bodies.centers
+    brute = set()
+    for i in range(n):
+        for j in range(i + 1, n):
+            d = np.sqrt(((c[i][:, :, None] - c[j][:, None, :]) ** 2).sum(-1)).reshape(T, -1).min(1)
+            thr = bodies.radius[i] + bodies.radius[j] + model.gap_m
+            bad = (d < thr) & (d < d[0] - model.tolerance_m)
+            bad[0] = False
+            if bad.any():
+                brute.add((i, j, int(np.argmax(bad))))
+    assert found.count > 0
+    assert set(zip(found.i.tolist(), found.j.tolist(), found.step.tolist(), strict=True)) == brute
+    mat = conflicts_against(bodies, bodies, model)
+    assert {(i, j) for i, j, _ in brute} <= {(i, j) for i, j in zip(*np.nonzero(mat), strict=True) if i < j}

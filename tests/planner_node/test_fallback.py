@@ -1,0 +1,86 @@
+import numpy as np
+import pytest
+
+from planner_node.conflicts import FootprintModel
+from planner_node.fallback import (
+    SOURCE_SAMPLE,
+    SOURCE_YIELD,
+    FallbackProfiles,
+    points_along,
+    resolve,
+    speed_profiles,
+    verify,
+)
+
+T, DT = 64, 0.1
+TT = np.arange(T) * DT
+
+
+def _line(x0, y0, vx, vy):
+    return np.stack([x0 + vx * TT, y0 + vy * TT], axis=1)
+
+
+def test_stopping_profiles_stop_inside_the_horizon_within_decel_bounds():
+    prof = FallbackProfiles()
+    s, stops = speed_profiles(13.89, 13.89, T, DT, prof)
+    v = np.diff(s, axis=1) / DT
+    assert stops.any()
+    for row, stop in zip(v, stops, strict=True):
+        decel = -np.diff(row) / DT
+        assert decel.max() <= 9.0 + 1e-6
+        if stop:
+            assert row[-1] == pytest.approx(0.0, abs=1e-9)
+    with pytest.raises(ValueError, match="deceleration"):
+        FallbackProfiles(stop_decels_mps2=(12.0,))
+
+
+def test_points_along_holds_geometry():
+    path = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0]])
+    pts = points_along(path, np.array([0.0, 5.0, 15.0, 25.0]))
+    assert np.allclose(pts, [[0, 0], [5, 0], [10, 5], [10, 15]])
+
+
+def _resolve(cands, ok, paths, v0, heading0, order, obstacles=None):
+    n = len(cands)
+    return resolve(np.asarray(cands, float), np.asarray(ok), paths, np.asarray(v0, float), np.full(n, 13.89),
+                   np.asarray(heading0, float), np.full(n, 5.0), np.full(n, 1.8), np.asarray(order),
+                   FootprintModel(), DT, FallbackProfiles(), obstacles=obstacles)
+
+
+def test_lower_priority_vehicle_yields_and_the_set_verifies():
+    a = _line(-30, -1.6, 10, 0)     # east-bound, reaches the crossing at t = 3 s
+    b = _line(1.6, -30, 0, 10)      # north-bound, same time
+    model = FootprintModel()
+    heading0 = np.array([0.0, np.pi / 2])
+    assert verify(np.stack([a, b]), heading0, np.full(2, 5.0), np.full(2, 1.8), model) == 1
+    paths = [np.array([[-30, -1.6], [100, -1.6]]), np.array([[1.6, -30], [1.6, 100]])]
+    res = _resolve([a, b], [True, True], paths, [10, 10], heading0, [0, 1])
+    assert res.source.tolist() == [SOURCE_SAMPLE, SOURCE_YIELD]
+    assert np.array_equal(res.xy[0], a)
+    assert verify(res.xy, heading0, np.full(2, 5.0), np.full(2, 1.8), model) == 0
+    assert not res.unresolved.any()
+    # the yielding vehicle stays on its path and never brakes harder than 9 m/s^2
+    assert np.allclose(res.xy[1, :, 0], 1.6)
+    v = np.hypot(*np.diff(res.xy[1], axis=0).T) / DT
+    assert (-np.diff(v) / DT).max() <= 9.0
+
+
+def test_invalid_sample_without_conflict_keeps_going_along_path():
+    bad = np.full((T, 2), np.nan)
+    bad[0] = (-30, -1.6)
+    path = np.array([[-30, -1.6], [100, -1.6]])
+    res = _resolve([bad], [False], [path], [10.0], [0.0], [0])
+    assert res.source[0] == SOURCE_YIELD
+    assert np.isfinite(res.xy).all()
+    assert res.xy[0, -1, 0] > -30 + 10 * 5   # kept moving (did not stop)
+
+
+def test_stuck_vehicle_is_promoted_and_the_other_yields():
+    # a standing vehicle in the path of a higher-priority one: the mover must stop behind it instead
+    standing = _line(10, 0, 0, 0)
+    mover = _line(-20, 0, 10, 0)
+    paths = [np.array([[-20, 0], [200, 0]]), np.array([[10, 0], [200, 0]])]
+    res = _resolve([mover, standing], [True, True], paths, [10, 0], [0, 0], [0, 1])
+    assert res.promotions >= 1
+    assert res.source[0] == SOURCE_YIELD
+    assert verify(res.xy, np.zeros(2), np.full(2, 5.0), np.full(2, 1.8), FootprintModel()) == 0
