@@ -71,7 +71,7 @@ def build_bridge_node(sumo=None):
             )
             self.get_logger().info(f"scenario {s.label()}: generating/loading the network")
             self.files = generate_scenario(self.spec)
-            self.session = SumoSession(self.files, sumo=sumo)
+            self.session = SumoSession(self.files, sumo=sumo, output_dir=c.out_dir / "sumo")
             self._states_pub = self.create_publisher(VehicleStateArray, topics.VEHICLE_STATES, qos.STATES_QOS)
             self._clock_pub = self.create_publisher(Clock, topics.CLOCK, qos.CLOCK_QOS)
             self._map_pub = self.create_publisher(IntersectionMap, topics.MAP, qos.MAP_QOS)
@@ -132,9 +132,7 @@ def build_bridge_node(sumo=None):
             self.session.start()
             imap = self.session.intersection_map()
             self._map_pub.publish(conversions.map_to_msg(imap))
-            self.metrics = MetricsCollector.for_session(self.session) if hasattr(
-                MetricsCollector, "for_session") else MetricsCollector(
-                self.spec, speed_limit_mps=self.spec.speed_limit_mps, step_length_s=self.spec.step_length_s)
+            self.metrics = MetricsCollector.for_session(self.session)
             self._wait_for_peers()
 
         def _peers(self) -> tuple[int, int, int]:
@@ -180,8 +178,8 @@ def build_bridge_node(sumo=None):
                     self._apply(outcome)
                 result = self.session.step()
                 snap = result.snapshot
-                self.metrics.update(snap, result.departed_ids, result.arrived_ids,
-                                    self.session.pending_departures())
+                self.metrics.update(snap, result.departed_ids, result.arrived_ids, result.pending,
+                                    result.sumo_warnings)
                 self.tracker.begin(
                     snap.step + 1, (v.id for v in snap.vehicles),
                     snap.step if needs_plan(snap.step, s.planner_driven) else None,
@@ -259,12 +257,7 @@ def build_bridge_node(sumo=None):
                 return None
             c = self.config
             wall = time.monotonic() - self.started_wall_s if self.started_wall_s else 0.0
-            result = self.metrics.result()
-            data = dict(result.to_json_dict())
-            sim_s = self.session.time_s
-            data["wall_time_s"] = wall
-            data["real_time_factor"] = sim_s / wall if wall > 0 else 0.0
-            data["simulated_s"] = sim_s
+            data = dict(self.metrics.result().with_wall_time(wall).to_json_dict())
             data["completed"] = self.completed
             data["sync"] = c.sync
             data["executor_hosts"] = c.executor_hosts
