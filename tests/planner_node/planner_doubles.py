@@ -1,9 +1,10 @@
 """Test doubles for the planner core: a deterministic low-level planner and a tiny crossing map.
 
 ``SpeedScaleDouble`` is a TEST double of ``LowLevelPlanner`` only (``dsip run`` uses the diffusion
-sampler): it drives each row along its reference points, accelerating towards the speed limit, and
-picks the fastest speed scale whose points keep out of all the row's disk constraints (the slowest
-one when none does) - enough for CBS to have something that reacts to constraints.
+sampler): it drives each row along its reference points with a constant acceleration (clipped to
+0..speed limit), trying the accelerations in ``ACCELS`` from the fastest, and keeps the first whose
+points keep out of all the row's disk constraints (the hardest braking when none does) - enough
+for CBS to have something that reacts to constraints.
 """
 
 from __future__ import annotations
@@ -14,13 +15,12 @@ from dsip_ros import types as t
 from planner_node.fallback import points_along
 from planner_node.lowlevel import PlanningBatch
 
-SCALES = (1.0, 0.85, 0.7, 0.55, 0.4, 0.25, 0.1, 0.0)
+ACCELS = (2.0, 1.0, 0.0, -1.0, -2.0, -3.0, -4.5)
 
 
 class SpeedScaleDouble:
-    def __init__(self, scales=SCALES, accel_mps2: float = 2.0) -> None:
-        self.scales = scales
-        self.accel = accel_mps2
+    def __init__(self, accels=ACCELS) -> None:
+        self.accels = accels
         self.calls: list[int] = []
 
     def plan(self, batch: PlanningBatch) -> np.ndarray:
@@ -30,20 +30,19 @@ class SpeedScaleDouble:
         tt = np.arange(n_pts) * dt
         for b in range(batch.size):
             v0, vl = batch.start_speed_mps[b], batch.speed_limit_mps[b]
-            v = np.minimum(v0 + self.accel * tt, vl)
-            s_full = np.concatenate([[0.0], np.cumsum((v[1:] + v[:-1]) / 2 * dt)])
             ref = np.concatenate([batch.start_xy_m[b][None], batch.reference_xy_m[b][1:]])
             disks = batch.disks[b][batch.disk_mask[b]]
             chosen = None
-            for scale in self.scales:
-                pts = points_along(ref, s_full * scale)
+            for acc in self.accels:
+                v = np.clip(v0 + acc * tt, 0.0, vl)
+                pts = points_along(ref, np.concatenate([[0.0], np.cumsum((v[1:] + v[:-1]) / 2 * dt)]))
                 if all(
                     np.hypot(*(pts[int(h0):int(h1) + 1] - (cx, cy)).T).min() >= rho
                     for cx, cy, rho, h0, h1 in disks
                 ):
                     chosen = pts
                     break
-            out[b] = chosen if chosen is not None else points_along(ref, s_full * self.scales[-1])
+            out[b] = chosen if chosen is not None else pts
         return out
 
 

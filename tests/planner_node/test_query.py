@@ -1,0 +1,97 @@
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from dsip_ros import types as t
+from planner_node.config import PlannerConfig
+from planner_node.conflicts import FootprintModel
+from planner_node.fallback import verify
+from planner_node.query import Planner, PlannerError
+from tests.planner_node.planner_doubles import SpeedScaleDouble, crossing_map, snapshot, south, west
+
+
+def _planner(**cfg):
+    p = Planner(PlannerConfig(**cfg), SpeedScaleDouble())
+    p.set_map(crossing_map())
+    return p
+
+
+def _verify(plan):
+    xy = np.stack([tr.points_xy_m for tr in plan.trajectories])
+    heading0 = np.array([tr.headings_rad[0] for tr in plan.trajectories])
+    n = len(xy)
+    return verify(xy, heading0, np.full(n, 5.0), np.full(n, 1.8), FootprintModel())
+
+
+def test_query_before_the_map_is_a_clear_error():
+    with pytest.raises(PlannerError, match="map"):
+        Planner(PlannerConfig(), SpeedScaleDouble()).plan(snapshot(west("a", -40)))
+
+
+def test_crossing_conflict_is_resolved_by_cbs_without_fallback():
+    p = _planner(cbs_budget_s=5.0)
+    out = p.plan(snapshot(west("a", -30.0), south("b", -32.0), step=8))
+    r = out.report
+    assert r.conflicts_found == 1 and r.conflicts_resolved == 1
+    assert r.verified_conflicts == 0 and r.fallbacks == 0
+    assert {tr.source for tr in out.plan.trajectories} == {t.SOURCE_DIFFUSION}
+    assert _verify(out.plan) == 0
+    assert out.plan.step == 8 and out.plan.time_s == pytest.approx(0.8)
+    tr = out.plan.trajectories[0]
+    assert tr.num_points == 64 and tr.valid_until_s == pytest.approx(0.8 + 6.3)
+    assert tr.points_xy_m[0].tolist() == [-30.0, -1.6]
+    assert tr.speeds_mps is not None and tr.headings_rad is not None
+
+
+def test_without_cbs_the_fallback_makes_the_plan_safe_and_is_counted():
+    p = _planner(use_cbs=False)
+    out = p.plan(snapshot(west("a", -30.0), south("b", -32.0)))
+    r = out.report
+    assert r.conflicts_found == 1 and r.cbs_nodes_expanded == 0
+    assert r.fallback_ids == ("b",)       # a is closer to its junction exit: b yields
+    assert r.fallbacks_total == 1
+    assert _verify(out.plan) == 0
+    src = {tr.vehicle_id: tr.source for tr in out.plan.trajectories}
+    assert src == {"a": t.SOURCE_DIFFUSION, "b": t.SOURCE_FALLBACK}
+
+
+def test_bad_states_are_excluded_and_reported_while_others_are_planned():
+    p = _planner()
+    bad = dataclasses.replace(west("nan", -50.0), speed_mps=math.nan)
+    unknown = dataclasses.replace(south("lost", -50.0), lane_id="ghost")
+    out = p.plan(snapshot(west("a", -30.0), bad, unknown))
+    assert [tr.vehicle_id for tr in out.plan.trajectories] == ["a"]
+    assert {e.vehicle_id for e in out.report.excluded} == {"nan", "lost"}
+    assert out.report.vehicles_active == 3 and out.report.vehicles_planned == 1
+
+
+def test_excluded_vehicle_is_an_obstacle_for_the_others():
+    p = _planner()
+    # standing vehicle with an unknown lane right in a's path
+    blocker = dataclasses.replace(west("blk", -5.0, speed=0.0), lane_id="ghost")
+    out = p.plan(snapshot(west("a", -30.0), blocker))
+    a = out.plan.trajectories[0]
+    assert a.source == t.SOURCE_FALLBACK
+    assert a.points_xy_m[:, 0].max() < -5.0 - 5.0 - 1.5
+
+
+def test_departed_vehicles_drop_out_and_warm_starts_follow_the_previous_plan():
+    calls = []
+
+    class Spy(SpeedScaleDouble):
+        def plan(self, batch):
+            calls.append(batch)
+            return super().plan(batch)
+
+    p = Planner(PlannerConfig(), Spy())
+    p.set_map(crossing_map())
+    first = p.plan(snapshot(west("a", -30.0), west("b", -60.0)))
+    a1 = first.plan.trajectories[0]
+    moved = west("a", float(a1.points_xy_m[4, 0]))
+    p.plan(snapshot(moved, step=4))
+    batch = calls[-1]
+    assert batch.vehicle_ids == ("a",)
+    assert batch.warm_mask.tolist() == [True]
+    assert np.allclose(batch.warm_start_xy_m[0, :60], a1.points_xy_m[4:64])
