@@ -1,0 +1,31 @@
+"""Small helpers shared by the bag tests: write synthetic bags with BagWriter."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from rclpy.serialization import serialize_message
+from std_msgs.msg import String
+
+from dsip_ros.bag.metadata import TopicInfo
+from dsip_ros.bag.qos_yaml import QosData
+from dsip_ros.bag.writer import BagWriter, WriterConfig
+
+T0_NS = 1_700_000_000_000_000_000
+
+
+def string_cdr(text: str) -> bytes:
+    return serialize_message(String(data=text))
+
+
+def write_string_bag(path: Path, n: int, period_s: float, topic: str = "/chat",
+                     config: WriterConfig | None = None, custom: dict[str, str] | None = None,
+                     qos: QosData | None = None) -> list[bytes]:
+    """A bag of ``n`` std_msgs/String messages ``period_s`` apart; returns the CDR payloads."""
+    payloads = [string_cdr(f"message {i}") for i in range(n)]
+    with BagWriter(path, config, custom_data=custom) as writer:
+        writer.add_topic(TopicInfo(topic, "std_msgs/msg/String", (qos or QosData(),)))
+        for i, data in enumerate(payloads):
+            log_ns = T0_NS + round(i * period_s * 1e9)
+            writer.write(topic, data, log_ns, log_ns - 5)
+    return payloads
