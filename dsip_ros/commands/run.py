@@ -122,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _child_specs(cfg: RunConfig, python: str):
+def _child_specs(cfg: RunConfig, python: str, planner_argv: tuple[str, ...] | None = None):
     from dsip_ros import __version__
     from dsip_ros.config import bridge_param_values, ros_param_args
     from dsip_ros.launcher import ChildSpec
@@ -141,8 +141,8 @@ def _child_specs(cfg: RunConfig, python: str):
         hosts.append(ChildSpec(f"executor_host_{i}", (*argv, *sim_time), ready_marker="HOST READY"))
     planner = None
     if cfg.scenario.planner_driven:
-        planner = ChildSpec("planner", (python, "-m", PLANNER_MODULE, *sim_time,
-                                        "-p", f"out_dir:={cfg.out_dir}"))
+        argv = planner_argv or (python, "-m", PLANNER_MODULE)
+        planner = ChildSpec("planner", (*argv, *sim_time, "-p", f"out_dir:={cfg.out_dir}"))
     recorder = None
     if cfg.record:
         s = cfg.scenario
@@ -156,8 +156,12 @@ def _child_specs(cfg: RunConfig, python: str):
     return bridge, hosts, planner, recorder
 
 
-def launch(cfg: RunConfig) -> RunResult:
-    """Run one deployment to completion; raises CliError naming the child that failed."""
+def launch(cfg: RunConfig, *, planner_argv: tuple[str, ...] | None = None) -> RunResult:
+    """Run one deployment to completion; raises CliError naming the child that failed.
+
+    ``planner_argv`` replaces the planner's command line (integration tests start a test double
+    this way; `dsip run` never passes it).
+    """
     from dsip_ros import dds
     from dsip_ros.cli import CliError
     from dsip_ros.launcher import LaunchError, Supervisor
@@ -195,7 +199,8 @@ def launch(cfg: RunConfig) -> RunResult:
             env = dds.DdsEnvironment(domain_id=domain_id, profile_path=profile).apply()
             env["PYTHONUNBUFFERED"] = "1"
             sup = Supervisor(env, log_dir=cfg.out_dir / "logs", on_line=on_line)
-            bridge_spec, host_specs, planner_spec, recorder_spec = _child_specs(cfg, sys.executable)
+            specs = _child_specs(cfg, sys.executable, planner_argv)
+            bridge_spec, host_specs, planner_spec, recorder_spec = specs
             try:
                 started = []
                 if recorder_spec is not None:
