@@ -131,3 +131,67 @@ def resample_time(xy: np.ndarray, src_dt_s: float, dst_dt_s: float, num_points: 
     idx = np.clip(np.searchsorted(src_t, dst_t, side="right") - 1, 0, xy.shape[1] - 2)
     w = ((dst_t - src_t[idx]) / src_dt_s)[None, :, None]
     return xy[:, idx] * (1 - w) + xy[:, idx + 1] * w
+
+
+class DiffusionLowLevelPlanner:
+    """``LowLevelPlanner`` over the guided diffusion sampler (``planner_node.sampling``, issue 4).
+
+    One ``plan(batch)`` = one ``TrajectorySampler.sample`` call for all rows (one forward pass per
+    denoising step); the best sample of each row is returned, resampled to the batch's time step.
+    Rows the sampler rejects as invalid come back as NaN (the query sends them to the fallback)
+    instead of failing the whole batch.
+    """
+
+    def __init__(self, sampler) -> None:
+        self.sampler = sampler
+
+    @classmethod
+    def create(cls, *, checkpoint: str = "", use_prior: bool = True, scheduler: str = "ddim",
+               num_steps: int = 5, warm_steps: int = 2, seed: int = 0, threads: int | None = 2,
+               ) -> DiffusionLowLevelPlanner:
+        """Load the checkpoint ("" = the shipped model) and build the sampler (imports torch)."""
+        from planner_node.prior.checkpoint import load_default_prior, load_prior
+        from planner_node.sampling import SamplerConfig, TrajectorySampler
+
+        prior = load_prior(checkpoint) if checkpoint else load_default_prior()
+        cfg = SamplerConfig(scheduler=scheduler, num_steps=num_steps, warm_steps=min(warm_steps, num_steps),
+                            use_prior=use_prior, seed=seed, threads=threads)
+        return cls(TrajectorySampler(prior, cfg))
+
+    @property
+    def horizon(self) -> int:
+        return int(self.sampler.prior.spec.horizon)
+
+    @property
+    def dt_s(self) -> float:
+        return float(self.sampler.prior.spec.dt_s)
+
+    def plan(self, batch: PlanningBatch) -> np.ndarray:
+        import torch
+
+        from planner_node.sampling import VehicleQuery, find_invalid
+
+        h, dt = self.horizon, self.dt_s
+        queries = []
+        for b, vid in enumerate(batch.vehicle_ids):
+            warm = None
+            if batch.warm_start_xy_m is not None and batch.warm_mask[b]:
+                warm = resample_time(batch.warm_start_xy_m[b:b + 1], batch.time_step_s, dt, h)[0]
+            queries.append(VehicleQuery(
+                vehicle_id=vid, start_xy_m=(float(batch.start_xy_m[b, 0]), float(batch.start_xy_m[b, 1])),
+                heading_rad=float(batch.start_heading_rad[b]),
+                speed_mps=max(0.0, float(batch.start_speed_mps[b])),
+                goal_xy_m=(float(batch.goal_xy_m[b, 0]), float(batch.goal_xy_m[b, 1])),
+                reference_path_xy_m=np.asarray(batch.reference_xy_m[b]), warm_xy_m=warm,
+            ))
+        out = np.full((batch.size, batch.num_points, 2), np.nan)
+        bad = {e.index for e in find_invalid(queries, h)}
+        keep = [b for b in range(batch.size) if b not in bad]
+        if not keep:
+            return out
+        disks = np.where(batch.disk_mask[..., None], batch.disks, 0.0)[keep]
+        gen = torch.Generator().manual_seed(int(batch.seed) % (2**63))
+        result = self.sampler.sample([queries[b] for b in keep], disks=disks if disks.shape[1] else None,
+                                     generator=gen)
+        out[keep] = resample_time(result.best_xy_m, result.dt_s, batch.time_step_s, batch.num_points)
+        return out

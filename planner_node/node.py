@@ -1,0 +1,234 @@
+"""``dsip-planner``: the roadside CBS-diffusion planner node (thin: ROS wiring around ``query.Planner``).
+
+Subscribes to the vehicle states and the (transient-local) map; for every states message whose
+``step % plan_every_steps == 0`` it runs one planning query and publishes the Plan (``plan.step`` =
+that states step, stamp = its time) and a PlannerStatus. In lockstep the bridge waits for exactly
+that plan, so a plan is published for every planning step even when there is nothing to plan or
+the query failed (then it is empty: every executor falls back to SUMO for that period, and the
+failure is logged and counted). A restarted planner resumes with the next states message (the map
+is latched). Settings are ROS parameters, one per ``PlannerConfig`` field.
+
+With ``out_dir`` set, the node writes ``out_dir/planner.json`` (atomically, every 25 queries and at
+exit): ``planner_queries``, ``fallbacks``, ``planner_latency_ms`` {p50, p95, p99, max} and more,
+which ``dsip run`` merges into ``metrics.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+from planner_node.config import PlannerConfig
+
+STATS_EVERY_QUERIES = 25
+
+
+def latency_summary(latencies_ms: list[float]) -> dict[str, float]:
+    if not latencies_ms:
+        return {"p50": 0.0, "p95": 0.0, "p99": 0.0, "max": 0.0}
+    arr = np.asarray(latencies_ms, dtype=float)
+    return {
+        "p50": float(np.percentile(arr, 50)), "p95": float(np.percentile(arr, 95)),
+        "p99": float(np.percentile(arr, 99)), "max": float(arr.max()),
+    }
+
+
+class PlannerStats:
+    """Counters of a planner process (pure; the node feeds it)."""
+
+    def __init__(self) -> None:
+        self.latencies_ms: list[float] = []
+        self.fallbacks = 0
+        self.queries = 0
+        self.failed_queries = 0
+        self.conflicts_found = 0
+        self.conflicts_resolved = 0
+        self.unresolved = 0
+        self.budget_exceeded = 0
+        self.verified_conflicts = 0
+        self.excluded = Counter()
+        self.vehicles_planned: list[int] = []
+        self.bad_messages = 0
+
+    def add(self, report) -> None:
+        self.queries += 1
+        self.latencies_ms.append(report.latency_ms)
+        self.fallbacks += report.fallbacks
+        self.conflicts_found += report.conflicts_found
+        self.conflicts_resolved += report.conflicts_resolved
+        self.unresolved += len(report.unresolved_ids)
+        self.budget_exceeded += int(report.budget_exceeded)
+        self.verified_conflicts += report.verified_conflicts
+        self.vehicles_planned.append(report.vehicles_planned)
+        for e in report.excluded:
+            self.excluded[e.reason] += 1
+
+    def to_json_dict(self, config: PlannerConfig) -> dict:
+        return {
+            "planner_queries": self.queries,
+            "fallbacks": self.fallbacks,
+            "planner_latency_ms": latency_summary(self.latencies_ms),
+            "failed_queries": self.failed_queries,
+            "conflicts_found": self.conflicts_found,
+            "conflicts_resolved": self.conflicts_resolved,
+            "unresolved_vehicles": self.unresolved,
+            "verified_conflicts_executed": self.verified_conflicts,
+            "budget_exceeded_queries": self.budget_exceeded,
+            "excluded_by_reason": dict(self.excluded),
+            "bad_messages": self.bad_messages,
+            "vehicles_planned_mean": float(np.mean(self.vehicles_planned)) if self.vehicles_planned else 0.0,
+            "low_level": config.low_level,
+            "use_cbs": config.use_cbs,
+        }
+
+    def write(self, out_dir: str, config: PlannerConfig) -> None:
+        if not out_dir:
+            return
+        path = Path(out_dir) / "planner.json"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(self.to_json_dict(config), indent=2, sort_keys=True) + "\n")
+        os.replace(tmp, path)
+
+
+def build_low_level(config: PlannerConfig):
+    from planner_node.lowlevel import DiffusionLowLevelPlanner
+
+    return DiffusionLowLevelPlanner.create(
+        checkpoint=config.checkpoint, use_prior=config.low_level == "diffusion", scheduler=config.sampler,
+        num_steps=config.denoise_steps, warm_steps=config.warm_start_steps, seed=config.seed,
+        threads=config.torch_threads,
+    )
+
+
+def make_node(low_level=None):
+    import rclpy.node
+    from dsip_msgs.msg import IntersectionMap, Plan, PlannerStatus, VehicleStateArray
+
+    from dsip_ros import conversions, qos, topics
+    from planner_node.query import Planner
+
+    class PlannerNode(rclpy.node.Node):
+        def __init__(self) -> None:
+            super().__init__("dsip_planner")
+            for name, default in PlannerConfig.field_defaults():
+                self.declare_parameter(name, default)
+            values = {name: self.get_parameter(name).value for name, _ in PlannerConfig.field_defaults()}
+            self.config = PlannerConfig(**values)
+            self.stats = PlannerStats()
+            ll = low_level if low_level is not None else build_low_level(self.config)
+            self.planner = Planner(self.config, ll)
+            self.plan_pub = self.create_publisher(Plan, topics.PLAN, qos.PLAN_QOS)
+            self.status_pub = self.create_publisher(PlannerStatus, topics.PLANNER_STATUS, qos.STATUS_QOS)
+            self.create_subscription(IntersectionMap, topics.MAP, self.on_map, qos.MAP_QOS)
+            # subscribe to states last: the bridge starts stepping once this subscription matches
+            self.create_subscription(VehicleStateArray, topics.VEHICLE_STATES, self.on_states, qos.STATES_QOS)
+            self.get_logger().info(
+                f"planner ready: low_level={self.config.low_level} use_cbs={self.config.use_cbs} "
+                f"horizon={self.config.horizon_points}x{self.config.time_step_s}s "
+                f"budget={self.config.cbs_budget_s}s"
+            )
+
+        def on_map(self, msg) -> None:
+            try:
+                self.planner.set_map(conversions.map_from_msg(msg))
+            except (ValueError, KeyError) as exc:
+                self.stats.bad_messages += 1
+                self.get_logger().error(f"rejected map message: {exc}")
+                return
+            self.get_logger().info(f"map {msg.network_id!r}: {len(msg.lanes)} lanes")
+
+        def on_states(self, msg) -> None:
+            if msg.step % self.config.plan_every_steps != 0:
+                return
+            try:
+                snapshot = conversions.snapshot_from_msg(msg)
+            except (ValueError, TypeError) as exc:
+                self.stats.bad_messages += 1
+                self.get_logger().error(f"rejected states message of step {msg.step}: {exc}")
+                self._publish_empty(msg)
+                return
+            if self.planner.index is None:
+                self.get_logger().warning(f"no map yet at step {msg.step}: publishing an empty plan",
+                                          throttle_duration_sec=5.0)
+                self._publish_empty(msg)
+                return
+            try:
+                outcome = self.planner.plan(snapshot)
+            except Exception as exc:   # a failing query must not stop the planner: log, count, go on
+                self.stats.failed_queries += 1
+                self.get_logger().error(f"planning query at step {msg.step} failed: {exc!r}")
+                self._publish_empty(msg)
+                return
+            plan_msg = conversions.plan_to_msg(outcome.plan)
+            self.plan_pub.publish(plan_msg)
+            self.status_pub.publish(self._status(msg, outcome.report))
+            self.stats.add(outcome.report)
+            if outcome.report.excluded:
+                reasons = Counter(e.reason for e in outcome.report.excluded)
+                self.get_logger().warning(
+                    f"step {msg.step}: excluded {dict(reasons)} "
+                    f"({', '.join(e.vehicle_id for e in outcome.report.excluded[:5])})",
+                    throttle_duration_sec=2.0,
+                )
+            if outcome.report.unresolved_ids:
+                self.get_logger().warning(f"step {msg.step}: unresolved {outcome.report.unresolved_ids}")
+            if self.stats.queries % STATS_EVERY_QUERIES == 0:
+                self.write_stats()
+
+        def _status(self, msg, report):
+            st = PlannerStatus(
+                plan_id=report.plan_id, step=report.step, query_latency_ms=float(report.latency_ms),
+                vehicles_active=report.vehicles_active, vehicles_planned=report.vehicles_planned,
+                vehicles_excluded=len(report.excluded), conflicts_found=report.conflicts_found,
+                conflicts_resolved=report.conflicts_resolved, cbs_nodes_expanded=report.cbs_nodes_expanded,
+                fallbacks=report.fallbacks, fallbacks_total=report.fallbacks_total,
+                budget_exceeded=report.budget_exceeded,
+                excluded_ids=[e.vehicle_id for e in report.excluded], fallback_ids=list(report.fallback_ids),
+            )
+            st.header = msg.header
+            return st
+
+        def _publish_empty(self, msg) -> None:
+            plan = Plan(plan_id=0, step=msg.step)
+            plan.header = msg.header
+            self.plan_pub.publish(plan)
+
+        def write_stats(self) -> None:
+            try:
+                self.stats.write(self.config.out_dir, self.config)
+            except OSError as exc:
+                self.get_logger().error(f"cannot write {self.config.out_dir}/planner.json: {exc}")
+
+    return PlannerNode()
+
+
+def main(args: list[str] | None = None) -> int:
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    rclpy.init(args=args)
+    try:
+        node = make_node()
+    except (ValueError, RuntimeError, OSError) as exc:
+        print(f"dsip-planner: {exc}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.write_stats()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
