@@ -1,0 +1,106 @@
+"""`dsip run` end to end through the real processes: one short run per controller, sane metrics,
+the executor path (trajectory -> moveToXY) with the test-only fake planner, malformed plans, and
+lockstep determinism."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from dsip_ros.commands.run import launch
+from dsip_ros.config import RunConfig, ScenarioChoice
+
+pytestmark = pytest.mark.integration
+
+REPO = Path(__file__).resolve().parents[2]
+FAKE_PLANNER = (sys.executable, str(REPO / "tests" / "helpers" / "fake_planner.py"))
+WALL_FIELDS = {"wall_time_s", "real_time_factor", "lockstep_wait_wall_s", "peak_rss_mb_all_children"}
+
+
+def dsip_run(out: Path, *args: str, timeout: float = 240) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "dsip_ros.cli", "run", "--out", str(out), "--no-progress", *args],
+        cwd=REPO, capture_output=True, text=True, timeout=timeout, check=False,
+    )
+
+
+def host_stats(out: Path, i: int = 0) -> dict:
+    return json.loads((out / f"executor_host_{i}.json").read_text())
+
+
+def check_sane(m: dict, duration_s: float) -> None:
+    assert m["completed"] is True
+    assert m["simulated_s"] == pytest.approx(duration_s)
+    assert m["vehicles_departed"] > 20
+    assert 0 <= m["vehicles_arrived"] <= m["vehicles_departed"]
+    assert 0.0 < m["mean_speed_mps"] <= 13.89 + 0.5
+    assert m["mean_time_loss_s"] >= 0.0
+    assert m["command_rejections_total"] == 0, m["command_rejections"]
+    ls = m["lockstep"]
+    assert ls["host_misses_total"] == 0 and ls["plan_misses"] == 0 and ls["steps"] == round(duration_s / 0.1)
+    assert m["commands_applied"] > 0
+
+
+@pytest.mark.parametrize("controller", ["fixed-time", "sumo-unregulated"])
+def test_run_per_non_planner_controller(tmp_path: Path, controller: str) -> None:
+    out = tmp_path / controller
+    proc = dsip_run(out, "--controller", controller, "--duration", "40", "--density", "MedD", "--json")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    m = json.loads(proc.stdout)
+    assert m == json.loads((out / "metrics.json").read_text())
+    check_sane(m, 40.0)
+    assert m["controller"] == controller and m["layout"] == 4 and m["density"] == "MedD"
+    if controller == "fixed-time":
+        assert m["gap_violations"] == 0, "fixed-time signals at MedD must not produce gaps below 1.5 m"
+    stats = host_stats(out)
+    # non-planner controllers: every command is a MODE_SUMO hand-back with reason "controller"
+    assert stats["trajectory_commands"] == 0 and stats["fallbacks"] == {"controller": stats["commands"]}
+    # one vehicle node per vehicle that appeared in the states
+    assert stats["nodes_created"] >= m["vehicles_departed"] - 1
+    rows = (out / "timeseries.csv").read_text().splitlines()
+    assert rows[0].startswith("time_s,") and len(rows) == 1 + 4
+
+
+def test_dsip_path_with_fake_planner_moves_vehicles_by_trajectory(tmp_path: Path) -> None:
+    cfg = RunConfig(scenario=ScenarioChoice(controller="dsip", duration_s=30.0), out_dir=tmp_path / "d",
+                    progress=False)
+    m = launch(cfg, planner_argv=FAKE_PLANNER).metrics
+    check_sane(m, 30.0)
+    assert m["planner_queries"] >= 70 and m["planner_latency_ms"]["p50"] > 0
+    stats = host_stats(cfg.out_dir)
+    assert stats["trajectory_commands"] > 0.5 * stats["commands"], stats
+    assert stats["plans_received"] >= 70 and stats["plan_waits_timed_out"] == 0
+    # executed motion follows the trajectories: vehicles move near the speed limit on free roads
+    assert m["mean_speed_mps"] > 10.0
+
+
+def test_malformed_plans_are_rejected_and_the_run_goes_on(tmp_path: Path) -> None:
+    cfg = RunConfig(scenario=ScenarioChoice(controller="dsip", duration_s=15.0), out_dir=tmp_path / "bad",
+                    progress=False)
+    m = launch(cfg, planner_argv=(*FAKE_PLANNER, "--malformed")).metrics
+    assert m["completed"] is True and m["command_rejections_total"] == 0
+    stats = host_stats(cfg.out_dir)
+    assert stats["trajectory_commands"] == 0, "a malformed trajectory must never be executed"
+    assert stats["trajectories_rejected"] > 0          # unreadable (mixed optional fields)
+    assert stats["fallbacks"].get("malformed", 0) > 0  # readable but not executable (NaN, dt = 0, 1 point)
+
+
+def test_lockstep_is_deterministic_and_independent_of_host_count(tmp_path: Path) -> None:
+    results = []
+    for i, hosts in enumerate((1, 1, 2)):
+        cfg = RunConfig(scenario=ScenarioChoice(controller="dsip", duration_s=20.0, seed=3),
+                        out_dir=tmp_path / f"r{i}", executor_hosts=hosts, progress=False)
+        m = launch(cfg, planner_argv=FAKE_PLANNER).metrics
+        results.append({k: v for k, v in m.items() if k not in WALL_FIELDS and k != "executor_hosts"})
+        assert m["lockstep"]["host_misses_total"] == 0
+    assert results[0]["commands_applied"] > 0
+    for k in results[0]:
+        if k == "planner_latency_ms":
+            continue
+        assert results[0][k] == results[1][k], f"{k} differs between identical runs"
+    same = {k: v for k, v in results[0].items() if k not in ("planner_latency_ms", "lockstep")}
+    assert same == {k: v for k, v in results[2].items() if k not in ("planner_latency_ms", "lockstep")}
