@@ -1,0 +1,393 @@
+"""Run metrics, the same code for every controller, computed only from StateSnapshots.
+
+Because the input is only ``StateSnapshot`` (plus the departed/arrived ids and the number of
+vehicles waiting to enter), the metrics of a run can be recomputed later from a recorded bag.
+
+Definitions (docs/scenarios-and-metrics.md has the reasoning):
+- time loss (SUMO's definition): each step a vehicle is in the network it accumulates
+  ``dt * (1 - v / v_allowed)``, v its speed after the step and v_allowed the speed limit of the
+  lane it is on (internal junction lanes have their own, curvature-limited, limits). Depart delay
+  (time waiting to be inserted) is NOT part of it, as in SUMO's tripinfo.
+- depart delay: insertion time - planned depart time. A vehicle in the snapshot of step k was
+  inserted at time ``(k - 1) * dt`` (SUMO inserts at the start of the step).
+- potential collisions: vehicle footprints are oriented rectangles (SUMO position = front bumper
+  centre, heading, length, width); a pair whose rectangles are closer than ``gap_threshold_m``
+  (1.5 m) is a violation, counted once per contiguous episode of that pair. Every pair counts
+  alike for every controller; queued vehicles stand at SUMO's minGap (2.5 m), so they are not
+  violations, and side-by-side vehicles in adjacent 3.5 m lanes are 1.7 m apart.
+- abrupt decelerations: (v_prev - v) / dt above ``abrupt_decel_mps2`` (9 m/s^2, SUMO's passenger
+  emergencyDecel), from the executed motion, counted once per episode per vehicle.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import asdict, dataclass, replace
+
+import numpy as np
+
+from dsip_ros.types import IntersectionMap, StateSnapshot
+
+GAP_THRESHOLD_M = 1.5
+ABRUPT_DECEL_MPS2 = 9.0
+TIMESERIES_PERIOD_S = 10.0
+_BROAD_MARGIN_M = 3.0   # pairs are examined exactly when their footprints may be within this
+
+
+# --- footprint geometry (pure, vectorised) ---------------------------------------------------
+
+def footprint_corners(x: np.ndarray, y: np.ndarray, heading_rad: np.ndarray, length_m: np.ndarray,
+                      width_m: np.ndarray) -> np.ndarray:
+    """(N, 4, 2) rectangle corners; (x, y) is the front bumper centre."""
+    c, s = np.cos(heading_rad), np.sin(heading_rad)
+    hw = np.asarray(width_m, dtype=float) / 2.0
+    ln = np.asarray(length_m, dtype=float)
+    fx, fy = -s * hw, c * hw                     # left normal * half width
+    bx, by = x - c * ln, y - s * ln              # rear centre
+    return np.stack([
+        np.stack([x + fx, y + fy], -1), np.stack([x - fx, y - fy], -1),
+        np.stack([bx - fx, by - fy], -1), np.stack([bx + fx, by + fy], -1),
+    ], axis=1)
+
+
+def _point_segment_dist(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    ab = b - a
+    denom = np.maximum((ab * ab).sum(-1), 1e-12)
+    t = np.clip(((p - a) * ab).sum(-1) / denom, 0.0, 1.0)
+    proj = a + t[..., None] * ab
+    return np.sqrt(((p - proj) ** 2).sum(-1))
+
+
+def _overlap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Separating-axis test for (P, 4, 2) rectangles: True where they intersect."""
+    edges = np.concatenate([a[:, 1:3] - a[:, 0:2], b[:, 1:3] - b[:, 0:2]], axis=1)   # (P, 4, 2)
+    axes = np.stack([-edges[..., 1], edges[..., 0]], -1)
+    pa = np.einsum("pcd,pad->pca", a, axes)      # (P, 4 corners, 4 axes)
+    pb = np.einsum("pcd,pad->pca", b, axes)
+    separated = (pa.max(1) < pb.min(1)) | (pb.max(1) < pa.min(1))
+    return ~separated.any(1)
+
+
+def rectangle_gaps(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance between paired convex quadrilaterals (P, 4, 2); 0 where they overlap."""
+    n = a.shape[0]
+    if n == 0:
+        return np.zeros(0)
+    src = np.concatenate([a, b])                 # corners of one ...
+    dst = np.concatenate([b, a])                 # ... against the edges of the other
+    p = src[:, :, None, :]
+    s0 = dst[:, None, :, :]
+    s1 = np.roll(dst, -1, axis=1)[:, None, :, :]
+    d = _point_segment_dist(p, s0, s1).reshape(2, n, 16).min(axis=(0, 2))
+    return np.where(_overlap(a, b), 0.0, d)
+
+
+def candidate_pairs(cx: np.ndarray, cy: np.ndarray, reach_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs (i < j) whose centres are within ``reach_m`` (uniform grid, half neighbourhood)."""
+    n = cx.shape[0]
+    if n < 2:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    gx = np.floor(cx / reach_m).astype(np.int64)
+    gy = np.floor(cy / reach_m).astype(np.int64)
+    gx -= gx.min()
+    gy -= gy.min()
+    stride = int(gy.max()) + 3
+    key = gx * stride + (gy + 1)
+    order = np.argsort(key, kind="stable")
+    sorted_key = key[order]
+    out_i, out_j = [], []
+    for dx, dy in ((0, 0), (1, -1), (1, 0), (1, 1), (0, 1)):
+        target = (gx + dx) * stride + (gy + 1 + dy)
+        lo = np.searchsorted(sorted_key, target, side="left")
+        hi = np.searchsorted(sorted_key, target, side="right")
+        counts = hi - lo
+        total = int(counts.sum())
+        if total == 0:
+            continue
+        src = np.repeat(np.arange(n), counts)
+        offs = np.arange(total) - np.repeat(np.cumsum(counts) - counts, counts)
+        dst = order[np.repeat(lo, counts) + offs]
+        if dx == 0 and dy == 0:
+            keep = src < dst
+            src, dst = src[keep], dst[keep]
+        out_i.append(src)
+        out_j.append(dst)
+    if not out_i:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    i = np.concatenate(out_i)
+    j = np.concatenate(out_j)
+    close = np.hypot(cx[i] - cx[j], cy[i] - cy[j]) <= reach_m
+    i, j = i[close], j[close]
+    return np.minimum(i, j), np.maximum(i, j)
+
+
+def pairwise_gaps(x, y, heading_rad, length_m, width_m, margin_m: float = _BROAD_MARGIN_M):
+    """(i, j, gap_m) of every pair whose footprints may be within ``margin_m`` of each other."""
+    x = np.asarray(x, dtype=float)
+    y = np.asarray(y, dtype=float)
+    h = np.asarray(heading_rad, dtype=float)
+    ln = np.asarray(length_m, dtype=float)
+    wd = np.asarray(width_m, dtype=float)
+    if x.shape[0] < 2:
+        empty = np.zeros(0, dtype=np.int64)
+        return empty, empty, np.zeros(0)
+    cx = x - np.cos(h) * ln / 2.0
+    cy = y - np.sin(h) * ln / 2.0
+    radius = float(np.max(np.hypot(ln, wd))) / 2.0
+    i, j = candidate_pairs(cx, cy, 2.0 * radius + margin_m)
+    corners = footprint_corners(x, y, h, ln, wd)
+    return i, j, rectangle_gaps(corners[i], corners[j])
+
+
+# --- results ----------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class RunMetadata:
+    controller: str
+    layout: int
+    density: str
+    seed: int
+    duration_s: float
+
+    @classmethod
+    def from_spec(cls, spec) -> RunMetadata:
+        return cls(controller=spec.controller, layout=spec.layout, density=spec.density, seed=spec.seed,
+                   duration_s=float(spec.duration_s))
+
+
+@dataclass(frozen=True)
+class TimeseriesRow:
+    time_s: float
+    active_vehicles: int
+    mean_time_loss_s: float       # eq. 3 over the vehicles active now (their loss so far)
+    mean_speed_mps: float         # eq. 4
+    vehicles_arrived: int
+    vehicles_waiting_to_enter: int
+
+
+@dataclass(frozen=True)
+class RunMetrics:
+    controller: str
+    layout: int
+    density: str
+    seed: int
+    duration_s: float
+    simulated_s: float
+    vehicles_departed: int
+    vehicles_arrived: int
+    vehicles_active_at_end: int
+    vehicles_waiting_to_enter: int
+    mean_time_loss_s: float            # every departed vehicle (active ones: loss so far)
+    mean_time_loss_arrived_s: float    # arrived vehicles only (SUMO tripinfo without unfinished)
+    mean_depart_delay_s: float         # departed vehicles
+    mean_speed_mps: float              # over all vehicle-steps (time average of eq. 4, weighted)
+    throughput_veh_per_h: float
+    gap_violations: int
+    min_gap_m: float                   # nan when no two vehicles were ever within 2 * radius + 3 m
+    abrupt_decelerations: int
+    sumo_emergency_braking_warnings: int
+    sumo_collisions: int
+    wall_time_s: float = math.nan      # filled by the caller
+    real_time_factor: float = math.nan
+
+    def with_wall_time(self, wall_time_s: float) -> RunMetrics:
+        rtf = self.simulated_s / wall_time_s if wall_time_s > 0 else math.nan
+        return replace(self, wall_time_s=wall_time_s, real_time_factor=rtf)
+
+    def to_json_dict(self) -> dict[str, object]:
+        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+                for k, v in asdict(self).items()}
+
+
+def _nanmean(values: np.ndarray) -> float:
+    return float(values.mean()) if values.size else math.nan
+
+
+class MetricsCollector:
+    """Feed it every step with ``update``; ``result()`` at any time."""
+
+    def __init__(self, metadata, speed_limit_mps: float, step_length_s: float, *,
+                 lane_speed_limits_mps: Mapping[str, float] | None = None,
+                 planned_departures_s: Mapping[str, float] | None = None,
+                 gap_threshold_m: float = GAP_THRESHOLD_M, abrupt_decel_mps2: float = ABRUPT_DECEL_MPS2,
+                 timeseries_period_s: float = TIMESERIES_PERIOD_S) -> None:
+        if not isinstance(metadata, RunMetadata):
+            metadata = RunMetadata.from_spec(metadata)
+        for name, value in (("speed_limit_mps", speed_limit_mps), ("step_length_s", step_length_s),
+                            ("gap_threshold_m", gap_threshold_m), ("abrupt_decel_mps2", abrupt_decel_mps2),
+                            ("timeseries_period_s", timeseries_period_s)):
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a positive finite number, got {value}")
+        self.metadata = metadata
+        self.speed_limit_mps = float(speed_limit_mps)
+        self.dt = float(step_length_s)
+        self.lane_speed = dict(lane_speed_limits_mps or {})
+        self.planned = dict(planned_departures_s or {})
+        self.gap_threshold_m = float(gap_threshold_m)
+        self.abrupt_decel_mps2 = float(abrupt_decel_mps2)
+        self._ts_every = max(1, round(timeseries_period_s / step_length_s))
+        # per-vehicle accumulators in growable arrays, slot per vehicle id
+        self._slot: dict[str, int] = {}
+        cap = 1024
+        self._time_loss = np.zeros(cap)
+        self._prev_speed = np.full(cap, np.nan)
+        self._abrupt = np.zeros(cap, dtype=bool)
+        self._arrived_flag = np.zeros(cap, dtype=bool)
+        self._depart_delay: list[float] = []
+        self._speed_sum = 0.0
+        self._speed_count = 0
+        self._departed = 0
+        self._arrived = 0
+        self._active = 0
+        self._waiting = 0
+        self._time_s = 0.0
+        self._close_pairs: set[tuple[str, str]] = set()
+        self.gap_violations = 0
+        self.min_gap_m = math.inf
+        self.abrupt_decelerations = 0
+        self.sumo_emergency_braking = 0
+        self.sumo_collisions = 0
+        self._rows: list[TimeseriesRow] = []
+
+    @classmethod
+    def for_session(cls, session) -> MetricsCollector:
+        """Collector for a started SumoSession: lane limits from its map, planned departures from
+        its route file."""
+        spec = session.files.spec
+        return cls.for_scenario(session.files, session.intersection_map(), spec.speed_limit_mps,
+                                spec.step_length_s)
+
+    @classmethod
+    def for_scenario(cls, files, imap: IntersectionMap, speed_limit_mps: float | None = None,
+                     step_length_s: float | None = None) -> MetricsCollector:
+        spec = files.spec
+        return cls(RunMetadata.from_spec(spec), speed_limit_mps or spec.speed_limit_mps,
+                   step_length_s or spec.step_length_s,
+                   lane_speed_limits_mps={lane.lane_id: lane.speed_limit_mps for lane in imap.lanes},
+                   planned_departures_s=files.planned_departures())
+
+    # --- feeding ------------------------------------------------------------------------------
+    def _slots_for(self, ids: list[str]) -> np.ndarray:
+        for vid in ids:
+            if vid not in self._slot:
+                self._slot[vid] = len(self._slot)
+        n = len(self._slot)
+        if n > self._time_loss.shape[0]:
+            cap = max(n, 2 * self._time_loss.shape[0])
+            self._time_loss = np.concatenate([self._time_loss, np.zeros(cap - self._time_loss.shape[0])])
+            grow = cap - self._prev_speed.shape[0]
+            self._prev_speed = np.concatenate([self._prev_speed, np.full(grow, np.nan)])
+            self._abrupt = np.concatenate([self._abrupt, np.zeros(grow, dtype=bool)])
+            self._arrived_flag = np.concatenate([self._arrived_flag, np.zeros(grow, dtype=bool)])
+        return np.fromiter((self._slot[v] for v in ids), dtype=np.int64, count=len(ids))
+
+    def add_sumo_warnings(self, emergency_braking: int = 0, collisions: int = 0) -> None:
+        self.sumo_emergency_braking += int(emergency_braking)
+        self.sumo_collisions += int(collisions)
+
+    def update(self, snapshot: StateSnapshot, departed_ids: Iterable[str] = (),
+               arrived_ids: Iterable[str] = (), pending: int | Iterable[str] = 0,
+               sumo_warnings=None) -> None:
+        dt = self.dt
+        self._time_s = snapshot.time_s
+        insert_time = snapshot.time_s - dt
+        just_departed = set(departed_ids)
+        for vid in just_departed:
+            self._departed += 1
+            planned = self.planned.get(vid)
+            if planned is not None:
+                self._depart_delay.append(max(0.0, insert_time - planned))
+        for vid in arrived_ids:
+            self._arrived += 1
+            slot = self._slot.get(vid)
+            if slot is not None:
+                self._arrived_flag[slot] = True
+        self._waiting = pending if isinstance(pending, int) else len(tuple(pending))
+        if sumo_warnings is not None:
+            self.add_sumo_warnings(sumo_warnings.emergency_braking, sumo_warnings.collisions)
+
+        vehicles = snapshot.vehicles
+        self._active = len(vehicles)
+        if vehicles:
+            ids = [v.id for v in vehicles]
+            slots = self._slots_for(ids)
+            speed = np.fromiter((v.speed_mps for v in vehicles), dtype=float, count=len(vehicles))
+            vmax = np.fromiter((self.lane_speed.get(v.lane_id, self.speed_limit_mps) for v in vehicles),
+                               dtype=float, count=len(vehicles))
+            vmax = np.where(vmax > 0, vmax, self.speed_limit_mps)
+            # SUMO inserts at the end of a step: no movement, so no time loss, in the insertion step
+            moved = np.fromiter((v.id not in just_departed for v in vehicles), dtype=bool,
+                                count=len(vehicles))
+            self._time_loss[slots] += np.where(moved, dt * np.clip(1.0 - speed / vmax, 0.0, 1.0), 0.0)
+            self._speed_sum += float(speed.sum())
+            self._speed_count += len(vehicles)
+            # abrupt decelerations, once per episode
+            prev = self._prev_speed[slots]
+            decel = (prev - speed) / dt
+            abrupt_now = np.nan_to_num(decel, nan=0.0) > self.abrupt_decel_mps2
+            self.abrupt_decelerations += int((abrupt_now & ~self._abrupt[slots]).sum())
+            self._abrupt[slots] = abrupt_now
+            self._prev_speed[slots] = speed
+            self._update_gaps(vehicles, ids)
+        else:
+            self._close_pairs = set()
+
+        if snapshot.step % self._ts_every == 0:
+            self._rows.append(self._row(snapshot))
+
+    def _update_gaps(self, vehicles, ids: list[str]) -> None:
+        n = len(vehicles)
+        arr = np.array([(v.x_m, v.y_m, v.heading_rad, v.length_m, v.width_m) for v in vehicles], dtype=float)
+        i, j, gaps = pairwise_gaps(arr[:, 0], arr[:, 1], arr[:, 2], arr[:, 3], arr[:, 4])
+        if n < 2 or gaps.size == 0:
+            self._close_pairs = set()
+            return
+        self.min_gap_m = min(self.min_gap_m, float(gaps.min()))
+        close = gaps < self.gap_threshold_m
+        now = set()
+        for a, b in zip(i[close].tolist(), j[close].tolist(), strict=True):
+            ia, ib = ids[a], ids[b]
+            now.add((ia, ib) if ia < ib else (ib, ia))
+        self.gap_violations += len(now - self._close_pairs)
+        self._close_pairs = now
+
+    def _row(self, snapshot: StateSnapshot) -> TimeseriesRow:
+        if snapshot.vehicles:
+            slots = np.fromiter((self._slot[v.id] for v in snapshot.vehicles), dtype=np.int64)
+            loss = float(self._time_loss[slots].mean())
+            speed = float(np.mean([v.speed_mps for v in snapshot.vehicles]))
+        else:
+            loss = speed = math.nan
+        return TimeseriesRow(time_s=round(snapshot.time_s, 6), active_vehicles=len(snapshot.vehicles),
+                             mean_time_loss_s=loss, mean_speed_mps=speed, vehicles_arrived=self._arrived,
+                             vehicles_waiting_to_enter=self._waiting)
+
+    # --- results ------------------------------------------------------------------------------
+    def time_loss_of(self, vehicle_id: str) -> float:
+        return float(self._time_loss[self._slot[vehicle_id]])
+
+    def timeseries_rows(self) -> list[TimeseriesRow]:
+        return list(self._rows)
+
+    def result(self) -> RunMetrics:
+        n = len(self._slot)
+        loss = self._time_loss[:n]
+        arrived = self._arrived_flag[:n]
+        m = self.metadata
+        simulated = self._time_s
+        return RunMetrics(
+            controller=m.controller, layout=m.layout, density=m.density, seed=m.seed,
+            duration_s=m.duration_s, simulated_s=simulated,
+            vehicles_departed=self._departed, vehicles_arrived=self._arrived,
+            vehicles_active_at_end=self._active, vehicles_waiting_to_enter=self._waiting,
+            mean_time_loss_s=_nanmean(loss), mean_time_loss_arrived_s=_nanmean(loss[arrived]),
+            mean_depart_delay_s=_nanmean(np.asarray(self._depart_delay)),
+            mean_speed_mps=self._speed_sum / self._speed_count if self._speed_count else math.nan,
+            throughput_veh_per_h=self._arrived * 3600.0 / simulated if simulated > 0 else math.nan,
+            gap_violations=self.gap_violations,
+            min_gap_m=self.min_gap_m if math.isfinite(self.min_gap_m) else math.nan,
+            abrupt_decelerations=self.abrupt_decelerations,
+            sumo_emergency_braking_warnings=self.sumo_emergency_braking,
+            sumo_collisions=self.sumo_collisions,
+        )
