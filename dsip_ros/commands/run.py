@@ -33,8 +33,19 @@ def available(module: str) -> bool:
         return False
 
 
+def planner_ready() -> bool:
+    """The planner node exists AND its shipped diffusion prior (planner_node/models/prior.pt) is there."""
+    if not available(PLANNER_MODULE):
+        return False
+    spec = importlib.util.find_spec("planner_node")
+    if spec is None or not spec.submodule_search_locations:
+        return False
+    return any((Path(loc) / "models" / "prior.pt").is_file() for loc in spec.submodule_search_locations)
+
+
 def best_controller() -> str:
-    return "dsip" if available(PLANNER_MODULE) else "fixed-time"
+    """dsip when the planner can run here, else the fixed-time signal baseline."""
+    return "dsip" if planner_ready() else "fixed-time"
 
 
 def add_run_arguments(p: argparse.ArgumentParser) -> None:

@@ -17,13 +17,15 @@ from dsip_ros.config import RunConfig, ScenarioChoice
 pytestmark = pytest.mark.integration
 
 REPO = Path(__file__).resolve().parents[2]
+# the `dsip` entry point (not `python -m dsip_ros.cli`, whose __main__ copy of CliError is a different class)
+DSIP = (sys.executable, "-c", "from dsip_ros.cli import main; raise SystemExit(main())")
 FAKE_PLANNER = (sys.executable, str(REPO / "tests" / "helpers" / "fake_planner.py"))
 WALL_FIELDS = {"wall_time_s", "real_time_factor", "lockstep_wait_wall_s", "peak_rss_mb_all_children"}
 
 
 def dsip_run(out: Path, *args: str, timeout: float = 240) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "dsip_ros.cli", "run", "--out", str(out), "--no-progress", *args],
+        [*DSIP, "run", "--out", str(out), "--no-progress", *args],
         cwd=REPO, capture_output=True, text=True, timeout=timeout, check=False,
     )
 
