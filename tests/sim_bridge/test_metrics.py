@@ -1,0 +1,214 @@
+"""Metrics on synthetic snapshots: footprint gaps, time loss, abrupt decelerations, episodes."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from dsip_ros.types import StateSnapshot, VehicleState
+from sim_bridge.metrics import (
+    MetricsCollector,
+    RunMetadata,
+    candidate_pairs,
+    footprint_corners,
+    pairwise_gaps,
+    rectangle_gaps,
+)
+
+META = RunMetadata(controller="test", layout=4, density="MedD", seed=0, duration_s=100.0)
+DT = 0.1
+
+
+def veh(vid, x, y, heading=0.0, speed=0.0, lane="L_0", length=5.0, width=1.8) -> VehicleState:
+    return VehicleState(id=vid, x_m=x, y_m=y, heading_rad=heading, speed_mps=speed, accel_mps2=0.0,
+                        lane_id=lane, route_edges=("L",), length_m=length, width_m=width)
+
+
+def snap(step, *vehicles) -> StateSnapshot:
+    return StateSnapshot(step=step, time_s=round(step * DT, 9), step_length_s=DT, vehicles=tuple(vehicles))
+
+
+def gap_of(a: VehicleState, b: VehicleState) -> float:
+    ca = footprint_corners(*(np.array([v]) for v in (a.x_m, a.y_m, a.heading_rad, a.length_m, a.width_m)))
+    cb = footprint_corners(*(np.array([v]) for v in (b.x_m, b.y_m, b.heading_rad, b.length_m, b.width_m)))
+    return float(rectangle_gaps(ca, cb)[0])
+
+
+# --- geometry --------------------------------------------------------------------------------
+
+def test_footprint_extends_backwards_from_the_front_bumper():
+    one = [np.array([v]) for v in (0.0, 0.0, 0.0, 5.0, 2.0)]
+    c = footprint_corners(*one)[0]
+    assert c[:, 0].min() == pytest.approx(-5.0) and c[:, 0].max() == pytest.approx(0.0)
+    assert c[:, 1].min() == pytest.approx(-1.0) and c[:, 1].max() == pytest.approx(1.0)
+    north = footprint_corners(np.array([0.0]), np.array([0.0]), np.array([math.pi / 2]), np.array([5.0]),
+                              np.array([2.0]))[0]
+    assert north[:, 1].min() == pytest.approx(-5.0) and north[:, 1].max() == pytest.approx(0.0)
+
+
+def test_queued_vehicles_at_min_gap_are_2_5_m_apart():
+    assert gap_of(veh("a", 0.0, 0.0), veh("b", -7.5, 0.0)) == pytest.approx(2.5)
+
+
+def test_side_by_side_in_adjacent_lanes():
+    assert gap_of(veh("a", 0.0, 0.0), veh("b", 0.0, 3.5)) == pytest.approx(3.5 - 1.8)
+    assert gap_of(veh("a", 0.0, 0.0), veh("b", 0.0, 3.2)) == pytest.approx(1.4)   # < 1.5 with 3.2 m lanes
+
+
+def test_overlap_and_crossing_give_zero():
+    assert gap_of(veh("a", 0.0, 0.0), veh("b", -2.0, 0.5)) == 0.0
+    # perpendicular, crossing through the middle (no corner inside the other rectangle):
+    # b faces north, so its body runs from y = 2 back to y = -2
+    crossing = veh("b", -1.25, 2.0, heading=math.pi / 2, length=4.0, width=0.5)
+    assert gap_of(veh("a", 2.5, 0.0), crossing) == 0.0
+    facing_south = veh("b", -1.25, 2.0, heading=-math.pi / 2, length=4.0, width=0.5)   # body y in [2, 6]
+    assert gap_of(veh("a", 2.5, 0.0), facing_south) == pytest.approx(2.0 - 0.9)
+
+
+def test_corner_to_corner_distance():
+    # b rotated 90 deg, its nearest corner diagonally off a's front-left corner by (1, 1)
+    a = veh("a", 0.0, 0.0)                                   # corners x in [-5, 0], y in [-0.9, 0.9]
+    b = veh("b", 1.9, 1.9 + 5.0, heading=math.pi / 2)        # x in [1, 2.8], y in [1.9, 6.9]
+    assert gap_of(a, b) == pytest.approx(math.hypot(1.0, 1.0))
+
+
+def test_rectangle_gaps_agree_with_sampled_perimeters():
+    rng = np.random.default_rng(0)
+    a_c, b_c = [], []
+    for _ in range(200):
+        a_c.append((rng.uniform(-5, 5), rng.uniform(-5, 5), rng.uniform(-np.pi, np.pi)))
+        b_c.append((rng.uniform(-5, 5), rng.uniform(-5, 5), rng.uniform(-np.pi, np.pi)))
+    a_c, b_c = np.array(a_c), np.array(b_c)
+    ln, wd = np.full(200, 4.5), np.full(200, 1.8)
+    ca = footprint_corners(a_c[:, 0], a_c[:, 1], a_c[:, 2], ln, wd)
+    cb = footprint_corners(b_c[:, 0], b_c[:, 1], b_c[:, 2], ln, wd)
+    gaps = rectangle_gaps(ca, cb)
+    t = np.linspace(0, 1, 200, endpoint=False)
+
+    def perimeter(c):
+        return np.concatenate([c[k] + t[:, None] * (c[(k + 1) % 4] - c[k]) for k in range(4)])
+
+    checked = 0
+    for k in range(200):
+        pa, pb = perimeter(ca[k]), perimeter(cb[k])
+        sampled = np.sqrt(((pa[:, None] - pb[None]) ** 2).sum(-1)).min()
+        if gaps[k] > 0:
+            assert sampled + 1e-9 >= gaps[k] and sampled - gaps[k] < 0.05
+            checked += 1
+        else:
+            # overlapping: perimeters cross or one contains the other -> sampled distance is tiny or a
+            # corner of one lies inside the other
+            assert sampled < 0.05 or _contains(ca[k], cb[k]) or _contains(cb[k], ca[k])
+    assert checked > 50
+
+
+def _contains(outer, inner) -> bool:
+    p = inner[0]
+    signs = [np.cross(outer[(k + 1) % 4] - outer[k], p - outer[k]) for k in range(4)]
+    return all(s >= 0 for s in signs) or all(s <= 0 for s in signs)
+
+
+def test_candidate_pairs_equal_brute_force():
+    rng = np.random.default_rng(1)
+    x, y = rng.uniform(-60, 60, 400), rng.uniform(-60, 60, 400)
+    i, j = candidate_pairs(x, y, 8.0)
+    got = set(zip(i.tolist(), j.tolist(), strict=True))
+    d = np.hypot(x[:, None] - x[None], y[:, None] - y[None])
+    bi, bj = np.nonzero(np.triu(d <= 8.0, 1))
+    assert got == set(zip(bi.tolist(), bj.tolist(), strict=True))
+    assert len(got) == i.size                                   # each pair once
+
+
+def test_pairwise_gaps_skips_far_pairs_and_handles_tiny_inputs():
+    i, _, g = pairwise_gaps([0.0, 100.0], [0.0, 0.0], [0.0, 0.0], [5.0, 5.0], [1.8, 1.8])
+    assert i.size == 0 and g.size == 0
+    i, _, g = pairwise_gaps([0.0], [0.0], [0.0], [5.0], [1.8])
+    assert g.size == 0
+
+
+# --- collector -------------------------------------------------------------------------------
+
+def collector(**kwargs) -> MetricsCollector:
+    return MetricsCollector(META, 13.89, DT, **kwargs)
+
+
+def test_time_loss_accumulates_sumo_formula_and_skips_insertion_step():
+    mc = collector(lane_speed_limits_mps={"slow_0": 10.0})
+    mc.update(snap(1, veh("a", 0, 0, speed=0.0)), departed_ids=["a"])          # insertion step: no loss
+    for k in range(2, 12):
+        mc.update(snap(k, veh("a", 0, 0, speed=13.89 / 2)))
+    assert mc.time_loss_of("a") == pytest.approx(10 * DT * 0.5)
+    for k in range(12, 22):
+        mc.update(snap(k, veh("a", 0, 0, speed=5.0, lane="slow_0")))          # lane limit 10 m/s
+    assert mc.time_loss_of("a") == pytest.approx(0.5 + 10 * DT * 0.5)
+    mc.update(snap(22, veh("a", 0, 0, speed=20.0)))                            # faster than allowed: 0
+    assert mc.time_loss_of("a") == pytest.approx(1.0)
+
+
+def test_depart_delay_throughput_waiting_and_speeds():
+    mc = collector(planned_departures_s={"a": 0.0, "b": 1.0})
+    mc.update(snap(31, veh("a", 0, 0, speed=4.0)), departed_ids=["a"], pending=["b", "c"])
+    mc.update(snap(32, veh("a", 0, 0, speed=6.0), veh("b", 50, 0, speed=2.0)), departed_ids=["b"], pending=3)
+    mc.update(snap(33, veh("b", 50, 0, speed=2.0)), arrived_ids=["a"], pending=0)
+    r = mc.result()
+    assert r.vehicles_departed == 2 and r.vehicles_arrived == 1 and r.vehicles_waiting_to_enter == 0
+    assert r.mean_depart_delay_s == pytest.approx(((3.0 - 0.0) + (3.1 - 1.0)) / 2)
+    assert r.mean_speed_mps == pytest.approx((4 + 6 + 2 + 2) / 4)
+    assert r.throughput_veh_per_h == pytest.approx(1 * 3600 / 3.3)
+    assert r.vehicles_active_at_end == 1
+    assert r.mean_time_loss_arrived_s == pytest.approx(DT * (1 - 6.0 / 13.89))
+
+
+def test_abrupt_decelerations_count_episodes():
+    mc = collector()
+    for k, v in enumerate([10.0, 8.9, 7.8, 7.7, 6.0, 6.0], start=1):
+        mc.update(snap(k, veh("a", 0, 0, speed=v)))
+    assert mc.result().abrupt_decelerations == 2       # 10->8.9->7.8 is one episode, 7.7->6.0 another
+
+
+def test_gap_violations_count_pair_episodes_and_min_gap():
+    mc = collector()
+    for k, g in enumerate([2.0, 1.4, 1.2, 2.0, 1.0], start=1):
+        mc.update(snap(k, veh("a", 0.0, 0.0), veh("b", -5.0 - g, 0.0)))
+    r = mc.result()
+    assert r.gap_violations == 2
+    assert r.min_gap_m == pytest.approx(1.0)
+
+
+def test_queue_at_min_gap_is_not_a_violation():
+    mc = collector()
+    queue = [veh(f"q{k}", -7.5 * k, 0.0) for k in range(30)]
+    queue += [veh(f"p{k}", -7.5 * k, 3.5) for k in range(30)]
+    mc.update(snap(1, *queue))
+    r = mc.result()
+    assert r.gap_violations == 0 and r.min_gap_m == pytest.approx(1.7)
+
+
+def test_timeseries_every_ten_seconds_is_eqs_3_and_4():
+    mc = collector()
+    for k in range(1, 251):
+        mc.update(snap(k, veh("a", 0, 0, speed=13.89), veh("b", 100, 0, speed=0.0)),
+                  departed_ids=["a", "b"] if k == 1 else ())
+    rows = mc.timeseries_rows()
+    assert [r.time_s for r in rows] == [10.0, 20.0]
+    assert rows[0].active_vehicles == 2 and rows[0].mean_speed_mps == pytest.approx(13.89 / 2)
+    assert rows[0].mean_time_loss_s == pytest.approx((0.0 + 99 * DT) / 2)
+
+
+def test_json_has_the_issue_fields_and_nulls_for_nan():
+    d = collector().result().with_wall_time(2.0).to_json_dict()
+    for key in ("controller", "layout", "density", "seed", "duration_s", "vehicles_departed",
+                "vehicles_arrived", "vehicles_waiting_to_enter", "mean_time_loss_s", "mean_depart_delay_s",
+                "mean_speed_mps", "throughput_veh_per_h", "gap_violations", "min_gap_m",
+                "abrupt_decelerations", "wall_time_s", "real_time_factor"):
+        assert key in d
+    assert d["mean_time_loss_s"] is None and d["wall_time_s"] == 2.0
+
+
+def test_bad_collector_arguments():
+    with pytest.raises(ValueError):
+        MetricsCollector(META, 0.0, DT)
+    with pytest.raises(ValueError):
+        MetricsCollector(META, 13.89, math.nan)
