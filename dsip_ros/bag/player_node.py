@@ -76,6 +76,15 @@ def make_player_node(reader: BagReader, config: PlaybackConfig):
             if self.clock_pub is not None:
                 self.clock_pub.publish(Clock(clock=Time(sec=bag_ns // _NS, nanosec=bag_ns % _NS)))
 
+        def wait_for_acks(self, timeout_s: float) -> None:
+            """Let reliable subscribers receive everything before the publishers go away."""
+            from rclpy.duration import Duration
+
+            deadline = time.monotonic() + timeout_s
+            for pub in self.publishers_by_topic.values():
+                left = max(deadline - time.monotonic(), 0.0)
+                pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9)))
+
         def wait_for_subscribers(self, timeout_s: float) -> list[str]:
             deadline = time.monotonic() + timeout_s
             pending = list(self.topics)
@@ -133,4 +142,5 @@ def play(node, reader: BagReader, config: PlaybackConfig,
             result.published[message.topic] += 1
         result.loops += 1
         if not config.loop or should_stop():
+            node.wait_for_acks(5.0)
             return result

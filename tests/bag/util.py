@@ -29,3 +29,40 @@ def write_string_bag(path: Path, n: int, period_s: float, topic: str = "/chat",
             log_ns = T0_NS + round(i * period_s * 1e9)
             writer.write(topic, data, log_ns, log_ns - 5)
     return payloads
+
+
+class LineWaiter:
+    """Collects a child's merged stdout in a thread; ``wait_for(text)`` returns once a line has it."""
+
+    def __init__(self, proc) -> None:
+        import threading
+
+        self.proc = proc
+        self.lines: list[str] = []
+        self._cond = threading.Condition()
+        self._thread = threading.Thread(target=self._drain, daemon=True)
+        self._thread.start()
+
+    def _drain(self) -> None:
+        for line in self.proc.stdout:
+            with self._cond:
+                self.lines.append(line.rstrip())
+                self._cond.notify_all()
+        with self._cond:
+            self._cond.notify_all()
+
+    def wait_for(self, text: str, timeout_s: float) -> bool:
+        import time
+
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while not any(text in line for line in self.lines):
+                left = deadline - time.monotonic()
+                if left <= 0 or not self._thread.is_alive():
+                    return any(text in line for line in self.lines)
+                self._cond.wait(timeout=min(left, 0.2))
+            return True
+
+    def join(self, timeout_s: float = 10.0) -> str:
+        self._thread.join(timeout=timeout_s)
+        return "\n".join(self.lines)

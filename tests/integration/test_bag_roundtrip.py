@@ -1,0 +1,134 @@
+"""Record every dsip_msgs type and standard ones with dsip-recorder, replay with dsip replay:
+the bytes are identical at every step, across processes; rosbags and mcap_ros2 decode the bag."""
+
+from __future__ import annotations
+
+import signal
+import sys
+import time
+from functools import partial
+from pathlib import Path
+
+import pytest
+import rclpy
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
+from rosbags.rosbag2 import Reader as RosbagsReader
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+from dsip_ros import topics
+from dsip_ros.bag.reader import BagReader
+from dsip_ros.qos import MAP_QOS
+from tests.bag.util import LineWaiter
+from tests.helpers.messages import filled, message_class
+
+pytestmark = pytest.mark.integration
+
+MSG_DIR = Path(__file__).resolve().parents[2] / "msgs" / "dsip_msgs" / "msg"
+TYPES = [
+    *sorted(f"dsip_msgs/msg/{p.stem}" for p in MSG_DIR.glob("*.msg")),
+    "std_msgs/msg/String", "std_msgs/msg/Header", "rosgraph_msgs/msg/Clock",
+    "geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/Twist", "builtin_interfaces/msg/Time",
+]
+QOS = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+PER_TYPE = 3
+
+
+def topic_of(type_name: str) -> str:
+    pkg, _, name = type_name.split("/")
+    return f"/rt/{pkg}_{name}"
+
+
+def _wait(cond, timeout_s: float, node: Node) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while not cond() and time.monotonic() < deadline:
+        rclpy.spin_once(node, timeout_sec=0.05)
+    return cond()
+
+
+def test_record_and_replay_are_byte_exact(spawn, tmp_path: Path) -> None:
+    bag = tmp_path / "bag"
+    rclpy.init()
+    node = Node("dsip_test_bag_roundtrip")
+    try:
+        # a latched map published BEFORE the recorder starts must still be recorded (transient local)
+        map_msg = filled(message_class("dsip_msgs/msg/IntersectionMap"))
+        map_pub = node.create_publisher(message_class("dsip_msgs/msg/IntersectionMap"), topics.MAP, MAP_QOS)
+        map_pub.publish(map_msg)
+        recorder = spawn([sys.executable, "-m", "dsip_ros.bag.recorder_node", "--output", str(bag),
+                          "--custom", "scenario=roundtrip", "seed=5"])
+        rec_out = LineWaiter(recorder)
+        assert rec_out.wait_for("RECORDER READY", 30), rec_out.join(1)
+        pubs = {t: node.create_publisher(message_class(t), topic_of(t), QOS) for t in TYPES}
+        assert _wait(lambda: all(p.get_subscription_count() > 0 for p in pubs.values()), 30, node), \
+            "the recorder did not subscribe to every new topic"
+        sent: dict[str, list] = {topic_of(t): [] for t in TYPES}
+        for _ in range(PER_TYPE):
+            for t in TYPES:
+                msg = filled(message_class(t))
+                pubs[t].publish(msg)
+                sent[topic_of(t)].append(msg)
+        sent[topics.MAP] = [map_msg]
+        type_of = {topic_of(t): message_class(t) for t in TYPES}
+        type_of[topics.MAP] = type(map_msg)
+        _wait(lambda: False, 1.5, node)
+        recorder.send_signal(signal.SIGINT)
+        assert recorder.wait(timeout=30) == 0
+        assert rec_out.wait_for("RECORDER DONE", 5), rec_out.join(1)
+
+        with BagReader(bag) as reader:
+            recorded: dict[str, list[bytes]] = {}
+            for m in reader.messages(list(sent)):
+                recorded.setdefault(m.topic, []).append(m.data)
+            meta = reader.metadata
+            definitions = {s.topic.type: reader.definition(s.topic.type) for s in meta.topics}
+        # the recorded bytes are the CDR as DDS delivered it (alignment padding included, which
+        # Fast CDR does not zero): they decode to exactly the published messages
+        assert {t: len(v) for t, v in recorded.items()} == {t: len(v) for t, v in sent.items()}
+        for topic, datas in recorded.items():
+            assert [deserialize_message(d, type_of[topic]) for d in datas] == sent[topic], topic
+        assert meta.custom == {"scenario": "roundtrip", "seed": "5"}
+        assert meta.topic(topics.MAP).topic.offered_qos[0].durability == "transient_local"
+        assert meta.topic(topic_of("std_msgs/msg/String")).message_count == PER_TYPE
+
+        # rosbags, with the types registered from the bag's own ros2msg schemas
+        store = get_typestore(Stores.ROS2_JAZZY)
+        for type_name, (encoding, text) in definitions.items():
+            assert encoding == "ros2msg", f"{type_name} has no ros2msg schema"
+            store.register(get_types_from_msg(text, type_name))
+        with RosbagsReader(bag) as rr:
+            conns = [c for c in rr.connections if c.topic in sent]
+            decoded = [store.deserialize_cdr(raw, c.msgtype) for c, _, raw in rr.messages(connections=conns)]
+        assert len(decoded) == sum(len(v) for v in sent.values())
+        strings = [d.data for d in decoded if hasattr(d, "data") and isinstance(d.data, str)]
+        assert len(strings) == PER_TYPE
+        # mcap_ros2 decodes every message from the schemas alone
+        with next(bag.glob("*.mcap")).open("rb") as f:
+            n = sum(1 for item in make_reader(f, decoder_factories=[DecoderFactory()])
+                    .iter_decoded_messages(topics=list(sent)))
+        assert n == sum(len(v) for v in sent.values())
+
+        # replay into raw subscriptions of this process (our own latched map publisher goes first)
+        node.destroy_publisher(map_pub)
+        received: dict[str, list[bytes]] = {t: [] for t in sent}
+        def on_raw(topic: str, data: bytes) -> None:
+            received[topic].append(data)
+
+        for t in TYPES:
+            node.create_subscription(message_class(t), topic_of(t), partial(on_raw, topic_of(t)), QOS,
+                                     raw=True)
+        node.create_subscription(message_class("dsip_msgs/msg/IntersectionMap"), topics.MAP,
+                                 lambda data: received[topics.MAP].append(data), MAP_QOS, raw=True)
+        player = spawn([sys.executable, "-m", "dsip_ros.cli", "replay", str(bag), "--rate", "5",
+                        "--wait-for-subscribers", "30", "--topics", *sent])
+        done = _wait(lambda: all(len(received[t]) >= len(recorded[t]) for t in sent), 60, node)
+        out = LineWaiter(player)
+        assert player.wait(timeout=30) == 0, out.join()
+        assert done, f"replay incomplete: { {t: len(v) for t, v in received.items()} }"
+        assert received == recorded, "replayed bytes differ from the recorded ones"
+    finally:
+        node.destroy_node()
+        rclpy.shutdown()
