@@ -1,0 +1,413 @@
+"""Guided, batched trajectory sampling: the planner-side loop that calls the model and the scheduler.
+
+One call plans every vehicle of a query (B vehicles x S samples in ONE forward pass per denoising
+step). Per vehicle the input is a :class:`VehicleQuery` (world frame): start position/heading/speed,
+goal, the reference path ahead (``planner_node.prior.paths.reference_path``), optional collision
+disks (``DiskConstraint``, time indices h of this query's horizon) and an optional warm start (the
+previous plan, see :func:`shift_plan`). The loop, per denoising step m (eqs. 14-17)::
+
+    x[:, 0] = start                                   # inpainting of the known start
+    eps = model(x, t, cond)                           # lambda_p > 0 (use_prior); eps = 0 otherwise
+    out = scheduler.step(eps, t, x, noise)            # mean mu^{m-1}, beta_{m-1}, prev = mu + sigma z
+    mu_hat = mu - eta * beta * grad L(mu)             # eq. 17, L of eq. 12, in metres (start frame)
+    x = mu_hat + (out.prev_sample - out.mean)
+
+Guidance runs in the last ``guide_fraction`` of the steps (``guide_iters`` gradient steps each,
+per-waypoint step clipped to ``max_guide_step_m``) and ``final_guide_iters`` more steps on the
+result, with step size ``final_step`` (eta * beta for the last step is tiny). The gradient is taken
+in metres, so every waypoint moves by the same metric step whatever its normalisation.
+
+Warm start: the previous plan shifted to the current time (``VehicleQuery.warm_xy_m``) is encoded,
+re-noised to the ``warm_steps``-th last timestep (eq. 13) and denoised in ``warm_steps`` steps.
+
+Guidance only (``use_prior=False``, lambda_p = 0): no network at all. x starts from the same
+Gaussian noise decoded to metres (normaliser mean + std * z, i.e. the prior's x_T seen in metres)
+and ``guidance_only_iters`` plain gradient-descent steps of eq. 12 follow (step ``final_step``):
+what the costs alone produce, with as many gradient evaluations as the learned path uses or more.
+
+Validation: non-finite starts, headings, speeds, goals, paths, disks or warm starts raise
+:class:`InvalidQueryError` naming the vehicle (``find_invalid`` lists all of them so a caller can drop
+them and plan the others); nothing is computed before validation, and rows never interact.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from dsip_ros.types import DiskConstraint, Trajectory
+from planner_node.diffusion import make_scheduler
+from planner_node.guidance import DISK_FIELDS, GuidanceTerms, GuidanceWeights, disk_violations, total_cost
+from planner_node.prior.checkpoint import Prior
+from planner_node.prior.representation import build_condition
+
+
+class InvalidQueryError(ValueError):
+    """A vehicle's query holds NaN/inf or is malformed; ``vehicle_id`` and ``index`` name it."""
+
+    def __init__(self, vehicle_id: str, index: int, reason: str) -> None:
+        super().__init__(f"vehicle {vehicle_id!r} (batch index {index}): {reason}")
+        self.vehicle_id = vehicle_id
+        self.index = index
+        self.reason = reason
+
+
+@dataclass(frozen=True, eq=False)
+class VehicleQuery:
+    """One vehicle of a planning query, world frame (metres, REP-103 radians)."""
+
+    vehicle_id: str
+    start_xy_m: tuple[float, float]
+    heading_rad: float
+    speed_mps: float
+    goal_xy_m: tuple[float, float]
+    reference_path_xy_m: np.ndarray
+    disks: tuple[DiskConstraint, ...] = ()
+    warm_xy_m: np.ndarray | None = None  # (H, 2) previous plan at now + h * dt (see shift_plan)
+
+
+@dataclass(frozen=True)
+class SamplerConfig:
+    scheduler: str = "ddim"          # "ddim" | "ddpm"
+    num_steps: int = 5               # denoising steps from noise
+    warm_steps: int = 2              # denoising steps after re-noising a warm start
+    samples_per_vehicle: int = 1
+    ddim_eta: float = 0.0
+    use_prior: bool = True           # False: lambda_p = 0, guidance only
+    eta: float = 1.0                 # guidance step size of eq. 17
+    guide_fraction: float = 0.6      # guide the last fraction of the denoising steps
+    guide_iters: int = 1
+    final_guide_iters: int = 4
+    final_step: float = 0.2          # step size of the final guidance iterations
+    max_guide_step_m: float = 2.0
+    guidance_only_iters: int = 60
+    weights: GuidanceWeights = field(default_factory=GuidanceWeights)
+    lane_mode: str = "segments"
+    lane_points: int = 48            # reference points per vehicle for the lane cost
+    lane_back_m: float = 6.0         # lane points start this far behind the start
+    clip_sample_range: float | None = 6.0
+    seed: int | None = 0             # None: nondeterministic noise
+    threads: int | None = None       # torch.set_num_threads when set
+
+    def __post_init__(self) -> None:
+        if self.scheduler not in ("ddim", "ddpm"):
+            raise ValueError(f"scheduler must be 'ddim' or 'ddpm', got {self.scheduler!r}")
+        for name in ("num_steps", "warm_steps", "samples_per_vehicle", "lane_points"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"SamplerConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if self.warm_steps > self.num_steps:
+            raise ValueError(f"warm_steps ({self.warm_steps}) must be <= num_steps ({self.num_steps})")
+        if not 0.0 <= self.guide_fraction <= 1.0:
+            raise ValueError(f"guide_fraction must be in [0, 1], got {self.guide_fraction}")
+        for name in ("eta", "final_step", "max_guide_step_m"):
+            v = getattr(self, name)
+            if not (v >= 0 and math.isfinite(v)):
+                raise ValueError(f"SamplerConfig.{name} must be finite and >= 0, got {v}")
+        if self.lane_mode not in ("segments", "points"):
+            raise ValueError(f"lane_mode must be 'segments' or 'points', got {self.lane_mode!r}")
+
+
+@dataclass(frozen=True, eq=False)
+class SampleResult:
+    """World-frame samples of one call; index b follows the query order."""
+
+    vehicle_ids: tuple[str, ...]
+    samples_xy_m: np.ndarray    # (B, S, H, 2)
+    costs: np.ndarray           # (B, S) eq. 12 cost of each sample (start frame, metres)
+    best_index: np.ndarray      # (B,)
+    dt_s: float
+    warm: np.ndarray            # (B,) bool, True where the vehicle was warm-started
+
+    @property
+    def best_xy_m(self) -> np.ndarray:
+        return self.samples_xy_m[np.arange(len(self.best_index)), self.best_index]
+
+
+# --- helpers for callers ---------------------------------------------------------------------------
+
+
+def shift_plan(previous: Trajectory, now_s: float, horizon: int, dt_s: float) -> np.ndarray:
+    """The previous plan at now_s + h * dt_s (h = 0..horizon-1), linearly interpolated; extrapolated
+    with the last segment's velocity beyond its end (and held at its first point before its start)."""
+    pts = np.asarray(previous.points_xy_m, dtype=float)
+    tk = previous.start_time_s + previous.time_step_s * np.arange(len(pts))
+    tq = now_s + dt_s * np.arange(horizon)
+    out = np.stack([np.interp(tq, tk, pts[:, 0]), np.interp(tq, tk, pts[:, 1])], axis=1)
+    if len(pts) >= 2:
+        vel = (pts[-1] - pts[-2]) / previous.time_step_s
+        beyond = tq > tk[-1]
+        out[beyond] = pts[-1] + (tq[beyond] - tk[-1])[:, None] * vel
+    return out
+
+
+def pack_disks(disks_per_vehicle: Sequence[Sequence[DiskConstraint]], k_min: int = 0) -> np.ndarray:
+    """(B, K, 5) padded array ``[cx, cy, rho, h_start, h_end]``; padding rows are zeros (rho = 0)."""
+    k = max([k_min, *(len(d) for d in disks_per_vehicle)])
+    out = np.zeros((len(disks_per_vehicle), k, DISK_FIELDS))
+    for i, ds in enumerate(disks_per_vehicle):
+        for j, d in enumerate(ds):
+            out[i, j] = (d.center_xy_m[0], d.center_xy_m[1], d.radius_m, d.h_start, d.h_end)
+    return out
+
+
+def _finite(a) -> bool:
+    return bool(np.all(np.isfinite(np.asarray(a, dtype=float))))
+
+
+def find_invalid(queries: Sequence[VehicleQuery], horizon: int) -> list[InvalidQueryError]:
+    """Every invalid query (empty list when all are fine)."""
+    bad = []
+    for i, q in enumerate(queries):
+        reason = None
+        if not (_finite(q.start_xy_m) and np.shape(q.start_xy_m) == (2,)):
+            reason = f"start {q.start_xy_m!r} is not a finite (x, y)"
+        elif not math.isfinite(q.heading_rad):
+            reason = f"heading {q.heading_rad!r} is not finite"
+        elif not (math.isfinite(q.speed_mps) and q.speed_mps >= 0):
+            reason = f"speed {q.speed_mps!r} is not a finite non-negative number"
+        elif not (_finite(q.goal_xy_m) and np.shape(q.goal_xy_m) == (2,)):
+            reason = f"goal {q.goal_xy_m!r} is not a finite (x, y)"
+        else:
+            path = np.asarray(q.reference_path_xy_m, dtype=float)
+            if path.ndim != 2 or path.shape[1] != 2 or len(path) < 2:
+                reason = f"reference path must be (N >= 2, 2), got shape {path.shape}"
+            elif not _finite(path):
+                reason = "reference path contains NaN or inf"
+            elif float(np.ptp(path, axis=0).max()) < 1e-6:
+                reason = "reference path has zero length"
+            elif q.disks and not all(
+                _finite([*d.center_xy_m, d.radius_m, d.h_start, d.h_end]) for d in q.disks
+            ):
+                reason = "a collision disk holds NaN or inf"
+            elif q.warm_xy_m is not None:
+                w = np.asarray(q.warm_xy_m, dtype=float)
+                if w.shape != (horizon, 2):
+                    reason = f"warm start must be ({horizon}, 2), got {w.shape}"
+                elif not _finite(w):
+                    reason = "warm start contains NaN or inf"
+        if reason is not None:
+            bad.append(InvalidQueryError(q.vehicle_id, i, reason))
+    return bad
+
+
+# --- batched preparation ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class _Prepared:
+    origin: torch.Tensor     # (B, 2) float64 world
+    heading: torch.Tensor    # (B,)
+    cond: torch.Tensor       # (B, C) float32
+    terms: GuidanceTerms     # local frame metres, per vehicle
+    warm_local: torch.Tensor | None  # (B, H, 2) local metres (rows without warm: zeros)
+    warm_mask: np.ndarray    # (B,) bool
+
+
+def _rotate(xy: torch.Tensor, c: torch.Tensor, s: torch.Tensor) -> torch.Tensor:
+    """Rotate by -heading (world delta -> local); c, s broadcast over xy[..., 0]."""
+    return torch.stack([c * xy[..., 0] + s * xy[..., 1], -s * xy[..., 0] + c * xy[..., 1]], dim=-1)
+
+
+def _prepare(
+    prior: Prior, queries: Sequence[VehicleQuery], disks: np.ndarray | None, cfg: SamplerConfig
+) -> _Prepared:
+    spec = prior.spec
+    b = len(queries)
+    origin = torch.tensor(np.array([q.start_xy_m for q in queries], dtype=float))
+    heading = torch.tensor([float(q.heading_rad) for q in queries], dtype=torch.float64)
+    c, s = torch.cos(heading), torch.sin(heading)
+    # pad the reference paths to a common vertex count (repeat the last vertex: zero-length segments)
+    paths = [np.asarray(q.reference_path_xy_m, dtype=float) for q in queries]
+    nv = max(len(p) for p in paths)
+    padded = np.empty((b, nv, 2))
+    for i, p in enumerate(paths):
+        padded[i, : len(p)] = p
+        padded[i, len(p):] = p[-1]
+    path = _rotate(torch.tensor(padded) - origin[:, None], c[:, None], s[:, None])  # local frame
+    seg = path[:, 1:] - path[:, :-1]
+    seg_len = seg.norm(dim=-1)
+    s_cum = torch.cat([torch.zeros(b, 1, dtype=path.dtype), seg_len.cumsum(1)], dim=1)  # (B, nv)
+    # project the start (local origin) onto the path
+    u = ((-path[:, :-1]) * seg).sum(-1) / (seg_len ** 2).clamp_min(1e-12)
+    u = u.clamp(0, 1)
+    foot = path[:, :-1] + u[..., None] * seg
+    k = foot.norm(dim=-1).argmin(dim=1)
+    rows = torch.arange(b)
+    s0 = s_cum[rows, k] + u[rows, k] * seg_len[rows, k]
+    total = s_cum[:, -1]
+
+    def at(sq: torch.Tensor) -> torch.Tensor:
+        """Local points at arc lengths sq (B, Q); straight extrapolation on the end segments."""
+        real = seg_len > 1e-9
+        # index of the segment: last real segment starting at or before sq, clipped to real ones
+        idx = torch.searchsorted(s_cum[:, 1:].contiguous(), sq.contiguous(), right=False)
+        idx = idx.clamp(0, nv - 2)
+        first_real = real.float().argmax(dim=1)
+        last_real = (nv - 2) - real.flip(1).float().argmax(dim=1)
+        idx = torch.maximum(torch.minimum(idx, last_real[:, None]), first_real[:, None])
+        a = torch.gather(path[:, :-1], 1, idx[..., None].expand(-1, -1, 2))
+        d = torch.gather(seg, 1, idx[..., None].expand(-1, -1, 2))
+        sl = torch.gather(seg_len, 1, idx).clamp_min(1e-9)
+        st = torch.gather(s_cum, 1, idx)
+        return a + ((sq - st) / sl)[..., None] * d
+
+    ref = at(s0[:, None] + spec.ref_spacing_m * torch.arange(spec.n_ref, dtype=path.dtype)[None])
+    reach = spec.v_max_mps * spec.dt_s * (spec.horizon - 1)
+    frac = torch.linspace(0, 1, cfg.lane_points, dtype=path.dtype)[None]
+    lane_s = (s0 - cfg.lane_back_m)[:, None] + frac * (cfg.lane_back_m + reach + 6.0)
+    del total
+    lane = at(lane_s)
+    goal_w = torch.tensor(np.array([q.goal_xy_m for q in queries], dtype=float))
+    goal = _rotate(goal_w - origin, c, s)
+    v0 = np.array([q.speed_mps for q in queries], dtype=float)
+    cond = torch.from_numpy(build_condition(v0, goal.numpy(), ref.numpy(), spec))
+    disk_t = None
+    if disks is not None and disks.shape[1] > 0:
+        d = torch.tensor(disks, dtype=torch.float64).clone()
+        d[..., :2] = _rotate(d[..., :2] - origin[:, None], c[:, None], s[:, None])
+        disk_t = d
+    warm_mask = np.array([q.warm_xy_m is not None for q in queries], dtype=bool)
+    warm_local = None
+    if warm_mask.any():
+        w = np.zeros((b, spec.horizon, 2))
+        for i, q in enumerate(queries):
+            if q.warm_xy_m is not None:
+                w[i] = q.warm_xy_m
+        warm_local = _rotate(torch.tensor(w) - origin[:, None], c[:, None], s[:, None])
+    f32 = torch.float32
+    terms = GuidanceTerms(goal_xy=goal.to(f32), lane_xy=lane.to(f32),
+                          disks=None if disk_t is None else disk_t.to(f32))
+    return _Prepared(origin=origin, heading=heading, cond=cond, terms=terms,
+                     warm_local=None if warm_local is None else warm_local.to(f32), warm_mask=warm_mask)
+
+
+# --- the sampler -----------------------------------------------------------------------------------
+
+
+class TrajectorySampler:
+    """Guided sampling from a :class:`Prior`; see the module docstring. Not thread-safe."""
+
+    def __init__(self, prior: Prior, config: SamplerConfig | None = None) -> None:
+        self.prior = prior
+        self.config = config or SamplerConfig()
+        cfg = self.config
+        kwargs = {"clip_sample_range": cfg.clip_sample_range}
+        if cfg.scheduler == "ddim":
+            kwargs["eta"] = cfg.ddim_eta
+        self.scheduler = make_scheduler(cfg.scheduler, prior.schedule, **kwargs)
+        self.scheduler.set_timesteps(cfg.num_steps)
+        self._mean, self._std = prior.normaliser.torch()
+        self._start_n = ((torch.zeros(2) - self._mean[0]) / self._std[0])
+
+    # encode/decode between metres (start frame) and normalised model space
+    def _enc(self, x_m: torch.Tensor) -> torch.Tensor:
+        return (x_m - self._mean) / self._std
+
+    def _dec(self, x_n: torch.Tensor) -> torch.Tensor:
+        return x_n * self._std + self._mean
+
+    def _guide(self, x_m: torch.Tensor, terms: GuidanceTerms, step: float, iters: int) -> torch.Tensor:
+        cfg = self.config
+        lip = cfg.weights.lipschitz_bound()
+        step = min(step, 1.0 / lip)  # never beyond the stability bound of gradient descent
+        for _ in range(iters):
+            _, g = total_cost(x_m, terms, cfg.weights, lane_mode=cfg.lane_mode)
+            delta = step * g
+            norm = delta.norm(dim=-1, keepdim=True)
+            delta = delta * (cfg.max_guide_step_m / norm.clamp_min(cfg.max_guide_step_m))
+            x_m = x_m - delta
+            x_m[:, 0] = 0.0
+        return x_m
+
+    def _denoise(self, x: torch.Tensor, timesteps: list[int], cond: torch.Tensor, terms: GuidanceTerms,
+                 gen: torch.Generator | None) -> torch.Tensor:
+        cfg = self.config
+        n_guided = math.ceil(cfg.guide_fraction * len(timesteps))
+        model = self.prior.model
+        for i, t in enumerate(timesteps):
+            x[:, 0] = self._start_n
+            eps = model(x, torch.full((x.shape[0],), t, dtype=torch.long), cond)
+            noise = None
+            if self.scheduler.previous_timestep(t) >= 0:
+                noise = torch.randn(x.shape, generator=gen)
+            out = self.scheduler.step(eps, t, x, noise=noise)
+            mean = out.mean
+            if i >= len(timesteps) - n_guided and cfg.guide_iters > 0:
+                mean_m = self._guide(self._dec(mean), terms, cfg.eta * out.beta, cfg.guide_iters)
+                mean = self._enc(mean_m)
+            x = mean + (out.prev_sample - out.mean)
+        x[:, 0] = self._start_n
+        return x
+
+    @torch.inference_mode()
+    def sample(self, queries: Sequence[VehicleQuery], *, disks: np.ndarray | None = None,
+               generator: torch.Generator | None = None) -> SampleResult:
+        """Plan every query in one batched call. ``disks`` (B, K, 5) world frame overrides the
+        queries' ``disks`` (use :func:`pack_disks`); rows with rho <= 0 are padding."""
+        cfg = self.config
+        spec = self.prior.spec
+        if len(queries) == 0:
+            raise ValueError("sample() needs at least one vehicle query")
+        bad = find_invalid(queries, spec.horizon)
+        if bad:
+            raise bad[0]
+        if disks is None:
+            disks = pack_disks([q.disks for q in queries]) if any(q.disks for q in queries) else None
+        else:
+            disks = np.asarray(disks, dtype=float)
+            if disks.ndim != 3 or disks.shape[0] != len(queries) or disks.shape[2] != DISK_FIELDS:
+                raise ValueError(f"disks must be (B={len(queries)}, K, {DISK_FIELDS}), got {disks.shape}")
+            for i in range(len(queries)):
+                if not np.all(np.isfinite(disks[i])):
+                    raise InvalidQueryError(queries[i].vehicle_id, i, "a collision disk holds NaN or inf")
+        if cfg.threads:
+            torch.set_num_threads(cfg.threads)
+        gen = generator
+        if gen is None and cfg.seed is not None:
+            gen = torch.Generator().manual_seed(cfg.seed)
+        prep = _prepare(self.prior, queries, disks, cfg)
+        b, s_per, h = len(queries), cfg.samples_per_vehicle, spec.horizon
+        rep = torch.arange(b).repeat_interleave(s_per)          # row -> vehicle
+        cond = prep.cond[rep]
+        terms = prep.terms.select(rep)
+        noise0 = torch.randn((b * s_per, h, 2), generator=gen)
+        out_m = torch.empty((b * s_per, h, 2))
+        warm_rows = torch.from_numpy(prep.warm_mask[rep.numpy()])
+        if not cfg.use_prior:
+            x_m = self._dec(noise0)
+            x_m[:, 0] = 0.0
+            out_m = self._guide(x_m, terms, cfg.final_step, cfg.guidance_only_iters)
+        else:
+            cold = torch.nonzero(~warm_rows).flatten()
+            warm = torch.nonzero(warm_rows).flatten()
+            if len(cold):
+                x = self._denoise(noise0[cold].clone(), list(self.scheduler.timesteps), cond[cold],
+                                  terms.select(cold), gen)
+                out_m[cold] = self._dec(x)
+            if len(warm):
+                ts = list(self.scheduler.timesteps)[-cfg.warm_steps:]
+                x0 = self._enc(prep.warm_local[rep[warm]])
+                x = self.scheduler.add_noise(x0, noise0[warm], ts[0])
+                x = self._denoise(x, ts, cond[warm], terms.select(warm), gen)
+                out_m[warm] = self._dec(x)
+            out_m[:, 0] = 0.0
+            if cfg.final_guide_iters:
+                out_m = self._guide(out_m, terms, cfg.final_step, cfg.final_guide_iters)
+        costs, _ = total_cost(out_m, terms, cfg.weights, lane_mode=cfg.lane_mode)
+        if terms.disks is not None:  # prefer collision-free samples
+            costs = costs + 1e6 * disk_violations(out_m, terms.disks).to(costs.dtype)
+        local = out_m.double().reshape(b, s_per, h, 2)
+        c = torch.cos(prep.heading)[:, None, None]
+        s = torch.sin(prep.heading)[:, None, None]
+        world = torch.stack([c * local[..., 0] - s * local[..., 1],
+                             s * local[..., 0] + c * local[..., 1]], -1)
+        world = world + prep.origin[:, None, None, :]
+        costs_b = costs.reshape(b, s_per).numpy().astype(float)
+        return SampleResult(
+            vehicle_ids=tuple(q.vehicle_id for q in queries), samples_xy_m=world.numpy(), costs=costs_b,
+            best_index=np.argmin(costs_b, axis=1), dt_s=spec.dt_s, warm=prep.warm_mask.copy(),
+        )
