@@ -1,26 +1,27 @@
 """Vectorised conflict detection between planned trajectories: all pairs x all horizon steps.
 
 Footprint model. A SUMO vehicle is an L x W rectangle whose reported position is the FRONT bumper
-centre, its body extending backwards along the heading. We cover the rectangle with ``D`` disks
-(default 3) centred on the body axis at (k + 1/2) * L / D behind the front bumper, each of radius
-r = hypot(L / (2D), W / 2) (the half-diagonal of its 1/D slice), so the disks contain the rectangle.
-Two rectangles are then at least ``clearance_m`` apart whenever every disk pair is at least
-r_i + r_j + clearance_m apart (the distance between two sets is at least the distance between any
-covering sets). With 5 m x 1.8 m vehicles and a 1.5 m clearance the centre threshold is 3.95 m;
-queued vehicles at SUMO's 2.5 m minGap are 4.17 m apart centre-to-centre, so they do not conflict.
+centre, its body extending backwards along the heading. A pair conflicts at a step when the gap
+between the two rectangles is below ``clearance_m + margin_m`` (1.5 m + 0.1 m by default): exactly
+the quantity the run metrics count as a gap violation (< 1.5 m), plus a margin.
+
+Two stages keep it cheap. Each rectangle is covered by ``D`` disks (default 3) centred on the body
+axis at (k + 1/2) * L / D behind the front bumper, radius r = hypot(L / (2D), W / 2), so disk
+distance - r_i - r_j is a LOWER bound of the rectangle gap; only pair-steps where that bound is
+below the clearance get the exact rectangle gap (separating axes for overlap, else the minimum
+vertex-to-edge distance). The exact stage matters: side-by-side vehicles on adjacent 3.5 m lanes
+are 1.7 m apart, which any disk cover of a 1.8 m wide body overestimates into a conflict.
 
 Headings along a trajectory follow the motion (backward difference, eq. 23's displacement), held
-while the vehicle stands and seeded by the vehicle's current heading, which is also what the
-plan's trajectories carry to the executors, so the checked and the executed bodies coincide at
-every 0.1 s step.
+while the vehicle stands and seeded by the vehicle's current heading; the plan's trajectories carry
+exactly these headings to the executors, so checked and executed bodies coincide at every 0.1 s.
 
-A pair already closer than the threshold at h = 0 (the current states: nothing can change them) is
-only a conflict at a later step where it gets closer still (minus ``tolerance_m``).
+A pair already closer than the clearance at h = 0 (the current states: nothing can change them)
+is only a conflict at a later step where its gap shrinks further (by more than ``tolerance_m``).
 
 Broad phase: the horizon is cut into chunks of ``chunk_steps`` steps, each vehicle gets one
-axis-aligned box per chunk (all its disks over the chunk), and only pairs whose boxes overlap in the
-same chunk reach the narrow phase (time-aligned disk distances). Everything is numpy, no loops
-over vehicles.
+axis-aligned box per chunk (all its disks over the chunk); whole-horizon boxes prune pairs first,
+and only pairs whose boxes overlap in the same chunk reach the narrow phase. Everything is numpy.
 """
 
 from __future__ import annotations
@@ -71,14 +72,32 @@ def trajectory_headings(xy: np.ndarray, start_heading_rad: np.ndarray,
 
 @dataclass(frozen=True, eq=False)
 class Bodies:
-    """Disk cover of every vehicle at every step: centres (n, T, D, 2), radius (n,)."""
+    """Every vehicle at every step: disk cover (n, T, D, 2) + radius (n,), rectangle corners (n, T, 4, 2)."""
 
     centers: np.ndarray
     radius: np.ndarray
+    corners: np.ndarray
 
     @property
     def n(self) -> int:
         return int(self.centers.shape[0])
+
+    def take(self, idx) -> Bodies:
+        idx = np.atleast_1d(np.asarray(idx, dtype=int))
+        return Bodies(self.centers[idx], self.radius[idx], self.corners[idx])
+
+    def head(self, k: int) -> Bodies:
+        return Bodies(self.centers[:k], self.radius[:k], self.corners[:k])
+
+    @staticmethod
+    def concat(parts: list[Bodies]) -> Bodies:
+        return Bodies(np.concatenate([p.centers for p in parts]), np.concatenate([p.radius for p in parts]),
+                      np.concatenate([p.corners for p in parts]))
+
+    @staticmethod
+    def empty_like(b: Bodies, n: int) -> Bodies:
+        t, d = b.centers.shape[1:3]
+        return Bodies(np.zeros((n, t, d, 2)), np.zeros(n), np.zeros((n, t, 4, 2)))
 
 
 def body_disks(xy: np.ndarray, heading_rad: np.ndarray, length_m: np.ndarray, width_m: np.ndarray,
@@ -88,10 +107,36 @@ def body_disks(xy: np.ndarray, heading_rad: np.ndarray, length_m: np.ndarray, wi
     width = np.asarray(width_m, dtype=float)
     d = disks_per_vehicle
     offsets = (np.arange(d) + 0.5)[None, :] * (length[:, None] / d)             # (n, D) behind the front
-    back = -np.stack([np.cos(heading_rad), np.sin(heading_rad)], axis=-1)        # (n, T, 2)
-    centers = xy[:, :, None, :] + back[:, :, None, :] * offsets[:, None, :, None]
+    u = np.stack([np.cos(heading_rad), np.sin(heading_rad)], axis=-1)           # (n, T, 2)
+    centers = xy[:, :, None, :] - u[:, :, None, :] * offsets[:, None, :, None]
     radius = np.hypot(length / (2 * d), width / 2)
-    return Bodies(centers=centers, radius=radius)
+    nrm = np.stack([-u[..., 1], u[..., 0]], axis=-1) * (width / 2)[:, None, None]
+    rear = xy - u * length[:, None, None]
+    corners = np.stack([xy + nrm, xy - nrm, rear - nrm, rear + nrm], axis=2)   # (n, T, 4, 2)
+    return Bodies(centers=centers, radius=radius, corners=corners)
+
+
+def _point_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    ab = b - a
+    u = np.clip(((p - a) * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0.0, 1.0)
+    q = a + u[..., None] * ab
+    return np.sqrt(((p - q) ** 2).sum(-1))
+
+
+def rect_gap(ca: np.ndarray, cb: np.ndarray) -> np.ndarray:
+    """Exact gap between rectangles given by corners (..., 4, 2) in order; 0 when they overlap."""
+    separated = np.zeros(ca.shape[:-2], dtype=bool)
+    for c in (ca, cb):
+        for e in (c[..., 1, :] - c[..., 0, :], c[..., 3, :] - c[..., 0, :]):
+            pa = (ca * e[..., None, :]).sum(-1)
+            pb = (cb * e[..., None, :]).sum(-1)
+            separated |= (pa.max(-1) < pb.min(-1)) | (pb.max(-1) < pa.min(-1))
+    a_next = np.roll(ca, -1, axis=-2)
+    b_next = np.roll(cb, -1, axis=-2)
+    d_ab = _point_segment(ca[..., :, None, :], cb[..., None, :, :], b_next[..., None, :, :])
+    d_ba = _point_segment(cb[..., :, None, :], ca[..., None, :, :], a_next[..., None, :, :])
+    dist = np.minimum(d_ab.min(axis=(-1, -2)), d_ba.min(axis=(-1, -2)))
+    return np.where(separated, dist, 0.0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -101,7 +146,7 @@ class Conflicts:
     i: np.ndarray          # (m,) int
     j: np.ndarray          # (m,) int
     step: np.ndarray       # (m,) int, first conflicting step
-    distance_m: np.ndarray  # (m,) closest disk-centre distance at that step
+    distance_m: np.ndarray  # (m,) footprint gap at that step
     center_i: np.ndarray   # (m, 2) i's disk involved, at that step
     center_j: np.ndarray   # (m, 2)
 
@@ -139,15 +184,27 @@ def _box_overlap(a_lo: np.ndarray, a_hi: np.ndarray, b_lo: np.ndarray, b_hi: np.
     return out
 
 
-def _narrow(bodies_a: Bodies, bodies_b: Bodies, ia: np.ndarray, ib: np.ndarray, steps: np.ndarray):
-    """Min disk distance for pairs (ia[m] of a, ib[m] of b) at steps (m, s): returns d (m, s), argmins."""
+def _narrow(bodies_a: Bodies, bodies_b: Bodies, ia: np.ndarray, ib: np.ndarray, steps: np.ndarray,
+            gap_m: float):
+    """Gap for pairs (ia[m] of a, ib[m] of b) at steps (m, s).
+
+    Returns (gap (m, s), closest disk pair index (m, s), disk centres of a and b (m, s, D, 2)).
+    The gap is exact wherever the disk lower bound is below ``gap_m``, the lower bound elsewhere.
+    """
     ca = bodies_a.centers[ia[:, None], steps]            # (m, s, D, 2)
     cb = bodies_b.centers[ib[:, None], steps]
     diff = ca[:, :, :, None, :] - cb[:, :, None, :, :]   # (m, s, D, D, 2)
-    dist = np.sqrt((diff**2).sum(-1))
-    flat = dist.reshape(dist.shape[0], dist.shape[1], -1)
+    flat = np.sqrt((diff**2).sum(-1)).reshape(ca.shape[0], ca.shape[1], -1)
     arg = flat.argmin(-1)
-    return np.take_along_axis(flat, arg[..., None], -1)[..., 0], arg, ca, cb
+    radii = (bodies_a.radius[ia] + bodies_b.radius[ib])[:, None]
+    lower = np.take_along_axis(flat, arg[..., None], -1)[..., 0] - radii
+    gap = lower.copy()
+    need = np.nonzero(lower < gap_m)
+    if need[0].size:
+        ra = bodies_a.corners[ia[need[0]], steps[need]]
+        rb = bodies_b.corners[ib[need[0]], steps[need]]
+        gap[need] = rect_gap(ra, rb)
+    return gap, arg, ca, cb
 
 
 def detect_conflicts(bodies: Bodies, model: FootprintModel, pair_mask: np.ndarray | None = None) -> Conflicts:
@@ -177,10 +234,9 @@ def detect_conflicts(bodies: Bodies, model: FootprintModel, pair_mask: np.ndarra
     if ci.size == 0:
         return _empty()
     steps = np.minimum(cc[:, None] * model.chunk_steps + np.arange(model.chunk_steps)[None, :], t - 1)
-    dist, arg, ca, cb = _narrow(bodies, bodies, ci, cj, steps)
-    d0, _, _, _ = _narrow(bodies, bodies, ci, cj, np.zeros((ci.size, 1), dtype=int))
-    thr = (r[ci] + r[cj] + gap)[:, None]
-    bad = (dist < thr) & (dist < d0 - model.tolerance_m) & (steps >= 1)
+    dist, arg, ca, cb = _narrow(bodies, bodies, ci, cj, steps, gap)
+    d0, _, _, _ = _narrow(bodies, bodies, ci, cj, np.zeros((ci.size, 1), dtype=int), gap)
+    bad = (dist < gap) & (dist < d0 - model.tolerance_m) & (steps >= 1)
     rows = np.nonzero(bad.any(axis=1))[0]
     if rows.size == 0:
         return _empty()
@@ -227,9 +283,8 @@ def conflicts_against(cand: Bodies, others: Bodies, model: FootprintModel) -> np
     if ia.size == 0:
         return out
     steps = np.broadcast_to(np.arange(t)[None, :], (ia.size, t))
-    dist, _, _, _ = _narrow(cand, others, ia, ib, steps)
-    thr = (cand.radius[ia] + others.radius[ib] + gap)[:, None]
-    bad = ((dist < thr) & (dist < dist[:, :1] - model.tolerance_m))[:, 1:].any(axis=1)
+    dist, _, _, _ = _narrow(cand, others, ia, ib, steps, gap)
+    bad = ((dist < gap) & (dist < dist[:, :1] - model.tolerance_m))[:, 1:].any(axis=1)
     out[ia[bad], ib[bad]] = True
     return out
 

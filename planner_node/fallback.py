@@ -118,11 +118,11 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
     cand_bodies = body_disks(candidates, trajectory_headings(candidates, heading0_rad), length_m, width_m, d)
     n_obs = 0 if obstacles is None else obstacles.n
     # committed storage: obstacles first, then vehicles in commit order
-    centers = np.zeros((n_obs + n, t, d, 2))
-    radius = np.zeros(n_obs + n)
+    store = Bodies.empty_like(cand_bodies, n_obs + n)
     if n_obs:
-        centers[:n_obs] = obstacles.centers
-        radius[:n_obs] = obstacles.radius
+        store.centers[:n_obs] = obstacles.centers
+        store.radius[:n_obs] = obstacles.radius
+        store.corners[:n_obs] = obstacles.corners
     owner = np.full(n_obs + n, -1)            # vehicle index of each committed row (-1 = obstacle)
     xy_out = np.array(candidates, dtype=float)
     source = np.full(n, SOURCE_SAMPLE)
@@ -135,11 +135,11 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
     while pos < len(order):
         v = order[pos]
         k = n_obs + pos
-        committed = Bodies(centers=centers[:k], radius=radius[:k])
+        committed = store.head(k)
         chosen_xy = None
         chosen_bodies = None
         if candidate_ok[v]:
-            single = Bodies(centers=cand_bodies.centers[v:v + 1], radius=cand_bodies.radius[v:v + 1])
+            single = cand_bodies.take(v)
             if first_conflict_against(single, committed, model)[0] < 0:
                 chosen_xy, chosen_bodies, src = candidates[v], single, SOURCE_SAMPLE
         if chosen_xy is None:
@@ -154,11 +154,11 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
             if clear.size:
                 c = clear[0]
                 chosen_xy = prof[c]
-                chosen_bodies = Bodies(centers=pb.centers[c:c + 1], radius=pb.radius[c:c + 1])
+                chosen_bodies = pb.take(c)
                 src = SOURCE_YIELD
             else:
                 hard = len(prof) - 1
-                hard_bodies = Bodies(centers=pb.centers[hard:hard + 1], radius=pb.radius[hard:hard + 1])
+                hard_bodies = pb.take(hard)
                 blockers = owner[:k][conflicts_against(hard_bodies, committed, model)[0]]
                 blockers = blockers[blockers >= 0]
                 if blockers.size and promoted[v] < max_promotions:
@@ -170,13 +170,14 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
                     pos = first_pos
                     continue
                 chosen_xy = prof[hard]
-                chosen_bodies = Bodies(centers=pb.centers[hard:hard + 1], radius=pb.radius[hard:hard + 1])
+                chosen_bodies = pb.take(hard)
                 src = SOURCE_YIELD
                 unresolved[v] = True
         xy_out[v] = chosen_xy
         source[v] = src
-        centers[k] = chosen_bodies.centers[0]
-        radius[k] = chosen_bodies.radius[0]
+        store.centers[k] = chosen_bodies.centers[0]
+        store.radius[k] = chosen_bodies.radius[0]
+        store.corners[k] = chosen_bodies.corners[0]
         owner[k] = v
         pos += 1
     return Resolution(xy=xy_out, source=source, unresolved=unresolved, promotions=promotions,
@@ -188,8 +189,7 @@ def verify(xy: np.ndarray, heading0_rad: np.ndarray, length_m: np.ndarray, width
     """Number of conflicting pairs in the whole set (vehicles and obstacles), 0 when the set is safe."""
     bodies = body_disks(xy, trajectory_headings(xy, heading0_rad), length_m, width_m, model.disks_per_vehicle)
     if obstacles is not None and obstacles.n:
-        bodies = Bodies(centers=np.concatenate([bodies.centers, obstacles.centers]),
-                        radius=np.concatenate([bodies.radius, obstacles.radius]))
+        bodies = Bodies.concat([bodies, obstacles])
         n = xy.shape[0]
         mask = np.ones((bodies.n, bodies.n), dtype=bool)
         mask[n:, n:] = False     # obstacle-obstacle pairs are not ours to plan

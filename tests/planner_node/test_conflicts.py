@@ -6,6 +6,7 @@ from planner_node.conflicts import (
     body_disks,
     conflicts_against,
     detect_conflicts,
+    rect_gap,
     trajectory_headings,
 )
 
@@ -24,7 +25,7 @@ def _line(x0, y0, vx, vy):
     return np.stack([x0 + vx * TT, y0 + vy * TT], axis=1)
 
 
-def rect_gap(front_a, head_a, front_b, head_b, length=5.0, width=1.8):
+def outline_gap(front_a, head_a, front_b, head_b, length=5.0, width=1.8):
     """Brute-force distance between two oriented rectangles (sampled boundary points)."""
     def outline(front, head):
         u = np.array([np.cos(head), np.sin(head)])
@@ -72,7 +73,7 @@ def test_disk_threshold_is_conservative_against_true_rectangle_gap():
         d = np.sqrt(((bodies.centers[0, 0][:, None] - bodies.centers[1, 0][None]) ** 2).sum(-1)).min()
         if d >= bodies.radius.sum() + model.clearance_m:
             checked += 1
-            assert rect_gap(fa, ha, fb, hb) >= model.clearance_m - 0.05
+            assert outline_gap(fa, ha, fb, hb) >= model.clearance_m - 0.05
     assert checked > 20
 
 
@@ -107,13 +108,11 @@ def test_many_vehicles_match_brute_force():
     xy = start[:, None] + (v[:, None, None] * TT[None, :, None]) * unit
     bodies = _bodies(xy, hd)
     found = detect_conflicts(bodies, model)
-    c = bodies.centers
     brute = set()
     for i in range(n):
         for j in range(i + 1, n):
-            d = np.sqrt(((c[i][:, :, None] - c[j][:, None, :]) ** 2).sum(-1)).reshape(T, -1).min(1)
-            thr = bodies.radius[i] + bodies.radius[j] + model.gap_m
-            bad = (d < thr) & (d < d[0] - model.tolerance_m)
+            d = rect_gap(bodies.corners[i], bodies.corners[j])       # every step, no broad phase
+            bad = (d < model.gap_m) & (d < d[0] - model.tolerance_m)
             bad[0] = False
             if bad.any():
                 brute.add((i, j, int(np.argmax(bad))))
@@ -121,3 +120,35 @@ def test_many_vehicles_match_brute_force():
     assert set(zip(found.i.tolist(), found.j.tolist(), found.step.tolist(), strict=True)) == brute
     mat = conflicts_against(bodies, bodies, model)
     assert {(i, j) for i, j, _ in brute} <= {(i, j) for i, j in zip(*np.nonzero(mat), strict=True) if i < j}
+
+
+
+def test_exact_rectangle_gap_matches_sampled_outlines():
+    from matplotlib.path import Path as MplPath
+
+    rng = np.random.default_rng(5)
+    checked = 0
+    for _ in range(80):
+        fa, fb = rng.uniform(-7, 7, 2), rng.uniform(-7, 7, 2)
+        ha, hb = rng.uniform(-np.pi, np.pi, 2)
+        bodies = body_disks(np.stack([fa[None], fb[None]]), np.array([[ha], [hb]]), np.full(2, 5.0),
+                            np.full(2, 1.8))
+        ca, cb = bodies.corners[0, 0], bodies.corners[1, 0]
+        exact = rect_gap(ca, cb)
+        overlap = (MplPath(ca).contains_points(cb).any() or MplPath(cb).contains_points(ca).any()
+                   or outline_gap(fa, ha, fb, hb) < 0.02)
+        if overlap:
+            assert exact < 0.05
+        else:
+            checked += 1
+            assert exact == pytest.approx(outline_gap(fa, ha, fb, hb), abs=0.05)
+    assert checked > 20
+
+
+def test_side_by_side_on_adjacent_lanes_is_not_a_conflict():
+    model = FootprintModel()
+    a = _line(-30, -1.75, 10, 0)
+    b = _line(-32, -5.25, 10.5, 0)     # 3.5 m lanes: 1.7 m between the bodies while passing
+    assert detect_conflicts(_bodies([a, b], [0, 0]), model).count == 0
+    c = _line(-45, -4.0, 13.0, 0)      # 2.25 m lanes: 0.45 m apart once it catches up
+    assert detect_conflicts(_bodies([a, c], [0, 0]), model).count == 1
