@@ -1,0 +1,114 @@
+"""``dsip bench run``: real-time factor of `dsip run` in lockstep with executors attached.
+
+Each setting is run ``--repeats`` times through the real processes (bridge, executor host(s) with
+one node per vehicle, fixed-time controller unless told otherwise); the figure is the median.
+RTF = simulated seconds / wall seconds of the bridge's stepping loop (start-up excluded, reported
+beside it). Peak memory = the sum over child processes of their peak RSS (VmHWM).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+SETTINGS = (("4", "MedD", 10.0), ("8", "MaxD", 2.0))   # (layout, density, RTF goal on 2 cores)
+
+
+def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
+    p = bench_subparsers.add_parser(
+        "run", help="real-time factor of `dsip run` (lockstep, executors attached)"
+    )
+    p.add_argument("--duration", type=float, default=300.0, metavar="S", help="simulated s per run")
+    p.add_argument("--repeats", type=int, default=1)
+    p.add_argument("--controller", default="fixed-time", choices=("fixed-time", "sumo-unregulated", "dsip"))
+    p.add_argument("--settings", nargs="*", default=None, metavar="LAYOUT:DENSITY",
+                   help="e.g. 4:MedD 8:MaxD (default: both)")
+    p.add_argument("--executor-hosts", type=int, default=1)
+    p.add_argument("--no-vehicle-nodes", action="store_true", help="hosts without per-vehicle nodes")
+    p.add_argument("--keep", type=Path, default=None, metavar="DIR", help="keep run outputs under DIR")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=run)
+
+
+def _settings(args: argparse.Namespace) -> list[tuple[int, str, float | None]]:
+    from dsip_ros.cli import CliError
+
+    if not args.settings:
+        return [(int(layout), density, goal) for layout, density, goal in SETTINGS]
+    out = []
+    goals = {(int(la), d): g for la, d, g in SETTINGS}
+    for item in args.settings:
+        try:
+            layout_text, density = item.split(":")
+            out.append((int(layout_text), density, goals.get((int(layout_text), density))))
+        except ValueError as exc:
+            raise CliError(f"--settings takes LAYOUT:DENSITY like 8:MaxD, got {item!r}") from exc
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    from dsip_ros.cli import CliError
+    from dsip_ros.commands.run import check_components, launch
+    from dsip_ros.config import RunConfig, ScenarioChoice
+
+    if args.repeats < 1:
+        raise CliError(f"--repeats must be >= 1, got {args.repeats}")
+    root = args.keep or Path(tempfile.mkdtemp(prefix="dsip-bench-run-"))
+    results = []
+    for layout, density, goal in _settings(args):
+        rtfs, walls, totals, rss, active, misses = [], [], [], [], [], []
+        for rep in range(args.repeats):
+            try:
+                cfg = RunConfig(
+                    scenario=ScenarioChoice(layout=layout, density=density, controller=args.controller,
+                                            seed=rep, duration_s=args.duration),
+                    out_dir=(root / f"layout{layout}-{density}-rep{rep}").resolve(),
+                    executor_hosts=args.executor_hosts, vehicle_nodes=not args.no_vehicle_nodes,
+                    progress=False,
+                )
+            except ValueError as exc:
+                raise CliError(f"bad benchmark setting: {exc}") from exc
+            check_components(cfg)
+            t0 = time.monotonic()
+            res = launch(cfg)
+            totals.append(time.monotonic() - t0)
+            m = res.metrics
+            rtfs.append(float(m["real_time_factor"]))
+            walls.append(float(m["wall_time_s"]))
+            rss.append(float(m.get("peak_rss_mb_all_children", 0.0)))
+            host = json.loads((cfg.out_dir / "executor_host_0.json").read_text())
+            active.append(int(host["max_active_vehicles"]) * args.executor_hosts)
+            ls = m["lockstep"]
+            misses.append(int(ls["host_misses_total"]) + int(ls["plan_misses"]))
+            if not args.json:
+                print(f"layout {layout} {density} rep {rep}: RTF {rtfs[-1]:.2f} (stepping {walls[-1]:.1f} s, "
+                      f"total {totals[-1]:.1f} s), peak RSS {rss[-1]:.0f} MiB", file=sys.stderr, flush=True)
+        rtf = statistics.median(rtfs)
+        results.append({
+            "layout": layout, "density": density, "controller": args.controller,
+            "duration_s": args.duration, "repeats": args.repeats, "executor_hosts": args.executor_hosts,
+            "vehicle_nodes": not args.no_vehicle_nodes,
+            "real_time_factor": {"median": rtf, "min": min(rtfs), "max": max(rtfs)},
+            "goal_rtf": goal, "meets_goal": None if goal is None else rtf >= goal,
+            "stepping_wall_s_median": statistics.median(walls),
+            "total_wall_s_median": statistics.median(totals),
+            "peak_rss_mb_median": statistics.median(rss),
+            "max_active_vehicles": max(active),
+            "lockstep_misses": sum(misses),
+        })
+    if args.json:
+        print(json.dumps({"results": results}, indent=2))
+    else:
+        print(f"{'layout':>6} {'density':>7} {'RTF':>7} {'goal':>5} {'active':>6} {'peak RSS':>9} "
+              f"{'misses':>6}")
+        for r in results:
+            goal = "-" if r["goal_rtf"] is None else f"{r['goal_rtf']:.0f}"
+            print(f"{r['layout']:>6} {r['density']:>7} {r['real_time_factor']['median']:7.2f} {goal:>5} "
+                  f"{r['max_active_vehicles']:>6} {r['peak_rss_mb_median']:7.0f} MB "
+                  f"{r['lockstep_misses']:>6}")
+    return 0
