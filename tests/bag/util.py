@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 from rclpy.serialization import serialize_message
@@ -66,3 +67,8 @@ class LineWaiter:
     def join(self, timeout_s: float = 10.0) -> str:
         self._thread.join(timeout=timeout_s)
         return "\n".join(self.lines)
+
+
+# `python -m dsip_ros.cli` would define a second CliError class in __main__ (not caught there), so
+# tests run the CLI the way the `dsip` entry point does
+DSIP = [sys.executable, "-c", "import sys; from dsip_ros.cli import main; sys.exit(main())"]

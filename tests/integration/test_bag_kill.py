@@ -17,7 +17,7 @@ from std_msgs.msg import String
 
 from dsip_ros.bag.errors import BagTruncatedError
 from dsip_ros.bag.reader import BagReader
-from tests.bag.util import LineWaiter
+from tests.bag.util import DSIP, LineWaiter
 
 pytestmark = pytest.mark.integration
 
@@ -50,7 +50,7 @@ def test_killed_recorder_is_recovered(spawn, ros_env, tmp_path: Path) -> None:
         rclpy.shutdown()
     with pytest.raises(BagTruncatedError, match="dsip bag recover"):
         BagReader(bag).open()
-    result = subprocess.run([sys.executable, "-m", "dsip_ros.cli", "bag", "recover", str(bag)],
+    result = subprocess.run([*DSIP, "bag", "recover", str(bag)],
                             env=ros_env, capture_output=True, text=True, timeout=60)
     assert result.returncode == 0, result.stderr
     assert "recovered" in result.stdout and "valid bag" in result.stdout

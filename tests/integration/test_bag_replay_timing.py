@@ -8,7 +8,6 @@ of a few ms on a busy machine stays far inside the 5 % margin.
 from __future__ import annotations
 
 import itertools
-import sys
 import time
 from pathlib import Path
 
@@ -18,7 +17,7 @@ from rclpy.node import Node
 from std_msgs.msg import String
 
 from dsip_ros.bag.writer import WriterConfig
-from tests.bag.util import LineWaiter, write_string_bag
+from tests.bag.util import DSIP, LineWaiter, write_string_bag
 
 pytestmark = pytest.mark.integration
 
@@ -37,7 +36,7 @@ def test_replay_timing_matches_the_bag(spawn, tmp_path: Path, rate: float, n: in
             stamps.append(info["source_timestamp"])
 
         node.create_subscription(String, "/timing", on_message, 50, raw=True)
-        player = spawn([sys.executable, "-m", "dsip_ros.cli", "replay", str(bag), "--rate", str(rate),
+        player = spawn([*DSIP, "replay", str(bag), "--rate", str(rate),
                         "--wait-for-subscribers", "30"])
         deadline = time.monotonic() + 60
         while len(stamps) < n and time.monotonic() < deadline:

@@ -22,7 +22,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from dsip_ros import topics
 from dsip_ros.bag.reader import BagReader
 from dsip_ros.qos import MAP_QOS
-from tests.bag.util import LineWaiter
+from tests.bag.util import DSIP, LineWaiter
 from tests.helpers.messages import filled, message_class
 
 pytestmark = pytest.mark.integration
@@ -122,7 +122,7 @@ def test_record_and_replay_are_byte_exact(spawn, tmp_path: Path) -> None:
                                      raw=True)
         node.create_subscription(message_class("dsip_msgs/msg/IntersectionMap"), topics.MAP,
                                  lambda data: received[topics.MAP].append(data), MAP_QOS, raw=True)
-        player = spawn([sys.executable, "-m", "dsip_ros.cli", "replay", str(bag), "--rate", "5",
+        player = spawn([*DSIP, "replay", str(bag), "--rate", "5",
                         "--wait-for-subscribers", "30", "--topics", *sent])
         done = _wait(lambda: all(len(received[t]) >= len(recorded[t]) for t in sent), 60, node)
         out = LineWaiter(player)
