@@ -16,7 +16,10 @@ Definitions (docs/scenarios-and-metrics.md has the reasoning):
   alike for every controller; queued vehicles stand at SUMO's minGap (2.5 m), so they are not
   violations, and side-by-side vehicles in adjacent 3.5 m lanes are 1.7 m apart.
 - abrupt decelerations: (v_prev - v) / dt above ``abrupt_decel_mps2`` (9 m/s^2, SUMO's passenger
-  emergencyDecel), from the executed motion, counted once per episode per vehicle.
+  emergencyDecel), counted once per episode per vehicle, with v the EXECUTED speed (displacement
+  between consecutive snapshots / dt). For vehicles SUMO drives this equals SUMO's speed; for
+  vehicles placed with moveToXY SUMO's reported speed never drops faster than 9 m/s^2 even when
+  the placement does, so only the displacement shows an abrupt stop.
 """
 
 from __future__ import annotations
@@ -51,36 +54,43 @@ def footprint_corners(x: np.ndarray, y: np.ndarray, heading_rad: np.ndarray, len
     ], axis=1)
 
 
-def _point_segment_dist(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    ab = b - a
-    denom = np.maximum((ab * ab).sum(-1), 1e-12)
-    t = np.clip(((p - a) * ab).sum(-1) / denom, 0.0, 1.0)
-    proj = a + t[..., None] * ab
-    return np.sqrt(((p - proj) ** 2).sum(-1))
+def _frame_terms(corners: np.ndarray, other: np.ndarray):
+    """Corners of ``other`` in the rectangle frame of ``corners`` (both (P, 4, 2)).
 
-
-def _overlap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Separating-axis test for (P, 4, 2) rectangles: True where they intersect."""
-    edges = np.concatenate([a[:, 1:3] - a[:, 0:2], b[:, 1:3] - b[:, 0:2]], axis=1)   # (P, 4, 2)
-    axes = np.stack([-edges[..., 1], edges[..., 0]], -1)
-    pa = np.einsum("pcd,pad->pca", a, axes)      # (P, 4 corners, 4 axes)
-    pb = np.einsum("pcd,pad->pca", b, axes)
-    separated = (pa.max(1) < pb.min(1)) | (pb.max(1) < pa.min(1))
-    return ~separated.any(1)
+    Returns local (u, v) of the other's corners (P, 4) and the half extents (P,) of ``corners``.
+    """
+    centre = corners.mean(axis=1)                              # (P, 2)
+    across = corners[:, 1] - corners[:, 0]                     # front-left -> front-right
+    along = corners[:, 0] - corners[:, 3]                      # rear-left -> front-left
+    half_w = np.sqrt((across * across).sum(-1)) / 2.0
+    half_l = np.sqrt((along * along).sum(-1)) / 2.0
+    e_w = across / np.maximum(2.0 * half_w, 1e-12)[:, None]
+    e_l = along / np.maximum(2.0 * half_l, 1e-12)[:, None]
+    d = other - centre[:, None, :]
+    u = (d * e_l[:, None, :]).sum(-1)
+    v = (d * e_w[:, None, :]).sum(-1)
+    return u, v, half_l, half_w
 
 
 def rectangle_gaps(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Distance between paired convex quadrilaterals (P, 4, 2); 0 where they overlap."""
+    """Distance between paired rectangles (P, 4, 2 corners in order); 0 where they overlap.
+
+    Disjoint convex polygons are closest at a vertex of one of them, so the gap is the smallest
+    vertex-to-rectangle distance, each computed in the other rectangle's own frame; the same local
+    coordinates give the separating-axis overlap test on the four edge normals.
+    """
     n = a.shape[0]
     if n == 0:
         return np.zeros(0)
-    src = np.concatenate([a, b])                 # corners of one ...
-    dst = np.concatenate([b, a])                 # ... against the edges of the other
-    p = src[:, :, None, :]
-    s0 = dst[:, None, :, :]
-    s1 = np.roll(dst, -1, axis=1)[:, None, :, :]
-    d = _point_segment_dist(p, s0, s1).reshape(2, n, 16).min(axis=(0, 2))
-    return np.where(_overlap(a, b), 0.0, d)
+    gap = np.full(n, np.inf)
+    separated = np.zeros(n, dtype=bool)
+    for box, pts in ((a, b), (b, a)):
+        u, v, hl, hw = _frame_terms(box, pts)
+        du = np.maximum(np.abs(u) - hl[:, None], 0.0)
+        dv = np.maximum(np.abs(v) - hw[:, None], 0.0)
+        gap = np.minimum(gap, np.sqrt(du * du + dv * dv).min(axis=1))
+        separated |= ((u.min(1) > hl) | (u.max(1) < -hl) | (v.min(1) > hw) | (v.max(1) < -hw))
+    return np.where(separated, gap, 0.0)
 
 
 def candidate_pairs(cx: np.ndarray, cy: np.ndarray, reach_m: float) -> tuple[np.ndarray, np.ndarray]:
@@ -140,6 +150,23 @@ def pairwise_gaps(x, y, heading_rad, length_m, width_m, margin_m: float = _BROAD
     return i, j, rectangle_gaps(corners[i], corners[j])
 
 
+def points_in_polygon(px: np.ndarray, py: np.ndarray, polygon) -> np.ndarray:
+    """Even-odd rule, vectorised over points; ``polygon`` is a sequence of (x, y)."""
+    poly = np.asarray(polygon, dtype=float)
+    inside = np.zeros(np.shape(px), dtype=bool)
+    if poly.shape[0] < 3:
+        return inside
+    x1, y1 = poly[:, 0], poly[:, 1]
+    x2, y2 = np.roll(x1, -1), np.roll(y1, -1)
+    for a, b, c, d in zip(x1, y1, x2, y2, strict=True):
+        if b == d:
+            continue
+        crosses = (b > py) != (d > py)
+        x_at = a + (py - b) * (c - a) / (d - b)
+        inside ^= crosses & (px < x_at)
+    return inside
+
+
 # --- results ----------------------------------------------------------------------------------
 
 @dataclass(frozen=True)
@@ -184,6 +211,7 @@ class RunMetrics:
     mean_speed_mps: float              # over all vehicle-steps (time average of eq. 4, weighted)
     throughput_veh_per_h: float
     gap_violations: int
+    gap_violations_in_junction: int    # of those, episodes starting inside the junction polygon
     min_gap_m: float                   # nan when no two vehicles were ever within 2 * radius + 3 m
     abrupt_decelerations: int
     sumo_emergency_braking_warnings: int
@@ -210,6 +238,7 @@ class MetricsCollector:
     def __init__(self, metadata, speed_limit_mps: float, step_length_s: float, *,
                  lane_speed_limits_mps: Mapping[str, float] | None = None,
                  planned_departures_s: Mapping[str, float] | None = None,
+                 conflict_area_xy_m=(),
                  gap_threshold_m: float = GAP_THRESHOLD_M, abrupt_decel_mps2: float = ABRUPT_DECEL_MPS2,
                  timeseries_period_s: float = TIMESERIES_PERIOD_S) -> None:
         if not isinstance(metadata, RunMetadata):
@@ -224,6 +253,7 @@ class MetricsCollector:
         self.dt = float(step_length_s)
         self.lane_speed = dict(lane_speed_limits_mps or {})
         self.planned = dict(planned_departures_s or {})
+        self.conflict_area = tuple(conflict_area_xy_m)
         self.gap_threshold_m = float(gap_threshold_m)
         self.abrupt_decel_mps2 = float(abrupt_decel_mps2)
         self._ts_every = max(1, round(timeseries_period_s / step_length_s))
@@ -232,6 +262,7 @@ class MetricsCollector:
         cap = 1024
         self._time_loss = np.zeros(cap)
         self._prev_speed = np.full(cap, np.nan)
+        self._prev_xy = np.full((cap, 2), np.nan)
         self._abrupt = np.zeros(cap, dtype=bool)
         self._arrived_flag = np.zeros(cap, dtype=bool)
         self._depart_delay: list[float] = []
@@ -244,6 +275,7 @@ class MetricsCollector:
         self._time_s = 0.0
         self._close_pairs: set[tuple[str, str]] = set()
         self.gap_violations = 0
+        self.gap_violations_in_junction = 0
         self.min_gap_m = math.inf
         self.abrupt_decelerations = 0
         self.sumo_emergency_braking = 0
@@ -265,7 +297,8 @@ class MetricsCollector:
         return cls(RunMetadata.from_spec(spec), speed_limit_mps or spec.speed_limit_mps,
                    step_length_s or spec.step_length_s,
                    lane_speed_limits_mps={lane.lane_id: lane.speed_limit_mps for lane in imap.lanes},
-                   planned_departures_s=files.planned_departures())
+                   planned_departures_s=files.planned_departures(),
+                   conflict_area_xy_m=imap.conflict_area_xy_m)
 
     # --- feeding ------------------------------------------------------------------------------
     def _slots_for(self, ids: list[str]) -> np.ndarray:
@@ -278,6 +311,7 @@ class MetricsCollector:
             self._time_loss = np.concatenate([self._time_loss, np.zeros(cap - self._time_loss.shape[0])])
             grow = cap - self._prev_speed.shape[0]
             self._prev_speed = np.concatenate([self._prev_speed, np.full(grow, np.nan)])
+            self._prev_xy = np.concatenate([self._prev_xy, np.full((grow, 2), np.nan)])
             self._abrupt = np.concatenate([self._abrupt, np.zeros(grow, dtype=bool)])
             self._arrived_flag = np.concatenate([self._arrived_flag, np.zeros(grow, dtype=bool)])
         return np.fromiter((self._slot[v] for v in ids), dtype=np.int64, count=len(ids))
@@ -322,13 +356,18 @@ class MetricsCollector:
             self._time_loss[slots] += np.where(moved, dt * np.clip(1.0 - speed / vmax, 0.0, 1.0), 0.0)
             self._speed_sum += float(speed.sum())
             self._speed_count += len(vehicles)
-            # abrupt decelerations, once per episode
-            prev = self._prev_speed[slots]
-            decel = (prev - speed) / dt
+            # abrupt decelerations from the executed motion (displacement / dt; SUMO's own speed on
+            # the first appearance), once per episode
+            xy = np.array([(v.x_m, v.y_m) for v in vehicles], dtype=float)
+            prev_xy = self._prev_xy[slots]
+            moved_m = np.hypot(xy[:, 0] - prev_xy[:, 0], xy[:, 1] - prev_xy[:, 1])
+            executed = np.where(np.isnan(moved_m), speed, moved_m / dt)
+            decel = (self._prev_speed[slots] - executed) / dt
             abrupt_now = np.nan_to_num(decel, nan=0.0) > self.abrupt_decel_mps2
             self.abrupt_decelerations += int((abrupt_now & ~self._abrupt[slots]).sum())
             self._abrupt[slots] = abrupt_now
-            self._prev_speed[slots] = speed
+            self._prev_speed[slots] = executed
+            self._prev_xy[slots] = xy
             self._update_gaps(vehicles, ids)
         else:
             self._close_pairs = set()
@@ -346,10 +385,19 @@ class MetricsCollector:
         self.min_gap_m = min(self.min_gap_m, float(gaps.min()))
         close = gaps < self.gap_threshold_m
         now = set()
+        new_i, new_j = [], []
         for a, b in zip(i[close].tolist(), j[close].tolist(), strict=True):
             ia, ib = ids[a], ids[b]
-            now.add((ia, ib) if ia < ib else (ib, ia))
-        self.gap_violations += len(now - self._close_pairs)
+            key = (ia, ib) if ia < ib else (ib, ia)
+            now.add(key)
+            if key not in self._close_pairs:
+                new_i.append(a)
+                new_j.append(b)
+        self.gap_violations += len(new_i)
+        if new_i and self.conflict_area:
+            mx = (arr[new_i, 0] + arr[new_j, 0]) / 2.0
+            my = (arr[new_i, 1] + arr[new_j, 1]) / 2.0
+            self.gap_violations_in_junction += int(points_in_polygon(mx, my, self.conflict_area).sum())
         self._close_pairs = now
 
     def _row(self, snapshot: StateSnapshot) -> TimeseriesRow:
@@ -386,6 +434,7 @@ class MetricsCollector:
             mean_speed_mps=self._speed_sum / self._speed_count if self._speed_count else math.nan,
             throughput_veh_per_h=self._arrived * 3600.0 / simulated if simulated > 0 else math.nan,
             gap_violations=self.gap_violations,
+            gap_violations_in_junction=self.gap_violations_in_junction,
             min_gap_m=self.min_gap_m if math.isfinite(self.min_gap_m) else math.nan,
             abrupt_decelerations=self.abrupt_decelerations,
             sumo_emergency_braking_warnings=self.sumo_emergency_braking,

@@ -161,11 +161,23 @@ def test_depart_delay_throughput_waiting_and_speeds():
     assert r.mean_time_loss_arrived_s == pytest.approx(DT * (1 - 6.0 / 13.89))
 
 
-def test_abrupt_decelerations_count_episodes():
+def test_abrupt_decelerations_count_episodes_of_the_executed_motion():
     mc = collector()
+    x = 0.0
     for k, v in enumerate([10.0, 8.9, 7.8, 7.7, 6.0, 6.0], start=1):
-        mc.update(snap(k, veh("a", 0, 0, speed=v)))
+        x += v * DT                                         # positions follow the speeds
+        mc.update(snap(k, veh("a", x, 0, speed=v)))
     assert mc.result().abrupt_decelerations == 2       # 10->8.9->7.8 is one episode, 7.7->6.0 another
+
+
+def test_abrupt_deceleration_seen_in_displacement_even_if_reported_speed_lags():
+    """moveToXY placements: SUMO's reported speed falls at most 9 m/s^2 but the vehicle stopped."""
+    mc = collector()
+    xs = [0.0, 1.3, 2.6, 2.6, 2.6]
+    reported = [13.0, 13.0, 13.0, 12.1, 11.2]
+    for k, (x, v) in enumerate(zip(xs, reported, strict=True), start=1):
+        mc.update(snap(k, veh("a", x, 0, speed=v)))
+    assert mc.result().abrupt_decelerations == 1
 
 
 def test_gap_violations_count_pair_episodes_and_min_gap():

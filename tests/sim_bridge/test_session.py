@@ -1,0 +1,188 @@
+"""SumoSession and run_offline on short libsumo runs (in-process; one session at a time)."""
+
+from __future__ import annotations
+
+import math
+import xml.etree.ElementTree as ET
+
+import pytest
+
+from dsip_ros.types import MODE_SUMO, MODE_TRAJECTORY, VehicleCommand
+from sim_bridge import validation as v
+from sim_bridge.errors import SessionError
+from sim_bridge.metrics import MetricsCollector
+from sim_bridge.offline import run_offline, run_offline_detailed
+from sim_bridge.scenario import FIXED_PROGRAM_ID
+from sim_bridge.session import SumoSession
+
+libsumo = pytest.importorskip("libsumo")
+
+
+def _steps(session: SumoSession, n: int):
+    r = None
+    for _ in range(n):
+        r = session.step()
+    return r
+
+
+def test_states_after_each_step_and_fixed_time_program(make_scenario):
+    files = make_scenario(lanes_per_direction=2, density="MedD", duration_s=60.0)
+    planned = files.planned_departures()
+    with SumoSession(files) as s:
+        assert libsumo.trafficlight.getProgram("C") == FIXED_PROGRAM_ID
+        lanes = {lane.lane_id for lane in s.intersection_map().lanes}
+        seen, arrived = set(), set()
+        for k in range(1, 301):
+            r = s.step()
+            snap = r.snapshot
+            assert snap.step == k == s.step_index and snap.time_s == pytest.approx(k * 0.1)
+            ids = {veh.id for veh in snap.vehicles}
+            assert set(r.departed_ids) <= ids and not (set(r.arrived_ids) & ids)
+            seen |= set(r.departed_ids)
+            arrived |= set(r.arrived_ids)
+            for veh in snap.vehicles:
+                assert veh.is_finite() and veh.lane_id in lanes and -math.pi < veh.heading_rad <= math.pi
+                assert veh.route_edges[veh.route_index] in veh.lane_id or veh.lane_id.startswith(":")
+                assert veh.length_m == pytest.approx(5.0) and veh.width_m == pytest.approx(1.8)
+                assert veh.speed_mps >= 0
+        assert seen <= set(planned) and len(seen) > 20
+        assert s.next_step_index == 301
+        assert isinstance(s.pending_departures(), tuple)
+
+
+def test_trajectory_command_moves_exactly_and_release_returns_to_sumo(make_scenario):
+    files = make_scenario(lanes_per_direction=2, density="LowD", duration_s=60.0, controller="dsip")
+    with SumoSession(files) as s:
+        r = _steps(s, 100)
+        target = next(veh for veh in r.snapshot.vehicles
+                      if veh.lane_id.endswith("_in_0") and 5 < veh.speed_mps < 12.5)
+        vid = target.id
+        state = target
+        for _ in range(5):
+            nx = state.x_m + 1.2 * math.cos(state.heading_rad)
+            ny = state.y_m + 1.2 * math.sin(state.heading_rad)
+            out = s.apply_command(VehicleCommand(vid, s.next_step_index, MODE_TRAJECTORY, nx, ny,
+                                                 state.heading_rad, 12.0))
+            assert out.accepted, out
+            state = next(veh for veh in s.step().snapshot.vehicles if veh.id == vid)
+            assert (state.x_m, state.y_m) == pytest.approx((nx, ny), abs=1e-6)
+            # speed from displacement (SUMO would cap a drop at 9 m/s^2, hence a target below 12.5)
+            assert state.speed_mps == pytest.approx(12.0, abs=1e-6)
+            assert state.route_edges == target.route_edges                # route kept
+        assert libsumo.vehicle.getLaneChangeMode(vid) == 0
+        assert s.apply_command(VehicleCommand(vid, s.next_step_index, MODE_SUMO, reason="test")).accepted
+        state = next(veh for veh in s.step().snapshot.vehicles if veh.id == vid)
+        assert libsumo.vehicle.getLaneChangeMode(vid) == 1621
+        assert state.speed_mps <= 12.0 + 2.6 * 0.1 + 1e-6           # SUMO's accel limit applies again
+        assert s.metrics_summary()["accepted_commands"] == 6
+
+
+def test_bad_commands_are_rejected_counted_and_the_run_goes_on(make_scenario):
+    files = make_scenario(lanes_per_direction=2, density="MedD", duration_s=60.0, controller="dsip")
+    with SumoSession(files) as s:
+        r = _steps(s, 150)
+        while not r.arrived_ids:
+            r = s.step()
+        gone = r.arrived_ids[0]
+        veh = r.snapshot.vehicles[0]
+        nxt = s.next_step_index
+        bad = [
+            (VehicleCommand(veh.id, nxt, MODE_TRAJECTORY, math.nan, veh.y_m), v.REASON_NONFINITE),
+            (VehicleCommand(veh.id, nxt, MODE_TRAJECTORY, veh.x_m, math.inf), v.REASON_NONFINITE),
+            (VehicleCommand("no-such-vehicle", nxt, MODE_TRAJECTORY, 0.0, 0.0), v.REASON_UNKNOWN_VEHICLE),
+            (VehicleCommand(gone, nxt, MODE_TRAJECTORY, 0.0, 0.0), v.REASON_DEPARTED_VEHICLE),
+            (VehicleCommand(veh.id, nxt, MODE_TRAJECTORY, 5000.0, 0.0), v.REASON_OFF_MAP),
+            (VehicleCommand(veh.id, nxt, MODE_TRAJECTORY, veh.x_m + 30.0, veh.y_m), v.REASON_IMPOSSIBLE_JUMP),
+            (VehicleCommand(veh.id, nxt - 1, MODE_TRAJECTORY, veh.x_m, veh.y_m), v.REASON_WRONG_STEP),
+        ]
+        for cmd, reason in bad:
+            out = s.apply_command(cmd)
+            assert not out.accepted and out.reason == reason
+        counts = s.metrics_summary()["rejections_by_reason"]
+        assert counts[v.REASON_NONFINITE] == 2 and counts[v.REASON_OFF_MAP] == 1
+        assert s.metrics_summary()["rejected_commands"] == len(bad)
+        before = {x.id: (x.x_m, x.y_m) for x in r.snapshot.vehicles}
+        r2 = s.step()                                                         # the simulation goes on
+        assert r2.snapshot.step == nxt
+        moved = next(x for x in r2.snapshot.vehicles if x.id == veh.id)
+        assert math.dist((moved.x_m, moved.y_m), before[veh.id]) < 2.0        # nothing was applied
+
+
+def test_lifecycle_errors(make_scenario):
+    files = make_scenario(lanes_per_direction=1, density="MinD", duration_s=60.0)
+    s = SumoSession(files)
+    with pytest.raises(SessionError, match="start"):
+        s.step()
+    s.start()
+    try:
+        with pytest.raises(SessionError, match="another SumoSession"):
+            SumoSession(files).start()
+        s.step()
+    finally:
+        s.close()
+    s.close()                                                   # idempotent
+    with pytest.raises(SessionError):
+        s.start()
+    with pytest.raises(SessionError):
+        s.step()
+    with SumoSession(files) as again:                           # a new one may start after close
+        assert again.step().snapshot.step == 1
+
+
+@pytest.mark.slow
+def test_time_loss_and_depart_delay_match_tripinfo(make_scenario, tmp_path):
+    files = make_scenario(lanes_per_direction=2, density="MedD", duration_s=150.0, seed=4)
+    s = SumoSession(files, output_dir=tmp_path)
+    s.start()
+    try:
+        mc = MetricsCollector.for_session(s)
+        for _ in range(1500):
+            r = s.step()
+            mc.update(r.snapshot, r.departed_ids, r.arrived_ids, r.pending, r.sumo_warnings)
+    finally:
+        s.close()
+    root = ET.parse(tmp_path / "tripinfo.xml").getroot()
+    compared = 0
+    delays = []
+    for ti in root.iter("tripinfo"):
+        vid = ti.get("id")
+        if float(ti.get("depart", "-1")) < 0:
+            continue                                            # never inserted
+        assert mc.time_loss_of(vid) == pytest.approx(float(ti.get("timeLoss")), abs=0.05), vid
+        delays.append(float(ti.get("departDelay")))
+        compared += 1
+    assert compared > 100
+    result = mc.result()
+    assert result.mean_depart_delay_s == pytest.approx(sum(delays) / len(delays), abs=1e-6)
+
+
+@pytest.mark.slow
+def test_fixed_time_medd_has_no_gap_violations(make_scenario):
+    m = run_offline(make_scenario(lanes_per_direction=2, density="MedD", duration_s=120.0, seed=0))
+    assert m.vehicles_departed > 100 and m.vehicles_arrived > 50
+    assert m.gap_violations == 0 and m.sumo_collisions == 0
+    assert m.min_gap_m > 1.5
+
+
+@pytest.mark.slow
+def test_unregulated_junction_shows_conflicts_at_high_density(make_scenario):
+    """The seed's Fig. 1a: SUMO on an unregulated junction lets footprints come within 1.5 m inside it."""
+    m = run_offline(make_scenario(lanes_per_direction=2, density="HigD", duration_s=120.0, seed=0,
+                                  controller="sumo-unregulated"))
+    assert m.gap_violations_in_junction > 0
+    assert m.min_gap_m == 0.0                                    # footprints actually overlap
+
+
+@pytest.mark.slow
+def test_same_seed_gives_identical_metrics(make_scenario):
+    def run(seed):
+        out = run_offline_detailed(make_scenario(lanes_per_direction=2, density="HigD", duration_s=60.0,
+                                                 seed=seed, controller="sumo-unregulated"))
+        d = out.metrics.to_json_dict()
+        d.pop("wall_time_s")
+        d.pop("real_time_factor")
+        return d, out.timeseries
+
+    a, b, c = run(7), run(7), run(8)
+    assert a == b
+    assert a[0] != c[0]
