@@ -50,3 +50,49 @@ def run_offline_detailed(files: ScenarioFiles, duration_s: float | None = None, 
 def run_offline(files: ScenarioFiles, duration_s: float | None = None, *,
                 sumo: ModuleType | None = None) -> RunMetrics:
     return run_offline_detailed(files, duration_s, sumo=sumo).metrics
+
+
+def write_outputs(run: OfflineRun, out_dir: Path) -> None:
+    """``metrics.json`` and ``timeseries.csv`` in the same shape as ``dsip run`` writes them."""
+    import csv
+    import json
+    from dataclasses import asdict, fields
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    data = run.metrics.to_json_dict()
+    data["session"] = run.session_summary
+    data["source"] = "offline"
+    (out_dir / "metrics.json").write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
+    with open(out_dir / "timeseries.csv", "w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow([f.name for f in fields(TimeseriesRow)])
+        for row in run.timeseries:
+            writer.writerow(list(asdict(row).values()))
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m sim_bridge.offline``: one reference run with SUMO driving every vehicle."""
+    import argparse
+    import json
+
+    from sim_bridge.scenario import CONTROLLERS, DENSITIES, LAYOUT_PRESETS, ScenarioSpec, generate_scenario
+
+    p = argparse.ArgumentParser(prog="python -m sim_bridge.offline", description=main.__doc__)
+    p.add_argument("--layout", type=int, choices=sorted(LAYOUT_PRESETS), default=4)
+    p.add_argument("--density", choices=list(DENSITIES), default="MedD")
+    p.add_argument("--controller", choices=[c for c in CONTROLLERS if c != "dsip"], default="fixed-time")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--duration", type=float, default=1000.0)
+    p.add_argument("--out", type=Path, default=None, help="write metrics.json and timeseries.csv here")
+    args = p.parse_args(argv)
+    spec = ScenarioSpec.from_layout(args.layout, density=args.density, controller=args.controller,
+                                    seed=args.seed, duration_s=args.duration)
+    run = run_offline_detailed(generate_scenario(spec))
+    if args.out is not None:
+        write_outputs(run, args.out)
+    print(json.dumps(run.metrics.to_json_dict(), sort_keys=True))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -33,6 +33,7 @@ ARMS = ("N", "E", "S", "W")          # clockwise; index arithmetic below relies 
 MOVEMENTS = ("L", "S", "R")
 CONTROLLERS = ("fixed-time", "sumo-unregulated", "dsip")
 LAYOUT_PRESETS = {4: 2, 6: 3, 8: 4}  # two-way lanes -> lanes per direction
+DEMAND_SCALINGS = ("lanes-per-direction", "lanes-per-movement")
 JUNCTION_ID = "C"
 VTYPE_ID = "cav"
 FIXED_PROGRAM_ID = "dsip_fixed"
@@ -99,6 +100,10 @@ class ScenarioSpec:
     lane_width_m: float = 3.5
     min_headway_s: float = 0.1
     signal_plan: SignalPlan = field(default_factory=SignalPlan)
+    # eq. 1's n: "lanes-per-direction" (default) gives every movement n * d, so L:S:R = 1:2:1 exactly;
+    # "lanes-per-movement" gives each movement (its own approach lanes) * d, so every lane carries
+    # its Table I per-lane rate (L:S:R is then 1:2:1 only with one straight lane)
+    demand_scaling: str = "lanes-per-direction"
 
     def __post_init__(self) -> None:
         if not (isinstance(self.lanes_per_direction, int) and 1 <= self.lanes_per_direction <= 5):
@@ -121,6 +126,10 @@ class ScenarioSpec:
             raise ValueError(f"lane_width_m must be within 2.5..5 m, got {self.lane_width_m}")
         if not (math.isfinite(self.min_headway_s) and self.min_headway_s > 0):
             raise ValueError(f"min_headway_s must be > 0, got {self.min_headway_s}")
+        if self.demand_scaling not in DEMAND_SCALINGS:
+            raise ValueError(
+                f"demand_scaling must be one of {', '.join(DEMAND_SCALINGS)}, got {self.demand_scaling!r}"
+            )
 
     @classmethod
     def from_layout(cls, layout: int, **kwargs) -> ScenarioSpec:
@@ -145,8 +154,12 @@ class ScenarioSpec:
         return DENSITIES[self.density]
 
     def movement_rate_veh_per_h(self, movement: str) -> float:
-        """Demand of one movement of one approach: n * d (eq. 1), so L:S:R = 1:2:1 per approach."""
-        return self.lanes_per_direction * self.demand.per_lane_rate(movement)
+        """Demand of one movement of one approach, n * d of eq. 1 (see ``demand_scaling`` for n)."""
+        if self.demand_scaling == "lanes-per-direction":
+            n = self.lanes_per_direction
+        else:
+            n = len(movement_lanes(self.lanes_per_direction, movement))
+        return n * self.demand.per_lane_rate(movement)
 
     def cache_key(self) -> str:
         payload = {"generator": GENERATOR_VERSION, "spec": asdict(self)}

@@ -144,6 +144,16 @@ def test_demand_matches_table_one_over_a_long_horizon(n, density):
         assert abs(times.size - expected) < 5 * sd, (movement, times.size, expected)
 
 
+def test_demand_scaling_per_movement_gives_table_one_per_lane():
+    spec = ScenarioSpec(lanes_per_direction=4, density="MedD", demand_scaling="lanes-per-movement")
+    assert [spec.movement_rate_veh_per_h(m) for m in ("L", "S", "R")] == [384.0, 2 * 768.0, 384.0]
+    default = ScenarioSpec(lanes_per_direction=4, density="MedD")
+    assert [default.movement_rate_veh_per_h(m) for m in ("L", "S", "R")] == [4 * 384.0, 4 * 768.0, 4 * 384.0]
+    assert spec.cache_key() != default.cache_key()
+    with pytest.raises(ValueError, match="demand_scaling"):
+        ScenarioSpec(demand_scaling="per-vibes")
+
+
 def test_left_straight_right_is_one_two_one():
     spec = ScenarioSpec(lanes_per_direction=3, density="MinD", duration_s=40_000)
     streams = _streams(plan_departures(spec))

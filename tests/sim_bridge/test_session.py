@@ -186,3 +186,20 @@ def test_same_seed_gives_identical_metrics(make_scenario):
     a, b, c = run(7), run(7), run(8)
     assert a == b
     assert a[0] != c[0]
+
+
+def test_offline_cli_writes_metrics_and_timeseries(tmp_path, monkeypatch, capsys):
+    import csv
+    import json
+
+    from sim_bridge import offline
+
+    monkeypatch.setenv("DSIP_SCENARIO_CACHE", str(tmp_path / "cache"))
+    out = tmp_path / "run"
+    assert offline.main(["--layout", "4", "--density", "LowD", "--duration", "25", "--out", str(out)]) == 0
+    data = json.loads((out / "metrics.json").read_text())
+    assert data["controller"] == "fixed-time" and data["layout"] == 4 and data["simulated_s"] == 25.0
+    assert data["vehicles_departed"] > 0 and data["real_time_factor"] > 0
+    rows = list(csv.DictReader((out / "timeseries.csv").open()))
+    assert [float(r["time_s"]) for r in rows] == [10.0, 20.0]
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["density"] == "LowD"
