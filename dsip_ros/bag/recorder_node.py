@@ -106,6 +106,7 @@ def message_class(type_name: str) -> type:
 
 def make_recorder_node(config: RecorderConfig, writer: BagWriter):
     """Build the recorder node (rclpy must be initialised)."""
+    from rclpy.clock import Clock, ClockType
     from rclpy.node import Node
     from rclpy.parameter import Parameter
 
@@ -118,8 +119,10 @@ def make_recorder_node(config: RecorderConfig, writer: BagWriter):
             self.received: Counter[str] = Counter()
             self.skipped: dict[str, str] = {}
             self._raw_subs: dict[str, object] = {}
-            self.create_timer(config.discovery_period_s, self.discover)
-            self.create_timer(config.flush_interval_s, writer.flush)
+            # timers on the steady clock: with use_sim_time they must run before /clock exists
+            steady = Clock(clock_type=ClockType.STEADY_TIME)
+            self.create_timer(config.discovery_period_s, self.discover, clock=steady)
+            self.create_timer(config.flush_interval_s, writer.flush, clock=steady)
             self.discover()
 
         def discover(self) -> None:

@@ -132,3 +132,39 @@ def test_record_and_replay_are_byte_exact(spawn, tmp_path: Path) -> None:
     finally:
         node.destroy_node()
         rclpy.shutdown()
+
+
+def test_use_sim_time_logs_bag_time_from_clock(spawn, tmp_path: Path) -> None:
+    from builtin_interfaces.msg import Time
+    from rosgraph_msgs.msg import Clock
+    from std_msgs.msg import String
+
+    from dsip_ros.qos import CLOCK_QOS
+
+    bag = tmp_path / "simtime"
+    recorder = spawn([sys.executable, "-m", "dsip_ros.bag.recorder_node", "--output", str(bag),
+                      "--use-sim-time", "--topics", "/clock", "/sim_chat"])
+    out = LineWaiter(recorder)
+    assert out.wait_for("RECORDER READY", 30), out.join(1)
+    rclpy.init()
+    node = Node("dsip_test_simtime")
+    try:
+        clock_pub = node.create_publisher(Clock, "/clock", CLOCK_QOS)
+        chat = node.create_publisher(String, "/sim_chat", QOS)
+        assert _wait(lambda: clock_pub.get_subscription_count() > 1 and chat.get_subscription_count() > 0,
+                     30, node), "the recorder did not subscribe (its discovery must not wait for /clock)"
+        for i in range(20):
+            clock_pub.publish(Clock(clock=Time(sec=500 + i // 10, nanosec=(i % 10) * 100_000_000)))
+            _wait(lambda: False, 0.05, node)
+        chat.publish(String(data="at sim time 501.9"))
+        chat.wait_for_all_acked()
+        _wait(lambda: False, 0.5, node)
+    finally:
+        node.destroy_node()
+        rclpy.shutdown()
+    recorder.send_signal(signal.SIGINT)
+    assert recorder.wait(timeout=30) == 0
+    with BagReader(bag) as reader:
+        [msg] = list(reader.messages(["/sim_chat"]))
+    assert 501.8e9 <= msg.log_time_ns <= 502.0e9, msg.log_time_ns
+    assert msg.publish_time_ns > 1.6e18   # the sender's wall-clock source timestamp
