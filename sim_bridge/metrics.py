@@ -208,6 +208,7 @@ class RunMetrics:
     mean_time_loss_s: float            # every departed vehicle (active ones: loss so far)
     mean_time_loss_arrived_s: float    # arrived vehicles only (SUMO tripinfo without unfinished)
     mean_depart_delay_s: float         # departed vehicles
+    mean_depart_delay_incl_waiting_s: float   # plus the vehicles still waiting (delay so far)
     mean_speed_mps: float              # over all vehicle-steps (time average of eq. 4, weighted)
     throughput_veh_per_h: float
     gap_violations: int
@@ -272,6 +273,7 @@ class MetricsCollector:
         self._arrived = 0
         self._active = 0
         self._waiting = 0
+        self._pending_ids: tuple[str, ...] = ()
         self._time_s = 0.0
         self._close_pairs: set[tuple[str, str]] = set()
         self.gap_violations = 0
@@ -337,7 +339,12 @@ class MetricsCollector:
             slot = self._slot.get(vid)
             if slot is not None:
                 self._arrived_flag[slot] = True
-        self._waiting = pending if isinstance(pending, int) else len(tuple(pending))
+        if isinstance(pending, int):
+            self._waiting = pending
+            self._pending_ids = ()          # a bare count: the waiting vehicles' delays are unknown
+        else:
+            self._pending_ids = tuple(pending)
+            self._waiting = len(self._pending_ids)
         if sumo_warnings is not None:
             self.add_sumo_warnings(sumo_warnings.emergency_braking, sumo_warnings.collisions)
 
@@ -431,6 +438,8 @@ class MetricsCollector:
             vehicles_active_at_end=self._active, vehicles_waiting_to_enter=self._waiting,
             mean_time_loss_s=_nanmean(loss), mean_time_loss_arrived_s=_nanmean(loss[arrived]),
             mean_depart_delay_s=_nanmean(np.asarray(self._depart_delay)),
+            mean_depart_delay_incl_waiting_s=_nanmean(np.asarray(self._depart_delay + [
+                max(0.0, simulated - self.planned[p]) for p in self._pending_ids if p in self.planned])),
             mean_speed_mps=self._speed_sum / self._speed_count if self._speed_count else math.nan,
             throughput_veh_per_h=self._arrived * 3600.0 / simulated if simulated > 0 else math.nan,
             gap_violations=self.gap_violations,

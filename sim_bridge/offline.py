@@ -37,7 +37,7 @@ def run_offline_detailed(files: ScenarioFiles, duration_s: float | None = None, 
         collector = MetricsCollector.for_session(session)
         for _ in range(n_steps):
             r = session.step()
-            collector.update(r.snapshot, r.departed_ids, r.arrived_ids, r.pending, r.sumo_warnings)
+            collector.update(r.snapshot, r.departed_ids, r.arrived_ids, r.pending_ids, r.sumo_warnings)
         summary = session.metrics_summary()
     finally:
         session.close()

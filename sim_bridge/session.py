@@ -65,6 +65,7 @@ class StepResult:
     arrived_ids: tuple[str, ...]
     sumo_warnings: SumoWarnings = field(default_factory=SumoWarnings)
     pending: int = 0   # vehicles whose depart time has passed but could not be inserted yet
+    pending_ids: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -235,7 +236,7 @@ class SumoSession:
                                      float(sumo.vehicle.getWidth(vid)))
             results = sumo.vehicle.getAllSubscriptionResults()
             ids = sumo.vehicle.getIDList()
-            pending = len(sumo.simulation.getPendingVehicles())
+            pending_ids = tuple(sumo.simulation.getPendingVehicles())
         except Exception as exc:
             raise SessionError(f"SUMO step {self._step_index + 1} failed: {exc}") from exc
         self._step_index += 1
@@ -272,7 +273,7 @@ class SumoSession:
         snapshot = StateSnapshot(step=self._step_index, time_s=self.time_s, step_length_s=self.step_length_s,
                                  vehicles=tuple(vehicles))
         return StepResult(snapshot=snapshot, departed_ids=departed, arrived_ids=arrived,
-                          sumo_warnings=warnings, pending=pending)
+                          sumo_warnings=warnings, pending=len(pending_ids), pending_ids=pending_ids)
 
     def _count_new_warnings(self) -> int:
         if self._log_handle is None:

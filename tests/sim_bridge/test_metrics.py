@@ -155,6 +155,11 @@ def test_depart_delay_throughput_waiting_and_speeds():
     r = mc.result()
     assert r.vehicles_departed == 2 and r.vehicles_arrived == 1 and r.vehicles_waiting_to_enter == 0
     assert r.mean_depart_delay_s == pytest.approx(((3.0 - 0.0) + (3.1 - 1.0)) / 2)
+    assert r.mean_depart_delay_incl_waiting_s == r.mean_depart_delay_s          # nobody waits at the end
+    mc.update(snap(34, veh("b", 50, 0, speed=2.0)), pending=["b2"])
+    mc.planned["b2"] = 1.4
+    waiting = mc.result()
+    assert waiting.mean_depart_delay_incl_waiting_s == pytest.approx((3.0 + 2.1 + (3.4 - 1.4)) / 3)
     assert r.mean_speed_mps == pytest.approx((4 + 6 + 2 + 2) / 4)
     assert r.throughput_veh_per_h == pytest.approx(1 * 3600 / 3.3)
     assert r.vehicles_active_at_end == 1
