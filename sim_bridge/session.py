@@ -110,6 +110,7 @@ class SumoSession:
         self._arrived: set[str] = set()
         self._managed: set[str] = set()
         self._colliding: set[tuple[str, str]] = set()
+        self._pending_ids: tuple[str, ...] = ()
         self._log_handle = None
         self.rejections = RejectionCounter()
         self.accepted_commands = 0
@@ -213,8 +214,9 @@ class SumoSession:
         return self._map
 
     def pending_departures(self) -> tuple[str, ...]:
-        """Vehicles whose depart time has passed but that SUMO could not insert yet."""
-        return tuple(self._require_running().simulation.getPendingVehicles())
+        """Vehicles whose depart time has passed but that SUMO could not insert yet (after the last step)."""
+        self._require_running()
+        return self._pending_ids
 
     def active_ids(self) -> tuple[str, ...]:
         return tuple(self._positions)
@@ -261,6 +263,7 @@ class SumoSession:
             ))
             positions[vid] = (float(x), float(y))
         self._positions = positions
+        self._pending_ids = pending_ids
         emergency = self._count_new_warnings()
         # with --collision.action warn a collision persists over steps: count each pair once per episode
         new_collisions = len(colliding - self._colliding)

@@ -47,7 +47,8 @@ def test_states_after_each_step_and_fixed_time_program(make_scenario):
                 assert veh.speed_mps >= 0
         assert seen <= set(planned) and len(seen) > 20
         assert s.next_step_index == 301
-        assert isinstance(s.pending_departures(), tuple)
+        assert s.pending_departures() == r.pending_ids == tuple(libsumo.simulation.getPendingVehicles())
+        assert r.pending == len(r.pending_ids) > 0          # 4-lane MedD: lane 0 is beyond capacity
 
 
 def test_trajectory_command_moves_exactly_and_release_returns_to_sumo(make_scenario):
