@@ -2,9 +2,9 @@
 
 A node holds one trajectory per vehicle, the disk constraints of every vehicle, and the conflicts of
 its trajectory set. Expanding a node turns conflicts into constraints b_ij = (c_ij, rho_ij,
-[h - dh, h + dh]) (eq. 22) on the affected vehicle and re-samples, under the updated constraint
-set and warm-started from the parent's trajectory, every vehicle that got a new constraint, in ONE
-batched low-level call:
+[h - dh, h + dh']) (eq. 22, with a longer tail dh' after the conflict step) on the affected
+vehicle and re-samples, under the updated constraint set and warm-started from the parent's
+trajectory, every vehicle that got a new constraint, in ONE batched low-level call:
 
 - child A: every conflict is given to its lower-priority vehicle (the one further from the junction
   exit) - the bulk of the resolution, all conflicts at once;
@@ -40,7 +40,8 @@ DetectFn = Callable[[np.ndarray], Conflicts]
 class CbsSettings:
     budget_s: float = 0.25
     max_expansions: int = 32
-    window_steps: int = 3            # dh
+    window_steps: int = 3            # dh: steps before the conflict step
+    window_after_steps: int = 10     # steps after it (a follower must stay back for a while)
     max_disks_per_vehicle: int = 32
     branch_first_conflict: bool = True
 
@@ -80,7 +81,7 @@ class CbsResult:
 
 
 def constraint_disks(conflicts: Conflicts, rows: np.ndarray, yielder_is_i: np.ndarray, xy: np.ndarray,
-                     body_center: np.ndarray, rho: np.ndarray, window_steps: int
+                     body_center: np.ndarray, rho: np.ndarray, window_steps: int, window_after_steps: int
                      ) -> dict[int, list[np.ndarray]]:
     """Per constrained vehicle, the new disks (k, 5) for conflicts ``rows``.
 
@@ -92,7 +93,7 @@ def constraint_disks(conflicts: Conflicts, rows: np.ndarray, yielder_is_i: np.nd
     for r, yi in zip(rows, yielder_is_i, strict=True):
         i, j, h = int(conflicts.i[r]), int(conflicts.j[r]), int(conflicts.step[r])
         a, b = (i, j) if yi else (j, i)
-        steps = np.arange(max(1, h - window_steps), min(t - 1, h + window_steps) + 1)
+        steps = np.arange(max(1, h - window_steps), min(t - 1, h + window_after_steps) + 1)
         disks = np.column_stack([
             body_center[b, steps, 0], body_center[b, steps, 1], np.full(steps.size, rho[a, b]),
             steps.astype(float), steps.astype(float),
@@ -137,7 +138,8 @@ def search(root_xy: np.ndarray, priority_key: np.ndarray, sample: SampleFn, dete
         centers = body_center_fn(node.xy)
         cons_a = _merge(node.constraints,
                         constraint_disks(c, np.arange(c.count), yield_i, node.xy, centers, rho,
-                                         settings.window_steps), settings.max_disks_per_vehicle)
+                                         settings.window_steps, settings.window_after_steps),
+                        settings.max_disks_per_vehicle)
         rows = sorted(v for v in cons_a if v not in node.constraints
                       or not _same(cons_a[v], node.constraints[v]))
         # (child, vehicle, disks)
@@ -148,7 +150,8 @@ def search(root_xy: np.ndarray, priority_key: np.ndarray, sample: SampleFn, dete
             flipped[0] = ~flipped[0]
             cons_b = _merge(node.constraints,
                             constraint_disks(c, np.arange(c.count), flipped, node.xy, centers, rho,
-                                             settings.window_steps), settings.max_disks_per_vehicle)
+                                             settings.window_steps, settings.window_after_steps),
+                        settings.max_disks_per_vehicle)
             for v in (int(c.i[0]), int(c.j[0])):
                 if v in cons_b and not _same(cons_b[v], cons_a.get(v, np.zeros((0, 5)))):
                     jobs.append((1, v, cons_b[v]))

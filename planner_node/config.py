@@ -29,7 +29,8 @@ class PlannerConfig:
     cbs_budget_s: float = 0.25
     cbs_max_expansions: int = 16
     cbs_window_steps: int = 3
-    cbs_max_disks_per_vehicle: int = 32
+    cbs_window_after_steps: int = 10
+    cbs_max_disks_per_vehicle: int = 64
     # footprint / safety
     clearance_m: float = 1.5
     safety_margin_m: float = 0.1
@@ -90,12 +91,12 @@ class PlannerConfig:
 
     def cbs(self) -> CbsSettings:
         return CbsSettings(budget_s=self.cbs_budget_s, max_expansions=self.cbs_max_expansions,
-                           window_steps=self.cbs_window_steps,
+                           window_steps=self.cbs_window_steps, window_after_steps=self.cbs_window_after_steps,
                            max_disks_per_vehicle=self.cbs_max_disks_per_vehicle)
 
     def fallback_profiles(self) -> FallbackProfiles:
         top = self.fallback_max_decel_mps2
-        stops = tuple(sorted({round(top * f, 2) for f in (0.33, 0.55, 0.78, 1.0)}))
+        stops = tuple(sorted({round(top * f, 2) for f in (0.33, 0.67, 1.0)}))
         emergency = () if self.fallback_emergency_decel_mps2 <= top else (self.fallback_emergency_decel_mps2,)
         return FallbackProfiles(stop_decels_mps2=stops, emergency_decels_mps2=emergency)
 

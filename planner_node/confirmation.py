@@ -10,6 +10,11 @@ lane chain that reaches the route's last edge. A vehicle failing any check is EX
 (reported in the planner status) and, when its position is finite, becomes a fixed obstacle
 (constant-velocity prediction) for the others; the others are planned as usual.
 
+Vehicles on the LAST edge of their route (past the junction) are not planned: they are released
+to SUMO, which drives them out of the network (a planned trajectory would have to end at the map
+boundary, where the vehicle would never leave its route), and kept as constant-velocity obstacles
+for the vehicles behind them (``released``).
+
 Output per planned vehicle: a ``VehicleTask`` with the reference path ahead (starting at its
 position), the horizon goal (where it would be accelerating to the speed limit along the path,
 capped at the destination) and its priority key (arc length left to the junction exit; negative
@@ -198,10 +203,17 @@ class MapIndex:
         return result
 
 
-def confirm(snapshot: StateSnapshot, index: MapIndex, settings: ConfirmationSettings
-            ) -> tuple[list[VehicleTask], list[Exclusion]]:
+@dataclass(frozen=True)
+class Confirmation:
+    tasks: list[VehicleTask]
+    excluded: list[Exclusion]
+    released: list[VehicleState]
+
+
+def confirm(snapshot: StateSnapshot, index: MapIndex, settings: ConfirmationSettings) -> Confirmation:
     tasks: list[VehicleTask] = []
     excluded: list[Exclusion] = []
+    released: list[VehicleState] = []
     seen: set[str] = set()
     min_x, min_y, max_x, max_y = index.bounds
     m = settings.map_margin_m
@@ -230,6 +242,9 @@ def confirm(snapshot: StateSnapshot, index: MapIndex, settings: ConfirmationSett
         if not st.route_edges or not 0 <= st.route_index < len(st.route_edges):
             excluded.append(Exclusion(st.id, EXCLUDE_BAD_ROUTE, st))
             continue
+        if not st.lane_id.startswith(":") and lane.edge_id == st.route_edges[-1] and len(st.route_edges) > 1:
+            released.append(st)
+            continue
         chain = index.chain_for(st.lane_id, tuple(st.route_edges), st.route_index)
         if chain is None:
             excluded.append(Exclusion(st.id, EXCLUDE_NO_PATH, st))
@@ -251,4 +266,4 @@ def confirm(snapshot: StateSnapshot, index: MapIndex, settings: ConfirmationSett
             state=st, path_xy_m=ahead, goal_xy_m=goal, destination_xy_m=chain.destination,
             speed_limit_mps=v_lim, priority_key_m=float(chain.exit_s - s0),
         ))
-    return tasks, excluded
+    return Confirmation(tasks=tasks, excluded=excluded, released=released)

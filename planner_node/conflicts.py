@@ -116,21 +116,35 @@ def body_disks(xy: np.ndarray, heading_rad: np.ndarray, length_m: np.ndarray, wi
     return Bodies(centers=centers, radius=radius, corners=corners)
 
 
+def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1]
+
+
 def _point_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     ab = b - a
-    u = np.clip(((p - a) * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0.0, 1.0)
-    q = a + u[..., None] * ab
-    return np.sqrt(((p - q) ** 2).sum(-1))
+    ap = p - a
+    u = np.clip(_dot(ap, ab) / np.maximum(_dot(ab, ab), 1e-12), 0.0, 1.0)
+    dx = ap[..., 0] - u * ab[..., 0]
+    dy = ap[..., 1] - u * ab[..., 1]
+    return np.sqrt(dx * dx + dy * dy)
+
+
+def sat_gap(ca: np.ndarray, cb: np.ndarray) -> np.ndarray:
+    """Largest separation of the projections on the four edge normals: a lower bound of the gap
+    (exact for parallel rectangles side by side or in line); <= 0 when they overlap."""
+    best = np.full(ca.shape[:-2], -np.inf)
+    for c in (ca, cb):
+        for e in (c[..., 1, :] - c[..., 0, :], c[..., 3, :] - c[..., 0, :]):
+            e = e / np.maximum(np.sqrt(_dot(e, e)), 1e-12)[..., None]
+            pa = _dot(ca, e[..., None, :])
+            pb = _dot(cb, e[..., None, :])
+            best = np.maximum(best, np.maximum(pb.min(-1) - pa.max(-1), pa.min(-1) - pb.max(-1)))
+    return best
 
 
 def rect_gap(ca: np.ndarray, cb: np.ndarray) -> np.ndarray:
     """Exact gap between rectangles given by corners (..., 4, 2) in order; 0 when they overlap."""
-    separated = np.zeros(ca.shape[:-2], dtype=bool)
-    for c in (ca, cb):
-        for e in (c[..., 1, :] - c[..., 0, :], c[..., 3, :] - c[..., 0, :]):
-            pa = (ca * e[..., None, :]).sum(-1)
-            pb = (cb * e[..., None, :]).sum(-1)
-            separated |= (pa.max(-1) < pb.min(-1)) | (pb.max(-1) < pa.min(-1))
+    separated = sat_gap(ca, cb) > 0
     a_next = np.roll(ca, -1, axis=-2)
     b_next = np.roll(cb, -1, axis=-2)
     d_ab = _point_segment(ca[..., :, None, :], cb[..., None, :, :], b_next[..., None, :, :])
@@ -193,8 +207,9 @@ def _narrow(bodies_a: Bodies, bodies_b: Bodies, ia: np.ndarray, ib: np.ndarray, 
     """
     ca = bodies_a.centers[ia[:, None], steps]            # (m, s, D, 2)
     cb = bodies_b.centers[ib[:, None], steps]
-    diff = ca[:, :, :, None, :] - cb[:, :, None, :, :]   # (m, s, D, D, 2)
-    flat = np.sqrt((diff**2).sum(-1)).reshape(ca.shape[0], ca.shape[1], -1)
+    dx = ca[:, :, :, None, 0] - cb[:, :, None, :, 0]     # (m, s, D, D)
+    dy = ca[:, :, :, None, 1] - cb[:, :, None, :, 1]
+    flat = np.sqrt(dx * dx + dy * dy).reshape(ca.shape[0], ca.shape[1], -1)
     arg = flat.argmin(-1)
     radii = (bodies_a.radius[ia] + bodies_b.radius[ib])[:, None]
     lower = np.take_along_axis(flat, arg[..., None], -1)[..., 0] - radii
@@ -203,7 +218,11 @@ def _narrow(bodies_a: Bodies, bodies_b: Bodies, ia: np.ndarray, ib: np.ndarray, 
     if need[0].size:
         ra = bodies_a.corners[ia[need[0]], steps[need]]
         rb = bodies_b.corners[ib[need[0]], steps[need]]
-        gap[need] = rect_gap(ra, rb)
+        sat = sat_gap(ra, rb)                       # tighter lower bound, cheap
+        gap[need] = np.maximum(lower[need], sat)
+        exact = sat < gap_m
+        if exact.any():
+            gap[need[0][exact], need[1][exact]] = rect_gap(ra[exact], rb[exact])
     return gap, arg, ca, cb
 
 
@@ -263,28 +282,46 @@ def detect_conflicts(bodies: Bodies, model: FootprintModel, pair_mask: np.ndarra
 def conflicts_against(cand: Bodies, others: Bodies, model: FootprintModel) -> np.ndarray:
     """(m, c) bool: candidate row a conflicts with other b at some step >= 1.
 
-    Pairs already closer than the threshold at h = 0 (the current states) only conflict where they
-    get closer still.
+    Pairs already closer than the clearance at h = 0 (the current states) only conflict where their
+    gap shrinks further. Same broad phase as ``detect_conflicts`` (whole horizon, then chunks).
     """
+    if cand.n == 0 or others.n == 0:
+        return np.zeros((cand.n, others.n), dtype=bool)
+    return conflicts_against_boxes(cand, chunk_boxes(cand, model), others, chunk_boxes(others, model), model)
+
+
+def chunk_boxes(bodies: Bodies, model: FootprintModel) -> tuple[np.ndarray, np.ndarray]:
+    """Per-chunk boxes (n, n_chunks, 2) lo/hi, padded by radius + half the gap (reusable)."""
+    lo, hi, _ = _chunk_boxes(bodies, model.chunk_steps, bodies.radius + model.gap_m / 2)
+    return lo, hi
+
+
+def conflicts_against_boxes(cand: Bodies, cand_boxes: tuple[np.ndarray, np.ndarray], others: Bodies,
+                            other_boxes: tuple[np.ndarray, np.ndarray], model: FootprintModel) -> np.ndarray:
+    """``conflicts_against`` with precomputed ``chunk_boxes`` of both sides."""
     m, t = cand.centers.shape[:2]
     c = others.n
     out = np.zeros((m, c), dtype=bool)
     if m == 0 or c == 0:
         return out
     gap = model.gap_m
-    pad_a = cand.radius + gap / 2
-    pad_b = others.radius + gap / 2
-    a_lo = cand.centers.reshape(m, -1, 2).min(1) - pad_a[:, None]
-    a_hi = cand.centers.reshape(m, -1, 2).max(1) + pad_a[:, None]
-    b_lo = others.centers.reshape(c, -1, 2).min(1) - pad_b[:, None]
-    b_hi = others.centers.reshape(c, -1, 2).max(1) + pad_b[:, None]
-    ov = _box_overlap(a_lo, a_hi, b_lo, b_hi)
-    ia, ib = np.nonzero(ov)
-    if ia.size == 0:
+    (a_lo, a_hi), (b_lo, b_hi) = cand_boxes, other_boxes
+    ov = _box_overlap(a_lo.min(1), a_hi.max(1), b_lo.min(1), b_hi.max(1))
+    pa, pb = np.nonzero(ov)
+    if pa.size == 0:
         return out
-    steps = np.broadcast_to(np.arange(t)[None, :], (ia.size, t))
+    per_chunk = (
+        (a_lo[pa, :, 0] <= b_hi[pb, :, 0]) & (b_lo[pb, :, 0] <= a_hi[pa, :, 0])
+        & (a_lo[pa, :, 1] <= b_hi[pb, :, 1]) & (b_lo[pb, :, 1] <= a_hi[pa, :, 1])
+    )
+    rows, cc = np.nonzero(per_chunk)
+    if rows.size == 0:
+        return out
+    ia, ib = pa[rows], pb[rows]
+    steps = np.minimum(cc[:, None] * model.chunk_steps + np.arange(model.chunk_steps)[None, :], t - 1)
     dist, _, _, _ = _narrow(cand, others, ia, ib, steps, gap)
-    bad = ((dist < gap) & (dist < dist[:, :1] - model.tolerance_m))[:, 1:].any(axis=1)
+    d0, _, _, _ = _narrow(cand, others, ia, ib, np.zeros((ia.size, 1), dtype=int), gap)
+    bad = ((dist < gap) & (dist < d0 - model.tolerance_m) & (steps >= 1)).any(axis=1)
     out[ia[bad], ib[bad]] = True
     return out
 

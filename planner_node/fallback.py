@@ -26,9 +26,10 @@ from planner_node.conflicts import (
     Bodies,
     FootprintModel,
     body_disks,
+    chunk_boxes,
     conflicts_against,
+    conflicts_against_boxes,
     detect_conflicts,
-    first_conflict_against,
     trajectory_headings,
 )
 
@@ -38,7 +39,9 @@ class FallbackProfiles:
     """Speed profiles tried for a yielding vehicle, in order of preference."""
 
     keep_going_accel_mps2: tuple[float, ...] = (1.0, 0.0)    # for invalid samples without conflicts
-    stop_decels_mps2: tuple[float, ...] = (1.5, 2.5, 3.5, 4.5)
+    slow_fractions: tuple[float, ...] = (0.75, 0.5, 0.25)   # slow down to v0 * f and hold (follow)
+    slow_decel_mps2: float = 2.0
+    stop_decels_mps2: tuple[float, ...] = (1.5, 3.0, 4.5)
     emergency_decels_mps2: tuple[float, ...] = (6.0, 8.0)   # last resort, never above 9 m/s^2
     accel_max_mps2: float = 2.6
 
@@ -61,19 +64,27 @@ def speed_profiles(v0_mps: float, v_limit_mps: float, n_points: int, dt_s: float
     t_total = (n_points - 1) * dt_s
     accels = []
     stops = []
+    floors = []
     for a in profiles.keep_going_accel_mps2:
         accels.append(min(a, profiles.accel_max_mps2))
         stops.append(False)
+        floors.append(0.0)
+    for f in profiles.slow_fractions:
+        accels.append(-profiles.slow_decel_mps2)
+        stops.append(False)
+        floors.append(v0 * f)
     for d in (*profiles.stop_decels_mps2, *profiles.emergency_decels_mps2):
         # come to rest one step before the horizon ends
         accels.append(-max(d, v0 / (t_total - dt_s) if t_total > dt_s else d))
         stops.append(True)
+        floors.append(0.0)
     a = np.asarray(accels)[:, None]
+    floor = np.asarray(floors)
     steps = n_points - 1
     v = np.empty((len(accels), n_points))
     v[:, 0] = v0
     for k in range(steps):   # T is small (64): cheap, and keeps clamping exact per step
-        v[:, k + 1] = np.clip(v[:, k] + a[:, 0] * dt_s, 0.0, v_limit_mps)
+        v[:, k + 1] = np.clip(v[:, k] + a[:, 0] * dt_s, np.minimum(floor, v[:, k]), v_limit_mps)
     s = np.concatenate([np.zeros((len(accels), 1)), np.cumsum((v[:, :-1] + v[:, 1:]) * 0.5 * dt_s, axis=1)],
                        axis=1)
     return s, np.asarray(stops)
@@ -119,6 +130,11 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
     n_obs = 0 if obstacles is None else obstacles.n
     # committed storage: obstacles first, then vehicles in commit order
     store = Bodies.empty_like(cand_bodies, n_obs + n)
+    cand_lo, cand_hi = chunk_boxes(cand_bodies, model)
+    store_lo = np.zeros((n_obs + n, *cand_lo.shape[1:]))
+    store_hi = np.zeros_like(store_lo)
+    if n_obs:
+        store_lo[:n_obs], store_hi[:n_obs] = chunk_boxes(obstacles, model)
     if n_obs:
         store.centers[:n_obs] = obstacles.centers
         store.radius[:n_obs] = obstacles.radius
@@ -130,18 +146,38 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
     promoted = np.zeros(n, dtype=int)
     order = list(np.asarray(priority_order, dtype=int))
     start_xy = candidates[:, 0]
+    # candidate-vs-candidate and candidate-vs-obstacle conflicts, computed once for the whole walk
+    ok_idx = np.nonzero(candidate_ok)[0]
+    pair = np.zeros((n, n), dtype=bool)
+    if ok_idx.size >= 2:
+        found = detect_conflicts(cand_bodies.take(ok_idx), model)
+        pair[ok_idx[found.i], ok_idx[found.j]] = True
+        pair[ok_idx[found.j], ok_idx[found.i]] = True
+    vs_obs = (conflicts_against(cand_bodies, obstacles, model).any(axis=1) if n_obs
+              else np.zeros(n, dtype=bool))
+    is_sample = np.zeros(n_obs + n, dtype=bool)     # committed row holds its vehicle's own candidate
     pos = 0
     promotions = 0
     while pos < len(order):
         v = order[pos]
         k = n_obs + pos
         committed = store.head(k)
+        committed_boxes = (store_lo[:k], store_hi[:k])
         chosen_xy = None
         chosen_bodies = None
-        if candidate_ok[v]:
+        if candidate_ok[v] and not vs_obs[v]:
             single = cand_bodies.take(v)
-            if first_conflict_against(single, committed, model)[0] < 0:
+            rows = np.arange(n_obs, k)
+            sample_rows = rows[is_sample[n_obs:k]]
+            yield_rows = rows[~is_sample[n_obs:k]]
+            clear = not pair[v, owner[sample_rows]].any()
+            if clear and yield_rows.size:
+                clear = not conflicts_against_boxes(
+                    single, (cand_lo[v:v + 1], cand_hi[v:v + 1]), store.take(yield_rows),
+                    (store_lo[yield_rows], store_hi[yield_rows]), model).any()
+            if clear:
                 chosen_xy, chosen_bodies, src = candidates[v], single, SOURCE_SAMPLE
+                chosen_boxes = (cand_lo[v], cand_hi[v])
         if chosen_xy is None:
             path = paths[v]
             s, _ = speed_profiles(v0_mps[v], v_limit_mps[v], t, dt_s, profiles)
@@ -149,17 +185,18 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
             prof += (start_xy[v] - prof[:, :1])            # start exactly at the current position
             pb = body_disks(prof, trajectory_headings(prof, np.full(len(prof), heading0_rad[v])),
                             np.full(len(prof), length_m[v]), np.full(len(prof), width_m[v]), d)
-            hit = first_conflict_against(pb, committed, model)
-            clear = np.nonzero(hit < 0)[0]
+            pb_boxes = chunk_boxes(pb, model)
+            hit_mat = conflicts_against_boxes(pb, pb_boxes, committed, committed_boxes, model)
+            clear = np.nonzero(~hit_mat.any(axis=1))[0]
             if clear.size:
                 c = clear[0]
                 chosen_xy = prof[c]
                 chosen_bodies = pb.take(c)
+                chosen_boxes = (pb_boxes[0][c], pb_boxes[1][c])
                 src = SOURCE_YIELD
             else:
                 hard = len(prof) - 1
-                hard_bodies = pb.take(hard)
-                blockers = owner[:k][conflicts_against(hard_bodies, committed, model)[0]]
+                blockers = owner[:k][hit_mat[hard]]
                 blockers = blockers[blockers >= 0]
                 if blockers.size and promoted[v] < max_promotions:
                     first_pos = min(order.index(b) for b in blockers)
@@ -171,6 +208,7 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
                     continue
                 chosen_xy = prof[hard]
                 chosen_bodies = pb.take(hard)
+                chosen_boxes = (pb_boxes[0][hard], pb_boxes[1][hard])
                 src = SOURCE_YIELD
                 unresolved[v] = True
         xy_out[v] = chosen_xy
@@ -178,7 +216,9 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
         store.centers[k] = chosen_bodies.centers[0]
         store.radius[k] = chosen_bodies.radius[0]
         store.corners[k] = chosen_bodies.corners[0]
+        store_lo[k], store_hi[k] = chosen_boxes
         owner[k] = v
+        is_sample[k] = src == SOURCE_SAMPLE
         pos += 1
     return Resolution(xy=xy_out, source=source, unresolved=unresolved, promotions=promotions,
                       order=np.asarray(order))

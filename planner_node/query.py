@@ -177,10 +177,11 @@ class Planner:
         cfg = self.config
         t_start = self.clock()
         stages: list[tuple[str, float]] = []
-        tasks, excluded = confirm(snapshot, self.index, cfg.confirmation())
+        confirmed = confirm(snapshot, self.index, cfg.confirmation())
+        tasks, excluded = confirmed.tasks, confirmed.excluded
         n = len(tasks)
         n_pts = cfg.horizon_points
-        obstacles = self._obstacles(excluded)
+        obstacles = self._obstacles([e.state for e in excluded if e.state is not None] + confirmed.released)
         stages.append(("confirm", (self.clock() - t_start) * 1e3))
         plan_id = self._next_plan_id
         self._next_plan_id += 1
@@ -245,9 +246,8 @@ class Planner:
                              max(0, found - verified), expanded, calls, budget_exceeded, verified,
                              res.unresolved, stages, t_start)
 
-    def _obstacles(self, excluded: list[Exclusion]) -> Bodies | None:
-        states = [e.state for e in excluded if e.state is not None
-                  and np.isfinite(e.state.x_m) and np.isfinite(e.state.y_m)]
+    def _obstacles(self, candidates: list[t.VehicleState]) -> Bodies | None:
+        states = [s for s in candidates if np.isfinite(s.x_m) and np.isfinite(s.y_m)]
         if not states:
             return None
         cfg = self.config

@@ -19,9 +19,15 @@ from planner_node.confirmation import (
 from tests.planner_node.planner_doubles import crossing_map, snapshot, south, west
 
 
+def _confirm(*args):
+    c = confirm(*args)
+    return c.tasks, c.excluded, c.released
+
+
 def test_valid_vehicles_get_paths_goals_and_priorities():
     index = MapIndex(crossing_map())
-    tasks, excluded = confirm(snapshot(west("a", -40.0), south("b", -20.0)), index, ConfirmationSettings())
+    snap = snapshot(west("a", -40.0), south("b", -20.0))
+    tasks, excluded, _ = _confirm(snap, index, ConfirmationSettings())
     assert excluded == []
     a, b = tasks
     assert a.path_xy_m[0].tolist() == [-40.0, -1.6]
@@ -44,7 +50,7 @@ def test_each_bad_state_is_excluded_with_its_reason_and_others_are_planned():
         dataclasses.replace(west("nopath", -30.0), route_edges=("w", "n")),
         west("ok", -60.0),
     ]
-    tasks, excluded = confirm(snapshot(good, *bad), MapIndex(crossing_map()), ConfirmationSettings())
+    tasks, excluded, _ = _confirm(snapshot(good, *bad), MapIndex(crossing_map()), ConfirmationSettings())
     assert [t.state.id for t in tasks] == ["ok"]
     assert {(e.vehicle_id, e.reason) for e in excluded} == {
         ("nan", EXCLUDE_NON_FINITE), ("lane", EXCLUDE_UNKNOWN_LANE), ("far", EXCLUDE_OFF_MAP),
@@ -56,8 +62,10 @@ def test_each_bad_state_is_excluded_with_its_reason_and_others_are_planned():
 def test_vehicle_inside_the_junction_and_on_exit_lane():
     inside = dataclasses.replace(west("j", 0.0), lane_id=":c_0_0")
     out = dataclasses.replace(west("x", 30.0), lane_id="e_0", route_index=1)
-    tasks, excluded = confirm(snapshot(inside, out), MapIndex(crossing_map()), ConfirmationSettings())
+    imap = MapIndex(crossing_map())
+    tasks, excluded, released = _confirm(snapshot(inside, out), imap, ConfirmationSettings())
     assert excluded == []
-    j, x = tasks
+    (j,) = tasks
     assert j.priority_key_m == pytest.approx(5.0)
-    assert x.priority_key_m == pytest.approx(-25.0)
+    # on its route's last edge: released to SUMO (drives it out), an obstacle for the others
+    assert [s.id for s in released] == ["x"]
