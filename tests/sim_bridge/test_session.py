@@ -32,7 +32,7 @@ def test_states_after_each_step_and_fixed_time_program(make_scenario):
         assert libsumo.trafficlight.getProgram("C") == FIXED_PROGRAM_ID
         lanes = {lane.lane_id for lane in s.intersection_map().lanes}
         seen, arrived = set(), set()
-        for k in range(1, 301):
+        for k in range(1, 601):
             r = s.step()
             snap = r.snapshot
             assert snap.step == k == s.step_index and snap.time_s == pytest.approx(k * 0.1)
@@ -46,7 +46,7 @@ def test_states_after_each_step_and_fixed_time_program(make_scenario):
                 assert veh.length_m == pytest.approx(5.0) and veh.width_m == pytest.approx(1.8)
                 assert veh.speed_mps >= 0
         assert seen <= set(planned) and len(seen) > 20
-        assert s.next_step_index == 301
+        assert s.next_step_index == 601
         assert s.pending_departures() == r.pending_ids == tuple(libsumo.simulation.getPendingVehicles())
         assert r.pending == len(r.pending_ids) > 0          # 4-lane MedD: lane 0 is beyond capacity
 
