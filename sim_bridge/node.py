@@ -21,6 +21,7 @@ from pathlib import Path
 from dsip_ros.config import BridgeConfig, ScenarioChoice, bridge_param_values
 from dsip_ros.types import MODE_SUMO, VehicleCommand
 from sim_bridge.lockstep import StepTracker, needs_plan, plan_header_from_cdr
+from vehicle_agents import wire
 
 EXIT_STARTUP_FAILED = 3
 
@@ -75,8 +76,9 @@ def build_bridge_node(sumo=None):
             self._states_pub = self.create_publisher(VehicleStateArray, topics.VEHICLE_STATES, qos.STATES_QOS)
             self._clock_pub = self.create_publisher(Clock, topics.CLOCK, qos.CLOCK_QOS)
             self._map_pub = self.create_publisher(IntersectionMap, topics.MAP, qos.MAP_QOS)
+            # the per-step messages go through the fast CDR codec (vehicle_agents.wire): raw bytes
             self._cmd_sub = self.create_subscription(
-                VehicleCommandArray, topics.COMMANDS, self._on_commands, qos.COMMANDS_QOS
+                VehicleCommandArray, topics.COMMANDS, self._on_commands, qos.COMMANDS_QOS, raw=True
             )
             self._plan_sub = None
             if s.planner_driven:
@@ -104,14 +106,14 @@ def build_bridge_node(sumo=None):
             self._closed = False
 
         # --- inputs -------------------------------------------------------------------------
-        def _on_commands(self, msg) -> None:
+        def _on_commands(self, data: bytes) -> None:
             try:
-                cmds = [conversions.command_from_msg(m) for m in msg.commands]
-            except Exception as exc:  # a malformed message must never stop the simulation
+                batch = wire.decode_commands(data)
+            except wire.WireError as exc:  # a malformed message must never stop the simulation
                 self.bad_messages += 1
-                self.get_logger().warning(f"unreadable command array from {msg.host_id!r}: {exc}")
+                self.get_logger().warning(f"unreadable command array: {exc}")
                 return
-            self.tracker.on_commands(int(msg.step), msg.host_id, cmds)
+            self.tracker.on_commands(batch.step, batch.host_id, batch.commands)
 
         def _on_plan(self, data: bytes) -> None:
             try:
@@ -185,7 +187,7 @@ def build_bridge_node(sumo=None):
                     snap.step if needs_plan(snap.step, s.planner_driven) else None,
                 )
                 self._clock_pub.publish(Clock(clock=conversions.time_to_msg(snap.time_s)))
-                self._states_pub.publish(conversions.snapshot_to_msg(snap))
+                self._states_pub.publish(wire.encode_states(snap))
                 t0 = time.monotonic()
                 if c.sync == "lockstep":
                     deadline = t0 + c.lockstep_timeout_s

@@ -31,6 +31,7 @@ from dataclasses import dataclass, fields
 
 from dsip_ros.config import HostConfig
 from sim_bridge.lockstep import needs_plan
+from vehicle_agents import wire
 from vehicle_agents.assignment import host_for_vehicle, host_id, vehicle_node_name
 from vehicle_agents.executor import REASON_CONTROLLER, Bounds, VehicleExecutor, fallback_command, reason_key
 
@@ -59,6 +60,7 @@ class HostStats:
         self.trajectories_rejected = 0
         self.plan_waits_timed_out = 0
         self.steps_skipped = 0
+        self.bad_messages = 0
         self.node_create_s = 0.0
         self.node_destroy_s = 0.0
 
@@ -71,6 +73,7 @@ class HostStats:
             "max_active_vehicles": self.max_active, "plans_received": self.plans_received,
             "trajectories_rejected": self.trajectories_rejected,
             "plan_waits_timed_out": self.plan_waits_timed_out, "steps_skipped": self.steps_skipped,
+            "bad_messages": self.bad_messages,
             "node_create_ms_mean": 1000 * self.node_create_s / max(self.nodes_created, 1),
             "node_destroy_ms_mean": 1000 * self.node_destroy_s / max(self.nodes_destroyed, 1),
         }
@@ -89,6 +92,7 @@ def build_host_node(config_overrides: HostConfig | None = None):
     from dsip_msgs.msg import IntersectionMap, Plan, VehicleCommandArray, VehicleStateArray
     from rclpy.clock import Clock, ClockType
     from rclpy.node import Node
+    from rclpy.parameter import Parameter
 
     from dsip_ros import conversions, qos, topics
 
@@ -107,11 +111,13 @@ def build_host_node(config_overrides: HostConfig | None = None):
             self._last_step: int | None = None
             self._pub = self.create_publisher(VehicleCommandArray, topics.COMMANDS, qos.COMMANDS_QOS)
             self.create_subscription(
-                VehicleStateArray, topics.VEHICLE_STATES, self._on_states, qos.STATES_QOS
+                VehicleStateArray, topics.VEHICLE_STATES, self._on_states, qos.STATES_QOS, raw=True
             )
             self.create_subscription(IntersectionMap, topics.MAP, self._on_map, qos.MAP_QOS)
             if c.planner_driven:
                 self.create_subscription(Plan, topics.PLAN, self._on_plan, qos.PLAN_QOS)
+            # vehicle nodes: no ~/get_type_description service (2 DDS endpoints per node otherwise)
+            self._no_type_service = Parameter("start_type_description_service", Parameter.Type.BOOL, False)
             self._steady = Clock(clock_type=ClockType.STEADY_TIME)
             self.create_timer(0.02, self._check_pending, clock=self._steady)
 
@@ -138,16 +144,21 @@ def build_host_node(config_overrides: HostConfig | None = None):
                 self._owner_cache[vid] = owned
             return owned
 
-        def _on_states(self, msg) -> None:
-            step = int(msg.step)
-            headings = {v.id: v.heading_rad for v in msg.vehicles if self._owns(v.id)}
+        def _on_states(self, data: bytes) -> None:
+            try:
+                header, all_headings = wire.decode_state_headings(data)
+            except wire.WireError as exc:
+                self.stats.bad_messages += 1
+                self.get_logger().warning(f"unreadable states message: {exc}")
+                return
+            step = header.step
+            headings = {vid: h for vid, h in all_headings if self._owns(vid)}
             self._sync_vehicles(headings)
             if self._pending is not None:
                 # the bridge moved on without us (its timeout): that step is lost
                 self.stats.steps_skipped += 1
                 self._pending = None
-            pending = _Pending(step, conversions.time_from_msg(msg.header.stamp), float(msg.step_length_s),
-                               headings, time.monotonic())
+            pending = _Pending(step, header.time_s, header.step_length_s, headings, time.monotonic())
             if (self.config.sync == "lockstep" and needs_plan(step, self.config.planner_driven)
                     and step not in self._plans):
                 self._pending = pending
@@ -189,7 +200,7 @@ def build_host_node(config_overrides: HostConfig | None = None):
                 node = Node(
                     vehicle_node_name(vid), context=self.context, use_global_arguments=False,
                     enable_rosout=False, start_parameter_services=False,
-                    parameter_overrides=[], automatically_declare_parameters_from_overrides=False,
+                    parameter_overrides=[self._no_type_service],
                 )
             except Exception as exc:  # a bad name or a failing rcl call must not stop the host
                 self.get_logger().error(f"could not create the node of vehicle {vid!r}: {exc}")
@@ -219,8 +230,6 @@ def build_host_node(config_overrides: HostConfig | None = None):
         def _answer(self, p: _Pending) -> None:
             c = self.config
             cmd_step = p.step + 1   # commands are stamped with the step they are executed in
-            out = VehicleCommandArray(step=cmd_step, host_id=host_id(c.host_index))
-            out.header.stamp = conversions.time_to_msg(p.time_s)
             target_time_s = p.time_s + p.step_length_s
             cmds = []
             if c.planner_driven:
@@ -238,8 +247,7 @@ def build_host_node(config_overrides: HostConfig | None = None):
                     self.stats.fallbacks[reason_key(cmd.reason)] += 1
                 else:
                     self.stats.trajectory_commands += 1
-            out.commands = [conversions.command_to_msg(cmd) for cmd in cmds]
-            self._pub.publish(out)
+            self._pub.publish(wire.encode_commands(cmd_step, host_id(c.host_index), p.time_s, cmds))
             self.stats.steps_answered += 1
             self.stats.commands += len(cmds)
             self._last_step = p.step

@@ -1,0 +1,87 @@
+"""The fast CDR codec writes rclpy's layout and reads it back.
+
+rclpy's serializer leaves alignment padding uninitialised (arbitrary bytes), so "the same bytes"
+is checked as: same length, rclpy decodes ours to the same message, we decode rclpy's to the same
+values.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from rclpy.serialization import deserialize_message, serialize_message
+
+from dsip_ros import conversions
+from dsip_ros.types import MODE_SUMO, MODE_TRAJECTORY, StateSnapshot, VehicleCommand, VehicleState
+from vehicle_agents import wire
+
+
+def snapshot(n: int, seed: int = 0) -> StateSnapshot:
+    rng = np.random.default_rng(seed)
+    vehicles = []
+    for i in range(n):
+        edges = tuple(f"e{j}_{'x' * int(rng.integers(0, 7))}" for j in range(int(rng.integers(0, 4))))
+        vehicles.append(VehicleState(
+            id=f"veh.{i}{'é' * (i % 3)}", x_m=float(rng.normal(0, 100)), y_m=float(rng.normal(0, 100)),
+            heading_rad=float(rng.uniform(-3, 3)), speed_mps=float(rng.uniform(0, 14)),
+            accel_mps2=float(rng.normal()), lane_id=":C_" + "l" * int(rng.integers(0, 5)),
+            route_edges=edges, route_index=int(rng.integers(-1, 3)), length_m=5.0, width_m=1.8,
+        ))
+    return StateSnapshot(step=12345, time_s=1234.5, step_length_s=0.1, vehicles=tuple(vehicles))
+
+
+@pytest.mark.parametrize(("n", "seed"), [(0, 0), (1, 1), (7, 2), (60, 3)])
+def test_states_bytes_equal_rclpy_serializer(n: int, seed: int) -> None:
+    snap = snapshot(n, seed)
+    msg = conversions.snapshot_to_msg(snap)
+    theirs = serialize_message(msg)
+    ours = wire.encode_states(snap)
+    assert len(ours) == len(theirs)
+    assert deserialize_message(ours, type(msg)) == deserialize_message(theirs, type(msg))
+    # float32 length/width as they arrive
+    expected = conversions.snapshot_from_msg(deserialize_message(theirs, type(msg)))
+    assert wire.decode_states(theirs) == expected
+    assert wire.decode_states(ours) == expected
+    header, headings = wire.decode_state_headings(ours)
+    assert (header.step, header.time_s, header.step_length_s) == (12345, 1234.5, 0.1)
+    assert headings == [(v.id, v.heading_rad) for v in snap.vehicles]
+
+
+def test_commands_bytes_equal_rclpy_serializer() -> None:
+    from dsip_msgs.msg import VehicleCommandArray
+
+    cmds = [
+        VehicleCommand("a", 7, MODE_TRAJECTORY, 1.5, -2.25, 0.3, 12.0, plan_id=99),
+        VehicleCommand("bé.c", 7, MODE_SUMO, reason="no_trajectory"),
+        VehicleCommand("nan", 8, MODE_TRAJECTORY, math.nan, math.inf, -math.inf, 0.0),
+    ]
+    ours = wire.encode_commands(7, "executor_host_3", 0.7, cmds)
+    msg = VehicleCommandArray(step=7, host_id="executor_host_3",
+                              commands=[conversions.command_to_msg(c) for c in cmds])
+    msg.header.stamp = conversions.time_to_msg(0.7)
+    assert len(ours) == len(serialize_message(msg))
+    # repr: NaN fields compare equal
+    assert repr(wire.decode_commands(serialize_message(msg)).commands) == repr(tuple(cmds))
+    batch = wire.decode_commands(ours)
+    assert (batch.step, batch.host_id, batch.time_s) == (7, "executor_host_3", 0.7)
+    assert repr(batch.commands) == repr(tuple(cmds))
+    assert math.isnan(batch.commands[2].x_m) and batch.commands[2].y_m == math.inf
+    # and rclpy reads our bytes
+    back = deserialize_message(ours, VehicleCommandArray)
+    assert repr(back.commands) == repr(msg.commands) and back.host_id == msg.host_id and back.step == 7
+    assert math.isnan(back.commands[2].x_m)
+
+
+def test_malformed_bytes_raise_wire_error() -> None:
+    good = wire.encode_commands(1, "h", 0.0, [VehicleCommand("a", 1, MODE_SUMO)])
+    for bad in (b"", b"\x07\x07\x00\x00", good[:-3], good[:30]):
+        with pytest.raises(wire.WireError):
+            wire.decode_commands(bad)
+    huge = bytearray(wire.encode_states(snapshot(1)))
+    # encapsulation 4 + stamp 8 + "map" 8 + step 8 + step_length 8 -> the vehicle count at byte 36
+    assert huge[36:40] == (1).to_bytes(4, "little")
+    huge[36:40] = (10**6).to_bytes(4, "little")
+    with pytest.raises(wire.WireError):
+        wire.decode_states(bytes(huge))

@@ -1,0 +1,303 @@
+"""A fast CDR codec for the two per-step messages of the lockstep loop.
+
+Every step the bridge sends a VehicleStateArray (hundreds of vehicles) to each executor host, and
+each host sends back a VehicleCommandArray. Building rosidl Python message objects for these
+(field setters with type checks, then C conversion) was the largest share of a step's wall time
+(cProfile, docs/deployment.md), so the bridge and the hosts write and read the CDR bytes directly
+(``publisher.publish(bytes)`` and ``raw=True`` subscriptions). The bytes are exactly what rclpy's
+own serializer produces (tests compare byte for byte with ``serialize_message`` and decode against
+``deserialize_message``), so every other node (planner, recorder, tools) sees ordinary messages.
+
+Format: XCDR1 (``CDR_LE`` / ``CDR_BE`` encapsulation, as Fast DDS writes for rmw_fastrtps), primitive
+alignment to its size counted from the end of the 4-byte encapsulation header, strings as uint32
+length including the NUL terminator, sequences as uint32 count then elements. Pure; no ROS imports.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from dsip_ros.types import StateSnapshot, VehicleCommand, VehicleState
+
+_ENCAP_LE = b"\x00\x01\x00\x00"
+_NS = 1_000_000_000
+
+
+class WireError(ValueError):
+    """Bytes that are not a well-formed message of the expected type."""
+
+
+class _Writer:
+    __slots__ = ("buf",)
+
+    def __init__(self) -> None:
+        self.buf = bytearray(_ENCAP_LE)
+
+    def _align(self, n: int) -> None:
+        pad = (-(len(self.buf) - 4)) % n
+        if pad:
+            self.buf += b"\x00" * pad
+
+    def u32(self, v: int) -> None:
+        self._align(4)
+        self.buf += struct.pack("<I", v)
+
+    def string(self, s: str) -> None:
+        data = s.encode("utf-8")
+        self._align(4)
+        self.buf += struct.pack("<I", len(data) + 1)
+        self.buf += data
+        self.buf += b"\x00"
+
+    def header(self, time_s: float, frame_id: str) -> None:
+        ns = round(time_s * _NS)
+        self._align(4)
+        self.buf += struct.pack("<iI", ns // _NS, ns % _NS)
+        self.string(frame_id)
+
+    def pack(self, align: int, fmt: str, *values) -> None:
+        self._align(align)
+        self.buf += struct.pack(fmt, *values)
+
+
+class _Reader:
+    __slots__ = ("data", "e", "off")
+
+    def __init__(self, data: bytes) -> None:
+        if len(data) < 4 or data[0] != 0 or data[1] not in (0, 1):
+            raise WireError("not a CDR-encapsulated message")
+        self.data = data
+        self.off = 4
+        self.e = "<" if data[1] == 1 else ">"
+
+    def _align(self, n: int) -> None:
+        self.off += (-(self.off - 4)) % n
+
+    def unpack(self, align: int, fmt: str) -> tuple:
+        self._align(align)
+        st = struct.Struct(self.e + fmt)
+        try:
+            values = st.unpack_from(self.data, self.off)
+        except struct.error as exc:
+            raise WireError(f"message truncated at byte {self.off}") from exc
+        self.off += st.size
+        return values
+
+    def u32(self) -> int:
+        return self.unpack(4, "I")[0]
+
+    def string(self) -> str:
+        n = self.u32()
+        if n == 0 or self.off + n > len(self.data):
+            raise WireError(f"bad string length {n} at byte {self.off}")
+        raw = self.data[self.off:self.off + n - 1]
+        self.off += n
+        return raw.decode("utf-8", errors="replace")
+
+    def count(self, min_element_bytes: int) -> int:
+        n = self.u32()
+        if n * min_element_bytes > len(self.data) - self.off:
+            raise WireError(f"sequence of {n} elements does not fit in the message")
+        return n
+
+    def header(self) -> tuple[float, str]:
+        sec, nsec = self.unpack(4, "iI")
+        return sec + nsec / _NS, self.string()
+
+
+# --- VehicleStateArray ------------------------------------------------------------------------
+
+_U32 = struct.Struct("<I")
+_5D = struct.Struct("<5d")
+_IU = struct.Struct("<iI")
+_2F = struct.Struct("<2f")
+_STRING_CACHE: dict[str, bytes] = {}
+_ZEROS = (b"", b"\x00", b"\x00\x00", b"\x00\x00\x00", b"\x00" * 4, b"\x00" * 5, b"\x00" * 6, b"\x00" * 7)
+
+
+def _cdr_string(s: str) -> bytes:
+    """uint32 length (with NUL) + UTF-8 + NUL; cached (ids, lanes and edges repeat every step)."""
+    out = _STRING_CACHE.get(s)
+    if out is None:
+        data = s.encode("utf-8")
+        out = _U32.pack(len(data) + 1) + data + b"\x00"
+        if len(_STRING_CACHE) > 100_000:
+            _STRING_CACHE.clear()
+        _STRING_CACHE[s] = out
+    return out
+
+
+def encode_states(snapshot: StateSnapshot, frame_id: str = "map") -> bytes:
+    """dsip_msgs/VehicleStateArray CDR bytes for a snapshot (as ``conversions.snapshot_to_msg``)."""
+    if not (math.isfinite(snapshot.time_s) and snapshot.time_s >= 0):
+        raise ValueError(f"simulation time must be finite and >= 0, got {snapshot.time_s}")
+    w = _Writer()
+    w.header(snapshot.time_s, frame_id)
+    w.pack(8, "<Qd", snapshot.step, snapshot.step_length_s)
+    w.u32(len(snapshot.vehicles))
+    buf = w.buf
+    zeros = _ZEROS
+    cstr = _cdr_string
+    for v in snapshot.vehicles:
+        # the offset after the count is 4-aligned; every string starts 4-aligned
+        buf += cstr(v.id)
+        buf += zeros[(-(len(buf) - 4)) % 8]
+        buf += _5D.pack(v.x_m, v.y_m, v.heading_rad, v.speed_mps, v.accel_mps2)
+        buf += cstr(v.lane_id)
+        buf += zeros[(-(len(buf) - 4)) % 4]
+        buf += _IU.pack(v.route_index, len(v.route_edges))
+        for e in v.route_edges:
+            buf += cstr(e)
+            buf += zeros[(-(len(buf) - 4)) % 4]
+        buf += zeros[(-(len(buf) - 4)) % 4]
+        buf += _2F.pack(v.length_m, v.width_m)
+    return bytes(buf)
+
+
+@dataclass(frozen=True)
+class StatesHeader:
+    step: int
+    time_s: float
+    step_length_s: float
+
+
+def decode_states(data: bytes) -> StateSnapshot:
+    """The full snapshot from VehicleStateArray CDR bytes; raises WireError when malformed."""
+    r = _Reader(data)
+    time_s, _ = r.header()
+    step, dt = r.unpack(8, "Qd")
+    vehicles = []
+    for _ in range(r.count(4 * 7)):
+        vid = r.string()
+        x, y, h, s, a = r.unpack(8, "5d")
+        lane = r.string()
+        ri, n_edges = r.unpack(4, "iI")
+        if n_edges * 5 > len(data) - r.off:
+            raise WireError(f"route of {n_edges} edges does not fit in the message")
+        edges = tuple(r.string() for _ in range(n_edges))
+        length, width = r.unpack(4, "2f")
+        vehicles.append(VehicleState(id=vid, x_m=x, y_m=y, heading_rad=h, speed_mps=s, accel_mps2=a,
+                                     lane_id=lane, route_edges=edges, route_index=ri,
+                                     length_m=length, width_m=width))
+    return StateSnapshot(step=step, time_s=time_s, step_length_s=dt, vehicles=tuple(vehicles))
+
+
+def decode_state_headings(data: bytes) -> tuple[StatesHeader, list[tuple[str, float]]]:
+    """Only what an executor host needs: the step header and (id, heading) of every vehicle."""
+    r = _Reader(data)
+    time_s, _ = r.header()
+    step, dt = r.unpack(8, "Qd")
+    n = r.count(4 * 7)
+    e = r.e
+    u32 = struct.Struct(e + "I").unpack_from
+    f64 = struct.Struct(e + "d").unpack_from
+    off = r.off
+    size = len(data)
+    out = []
+    try:
+        for _ in range(n):
+            off += (-(off - 4)) % 4
+            (ln,) = u32(data, off)
+            vid = data[off + 4:off + 3 + ln].decode("utf-8", errors="replace")
+            off += 4 + ln
+            off += (-(off - 4)) % 8
+            (h,) = f64(data, off + 16)
+            off += 40
+            (ln,) = u32(data, off)            # lane id (offset is 8-aligned here)
+            off += 4 + ln
+            off += (-(off - 4)) % 4
+            (n_edges,) = u32(data, off + 4)
+            off += 8
+            if n_edges * 5 > size - off:
+                raise WireError(f"route of {n_edges} edges does not fit in the message")
+            for _ in range(n_edges):
+                off += (-(off - 4)) % 4
+                (ln,) = u32(data, off)
+                off += 4 + ln
+            off += (-(off - 4)) % 4
+            off += 8
+            if off > size:
+                raise WireError("message truncated")
+            out.append((vid, h))
+    except struct.error as exc:
+        raise WireError(f"message truncated at byte {off}") from exc
+    return StatesHeader(step=step, time_s=time_s, step_length_s=dt), out
+
+
+# --- VehicleCommandArray ----------------------------------------------------------------------
+
+_QB = struct.Struct("<QB")
+_4DQ = struct.Struct("<4dQ")
+
+
+def encode_commands(step: int, host: str, time_s: float, commands: Sequence[VehicleCommand],
+                    frame_id: str = "") -> bytes:
+    """dsip_msgs/VehicleCommandArray CDR bytes."""
+    w = _Writer()
+    w.header(time_s, frame_id)
+    w.pack(8, "<Q", step)
+    w.string(host)
+    w.u32(len(commands))
+    buf = w.buf
+    zeros = _ZEROS
+    cstr = _cdr_string
+    for c in commands:
+        buf += zeros[(-(len(buf) - 4)) % 4]
+        buf += cstr(c.vehicle_id)
+        buf += zeros[(-(len(buf) - 4)) % 8]
+        buf += _QB.pack(c.step, c.mode)
+        buf += zeros[(-(len(buf) - 4)) % 8]
+        buf += _4DQ.pack(c.x_m, c.y_m, c.heading_rad, c.speed_mps, c.plan_id)
+        buf += cstr(c.reason)
+    return bytes(buf)
+
+
+@dataclass(frozen=True)
+class CommandBatch:
+    step: int
+    host_id: str
+    time_s: float
+    commands: tuple[VehicleCommand, ...]
+
+
+def decode_commands(data: bytes) -> CommandBatch:
+    """VehicleCommandArray CDR bytes -> CommandBatch; raises WireError when malformed."""
+    r = _Reader(data)
+    time_s, _ = r.header()
+    (step,) = r.unpack(8, "Q")
+    host = r.string()
+    n = r.count(4 + 8 + 1 + 40 + 4)
+    e = r.e
+    u32 = struct.Struct(e + "I").unpack_from
+    qb = struct.Struct(e + "QB").unpack_from
+    dq = struct.Struct(e + "4dQ").unpack_from
+    off = r.off
+    size = len(data)
+    cmds = []
+    try:
+        for _ in range(n):
+            off += (-(off - 4)) % 4
+            (ln,) = u32(data, off)
+            if ln == 0 or off + 4 + ln > size:
+                raise WireError(f"bad string length {ln} at byte {off}")
+            vid = data[off + 4:off + 3 + ln].decode("utf-8", errors="replace")
+            off += 4 + ln
+            off += (-(off - 4)) % 8
+            cstep, mode = qb(data, off)
+            off += 9
+            off += (-(off - 4)) % 8
+            x, y, h, sp, plan_id = dq(data, off)
+            off += 40
+            (ln,) = u32(data, off)
+            if ln == 0 or off + 4 + ln > size:
+                raise WireError(f"bad string length {ln} at byte {off}")
+            reason = data[off + 4:off + 3 + ln].decode("utf-8", errors="replace") if ln > 1 else ""
+            off += 4 + ln
+            cmds.append(VehicleCommand(vehicle_id=vid, step=cstep, mode=mode, x_m=x, y_m=y, heading_rad=h,
+                                       speed_mps=sp, plan_id=plan_id, reason=reason))
+    except struct.error as exc:
+        raise WireError(f"message truncated at byte {off}") from exc
+    return CommandBatch(step=step, host_id=host, time_s=time_s, commands=tuple(cmds))
