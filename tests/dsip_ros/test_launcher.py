@@ -102,3 +102,39 @@ def test_progress_lines_and_summary() -> None:
                            "lockstep": {"host_misses_total": 2, "plan_misses": 1}})
     assert "12.35 s" in table and "fixed-time" in table
     assert any("lockstep misses" in line and line.rstrip("| ").endswith("3") for line in table.splitlines())
+
+
+def test_run_refuses_missing_components_with_a_clear_message(monkeypatch, tmp_path: Path) -> None:
+    from dsip_ros.cli import CliError
+    from dsip_ros.commands import run as run_cmd
+    from dsip_ros.config import RunConfig, ScenarioChoice
+
+    monkeypatch.setattr(run_cmd, "available", lambda module: False)
+    dsip = RunConfig(scenario=ScenarioChoice(controller="dsip"), out_dir=tmp_path)
+    with pytest.raises(CliError, match="--controller dsip needs the roadside planner"):
+        run_cmd.check_components(dsip)
+    rec = RunConfig(scenario=ScenarioChoice(), out_dir=tmp_path, record=True)
+    with pytest.raises(CliError, match="--record needs the recorder"):
+        run_cmd.check_components(rec)
+    run_cmd.check_components(RunConfig(scenario=ScenarioChoice(), out_dir=tmp_path))  # nothing missing
+    assert run_cmd.best_controller() == "fixed-time"
+
+
+def test_run_arguments_become_a_validated_config(tmp_path: Path) -> None:
+    import argparse
+
+    from dsip_ros.cli import CliError
+    from dsip_ros.commands import run as run_cmd
+
+    p = argparse.ArgumentParser()
+    run_cmd.add_run_arguments(p)
+    cfg = run_cmd.config_from_args(p.parse_args(
+        ["--layout", "8", "--density", "MaxD", "--controller", "fixed-time", "--duration", "30",
+         "--out", str(tmp_path), "--executor-hosts", "2", "--sync", "realtime"]))
+    s = cfg.scenario
+    assert (s.layout, s.density, cfg.executor_hosts, cfg.sync) == (8, "MaxD", 2, "realtime")
+    assert cfg.out_dir == tmp_path.resolve()
+    with pytest.raises(CliError, match="duration_s"):
+        run_cmd.config_from_args(p.parse_args(["--duration", "-5", "--controller", "fixed-time"]))
+    with pytest.raises(CliError, match="executor_hosts"):
+        run_cmd.config_from_args(p.parse_args(["--executor-hosts", "0", "--controller", "fixed-time"]))
