@@ -73,6 +73,42 @@ def _cv_prediction(state: t.VehicleState, n_points: int, dt_s: float) -> np.ndar
     return np.stack([state.x_m + k * np.cos(h), state.y_m + k * np.sin(h)], axis=-1)
 
 
+FOLLOW_SPACING_M = 3.0     # bumper-to-bumper spacing a follower's horizon goal keeps to its leader
+
+
+def follow_leaders(tasks: list[VehicleTask]) -> list[VehicleTask]:
+    """Cap each vehicle's horizon goal behind the goal of the vehicle ahead on the same lane.
+
+    The leader is the next vehicle on the same lane closer to the junction exit; the follower's
+    travel over the horizon is capped at (distance to the leader) + (leader's travel) - (leader's
+    length + FOLLOW_SPACING_M), so samples are drawn towards car-following instead of through
+    the leader (which CBS would then have to undo). Paths are sampled every metre from the vehicle.
+    """
+    by_lane: dict[str, list[int]] = {}
+    for b, task in enumerate(tasks):
+        by_lane.setdefault(task.state.lane_id, []).append(b)
+    out = list(tasks)
+    for rows in by_lane.values():
+        if len(rows) < 2:
+            continue
+        rows.sort(key=lambda b: tasks[b].priority_key_m)
+        travel_prev = None
+        for pos, b in enumerate(rows):
+            task = out[b]
+            path = task.path_xy_m
+            travel = float(np.argmin(((path - task.goal_xy_m) ** 2).sum(axis=1)))
+            if pos > 0 and travel_prev is not None:
+                lead = out[rows[pos - 1]]
+                ahead = task.priority_key_m - lead.priority_key_m
+                cap = ahead + travel_prev - (lead.state.length_m + FOLLOW_SPACING_M)
+                if cap < travel:
+                    travel = max(0.0, cap)
+                    goal = path[min(len(path) - 1, round(travel))].copy()
+                    out[b] = dataclasses.replace(task, goal_xy_m=goal)
+            travel_prev = travel
+    return out
+
+
 class Planner:
     """Stateful planning across queries; ``plan(snapshot)`` is one query."""
 
@@ -178,7 +214,7 @@ class Planner:
         t_start = self.clock()
         stages: list[tuple[str, float]] = []
         confirmed = confirm(snapshot, self.index, cfg.confirmation())
-        tasks, excluded = confirmed.tasks, confirmed.excluded
+        tasks, excluded = follow_leaders(confirmed.tasks), confirmed.excluded
         n = len(tasks)
         n_pts = cfg.horizon_points
         obstacles = self._obstacles([e.state for e in excluded if e.state is not None] + confirmed.released)

@@ -95,3 +95,15 @@ def test_departed_vehicles_drop_out_and_warm_starts_follow_the_previous_plan():
     assert batch.vehicle_ids == ("a",)
     assert batch.warm_mask.tolist() == [True]
     assert np.allclose(batch.warm_start_xy_m[0, :60], a1.points_xy_m[4:64])
+
+
+def test_follower_goal_stays_behind_the_leader_goal():
+    from planner_node.confirmation import ConfirmationSettings, MapIndex, confirm
+    from planner_node.query import FOLLOW_SPACING_M, follow_leaders
+
+    c = confirm(snapshot(west("lead", -40.0, speed=2.0), west("follow", -50.0, speed=13.0)),
+                MapIndex(crossing_map()), ConfirmationSettings())
+    lead, follow = follow_leaders(c.tasks)
+    assert lead.goal_xy_m[0] == c.tasks[0].goal_xy_m[0]
+    assert follow.goal_xy_m[0] <= lead.goal_xy_m[0] - 5.0 - FOLLOW_SPACING_M + 1.0
+    assert follow.goal_xy_m[0] < c.tasks[1].goal_xy_m[0]

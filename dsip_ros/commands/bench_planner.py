@@ -1,0 +1,116 @@
+"""``dsip bench planner [--json]``: planning-query latency against the number of active vehicles.
+
+Traffic is generated per (layout, density): the scenario runs in SUMO (libsumo, SUMO driving every
+vehicle at the unregulated junction) for ``--warmup`` simulated seconds, then the states of every
+planning step (each 0.4 s) of the next ``--queries`` steps are planned one after another by the
+real planner (CBS over the diffusion sampler, warm-started from the previous query's plan, exactly
+the code the node runs). Only the query is timed (wall clock, ``time.perf_counter``), never SUMO.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+LAYOUTS = (4, 6, 8)
+DENSITIES = ("MinD", "LowD", "MedD", "HigD", "MaxD")
+
+
+def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
+    p = bench_subparsers.add_parser("planner", help="planning-query latency vs active vehicles")
+    p.add_argument("--layouts", type=int, nargs="+", default=list(LAYOUTS), choices=LAYOUTS)
+    p.add_argument("--densities", nargs="+", default=list(DENSITIES), choices=DENSITIES)
+    p.add_argument("--warmup", type=float, default=150.0, metavar="S",
+                   help="simulated seconds of SUMO traffic before the first timed query (default 150)")
+    p.add_argument("--queries", type=int, default=25, metavar="N", help="timed queries per setting")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--low-level", choices=("diffusion", "guidance_only"), default="diffusion")
+    p.add_argument("--no-cbs", action="store_true", help="independent sampling + fallback only")
+    p.add_argument("--budget", type=float, default=None, metavar="S", help="CBS budget (default: config)")
+    p.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
+    p.add_argument("--json", action="store_true", help="print the JSON result only")
+    p.set_defaults(func=run_bench)
+
+
+def percentiles(values: list[float]) -> dict[str, float]:
+    import numpy as np
+
+    if not values:
+        return {"p50": 0.0, "p95": 0.0, "p99": 0.0, "max": 0.0}
+    arr = np.asarray(values, dtype=float)
+    return {"p50": round(float(np.percentile(arr, 50)), 2), "p95": round(float(np.percentile(arr, 95)), 2),
+            "p99": round(float(np.percentile(arr, 99)), 2), "max": round(float(arr.max()), 2)}
+
+
+def bench_setting(layout: int, density: str, *, warmup_s: float, queries: int, seed: int, planner) -> dict:
+    from planner_node.closed_loop import run_closed_loop
+    from sim_bridge.scenario import ScenarioSpec, generate_scenario
+
+    every = planner.config.plan_every_steps
+    spec = ScenarioSpec.from_layout(layout, density=density, seed=seed, controller="dsip",
+                                    duration_s=warmup_s + queries * every * 0.1 + 1.0)
+    files = generate_scenario(spec)
+    rec = run_closed_loop(files, None, spec.duration_s, keep_snapshots_every=every)
+    first = round(warmup_s / spec.step_length_s)
+    snaps = [s for s in rec.snapshots if s.step >= first][:queries]
+    from sim_bridge.session import SumoSession
+
+    session = SumoSession(files)
+    try:
+        session.start()
+        planner.set_map(session.intersection_map())
+    finally:
+        session.close()
+    latencies, active, fallbacks, conflicts = [], [], 0, 0
+    for snap in snaps:
+        out = planner.plan(snap)
+        latencies.append(out.report.latency_ms)
+        active.append(out.report.vehicles_active)
+        fallbacks += out.report.fallbacks
+        conflicts += out.report.conflicts_found
+    return {
+        "layout": layout, "density": density, "queries": len(snaps),
+        "active_vehicles_mean": round(sum(active) / len(active), 1) if active else 0.0,
+        "active_vehicles_max": max(active) if active else 0,
+        "latency_ms": percentiles(latencies),
+        "fallbacks": fallbacks, "root_conflicts": conflicts,
+    }
+
+
+def run_bench(args: argparse.Namespace) -> int:
+    import os
+
+    from dsip_ros.cli import CliError
+    from planner_node.config import PlannerConfig
+    from planner_node.node import build_low_level
+    from planner_node.query import Planner
+
+    changes = {"low_level": args.low_level, "use_cbs": not args.no_cbs, "torch_threads": args.threads}
+    if args.budget is not None:
+        changes["cbs_budget_s"] = args.budget
+    try:
+        cfg = PlannerConfig(**changes)
+        low_level = build_low_level(cfg)
+    except (ValueError, RuntimeError, OSError) as exc:
+        raise CliError(f"cannot build the planner: {exc}") from exc
+    results = []
+    for layout in args.layouts:
+        for density in args.densities:
+            planner = Planner(cfg, low_level)
+            r = bench_setting(layout, density, warmup_s=args.warmup, queries=args.queries, seed=args.seed,
+                              planner=planner)
+            results.append(r)
+            if not args.json:
+                lat = r["latency_ms"]
+                print(f"layout {layout} {density:5s}: {r['active_vehicles_mean']:6.1f} vehicles "
+                      f"(max {r['active_vehicles_max']}), latency ms p50 {lat['p50']:.1f} "
+                      f"p95 {lat['p95']:.1f} "
+                      f"p99 {lat['p99']:.1f} max {lat['max']:.1f}, fallbacks {r['fallbacks']}",
+                      file=sys.stderr, flush=True)
+    out = {"results": results, "config": {"low_level": cfg.low_level, "use_cbs": cfg.use_cbs,
+                                           "cbs_budget_s": cfg.cbs_budget_s, "threads": args.threads,
+                                           "warmup_s": args.warmup, "queries": args.queries,
+                                           "seed": args.seed, "cpus": os.cpu_count()}}
+    print(json.dumps(out, indent=None if args.json else 2))
+    return 0

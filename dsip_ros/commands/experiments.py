@@ -1,0 +1,148 @@
+"""``dsip experiments``: the README table of issue 5 (DSIP vs fixed-time over DDS, plus ablations).
+
+Every row is one real ``dsip run`` (bridge, executor host(s) and, for DSIP, the planner as separate
+processes over DDS, lockstep), so the numbers are those of the deployment, not of an offline loop.
+Settings: layouts x densities x seeds for ``dsip`` and ``fixed-time``; with ``--ablations`` also
+``dsip`` without CBS (independent diffusion + the safety fallback) and ``dsip`` with guidance only
+(no learned prior, lambda_p = 0) at 4-lane MedD and 8-lane MaxD. Results go to
+``OUT/<row>/metrics.json``; the table (markdown) to stdout and ``OUT/table.md``, all rows to
+``OUT/results.json``. Rows whose ``metrics.json`` already exists are reused (``--force`` reruns),
+so a long sweep can be resumed. The seed's setting is ``--duration 1000`` (the default).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+LAYOUTS = (4, 6, 8)
+DENSITIES = ("MinD", "LowD", "MedD", "HigD", "MaxD")
+ABLATION_SETTINGS = ((4, "MedD"), (8, "MaxD"))
+
+
+@dataclass(frozen=True)
+class Variant:
+    name: str
+    controller: str
+    planner_params: tuple[str, ...] = ()
+
+
+DSIP = Variant("dsip", "dsip")
+FIXED = Variant("fixed-time", "fixed-time")
+NO_CBS = Variant("dsip-no-cbs", "dsip", ("use_cbs:=false",))
+GUIDANCE_ONLY = Variant("dsip-guidance-only", "dsip", ("low_level:=guidance_only",))
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("experiments",
+                              help="DSIP vs fixed-time (and ablations) over DDS: the README table")
+    p.add_argument("--layouts", type=int, nargs="+", default=list(LAYOUTS), choices=LAYOUTS)
+    p.add_argument("--densities", nargs="+", default=list(DENSITIES), choices=DENSITIES)
+    p.add_argument("--seeds", type=int, nargs="+", default=[1])
+    p.add_argument("--duration", type=float, default=1000.0, metavar="S",
+                   help="simulated seconds (default 1000)")
+    p.add_argument("--controllers", nargs="+", default=["dsip", "fixed-time"], choices=["dsip", "fixed-time"])
+    p.add_argument("--ablations", action="store_true",
+                   help="add dsip-no-cbs and dsip-guidance-only at 4-lane MedD and 8-lane MaxD")
+    p.add_argument("--only-ablations", action="store_true", help="run the ablation rows only")
+    p.add_argument("--out", type=Path, default=Path("runs/experiments"), metavar="DIR")
+    p.add_argument("--lockstep-timeout", type=float, default=30.0, metavar="S",
+                   help="wall seconds a step may wait for plans/commands (default 30: a slow query is "
+                        "not a miss)")
+    p.add_argument("--force", action="store_true", help="rerun rows whose metrics.json exists")
+    p.add_argument("--dry-run", action="store_true", help="list the rows, run nothing")
+    p.set_defaults(func=run)
+
+
+def plan_rows(args: argparse.Namespace) -> list[tuple[int, str, int, Variant]]:
+    variants = [v for v in (DSIP, FIXED) if v.controller in args.controllers or v.name in args.controllers]
+    rows = []
+    if not args.only_ablations:
+        for layout in args.layouts:
+            for density in args.densities:
+                for seed in args.seeds:
+                    rows.extend((layout, density, seed, v) for v in variants)
+    if args.ablations or args.only_ablations:
+        for layout, density in ABLATION_SETTINGS:
+            for seed in args.seeds:
+                rows.extend((layout, density, seed, v) for v in (NO_CBS, GUIDANCE_ONLY))
+    return rows
+
+
+COLUMNS = (
+    ("layout", "layout"), ("density", "density"), ("controller", "controller"), ("seed", "seed"),
+    ("mean time loss s", "mean_time_loss_s"), ("mean depart delay s", "mean_depart_delay_s"),
+    ("mean speed m/s", "mean_speed_mps"), ("throughput veh/h", "throughput_veh_per_h"),
+    ("gap violations", "gap_violations"), ("abrupt decel.", "abrupt_decelerations"),
+    ("planner p50/p99 ms", "planner_latency"), ("fallbacks", "fallbacks"),
+)
+
+
+def table_row(layout: int, density: str, seed: int, variant: Variant, metrics: dict) -> dict:
+    planner = metrics.get("planner") or {}
+    lat = planner.get("planner_latency_ms") or metrics.get("planner_latency_ms")
+    row = {"layout": layout, "density": density, "controller": variant.name, "seed": seed}
+    for _, key in COLUMNS[4:10]:
+        row[key] = metrics.get(key)
+    row["planner_latency"] = f"{lat['p50']:.0f}/{lat['p99']:.0f}" if lat else "-"
+    dsip = variant.controller == "dsip"
+    row["fallbacks"] = planner.get("fallbacks", metrics.get("fallbacks", "-")) if dsip else "-"
+    row["duration_s"] = metrics.get("duration_s")
+    return row
+
+
+def markdown(rows: list[dict]) -> str:
+    def fmt(v) -> str:
+        if isinstance(v, float):
+            return f"{v:.2f}"
+        return "-" if v is None else str(v)
+
+    lines = ["| " + " | ".join(h for h, _ in COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
+    lines += ["| " + " | ".join(fmt(r.get(k)) for _, k in COLUMNS) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    from dsip_ros.cli import CliError
+    from dsip_ros.commands.run import check_components, launch
+    from dsip_ros.config import RunConfig, ScenarioChoice
+
+    rows = plan_rows(args)
+    if args.dry_run:
+        for layout, density, seed, v in rows:
+            print(f"layout {layout} {density} seed {seed} {v.name} {' '.join(v.planner_params)}")
+        return 0
+    out_root = args.out.resolve()
+    out_root.mkdir(parents=True, exist_ok=True)
+    results = []
+    for layout, density, seed, variant in rows:
+        out = out_root / f"L{layout}-{density}-s{seed}-{variant.name}"
+        metrics_file = out / "metrics.json"
+        if args.force or not metrics_file.exists():
+            try:
+                cfg = RunConfig(
+                    scenario=ScenarioChoice(layout=layout, density=density, controller=variant.controller,
+                                            seed=seed, duration_s=args.duration),
+                    out_dir=out, lockstep_timeout_s=args.lockstep_timeout, progress=True,
+                )
+            except ValueError as exc:
+                raise CliError(f"bad experiment settings: {exc}") from exc
+            check_components(cfg)
+            planner_argv = None
+            if variant.planner_params:
+                params = [a for p in variant.planner_params for a in ("-p", p)]
+                planner_argv = (sys.executable, "-m", "planner_node.node", "--ros-args", *params, "--")
+            print(f"running {out.name} ({args.duration:.0f} s simulated)", file=sys.stderr, flush=True)
+            launch(cfg, planner_argv=planner_argv)
+        metrics = json.loads(metrics_file.read_text())
+        results.append(table_row(layout, density, seed, variant, metrics))
+        (out_root / "results.json").write_text(json.dumps(results, indent=2) + "\n")
+    table = markdown(results)
+    (out_root / "table.md").write_text(
+        f"Command: dsip experiments {' '.join(sys.argv[2:])}\n\n{table}\n"
+    )
+    print(table)
+    return 0
