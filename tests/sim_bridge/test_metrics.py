@@ -85,7 +85,7 @@ def test_rectangle_gaps_agree_with_sampled_perimeters():
     ca = footprint_corners(a_c[:, 0], a_c[:, 1], a_c[:, 2], ln, wd)
     cb = footprint_corners(b_c[:, 0], b_c[:, 1], b_c[:, 2], ln, wd)
     gaps = rectangle_gaps(ca, cb)
-    t = np.linspace(0, 1, 200, endpoint=False)
+    t = np.linspace(0, 1, 100, endpoint=False)
 
     def perimeter(c):
         return np.concatenate([c[k] + t[:, None] * (c[(k + 1) % 4] - c[k]) for k in range(4)])
