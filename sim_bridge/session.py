@@ -144,7 +144,7 @@ class SumoSession:
         self.tripinfo_file = out / "tripinfo.xml"
         self.log_file = out / "sumo-messages.log"
         self.log_file.write_text("")
-        self._map = load_intersection_map(self.files.net_file)
+        self._map = self.intersection_map()
         self._limits = ValidationLimits(bounds_m=self._map.bounds_m,
                                         speed_limit_mps=self.files.spec.speed_limit_mps,
                                         step_length_s=self.files.spec.step_length_s)
@@ -210,7 +210,9 @@ class SumoSession:
 
     def intersection_map(self) -> IntersectionMap:
         if self._map is None:
-            self._map = load_intersection_map(self.files.net_file)
+            spec = self.files.spec
+            self._map = load_intersection_map(self.files.net_file,
+                                              network_id=f"layout{spec.layout}-{spec.cache_key()}")
         return self._map
 
     def pending_departures(self) -> tuple[str, ...]:

@@ -31,6 +31,7 @@ def test_states_after_each_step_and_fixed_time_program(make_scenario):
     with SumoSession(files) as s:
         assert libsumo.trafficlight.getProgram("C") == FIXED_PROGRAM_ID
         lanes = {lane.lane_id for lane in s.intersection_map().lanes}
+        assert s.intersection_map().network_id == f"layout4-{files.spec.cache_key()}"
         seen, arrived = set(), set()
         for k in range(1, 601):
             r = s.step()
