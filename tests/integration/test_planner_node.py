@@ -1,0 +1,104 @@
+"""dsip-planner as a real process over DDS: plans every 4th states step, reports bad states in its
+status and keeps planning the others, resumes after a restart, writes planner.json on SIGINT.
+
+The node loads a tiny untrained checkpoint written by the test (plan QUALITY is not under test here,
+the node's behaviour is), through the same ``checkpoint`` parameter users have."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import signal
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.integration
+
+torch = pytest.importorskip("torch")
+
+
+def _tiny_checkpoint(path: Path) -> Path:
+    from planner_node.diffusion.schedule import NoiseSchedule
+    from planner_node.prior.checkpoint import Prior, save_prior
+    from planner_node.prior.model import DenoiserConfig, MlpDenoiser
+    from planner_node.prior.representation import Normaliser, PriorSpec
+
+    torch.manual_seed(0)
+    spec = PriorSpec()
+    cfg = DenoiserConfig(horizon=spec.horizon, cond_dim=spec.cond_dim, width=32, depth=1)
+    model = MlpDenoiser(cfg).eval()
+    tt = np.arange(spec.horizon) * spec.dt_s
+    mean = np.stack([10.0 * tt, 0 * tt], axis=1).astype(np.float32)
+    return save_prior(path, Prior(model=model, normaliser=Normaliser(mean=mean, std=np.ones_like(mean)),
+                                  spec=spec, schedule=NoiseSchedule()))
+
+
+def _planner_argv(ckpt: Path, out: Path) -> list[str]:
+    return [sys.executable, "-m", "planner_node.node", "--ros-args", "-p", f"checkpoint:={ckpt}",
+            "-p", f"out_dir:={out}", "-p", "cbs_budget_s:=0.2", "-p", "denoise_steps:=2"]
+
+
+def test_planner_node_plans_reports_and_restarts(tmp_path: Path, spawn) -> None:
+    import rclpy
+    from dsip_msgs.msg import IntersectionMap, Plan, PlannerStatus, VehicleStateArray
+
+    from dsip_ros import conversions, qos, topics
+    from tests.planner_node.planner_doubles import crossing_map, snapshot, south, west
+
+    ckpt = _tiny_checkpoint(tmp_path / "tiny.pt")
+    proc = spawn(_planner_argv(ckpt, tmp_path))
+    rclpy.init()
+    node = rclpy.create_node("planner_test_driver")
+    plans: list = []
+    statuses: list = []
+    try:
+        map_pub = node.create_publisher(IntersectionMap, topics.MAP, qos.MAP_QOS)
+        states_pub = node.create_publisher(VehicleStateArray, topics.VEHICLE_STATES, qos.STATES_QOS)
+        node.create_subscription(Plan, topics.PLAN, plans.append, qos.PLAN_QOS)
+        node.create_subscription(PlannerStatus, topics.PLANNER_STATUS, statuses.append, qos.STATUS_QOS)
+        map_pub.publish(conversions.map_to_msg(crossing_map()))
+
+        def spin_until(cond, timeout=60.0):
+            end = time.monotonic() + timeout
+            while time.monotonic() < end and not cond():
+                rclpy.spin_once(node, timeout_sec=0.05)
+                assert proc.poll() is None, proc.stdout.read()[-3000:]
+            return cond()
+
+        assert spin_until(lambda: states_pub.get_subscription_count() >= 1), "planner never subscribed"
+        time.sleep(0.5)  # let the latched map arrive before the first states
+        bad = dataclasses.replace(south("broken", -40.0), x_m=math.nan)
+        for step in (0, 1, 2, 3, 4):
+            states_pub.publish(conversions.snapshot_to_msg(
+                snapshot(west("a", -30.0 + step), south("b", -60.0), bad, step=step)))
+        assert spin_until(lambda: len(plans) >= 2 and len(statuses) >= 2)
+        spin_until(lambda: False, timeout=1.0)     # nothing else may arrive
+        assert [p.step for p in plans] == [0, 4], "one plan per 4th step, stamped with that step"
+        assert {tr.vehicle_id for tr in plans[0].trajectories} == {"a", "b"}
+        st = statuses[0]
+        assert st.vehicles_active == 3 and st.vehicles_planned == 2 and list(st.excluded_ids) == ["broken"]
+        assert st.query_latency_ms > 0
+        tr = conversions.trajectory_from_msg(plans[0].trajectories[0])
+        assert tr.num_points == 64 and tr.start_time_s == pytest.approx(0.0)
+
+        # restart mid-run: the new process resumes with the next states message (map is latched)
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=20)
+        first = json.loads((tmp_path / "planner.json").read_text())
+        assert first["planner_queries"] == 2 and first["excluded_by_reason"] == {"non_finite_state": 2}
+        assert set(first["planner_latency_ms"]) == {"p50", "p95", "p99", "max"}
+        proc = spawn(_planner_argv(ckpt, tmp_path))
+        assert spin_until(lambda: states_pub.get_subscription_count() >= 1)
+        time.sleep(0.5)
+        plans.clear()
+        states_pub.publish(conversions.snapshot_to_msg(snapshot(west("a", -20.0), step=8)))
+        assert spin_until(lambda: len(plans) >= 1)
+        assert plans[0].step == 8 and [t.vehicle_id for t in plans[0].trajectories] == ["a"]
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
