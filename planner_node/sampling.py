@@ -23,7 +23,8 @@ re-noised to the ``warm_steps``-th last timestep (eq. 13) and denoised in ``warm
 Guidance only (``use_prior=False``, lambda_p = 0): no network at all. x starts from the same
 Gaussian noise decoded to metres (normaliser mean + std * z, i.e. the prior's x_T seen in metres)
 and ``guidance_only_iters`` plain gradient-descent steps of eq. 12 follow (step ``final_step``):
-what the costs alone produce, with as many gradient evaluations as the learned path uses or more.
+what the costs alone produce, with as many gradient evaluations as the learned path uses or more
+(warm-started rows start from the shifted previous plan instead of noise).
 
 Validation: non-finite starts, headings, speeds, goals, paths, disks or warm starts raise
 :class:`InvalidQueryError` naming the vehicle (``find_invalid`` lists all of them so a caller can drop
@@ -142,6 +143,32 @@ def shift_plan(previous: Trajectory, now_s: float, horizon: int, dt_s: float) ->
         beyond = tq > tk[-1]
         out[beyond] = pts[-1] + (tq[beyond] - tk[-1])[:, None] * vel
     return out
+
+
+def progress_goal(
+    reference_path_xy_m: np.ndarray,
+    start_xy_m: Sequence[float],
+    speed_mps: float,
+    horizon_s: float,
+    *,
+    target_speed_mps: float = 13.89,
+    accel_mps2: float = 1.5,
+    decel_mps2: float = 3.0,
+) -> tuple[float, float]:
+    """A reachable goal: the path point after ``horizon_s`` when the vehicle changes speed from
+    ``speed_mps`` towards ``target_speed_mps`` at a constant ``accel_mps2``/``decel_mps2`` (set
+    ``target_speed_mps`` = 0 for a stop). The start is projected onto the path first."""
+    from planner_node.prior.paths import points_at_arc_lengths, project_onto_path
+
+    path = np.asarray(reference_path_xy_m, dtype=float)
+    s0, _ = project_onto_path(path, np.asarray(start_xy_m, dtype=float)[None])
+    v0, v1 = max(0.0, float(speed_mps)), max(0.0, float(target_speed_mps))
+    a = accel_mps2 if v1 >= v0 else decel_mps2
+    t_change = min(horizon_s, abs(v1 - v0) / a) if a > 0 else 0.0
+    v_end = v0 + math.copysign(a * t_change, v1 - v0)
+    dist = 0.5 * (v0 + v_end) * t_change + v_end * (horizon_s - t_change)
+    x, y = points_at_arc_lengths(path, np.array([s0[0] + dist]))[0]
+    return float(x), float(y)
 
 
 def pack_disks(disks_per_vehicle: Sequence[Sequence[DiskConstraint]], k_min: int = 0) -> np.ndarray:
@@ -379,6 +406,8 @@ class TrajectorySampler:
         warm_rows = torch.from_numpy(prep.warm_mask[rep.numpy()])
         if not cfg.use_prior:
             x_m = self._dec(noise0)
+            if prep.warm_local is not None:  # warm rows start from the previous plan instead
+                x_m[warm_rows] = prep.warm_local[rep[warm_rows]]
             x_m[:, 0] = 0.0
             out_m = self._guide(x_m, terms, cfg.final_step, cfg.guidance_only_iters)
         else:

@@ -123,36 +123,48 @@ def reference_path(imap: IntersectionMap, lane_chain: Sequence[str]) -> np.ndarr
 def route_lane_chain(
     imap: IntersectionMap, lane_id: str, route_edges: Sequence[str], route_index: int = 0
 ) -> tuple[str, ...]:
-    """Lane chain from ``lane_id`` onward along ``route_edges[route_index:]``, through internal lanes.
+    """Lane chain from ``lane_id`` onward along ``route_edges[route_index + 1:]``, through internal lanes.
 
-    At each lane the next lane is the allowed successor that is junction-internal (id starting with
-    ``":"``) or on the next route edge; the first such successor in ``allowed_next_lanes`` order wins.
-    Stops at the end of the route or where no successor fits.
+    From a normal lane, the successor taken is the first one in ``allowed_next_lanes`` order whose
+    internal lanes (ids starting with ``":"``) lead to a lane of the next route edge. An internal
+    start lane is followed to the next normal lane. Stops at the end of the route or where no
+    successor fits (the chain so far is returned).
     """
-    remaining = list(route_edges[route_index + 1:])
-    chain = [lane_id]
     lanes = {lane.lane_id: lane for lane in imap.lanes}
     if lane_id not in lanes:
         raise PathError(f"lane {lane_id!r} is not in map {imap.network_id!r}")
-    current = lanes[lane_id]
-    for _ in range(64):  # guards against malformed cyclic maps
-        if not remaining and not current.lane_id.startswith(":"):
-            break
-        nxt = None
-        for cand_id in current.allowed_next_lanes:
-            cand = lanes.get(cand_id)
-            if cand is None:
-                continue
-            internal = cand.edge_id.startswith(":") or cand_id.startswith(":")
-            if internal or (remaining and cand.edge_id == remaining[0]):
-                nxt = cand
+
+    def through_internal(first: str) -> list[str] | None:
+        """[first, ..., normal lane] following internal lanes; None on a dead end or a cycle."""
+        seq = [first]
+        while seq[-1].startswith(":"):
+            cur = lanes.get(seq[-1])
+            if cur is None or not cur.allowed_next_lanes or len(seq) > 16:
+                return None
+            seq.append(cur.allowed_next_lanes[0])
+        return seq if seq[-1] in lanes else None
+
+    chain = [lane_id]
+    if lane_id.startswith(":"):
+        seq = through_internal(lane_id)
+        if seq is None:
+            return tuple(chain)
+        chain = seq
+    remaining = list(route_edges[route_index + 1:])
+    if remaining and lanes[chain[-1]].edge_id == remaining[0]:
+        remaining.pop(0)
+    while remaining:
+        current = lanes[chain[-1]]
+        step = None
+        for cand in current.allowed_next_lanes:
+            seq = through_internal(cand)
+            if seq is not None and lanes[seq[-1]].edge_id == remaining[0]:
+                step = seq
                 break
-        if nxt is None:
+        if step is None:
             break
-        if not nxt.lane_id.startswith(":") and remaining and nxt.edge_id == remaining[0]:
-            remaining.pop(0)
-        chain.append(nxt.lane_id)
-        current = nxt
+        chain.extend(step)
+        remaining.pop(0)
     return tuple(chain)
 
 

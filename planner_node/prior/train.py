@@ -44,7 +44,7 @@ class TrainConfig:
     depth: int = 4
     num_train_timesteps: int = 100
     schedule_kind: str = "cosine"
-    threads: int = 2
+    threads: int = 1
     device: str = "auto"
 
     def __post_init__(self) -> None:

@@ -120,3 +120,13 @@ def test_ddpm_and_guidance_only_configs(tiny_prior):
         SamplerConfig(scheduler="euler")
     with pytest.raises(ValueError, match="warm_steps"):
         SamplerConfig(num_steps=2, warm_steps=3)
+
+
+def test_progress_goal():
+    from planner_node.sampling import progress_goal
+
+    path = np.array([[0.0, 0.0], [300.0, 0.0]])
+    assert progress_goal(path, (10.0, 0.5), 10.0, 6.3, target_speed_mps=10.0) == pytest.approx((73.0, 0.0))
+    # 13.89 -> 0 at 3 m/s^2 stops after 4.63 s, 32.2 m
+    gx, _ = progress_goal(path, (0.0, 0.0), 13.89, 6.3, target_speed_mps=0.0)
+    assert gx == pytest.approx(13.89 ** 2 / 6.0, rel=1e-6)
