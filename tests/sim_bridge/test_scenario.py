@@ -196,6 +196,7 @@ def test_every_lane_count_builds(make_scenario, n):
     for controller in ("fixed-time", "dsip"):
         files = make_scenario(lanes_per_direction=n, duration_s=60.0, controller=controller)
         root = ET.parse(files.net_file).getroot()
+        assert len(files.additional_files) == (1 if controller == "fixed-time" else 0)
         junction = next(j for j in root.iter("junction") if j.get("id") == "C")
         assert junction.get("type") == ("traffic_light" if controller == "fixed-time" else "unregulated")
         normal = [c for c in root.iter("connection") if not c.get("from", ":").startswith(":")]
