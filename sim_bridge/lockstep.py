@@ -47,6 +47,7 @@ class StepOutcome:
     released_vehicles: tuple[str, ...]             # vehicles without a command (fall back to SUMO)
     plan_missing: bool
     timed_out: bool
+    missing_by_host: tuple[tuple[str, tuple[str, ...]], ...] = ()   # (host, its vehicles) per miss
 
     @property
     def complete(self) -> bool:
@@ -164,9 +165,11 @@ class StepTracker:
         missing = self.missing_hosts()
         released: list[str] = []
         commands: list[VehicleCommand] = []
+        by_host: list[tuple[str, tuple[str, ...]]] = []
         for h in self._host_ids:
             owned = self._vehicles_by_host.get(h, ())
             if h in missing:
+                by_host.append((h, owned))
                 released.extend(owned)
                 self.stats.host_misses[h] += 1
                 self.stats.vehicles_released_missing_host += len(owned)
@@ -184,6 +187,7 @@ class StepTracker:
         outcome = StepOutcome(
             step=self._step, commands=tuple(commands), missing_hosts=missing,
             released_vehicles=tuple(released), plan_missing=plan_missing, timed_out=timed_out,
+            missing_by_host=tuple(by_host),
         )
         self._step = None
         self._plan_step = None

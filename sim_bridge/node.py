@@ -234,16 +234,14 @@ def build_bridge_node(sumo=None):
                 self.vehicles_released += int(res.accepted)
 
         def _log_miss(self, outcome) -> None:
-            parts = []
-            for h in outcome.missing_hosts:
-                owned = self.tracker.vehicles_of(h) if self.tracker.step is not None else ()
-                parts.append(f"host {h} (vehicles released: {', '.join(owned) or 'none'})")
+            parts = [f"the commands of {h} (its vehicles {', '.join(owned) or 'none'})"
+                     for h, owned in outcome.missing_by_host]
             if outcome.plan_missing:
-                parts.append("plan")
-            missing_vehicles = ", ".join(outcome.released_vehicles[:20])
+                parts.append(f"the plan of step {outcome.step - 1}")
+            released = ", ".join(outcome.released_vehicles) or "none"
             self.get_logger().warning(
-                f"lockstep miss at step {outcome.step} after {self.config.lockstep_timeout_s} s: "
-                f"missing {'; '.join(parts)}; vehicles falling back to SUMO: {missing_vehicles or 'none'}"
+                f"lockstep miss for step {outcome.step} after {self.config.lockstep_timeout_s} s: missing "
+                f"{'; '.join(parts)}; vehicles falling back to SUMO for this step: {released}"
             )
 
         def _progress(self, time_s: float, active: int) -> None:

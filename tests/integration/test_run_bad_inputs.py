@@ -31,7 +31,7 @@ DURATION_S = 45.0
 def test_bad_commands_are_rejected_counted_and_the_run_goes_on(spawn, tmp_path: Path) -> None:
     out = tmp_path / "run"
     bridge_cfg = BridgeConfig(scenario=ScenarioChoice(duration_s=DURATION_S), out_dir=out, executor_hosts=2,
-                              expected_subscribers=2, settle_s=0.5)
+                              expected_subscribers=2, settle_s=0.5, lockstep_timeout_s=0.5)
     host0 = HostConfig(host_index=0, num_hosts=2)
     spawn([sys.executable, "-m", "vehicle_agents.host", "--host-index", "0", "--num-hosts", "2",
            "--controller", host0.controller])
@@ -43,6 +43,7 @@ def test_bad_commands_are_rejected_counted_and_the_run_goes_on(spawn, tmp_path: 
     pub = node.create_publisher(VehicleCommandArray, topics.COMMANDS, qos.COMMANDS_QOS)
     seen: set[str] = set()
     injected: dict[str, int] = {}
+    missed: list[str] = []
 
     def cmd(vid: str, step: int, mode: int = VehicleCommand.MODE_SUMO, **kw) -> VehicleCommand:
         return VehicleCommand(vehicle_id=vid, step=step, mode=mode, **kw)
@@ -78,6 +79,9 @@ def test_bad_commands_are_rejected_counted_and_the_run_goes_on(spawn, tmp_path: 
             cmds.append(cmd(gone[0], step))
             injected["departed_vehicle"] = 1
         seen.update(active)
+        if k == 130:   # host 1 misses this step: the bridge times out, logs and releases its vehicles
+            missed.extend(v.id for v in mine)
+            return
         pub.publish(VehicleCommandArray(step=step, host_id=host_id(1), commands=cmds))
         if k == 120:
             pub.publish(VehicleCommandArray(step=step, host_id="intruder", commands=[cmd(mine[0].id, step)]
@@ -101,6 +105,9 @@ def test_bad_commands_are_rejected_counted_and_the_run_goes_on(spawn, tmp_path: 
         assert m["command_rejections"].get(reason, 0) == count, (reason, m["command_rejections"])
     assert m["command_rejections_total"] == sum(injected.values())
     assert m["lockstep"]["unknown_host_arrays"] >= 1
-    assert m["lockstep"]["host_misses_total"] == 0
+    ls = m["lockstep"]
+    assert ls["host_misses"] == {host_id(1): 1} and ls["steps_timed_out"] == 1
+    assert missed and ls["vehicles_released_missing_host"] == len(missed)
+    assert "lockstep miss for step 131" in output and missed[0] in output
     # each rejection is logged with the vehicle id
     assert "ghost_vehicle" in output and "impossible_jump" in output

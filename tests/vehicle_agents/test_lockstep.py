@@ -48,6 +48,7 @@ def test_missing_host_releases_its_vehicles_and_is_counted() -> None:
     owned1 = sorted(v for v in IDS if host_for_vehicle(v, 2) == 1)
     assert out.missing_hosts == (host_id(1),)
     assert sorted(out.released_vehicles) == owned1
+    assert [(h, sorted(v)) for h, v in out.missing_by_host] == [(host_id(1), owned1)]
     assert tr.stats.host_misses[host_id(1)] == 1 and tr.stats.steps_timed_out == 1
     assert tr.stats.vehicles_released_missing_host == len(owned1)
 
