@@ -53,7 +53,7 @@ class PlannerConfig:
     warm_start_steps: int = 2
     warm_start: bool = True
     seed: int = 0
-    torch_threads: int = 2
+    torch_threads: int = 1            # 1 is far more robust than 2 on a shared 2-core box (docs/prior.md)
     # output
     out_dir: str = ""                  # when set, the planner writes out_dir/planner.json at exit
 

@@ -45,7 +45,7 @@ class ConfirmationSettings:
     lane_tolerance_m: float = 1.5
     path_spacing_m: float = 1.0
     path_reach_m: float = 120.0
-    accel_mps2: float = 2.6
+    accel_mps2: float = 1.5          # horizon goals: the prior's training accel (progress_goal)
     horizon_s: float = 6.3
 
     def __post_init__(self) -> None:

@@ -28,7 +28,7 @@ def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--low-level", choices=("diffusion", "guidance_only"), default="diffusion")
     p.add_argument("--no-cbs", action="store_true", help="independent sampling + fallback only")
     p.add_argument("--budget", type=float, default=None, metavar="S", help="CBS budget (default: config)")
-    p.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
+    p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     p.add_argument("--json", action="store_true", help="print the JSON result only")
     p.set_defaults(func=run_bench)
 
