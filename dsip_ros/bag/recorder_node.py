@@ -27,6 +27,9 @@ from dsip_ros.bag.metadata import TopicInfo
 from dsip_ros.bag.writer import BagWriter, WriterConfig
 
 HIDDEN_PREFIX = "/_"
+DRAIN_QUIET_S = 0.3
+DRAIN_MAX_S = 10.0
+DRAIN_BATCH = 64
 
 
 @dataclass(frozen=True)
@@ -117,6 +120,9 @@ def make_recorder_node(config: RecorderConfig, writer: BagWriter):
                 parameter_overrides=[Parameter("use_sim_time", Parameter.Type.BOOL, config.use_sim_time)],
             )
             self.received: Counter[str] = Counter()
+            self.last_message_s = time.monotonic()
+            self.discovery_cpu_s = 0.0    # CPU seconds spent polling the graph (reported at the end)
+            self.write_cpu_s = 0.0        # CPU seconds spent in the write path
             self.skipped: dict[str, str] = {}
             self._raw_subs: dict[str, object] = {}
             # timers on the steady clock: with use_sim_time they must run before /clock exists
@@ -126,6 +132,13 @@ def make_recorder_node(config: RecorderConfig, writer: BagWriter):
             self.discover()
 
         def discover(self) -> None:
+            start = time.process_time()
+            try:
+                self._discover()
+            finally:
+                self.discovery_cpu_s += time.process_time() - start
+
+        def _discover(self) -> None:
             for name, types in self.get_topic_names_and_types():
                 if name in self._raw_subs or name in self.skipped or not config.wants(name):
                     continue
@@ -152,6 +165,21 @@ def make_recorder_node(config: RecorderConfig, writer: BagWriter):
                 self.get_logger().info(f"recording {name} ({type_name})")
 
         def _on_message(self, topic: str, data: bytes, info: dict) -> None:
+            start = time.process_time()
+            self._record(topic, data, info)
+            # take what else is already queued on this topic in the same wake-up: under load this
+            # saves the executor a wait-set round trip per message (as rclpy's executor takes it)
+            sub = self._raw_subs.get(topic)
+            if sub is not None:
+                with sub.handle:
+                    for _ in range(DRAIN_BATCH):
+                        taken = sub.handle.take_message(sub.msg_type, True)
+                        if taken is None:
+                            break
+                        self._record(topic, taken[0], taken[1])
+            self.write_cpu_s += time.process_time() - start
+
+        def _record(self, topic: str, data: bytes, info: dict) -> None:
             if config.use_sim_time:
                 log_ns = self.get_clock().now().nanoseconds
             else:
@@ -163,12 +191,17 @@ def make_recorder_node(config: RecorderConfig, writer: BagWriter):
                 self.get_logger().error(f"could not write a message of {topic}: {exc}")
                 return
             self.received[topic] += 1
+            self.last_message_s = time.monotonic()
 
     return Recorder()
 
 
 def main(args: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if args is None else args
+    argv = list(sys.argv[1:] if args is None else args)
+    ros_args: list[str] = []
+    if "--ros-args" in argv:  # ROS arguments (remapping, logging) go to rclpy, ours to argparse
+        cut = argv.index("--ros-args")
+        argv, ros_args = argv[:cut], argv[cut:]
     try:
         config = config_from_args(build_parser().parse_args(argv))
     except ValueError as exc:
@@ -194,8 +227,9 @@ def main(args: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGINT, request_stop)
     signal.signal(signal.SIGTERM, request_stop)
-    rclpy.init(args=None, signal_handler_options=SignalHandlerOptions.NO)
+    rclpy.init(args=["dsip-recorder", *ros_args], signal_handler_options=SignalHandlerOptions.NO)
     node = None
+    cpu_start = time.process_time()
     try:
         node = make_recorder_node(config, writer)
         executor = SingleThreadedExecutor()
@@ -203,8 +237,9 @@ def main(args: list[str] | None = None) -> int:
         print("RECORDER READY", flush=True)
         while not stop.is_set():
             executor.spin_once(timeout_sec=0.05)
-        drain_until = time.monotonic() + 0.2   # take what is already queued
-        while time.monotonic() < drain_until:
+        # take what is still queued: until nothing arrived for DRAIN_QUIET_S (at most DRAIN_MAX_S)
+        drain_end = time.monotonic() + DRAIN_MAX_S
+        while time.monotonic() < drain_end and time.monotonic() - node.last_message_s < DRAIN_QUIET_S:
             executor.spin_once(timeout_sec=0.02)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
@@ -215,7 +250,11 @@ def main(args: list[str] | None = None) -> int:
                 print(f"dsip-recorder: skipped topics: {node.skipped}", file=sys.stderr)
             node.destroy_node()
         rclpy.try_shutdown()
-    print(f"RECORDER DONE messages={metadata.message_count} topics={len(metadata.topics)}", flush=True)
+    stats = ""
+    if node is not None:
+        stats = (f" cpu_s={time.process_time() - cpu_start:.2f} discovery_cpu_s={node.discovery_cpu_s:.2f}"
+                 f" write_cpu_s={node.write_cpu_s:.2f}")
+    print(f"RECORDER DONE messages={metadata.message_count} topics={len(metadata.topics)}{stats}", flush=True)
     return 0
 
 

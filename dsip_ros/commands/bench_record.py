@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import resource
 import statistics
 import subprocess
 import sys
@@ -40,13 +41,19 @@ def _one(args: argparse.Namespace, out: Path, record: bool) -> dict:
             "--duration", str(args.duration), "--out", str(out), "--no-progress"]
     if record:
         argv.append("--record")
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.monotonic()
     proc = subprocess.run(argv, capture_output=True, text=True, check=False)
     total_s = time.monotonic() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    # CPU of `dsip run` and every process it reaped (bridge, hosts, recorder): less sensitive to
+    # other load on the machine than wall time
+    cpu_s = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     if proc.returncode != 0:
         raise CliError(f"`dsip run` failed ({proc.returncode}): {proc.stderr.strip()[-800:]}")
     metrics = json.loads((out / "metrics.json").read_text())
     row = {"record": record, "wall_time_s": metrics["wall_time_s"], "process_wall_s": total_s,
+           "cpu_s": cpu_s,
            "steps": metrics["lockstep"]["steps"], "executor_hosts": metrics.get("executor_hosts", 1),
            "vehicles_active_at_end": metrics["vehicles_active_at_end"]}
     if record:
@@ -59,6 +66,9 @@ def _one(args: argparse.Namespace, out: Path, record: bool) -> dict:
         steps, hosts = row["steps"], row["executor_hosts"]
         row["published"] = {topics.VEHICLE_STATES: steps, topics.CLOCK: steps, topics.COMMANDS: steps * hosts}
         row["recorded"] = {t: counts.get(t, 0) for t in row["published"]}
+        done = [line for line in (out / "logs" / "recorder.log").read_text().splitlines()
+                if line.startswith("RECORDER DONE")] if (out / "logs" / "recorder.log").exists() else []
+        row["recorder_done"] = done[-1] if done else ""
         row["bag_mb"] = size / 1e6
         row["mb_per_sim_minute"] = size / 1e6 / (args.duration / 60.0)
     return row
@@ -85,12 +95,17 @@ def run(args: argparse.Namespace) -> int:
         "wall_time_s_record": med(r["wall_time_s"] for r in rec),
         "process_wall_s_plain": med(r["process_wall_s"] for r in plain),
         "process_wall_s_record": med(r["process_wall_s"] for r in rec),
+        "cpu_s_plain": med(r["cpu_s"] for r in plain),
+        "cpu_s_record": med(r["cpu_s"] for r in rec),
+        "wall_time_s_all": [(r["record"], round(r["wall_time_s"], 2)) for r in rows],
+        "recorder_done": [r["recorder_done"] for r in rec],
         "dropped": sum(max(0, p - r["recorded"][t]) for r in rec for t, p in r["published"].items()),
         "published_vs_recorded": [(r["published"], r["recorded"]) for r in rec],
         "mb_per_sim_minute": med(r["mb_per_sim_minute"] for r in rec),
         "vehicles_active_at_end": [r["vehicles_active_at_end"] for r in rec],
     }
     summary["overhead_pct"] = 100.0 * (summary["wall_time_s_record"] / summary["wall_time_s_plain"] - 1.0)
+    summary["cpu_overhead_pct"] = 100.0 * (summary["cpu_s_record"] / summary["cpu_s_plain"] - 1.0)
     summary["process_overhead_pct"] = 100.0 * (
         summary["process_wall_s_record"] / summary["process_wall_s_plain"] - 1.0)
     if args.json:
