@@ -97,6 +97,8 @@ def build_bridge_node(sumo=None):
             self.planner_latency_ms: list[float] = []
             self.planner_fallbacks = 0
             self.planner_queries = 0
+            self._plan_steps: set[int] = set()
+            self._status_steps: set[int] = set()
             self.wait_wall_s = 0.0
             self.completed = False
             self.started_wall_s: float | None = None
@@ -122,12 +124,23 @@ def build_bridge_node(sumo=None):
                 self.bad_messages += 1
                 self.get_logger().warning(f"unreadable plan: {exc}")
                 return
+            self._plan_steps.add(step)
             self.tracker.on_plan(step)
 
         def _on_status(self, msg) -> None:
+            step = int(msg.step)
+            if step in self._status_steps:
+                return
+            self._status_steps.add(step)
             self.planner_queries += 1
             self.planner_latency_ms.append(float(msg.query_latency_ms))
             self.planner_fallbacks += int(msg.fallbacks)
+
+        def _drain_statuses(self, timeout_s: float = 1.0) -> None:
+            """Statuses travel beside their plans: collect the ones still in flight at the end."""
+            deadline = time.monotonic() + timeout_s
+            while not self._plan_steps <= self._status_steps and time.monotonic() < deadline:
+                self._executor.spin_once(timeout_sec=0.02)
 
         # --- start-up -----------------------------------------------------------------------
         def start(self) -> None:
@@ -212,6 +225,8 @@ def build_bridge_node(sumo=None):
                 if snap.time_s + 1e-9 >= next_progress:
                     self._progress(snap.time_s, len(snap.vehicles))
                     next_progress += c.progress_interval_s
+            if s.planner_driven:
+                self._drain_statuses()
             self.completed = True
 
         def _apply(self, outcome) -> None:

@@ -61,10 +61,12 @@ def test_stop_kills_the_whole_process_group_including_grandchildren(tmp_path: Pa
     sup.stop(child, grace_s=1.0)
     assert time.monotonic() - t0 < 15
     assert child.poll() is not None
-    time.sleep(0.2)
+    deadline = time.monotonic() + 5
+    while group_alive(pgid) and time.monotonic() < deadline:
+        time.sleep(0.05)
     assert not group_alive(pgid), "a process of the child's group survived"
-    with pytest.raises(ProcessLookupError):
-        os.kill(grandchild, 0)
+    stat = Path(f"/proc/{grandchild}/stat")
+    assert not stat.exists() or stat.read_text().split(")")[-1].split()[0] == "Z", "grandchild alive"
 
 
 def test_ready_timeout_and_start_failure(tmp_path: Path) -> None:
