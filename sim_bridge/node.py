@@ -228,6 +228,19 @@ def build_bridge_node(sumo=None):
             if s.planner_driven:
                 self._drain_statuses()
             self.completed = True
+            self.flush_publishers()
+
+        def flush_publishers(self, timeout_s: float = 5.0) -> None:
+            """Wait until every reliable reader (e.g. a slower recorder) acknowledged what was sent."""
+            from rclpy.duration import Duration
+
+            for pub in (self._states_pub, self._clock_pub, self._map_pub):
+                try:
+                    if not pub.wait_for_all_acked(Duration(seconds=timeout_s)):
+                        self.get_logger().warning(f"{pub.topic_name}: not every reader acknowledged the "
+                                                  f"last messages within {timeout_s} s")
+                except Exception as exc:  # shutting down: nothing more to do
+                    self.get_logger().warning(f"{pub.topic_name}: could not wait for acknowledgements: {exc}")
 
         def _apply(self, outcome) -> None:
             for cmd in outcome.commands:

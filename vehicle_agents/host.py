@@ -119,7 +119,8 @@ def build_host_node(config_overrides: HostConfig | None = None):
             # vehicle nodes: no ~/get_type_description service (2 DDS endpoints per node otherwise)
             self._no_type_service = Parameter("start_type_description_service", Parameter.Type.BOOL, False)
             self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-            self.create_timer(0.02, self._check_pending, clock=self._steady)
+            if c.planner_driven and c.sync == "lockstep":   # only planning steps ever wait
+                self.create_timer(0.02, self._check_pending, clock=self._steady)
 
         # --- inputs -------------------------------------------------------------------------
         def _on_map(self, msg) -> None:
@@ -255,6 +256,15 @@ def build_host_node(config_overrides: HostConfig | None = None):
         def vehicle_node_count(self) -> int:
             return len(self._nodes)
 
+        def flush(self, timeout_s: float = 2.0) -> None:
+            """Wait until every reliable reader acknowledged the commands sent (best effort)."""
+            from rclpy.duration import Duration
+
+            try:
+                self._pub.wait_for_all_acked(Duration(seconds=timeout_s))
+            except Exception as exc:  # the context may already be shut down
+                self.get_logger().debug(f"could not wait for acknowledgements: {exc}")
+
         def close(self) -> None:
             for node in self._nodes.values():
                 node.destroy_node()
@@ -312,6 +322,7 @@ def main(args: list[str] | None = None) -> None:
             if stats_file:
                 with open(stats_file, "w") as fh:
                     json.dump(stats, fh, indent=2)
+            node.flush()
             node.close()
             node.destroy_node()
         rclpy.try_shutdown()

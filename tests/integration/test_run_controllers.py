@@ -106,3 +106,21 @@ def test_lockstep_is_deterministic_and_independent_of_host_count(tmp_path: Path)
         assert results[0][k] == results[1][k], f"{k} differs between identical runs"
     same = {k: v for k, v in results[0].items() if k not in ("planner_latency_ms", "lockstep")}
     assert same == {k: v for k, v in results[2].items() if k not in ("planner_latency_ms", "lockstep")}
+
+
+def test_record_puts_every_step_into_the_bag(tmp_path: Path) -> None:
+    import yaml
+
+    from dsip_ros.commands.run import RECORDER_MODULE, available
+
+    if not available(RECORDER_MODULE):
+        pytest.skip("the recorder node is not part of this installation")
+    out = tmp_path / "rec"
+    proc = dsip_run(out, "--controller", "fixed-time", "--duration", "10", "--record")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    meta = yaml.safe_load((out / "bag" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    counts = {t["topic_metadata"]["name"]: t["message_count"] for t in meta["topics_with_message_count"]}
+    assert counts["/dsip/vehicle_states"] == 100 and counts["/clock"] == 100
+    assert counts["/dsip/commands"] == 100 and counts["/dsip/map"] == 1
+    custom = meta.get("custom_data") or {}
+    assert custom.get("controller") == "fixed-time" and custom.get("seed") == "0"
