@@ -55,6 +55,8 @@ def run_closed_loop(files, planner: Planner | None, duration_s: float, *,
                 result.snapshots.append(snap)
             if planner is None:
                 continue
+            if (snap.step + 1) % every == 0:
+                planner.note_positions(snap.step, {v.id: (v.x_m, v.y_m) for v in snap.vehicles})
             if snap.step % every == 0:
                 outcome = planner.plan(snap)
                 latest = {tr.vehicle_id: tr for tr in outcome.plan.trajectories}

@@ -108,6 +108,7 @@ class _Chain:
     cum: np.ndarray
     exit_s: float           # arc length where the chain leaves the last junction-internal lane
     destination: np.ndarray
+    speed_limit_mps: float  # the road's limit: the highest of the chain's lanes (see confirm())
 
 
 class MapIndex:
@@ -197,7 +198,8 @@ class MapIndex:
             dest = path[-1].copy()
             dest[0] = min(max(dest[0], self.bounds[0]), self.bounds[2])
             dest[1] = min(max(dest[1], self.bounds[1]), self.bounds[3])
-            result = _Chain(path=path, cum=cum, exit_s=exit_s, destination=dest)
+            limit = max((self.lanes[lid].speed_limit_mps for lid in lanes), default=0.0)
+            result = _Chain(path=path, cum=cum, exit_s=exit_s, destination=dest, speed_limit_mps=float(limit))
             break
         self._chains[key] = result
         return result
@@ -253,7 +255,10 @@ def confirm(snapshot: StateSnapshot, index: MapIndex, settings: ConfirmationSett
         s = s0 + np.arange(0.0, settings.path_reach_m + 1e-9, settings.path_spacing_m)
         ahead = at_arc_length(chain.path, chain.cum, s)
         ahead[0] = xy
-        v_lim = float(lane.speed_limit_mps) if lane.speed_limit_mps > 0 else 13.89
+        # the road's limit along the whole chain: SUMO gives junction-internal turn lanes lower
+        # "speeds" (curvature comfort, e.g. 6.6 m/s); a vehicle entering one must not be told to
+        # drop to it within a step
+        v_lim = chain.speed_limit_mps if chain.speed_limit_mps > 0 else 13.89
         v0 = min(max(st.speed_mps, 0.0), v_lim)
         acc = settings.accel_mps2
         t_acc = min(settings.horizon_s, (v_lim - v0) / acc) if acc > 0 else 0.0

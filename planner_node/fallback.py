@@ -60,7 +60,8 @@ SOURCE_YIELD = 1
 def speed_profiles(v0_mps: float, v_limit_mps: float, n_points: int, dt_s: float,
                    profiles: FallbackProfiles) -> tuple[np.ndarray, np.ndarray]:
     """Arc length travelled (m, T) and whether each profile stops, for every candidate profile."""
-    v0 = float(np.clip(v0_mps, 0.0, max(v_limit_mps, 0.0)))
+    v0 = max(float(v0_mps), 0.0)
+    v_limit_mps = max(float(v_limit_mps), v0)      # never a speed jump down to the limit
     t_total = (n_points - 1) * dt_s
     accels = []
     stops = []

@@ -144,6 +144,9 @@ def make_node(low_level=None):
             self.get_logger().info(f"map {msg.network_id!r}: {len(msg.lanes)} lanes")
 
         def on_states(self, msg) -> None:
+            if (msg.step + 1) % self.config.plan_every_steps == 0:
+                # the step before a planning step: positions for displacement speeds (eq. 23)
+                self.planner.note_positions(msg.step, {v.id: (v.x_m, v.y_m) for v in msg.vehicles})
             if msg.step % self.config.plan_every_steps != 0:
                 return
             try:

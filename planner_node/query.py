@@ -124,6 +124,32 @@ class Planner:
         self.queries = 0
         self._footprint = config.footprint()
         self._profiles = config.fallback_profiles()
+        self._last_positions: tuple[int, dict[str, tuple[float, float]]] | None = None
+
+    def note_positions(self, step: int, positions: dict[str, tuple[float, float]]) -> None:
+        """Positions of every vehicle at ``step`` (call it for EVERY states message).
+
+        The next query at ``step + 1`` takes each vehicle's speed from its displacement over that
+        step (eq. 23: what the executor really did) instead of the reported speed: SUMO clamps the
+        speed it reports for a vehicle moved by moveToXY to the lane's speed (e.g. 6.6 m/s on a
+        turn lane), which would make the plan start with a jump.
+        """
+        self._last_positions = (step, positions)
+
+    def _displacement_speeds(self, snapshot: t.StateSnapshot) -> t.StateSnapshot:
+        if self._last_positions is None or self._last_positions[0] != snapshot.step - 1:
+            return snapshot
+        prev = self._last_positions[1]
+        dt = snapshot.step_length_s
+        out = []
+        for v in snapshot.vehicles:
+            p = prev.get(v.id)
+            if p is not None and dt > 0 and np.isfinite(v.x_m) and np.isfinite(v.y_m):
+                sp = float(np.hypot(v.x_m - p[0], v.y_m - p[1]) / dt)
+                if np.isfinite(sp) and sp <= 30.0:
+                    v = dataclasses.replace(v, speed_mps=sp)
+            out.append(v)
+        return dataclasses.replace(snapshot, vehicles=tuple(out))
 
     def set_map(self, imap: t.IntersectionMap) -> None:
         self.index = MapIndex(imap)
@@ -213,6 +239,7 @@ class Planner:
         cfg = self.config
         t_start = self.clock()
         stages: list[tuple[str, float]] = []
+        snapshot = self._displacement_speeds(snapshot)
         confirmed = confirm(snapshot, self.index, cfg.confirmation())
         tasks, excluded = follow_leaders(confirmed.tasks), confirmed.excluded
         n = len(tasks)

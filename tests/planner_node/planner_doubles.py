@@ -29,7 +29,8 @@ class SpeedScaleDouble:
         out = np.zeros((batch.size, n_pts, 2))
         tt = np.arange(n_pts) * dt
         for b in range(batch.size):
-            v0, vl = batch.start_speed_mps[b], batch.speed_limit_mps[b]
+            v0 = batch.start_speed_mps[b]
+            vl = max(batch.speed_limit_mps[b], v0)
             ref = np.concatenate([batch.start_xy_m[b][None], batch.reference_xy_m[b][1:]])
             disks = batch.disks[b][batch.disk_mask[b]]
             chosen = None

@@ -107,3 +107,21 @@ def test_follower_goal_stays_behind_the_leader_goal():
     assert lead.goal_xy_m[0] == c.tasks[0].goal_xy_m[0]
     assert follow.goal_xy_m[0] <= lead.goal_xy_m[0] - 5.0 - FOLLOW_SPACING_M + 1.0
     assert follow.goal_xy_m[0] < c.tasks[1].goal_xy_m[0]
+
+
+def test_speeds_come_from_the_executed_displacement_when_the_previous_step_is_known():
+    calls = []
+
+    class Spy(SpeedScaleDouble):
+        def plan(self, batch):
+            calls.append(batch)
+            return super().plan(batch)
+
+    p = Planner(PlannerConfig(), Spy())
+    p.set_map(crossing_map())
+    # SUMO reports 6.6 m/s (lane speed clamp) but the vehicle moved 1.3 m in the last 0.1 s step
+    p.note_positions(7, {"a": (-31.3, -1.6)})
+    p.plan(snapshot(dataclasses.replace(west("a", -30.0), speed_mps=6.6), step=8))
+    assert calls[-1].start_speed_mps[0] == pytest.approx(13.0)
+    p.plan(snapshot(dataclasses.replace(west("a", -20.0), speed_mps=6.6), step=12))   # stale: reported
+    assert calls[-1].start_speed_mps[0] == pytest.approx(6.6)
