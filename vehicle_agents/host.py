@@ -30,7 +30,7 @@ from collections import Counter
 from dataclasses import dataclass, fields
 
 from dsip_ros.config import HostConfig
-from sim_bridge.lockstep import needs_plan
+from sim_bridge.lockstep import needs_plan, plan_header_from_cdr
 from vehicle_agents import wire
 from vehicle_agents.assignment import host_for_vehicle, host_id, vehicle_node_name
 from vehicle_agents.executor import REASON_CONTROLLER, Bounds, VehicleExecutor, fallback_command, reason_key
@@ -94,7 +94,7 @@ def build_host_node(config_overrides: HostConfig | None = None):
     from rclpy.node import Node
     from rclpy.parameter import Parameter
 
-    from dsip_ros import conversions, qos, topics
+    from dsip_ros import qos, topics
 
     class _Host(Node):
         def __init__(self, cfg: HostConfig) -> None:
@@ -107,7 +107,7 @@ def build_host_node(config_overrides: HostConfig | None = None):
             self._owner_cache: dict[str, bool] = {}
             self._bounds: Bounds | None = None
             self._pending: _Pending | None = None
-            self._plans: dict[int, Plan] = {}          # received, not yet applied, by step
+            self._plans: dict[int, bytes] = {}         # received (CDR), not yet applied, by step
             self._last_step: int | None = None
             self._pub = self.create_publisher(VehicleCommandArray, topics.COMMANDS, qos.COMMANDS_QOS)
             self.create_subscription(
@@ -115,7 +115,8 @@ def build_host_node(config_overrides: HostConfig | None = None):
             )
             self.create_subscription(IntersectionMap, topics.MAP, self._on_map, qos.MAP_QOS)
             if c.planner_driven:
-                self.create_subscription(Plan, topics.PLAN, self._on_plan, qos.PLAN_QOS)
+                # raw: each host decodes only its own vehicles' trajectories (vehicle_agents.wire)
+                self.create_subscription(Plan, topics.PLAN, self._on_plan, qos.PLAN_QOS, raw=True)
             # vehicle nodes: no ~/get_type_description service (2 DDS endpoints per node otherwise)
             self._no_type_service = Parameter("start_type_description_service", Parameter.Type.BOOL, False)
             self._steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -129,12 +130,18 @@ def build_host_node(config_overrides: HostConfig | None = None):
             except ValueError as exc:
                 self.get_logger().error(f"map {msg.network_id!r} rejected: {exc}")
 
-        def _on_plan(self, msg) -> None:
+        def _on_plan(self, data: bytes) -> None:
+            try:
+                _, step = plan_header_from_cdr(data)
+            except ValueError as exc:
+                self.stats.bad_messages += 1
+                self.get_logger().warning(f"unreadable plan: {exc}")
+                return
             self.stats.plans_received += 1
-            self._plans[int(msg.step)] = msg
+            self._plans[step] = data
             if self.config.sync == "realtime":
                 self._apply_plans(up_to_step=None)
-            elif self._pending is not None and int(msg.step) == self._pending.step:
+            elif self._pending is not None and step == self._pending.step:
                 pending, self._pending = self._pending, None
                 self._answer(pending)
 
@@ -216,16 +223,18 @@ def build_host_node(config_overrides: HostConfig | None = None):
             for step in sorted(self._plans):
                 if up_to_step is not None and step > up_to_step:
                     break
-                msg = self._plans.pop(step)
-                for tmsg in msg.trajectories:
-                    ex = self._executors.get(tmsg.vehicle_id)
-                    if ex is None:
-                        continue
-                    try:
-                        ex.offer(conversions.trajectory_from_msg(tmsg))
-                    except ValueError as exc:
-                        self.stats.trajectories_rejected += 1
-                        self.get_logger().warning(f"trajectory rejected: {exc}")
+                data = self._plans.pop(step)
+                try:
+                    plan = wire.decode_plan(data, self._executors)
+                except wire.WireError as exc:
+                    self.stats.bad_messages += 1
+                    self.get_logger().warning(f"unreadable plan of step {step}: {exc}")
+                    continue
+                for traj in plan.trajectories:
+                    self._executors[traj.vehicle_id].offer(traj)
+                for vid, why in plan.rejected:
+                    self.stats.trajectories_rejected += 1
+                    self.get_logger().warning(f"trajectory of {vid!r} rejected: {why}")
 
         # --- output -------------------------------------------------------------------------
         def _answer(self, p: _Pending) -> None:

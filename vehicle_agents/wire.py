@@ -301,3 +301,108 @@ def decode_commands(data: bytes) -> CommandBatch:
     except struct.error as exc:
         raise WireError(f"message truncated at byte {off}") from exc
     return CommandBatch(step=step, host_id=host, time_s=time_s, commands=tuple(cmds))
+
+
+# --- Plan (read only the trajectories a host owns) --------------------------------------------
+
+# TrajectoryPoint: float64 x, float64 y, bool has_heading, float64 heading, bool has_speed, float64 speed
+# -> 48 bytes per point once the first x is 8-aligned (every field lands on the same offsets).
+_POINT_FIELDS = ("x", "y", "has_heading", "heading", "has_speed", "speed")
+
+
+def _point_dtype(endian: str):
+    import numpy as np
+
+    return np.dtype({
+        "names": list(_POINT_FIELDS),
+        "formats": [endian + "f8", endian + "f8", "u1", endian + "f8", "u1", endian + "f8"],
+        "offsets": [0, 8, 16, 24, 32, 40], "itemsize": 48,
+    })
+
+
+@dataclass(frozen=True)
+class PlanTrajectories:
+    plan_id: int
+    step: int
+    time_s: float
+    trajectories: tuple          # Trajectory values of the wanted vehicles
+    rejected: tuple[tuple[str, str], ...]   # (vehicle id, why) of wanted but malformed trajectories
+    total: int                   # trajectories in the plan
+
+
+def decode_plan(data: bytes, wanted) -> PlanTrajectories:
+    """The trajectories of the vehicles in ``wanted`` (a set or anything with ``in``) from Plan bytes.
+
+    The others are skipped without decoding their points. A wanted trajectory that
+    ``conversions.trajectory_from_msg`` would refuse (no points, heading/speed set on some points
+    only) is returned in ``rejected`` with the same reason. Raises WireError when the bytes are broken.
+    """
+    import numpy as np
+
+    from dsip_ros.types import Trajectory
+
+    r = _Reader(data)
+    time_s, _ = r.header()
+    plan_id, step = r.unpack(8, "QQ")
+    n = r.count(4 + 8 + 1 + 16 + 4 + 8)
+    e = r.e
+    u32 = struct.Struct(e + "I").unpack_from
+    q = struct.Struct(e + "Q").unpack_from
+    tt = struct.Struct(e + "iIiI").unpack_from
+    t2 = struct.Struct(e + "iI").unpack_from
+    dtype = _point_dtype(e)
+    off = r.off
+    size = len(data)
+    out = []
+    rejected = []
+    try:
+        for _ in range(n):
+            off += (-(off - 4)) % 4
+            (ln,) = u32(data, off)
+            if ln == 0 or off + 4 + ln > size:
+                raise WireError(f"bad string length {ln} at byte {off}")
+            vid = data[off + 4:off + 3 + ln].decode("utf-8", errors="replace")
+            off += 4 + ln
+            off += (-(off - 4)) % 8
+            (tplan,) = q(data, off)
+            source = data[off + 8]
+            off += 9
+            off += (-(off - 4)) % 4
+            s_sec, s_ns, d_sec, d_ns = tt(data, off)
+            off += 16
+            (n_pts,) = u32(data, off)
+            off += 4
+            if n_pts:
+                off += (-(off - 4)) % 8
+            end = off + 48 * n_pts
+            if end > size:
+                raise WireError(f"trajectory of {vid!r} with {n_pts} points does not fit in the message")
+            pts_off = off
+            off = end
+            off += (-(off - 4)) % 4
+            v_sec, v_ns = t2(data, off)
+            off += 8
+            if vid not in wanted:
+                continue
+            if n_pts == 0:
+                rejected.append((vid, f"trajectory of {vid!r} (plan {tplan}) has no points"))
+                continue
+            pts = np.frombuffer(data, dtype=dtype, count=n_pts, offset=pts_off)
+            hh = pts["has_heading"]
+            hs = pts["has_speed"]
+            if hh.min() != hh.max() or hs.min() != hs.max():
+                rejected.append((vid, f"trajectory of {vid!r} (plan {tplan}) sets heading/speed on some "
+                                      "points only"))
+                continue
+            out.append(Trajectory(
+                vehicle_id=vid, plan_id=tplan, start_time_s=s_sec + s_ns / _NS,
+                time_step_s=d_sec + d_ns / _NS,
+                points_xy_m=np.stack([pts["x"], pts["y"]], axis=1),
+                valid_until_s=v_sec + v_ns / _NS, source=source,
+                headings_rad=pts["heading"].astype(float) if hh[0] else None,
+                speeds_mps=pts["speed"].astype(float) if hs[0] else None,
+            ))
+    except struct.error as exc:
+        raise WireError(f"message truncated at byte {off}") from exc
+    return PlanTrajectories(plan_id=plan_id, step=step, time_s=time_s, trajectories=tuple(out),
+                            rejected=tuple(rejected), total=n)

@@ -85,3 +85,61 @@ def test_malformed_bytes_raise_wire_error() -> None:
     huge[36:40] = (10**6).to_bytes(4, "little")
     with pytest.raises(wire.WireError):
         wire.decode_states(bytes(huge))
+
+
+def _plan_msg(seed: int):
+    from dsip_msgs.msg import Plan, TrajectoryPoint
+    from dsip_msgs.msg import Trajectory as TrajectoryMsg
+
+    from dsip_ros import types as t
+
+    rng = np.random.default_rng(seed)
+    trajs = []
+    for i in range(12):
+        n = int(rng.integers(1, 40))
+        kw = {}
+        if i % 3 == 1:
+            kw["headings_rad"] = rng.uniform(-3, 3, n)
+        if i % 4 == 2:
+            kw["speeds_mps"] = rng.uniform(0, 14, n)
+        trajs.append(conversions.trajectory_to_msg(t.Trajectory(
+            vehicle_id=f"v{i}{'#' * (i % 5)}", plan_id=40 + i, start_time_s=float(rng.uniform(0, 99)),
+            time_step_s=0.1, points_xy_m=rng.normal(0, 50, (n, 2)), valid_until_s=120.5, source=i % 3, **kw,
+        )))
+    empty = TrajectoryMsg(vehicle_id="empty", plan_id=1)
+    mixed = TrajectoryMsg(vehicle_id="mixed", plan_id=1,
+                          points=[TrajectoryPoint(x_m=1.0, has_heading=True), TrajectoryPoint(x_m=2.0)])
+    msg = Plan(plan_id=77, step=400, trajectories=[*trajs, empty, mixed])
+    msg.header.stamp = conversions.time_to_msg(40.0)
+    msg.header.frame_id = "map"
+    return msg
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_plan_decoder_matches_conversions_for_the_wanted_vehicles(seed: int) -> None:
+    from dsip_msgs.msg import Plan
+
+    msg = _plan_msg(seed)
+    data = serialize_message(msg)
+    ids = [tr.vehicle_id for tr in msg.trajectories]
+    wanted = set(ids[::2]) | {"empty", "mixed", "not_in_plan"}
+    got = wire.decode_plan(data, wanted)
+    assert (got.plan_id, got.step, got.time_s, got.total) == (77, 400, 40.0, len(ids))
+    expected = {}
+    reasons = {}
+    for tr in deserialize_message(data, Plan).trajectories:
+        if tr.vehicle_id not in wanted:
+            continue
+        try:
+            expected[tr.vehicle_id] = conversions.trajectory_from_msg(tr)
+        except ValueError as exc:
+            reasons[tr.vehicle_id] = str(exc)
+    assert {tr.vehicle_id: tr for tr in got.trajectories} == expected
+    assert dict(got.rejected) == reasons and set(reasons) == {"empty", "mixed"}
+
+
+def test_plan_decoder_rejects_truncated_bytes() -> None:
+    data = serialize_message(_plan_msg(0))
+    for cut in (10, 60, len(data) // 2, len(data) - 3):
+        with pytest.raises(wire.WireError):
+            wire.decode_plan(data[:cut], {"v0"})
