@@ -306,18 +306,8 @@ def decode_commands(data: bytes) -> CommandBatch:
 # --- Plan (read only the trajectories a host owns) --------------------------------------------
 
 # TrajectoryPoint: float64 x, float64 y, bool has_heading, float64 heading, bool has_speed, float64 speed
-# -> 48 bytes per point once the first x is 8-aligned (every field lands on the same offsets).
-_POINT_FIELDS = ("x", "y", "has_heading", "heading", "has_speed", "speed")
-
-
-def _point_dtype(endian: str):
-    import numpy as np
-
-    return np.dtype({
-        "names": list(_POINT_FIELDS),
-        "formats": [endian + "f8", endian + "f8", "u1", endian + "f8", "u1", endian + "f8"],
-        "offsets": [0, 8, 16, 24, 32, 40], "itemsize": 48,
-    })
+# -> 48 bytes per point once the first x is 8-aligned (every field lands on the same offsets:
+# x 0, y 8, has_heading 16, heading 24, has_speed 32, speed 40).
 
 
 @dataclass(frozen=True)
@@ -350,7 +340,7 @@ def decode_plan(data: bytes, wanted) -> PlanTrajectories:
     q = struct.Struct(e + "Q").unpack_from
     tt = struct.Struct(e + "iIiI").unpack_from
     t2 = struct.Struct(e + "iI").unpack_from
-    dtype = _point_dtype(e)
+    f8 = np.dtype(e + "f8")
     off = r.off
     size = len(data)
     out = []
@@ -387,20 +377,21 @@ def decode_plan(data: bytes, wanted) -> PlanTrajectories:
             if n_pts == 0:
                 rejected.append((vid, f"trajectory of {vid!r} (plan {tplan}) has no points"))
                 continue
-            pts = np.frombuffer(data, dtype=dtype, count=n_pts, offset=pts_off)
-            hh = pts["has_heading"]
-            hs = pts["has_speed"]
-            if hh.min() != hh.max() or hs.min() != hs.max():
+            # one (n, 6) float64 view of the points; the two bool flags sit at bytes 16 and 32 of each
+            # 48-byte point (inside the 8-byte slots the view reads as "flag" columns 2 and 4)
+            values = np.frombuffer(data, dtype=f8, count=6 * n_pts, offset=pts_off).reshape(n_pts, 6)
+            flags = np.frombuffer(data, dtype=np.uint8, count=48 * n_pts, offset=pts_off).reshape(n_pts, 48)
+            flags = flags[:, 16::16][:, :2]
+            if n_pts > 1 and not (flags == flags[0]).all():
                 rejected.append((vid, f"trajectory of {vid!r} (plan {tplan}) sets heading/speed on some "
                                       "points only"))
                 continue
             out.append(Trajectory(
                 vehicle_id=vid, plan_id=tplan, start_time_s=s_sec + s_ns / _NS,
-                time_step_s=d_sec + d_ns / _NS,
-                points_xy_m=np.stack([pts["x"], pts["y"]], axis=1),
+                time_step_s=d_sec + d_ns / _NS, points_xy_m=values[:, :2],
                 valid_until_s=v_sec + v_ns / _NS, source=source,
-                headings_rad=pts["heading"].astype(float) if hh[0] else None,
-                speeds_mps=pts["speed"].astype(float) if hs[0] else None,
+                headings_rad=values[:, 3] if flags[0, 0] else None,
+                speeds_mps=values[:, 5] if flags[0, 1] else None,
             ))
     except struct.error as exc:
         raise WireError(f"message truncated at byte {off}") from exc
