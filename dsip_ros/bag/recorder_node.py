@@ -125,6 +125,7 @@ def make_recorder_node(config: RecorderConfig, writer: BagWriter):
             self.write_cpu_s = 0.0        # CPU seconds spent in the write path
             self.skipped: dict[str, str] = {}
             self._raw_subs: dict[str, object] = {}
+            self._types: dict[str, str] = {}
             # timers on the steady clock: with use_sim_time they must run before /clock exists
             steady = Clock(clock_type=ClockType.STEADY_TIME)
             self.create_timer(config.discovery_period_s, self.discover, clock=steady)
@@ -142,9 +143,6 @@ def make_recorder_node(config: RecorderConfig, writer: BagWriter):
             for name, types in self.get_topic_names_and_types():
                 if name in self._raw_subs or name in self.skipped or not config.wants(name):
                     continue
-                publishers = self.get_publishers_info_by_topic(name)
-                if not publishers:
-                    continue  # only subscribers so far: subscribe when a publisher offers its QoS
                 type_name = types[0]
                 if len(types) > 1:
                     self.get_logger().warning(f"{name} has several types {types}; recording {type_name}")
@@ -154,15 +152,38 @@ def make_recorder_node(config: RecorderConfig, writer: BagWriter):
                     self.skipped[name] = f"type {type_name} is not installed ({exc})"
                     self.get_logger().error(f"not recording {name}: {self.skipped[name]}")
                     continue
-                offers = tuple(qos_yaml.from_rclpy(p.qos_profile) for p in publishers)
-                type_hash = str(publishers[0].topic_type_hash)
-                writer.add_topic(TopicInfo(name=name, type=type_name, offered_qos=offers,
-                                           type_hash=type_hash if type_hash.startswith("RIHS") else ""))
-                qos = qos_yaml.to_rclpy(qos_yaml.adapted(offers, config.subscription_depth))
+                publishers = self.get_publishers_info_by_topic(name)
+                if publishers:
+                    offers = tuple(qos_yaml.from_rclpy(p.qos_profile) for p in publishers)
+                    self._add_topic(name, type_name, publishers)
+                    qos = qos_yaml.adapted(offers, config.subscription_depth)
+                else:
+                    # only subscribers so far (e.g. the bridge's command subscription before any host
+                    # publishes): subscribe now, so that no first messages are lost to discovery;
+                    # reliable if every subscriber is (a reliable reader only matches reliable writers)
+                    readers = tuple(qos_yaml.from_rclpy(s.qos_profile)
+                                    for s in self.get_subscriptions_info_by_topic(name))
+                    qos = qos_yaml.adapted(readers, config.subscription_depth)
+                    qos = qos_yaml.QosData(history="keep_last", depth=qos.depth, reliability=qos.reliability,
+                                           durability="volatile")
+                self._types[name] = type_name
                 self._raw_subs[name] = self.create_subscription(
-                    cls, name, partial(self._on_message, name), qos, raw=True,
+                    cls, name, partial(self._on_message, name), qos_yaml.to_rclpy(qos), raw=True,
                 )
                 self.get_logger().info(f"recording {name} ({type_name})")
+
+        def register_silent_topics(self) -> None:
+            """Topics subscribed before any publisher and never written to still go into the bag."""
+            for name, type_name in self._types.items():
+                if not writer.has_topic(name):
+                    self._add_topic(name, type_name, self.get_publishers_info_by_topic(name))
+
+        def _add_topic(self, name: str, type_name: str, publishers) -> None:
+            """Register the topic in the bag with its publishers' offered QoS."""
+            offers = tuple(qos_yaml.from_rclpy(p.qos_profile) for p in publishers)
+            type_hash = str(publishers[0].topic_type_hash) if publishers else ""
+            writer.add_topic(TopicInfo(name=name, type=type_name, offered_qos=offers,
+                                       type_hash=type_hash if type_hash.startswith("RIHS") else ""))
 
         def _on_message(self, topic: str, data: bytes, info: dict) -> None:
             start = time.process_time()
@@ -180,6 +201,8 @@ def make_recorder_node(config: RecorderConfig, writer: BagWriter):
             self.write_cpu_s += time.process_time() - start
 
         def _record(self, topic: str, data: bytes, info: dict) -> None:
+            if not writer.has_topic(topic):  # subscribed before a publisher existed: offers known now
+                self._add_topic(topic, self._types[topic], self.get_publishers_info_by_topic(topic))
             if config.use_sim_time:
                 log_ns = self.get_clock().now().nanoseconds
             else:
@@ -244,6 +267,11 @@ def main(args: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        if node is not None:
+            try:
+                node.register_silent_topics()
+            except Exception as exc:  # never lose the bag over this
+                print(f"dsip-recorder: could not register silent topics: {exc}", file=sys.stderr)
         metadata = writer.close()
         if node is not None:
             if node.skipped:

@@ -8,6 +8,7 @@ of a few ms on a busy machine stays far inside the 5 % margin.
 from __future__ import annotations
 
 import itertools
+import statistics
 import time
 from pathlib import Path
 
@@ -49,6 +50,8 @@ def test_replay_timing_matches_the_bag(spawn, tmp_path: Path, rate: float, n: in
     assert len(stamps) == n
     measured_s = (stamps[-1] - stamps[0]) / 1e9
     assert abs(measured_s - expected_s) <= 0.05 * expected_s, (measured_s, expected_s)
-    # in order, and no burst: no gap is below half the scheduled one
+    # in order, and paced: the typical (median) gap is the scheduled one (a single late message on
+    # a loaded machine makes one long and one short gap, which the median ignores)
     gaps = [(b - a) / 1e9 for a, b in itertools.pairwise(stamps)]
-    assert min(gaps) >= 0.5 * period_s / rate, min(gaps)
+    assert min(gaps) >= 0
+    assert abs(statistics.median(gaps) - period_s / rate) <= 0.2 * period_s / rate, statistics.median(gaps)

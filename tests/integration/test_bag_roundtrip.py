@@ -168,3 +168,40 @@ def test_use_sim_time_logs_bag_time_from_clock(spawn, tmp_path: Path) -> None:
         [msg] = list(reader.messages(["/sim_chat"]))
     assert 501.8e9 <= msg.log_time_ns <= 502.0e9, msg.log_time_ns
     assert msg.publish_time_ns > 1.6e18   # the sender's wall-clock source timestamp
+
+
+def test_topic_known_only_from_a_subscriber_is_recorded_from_its_first_message(spawn, tmp_path: Path) -> None:
+    from std_msgs.msg import String
+
+    bag = tmp_path / "early"
+    rclpy.init()
+    node = Node("dsip_test_early")
+    try:
+        node.create_subscription(String, "/early", lambda msg: None, QOS)
+        recorder = spawn([sys.executable, "-m", "dsip_ros.bag.recorder_node", "--output", str(bag),
+                          "--topics", "/early", "/never"])
+        out = LineWaiter(recorder)
+        assert out.wait_for("RECORDER READY", 30), out.join(1)
+        node.create_subscription(String, "/never", lambda msg: None, QOS)
+        assert _wait(lambda: node.count_subscribers("/early") >= 2 and node.count_subscribers("/never") >= 2,
+                     30, node), "the recorder did not subscribe to a topic that had no publisher yet"
+        latched = QoSProfile(depth=7, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        pub = node.create_publisher(String, "/early", latched)
+        assert _wait(lambda: pub.get_subscription_count() >= 2, 30, node)
+        for i in range(10):
+            pub.publish(String(data=f"early {i}"))
+        pub.wait_for_all_acked()
+        _wait(lambda: False, 0.3, node)
+    finally:
+        node.destroy_node()
+        rclpy.shutdown()
+    recorder.send_signal(signal.SIGINT)
+    assert recorder.wait(timeout=30) == 0
+    with BagReader(bag) as reader:
+        got = [deserialize_message(m.data, String).data for m in reader.messages(["/early"])]
+        stats = reader.metadata.topic("/early")
+        silent = reader.metadata.topic("/never")
+    assert got == [f"early {i}" for i in range(10)]
+    # the publisher's offer (DDS discovery does not carry the depth), learnt at the first message
+    assert [q.durability for q in stats.topic.offered_qos] == ["transient_local"]
+    assert silent.message_count == 0 and silent.topic.type == "std_msgs/msg/String"
