@@ -85,6 +85,21 @@ def make_player_node(reader: BagReader, config: PlaybackConfig):
                 left = max(deadline - time.monotonic(), 0.0)
                 pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9)))
 
+        def wait_until_recorded(self, timeout_s: float, recorder: str = "dsip_recorder") -> list[str]:
+            """Wait until node ``recorder`` subscribes to every published, non-hidden topic of the
+            graph (e.g. a planner's outputs); returns the topics still not recorded."""
+            deadline = time.monotonic() + timeout_s
+            while True:
+                missing = []
+                for name, _types in self.get_topic_names_and_types():
+                    if "/_" in name or not self.get_publishers_info_by_topic(name):
+                        continue
+                    if not any(s.node_name == recorder for s in self.get_subscriptions_info_by_topic(name)):
+                        missing.append(name)
+                if not missing or time.monotonic() >= deadline:
+                    return missing
+                time.sleep(0.05)
+
         def wait_for_subscribers(self, timeout_s: float) -> list[str]:
             deadline = time.monotonic() + timeout_s
             pending = list(self.topics)

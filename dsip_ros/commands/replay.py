@@ -82,7 +82,8 @@ def _config(args: argparse.Namespace, topics: list[str]):
         raise CliError(f"{exc}") from exc
 
 
-def _play(args: argparse.Namespace, reader, topics: list[str], required: dict[str, int] | None = None) -> int:
+def _play(args: argparse.Namespace, reader, topics: list[str], required: dict[str, int] | None = None,
+          recorded: bool = False) -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
@@ -101,6 +102,12 @@ def _play(args: argparse.Namespace, reader, topics: list[str], required: dict[st
         if not node.topics:
             raise CliError(f"nothing to play from {args.bag}: no playable topic selected")
         node.required_subscribers.update(required or {})
+        if recorded:
+            if config.wait_for_subscribers_s > 0:
+                node.wait_for_subscribers(config.wait_for_subscribers_s)  # the planner is up
+            missing = node.wait_until_recorded(30.0)
+            if missing:
+                print(f"dsip replay: the recorder is not subscribed to {missing}", file=sys.stderr)
         print(f"playing {len(node.topics)} topics from {args.bag} at rate {config.rate:g}"
               + (" (space: pause/resume)" if sys.stdin.isatty() else ""), file=sys.stderr)
 
@@ -171,7 +178,7 @@ def _replan(args: argparse.Namespace, reader) -> int:
             if not args.wait_for_subscribers:
                 args.wait_for_subscribers = 30.0
             # the states must reach both the recorder and the planner before playing starts
-            code = _play(args, reader, chosen, required={topics.VEHICLE_STATES: 2})
+            code = _play(args, reader, chosen, required={topics.VEHICLE_STATES: 2}, recorded=True)
             time.sleep(max(args.settle, 0.0))
             planner.check_alive()
         except replan.ReplanError as exc:
