@@ -173,6 +173,12 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
             yield_rows = rows[~is_sample[n_obs:k]]
             clear = not pair[v, owner[sample_rows]].any()
             if clear and yield_rows.size:
+                # only yielded rows whose whole-horizon box meets v's can matter
+                glo, ghi = cand_lo[v].min(axis=0), cand_hi[v].max(axis=0)
+                near = ((store_lo[yield_rows].min(axis=1) <= ghi).all(axis=1)
+                        & (store_hi[yield_rows].max(axis=1) >= glo).all(axis=1))
+                yield_rows = yield_rows[near]
+            if clear and yield_rows.size:
                 clear = not conflicts_against_boxes(
                     single, (cand_lo[v:v + 1], cand_hi[v:v + 1]), store.take(yield_rows),
                     (store_lo[yield_rows], store_hi[yield_rows]), model).any()
