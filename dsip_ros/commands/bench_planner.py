@@ -29,6 +29,8 @@ def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--no-cbs", action="store_true", help="independent sampling + fallback only")
     p.add_argument("--budget", type=float, default=None, metavar="S", help="CBS budget (default: config)")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    p.add_argument("--checkpoint", default="", metavar="PT",
+                   help="prior checkpoint (default: the shipped one)")
     p.add_argument("--json", action="store_true", help="print the JSON result only")
     p.set_defaults(func=run_bench)
 
@@ -86,7 +88,8 @@ def run_bench(args: argparse.Namespace) -> int:
     from planner_node.node import build_low_level
     from planner_node.query import Planner
 
-    changes = {"low_level": args.low_level, "use_cbs": not args.no_cbs, "torch_threads": args.threads}
+    changes = {"low_level": args.low_level, "use_cbs": not args.no_cbs, "torch_threads": args.threads,
+               "checkpoint": args.checkpoint}
     if args.budget is not None:
         changes["cbs_budget_s"] = args.budget
     try:
@@ -111,6 +114,7 @@ def run_bench(args: argparse.Namespace) -> int:
     out = {"results": results, "config": {"low_level": cfg.low_level, "use_cbs": cfg.use_cbs,
                                            "cbs_budget_s": cfg.cbs_budget_s, "threads": args.threads,
                                            "warmup_s": args.warmup, "queries": args.queries,
-                                           "seed": args.seed, "cpus": os.cpu_count()}}
+                                           "seed": args.seed, "cpus": os.cpu_count(),
+                                           "checkpoint": args.checkpoint or "shipped"}}
     print(json.dumps(out, indent=None if args.json else 2))
     return 0

@@ -53,6 +53,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="wall seconds a step may wait for plans/commands (default 30: a slow query is "
                         "not a miss)")
     p.add_argument("--force", action="store_true", help="rerun rows whose metrics.json exists")
+    p.add_argument("--planner-param", action="append", default=[], metavar="NAME:=VALUE",
+                   help="extra dsip-planner ROS parameter for every DSIP row (repeatable), e.g. "
+                        "checkpoint:=/path/prior.pt")
     p.add_argument("--dry-run", action="store_true", help="list the rows, run nothing")
     p.set_defaults(func=run)
 
@@ -119,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
     out_root.mkdir(parents=True, exist_ok=True)
     results = []
     for layout, density, seed, variant in rows:
-        out = out_root / f"L{layout}-{density}-s{seed}-{variant.name}"
+        out = out_root / f"L{layout}-{density}-s{seed}-{variant.name}-{args.duration:g}s"
         metrics_file = out / "metrics.json"
         if args.force or not metrics_file.exists():
             try:
@@ -132,8 +135,9 @@ def run(args: argparse.Namespace) -> int:
                 raise CliError(f"bad experiment settings: {exc}") from exc
             check_components(cfg)
             planner_argv = None
-            if variant.planner_params:
-                params = [a for p in variant.planner_params for a in ("-p", p)]
+            extra = (*variant.planner_params, *args.planner_param)
+            if extra:
+                params = [a for p in extra for a in ("-p", p)]
                 planner_argv = (sys.executable, "-m", "planner_node.node", "--ros-args", *params, "--")
             print(f"running {out.name} ({args.duration:.0f} s simulated)", file=sys.stderr, flush=True)
             launch(cfg, planner_argv=planner_argv)
