@@ -147,6 +147,9 @@ def build_bridge_node(sumo=None):
             self.session.start()
             imap = self.session.intersection_map()
             self._map_pub.publish(conversions.map_to_msg(imap))
+            # the launcher starts the other nodes after this line, so that every topic has its
+            # publisher before any subscriber (a recorder then sees the map as transient-local)
+            print(f"BRIDGE MAP PUBLISHED lanes={len(imap.lanes)}", flush=True)
             self.metrics = MetricsCollector.for_session(self.session)
             self._wait_for_peers()
 

@@ -140,7 +140,8 @@ def _child_specs(cfg: RunConfig, python: str, planner_argv: tuple[str, ...] | No
 
     sim_time = ["--ros-args", "-p", "use_sim_time:=true"]
     bridge = ChildSpec("bridge", (python, "-m", "sim_bridge.node",
-                                  *ros_param_args(bridge_param_values(cfg.bridge_config()))))
+                                  *ros_param_args(bridge_param_values(cfg.bridge_config()))),
+                       ready_marker="BRIDGE MAP PUBLISHED")
     hosts = []
     for i in range(cfg.executor_hosts):
         h = cfg.host_config(i)
@@ -218,9 +219,12 @@ def launch(cfg: RunConfig, *, planner_argv: tuple[str, ...] | None = None) -> Ru
                 if recorder_spec is not None:
                     rec = sup.start(recorder_spec)
                     sup.wait_ready([rec], cfg.startup_timeout_s)
+                # bridge first: its publishers (the transient-local map included) exist before any
+                # subscriber, so a recorder subscribes with the publishers' QoS
+                bridge = sup.start(bridge_spec)
+                sup.wait_ready([bridge], cfg.startup_timeout_s)
                 started += [sup.start(h) for h in host_specs]
                 planner = sup.start(planner_spec) if planner_spec is not None else None
-                bridge = sup.start(bridge_spec)
                 sup.wait_ready(started, cfg.startup_timeout_s)
                 code = _watch(sup, bridge)
                 peak_rss = max(peak_rss, _rss_mb(sup))
