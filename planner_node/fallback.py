@@ -80,12 +80,10 @@ def speed_profiles(v0_mps: float, v_limit_mps: float, n_points: int, dt_s: float
         stops.append(True)
         floors.append(0.0)
     a = np.asarray(accels)[:, None]
-    floor = np.asarray(floors)
-    steps = n_points - 1
-    v = np.empty((len(accels), n_points))
-    v[:, 0] = v0
-    for k in range(steps):   # T is small (64): cheap, and keeps clamping exact per step
-        v[:, k + 1] = np.clip(v[:, k] + a[:, 0] * dt_s, np.minimum(floor, v[:, k]), v_limit_mps)
+    floor = np.minimum(np.asarray(floors), v0)[:, None]
+    # constant acceleration clipped to [floor, limit]: monotone, so the clip is exact per step
+    v = np.clip(v0 + a * (np.arange(n_points) * dt_s)[None, :], floor, v_limit_mps)
+    v = np.maximum(v, 0.0)
     s = np.concatenate([np.zeros((len(accels), 1)), np.cumsum((v[:, :-1] + v[:, 1:]) * 0.5 * dt_s, axis=1)],
                        axis=1)
     return s, np.asarray(stops)
@@ -124,7 +122,8 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
             v0_mps: np.ndarray, v_limit_mps: np.ndarray, heading0_rad: np.ndarray,
             length_m: np.ndarray, width_m: np.ndarray, priority_order: np.ndarray,
             model: FootprintModel, dt_s: float, profiles: FallbackProfiles,
-            obstacles: Bodies | None = None, max_promotions: int = 2) -> Resolution:
+            obstacles: Bodies | None = None, max_promotions: int = 2,
+            max_total_promotions: int = 12) -> Resolution:
     n, t = candidates.shape[:2]
     d = model.disks_per_vehicle
     cand_bodies = body_disks(candidates, trajectory_headings(candidates, heading0_rad), length_m, width_m, d)
@@ -205,7 +204,7 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
                 hard = len(prof) - 1
                 blockers = owner[:k][hit_mat[hard]]
                 blockers = blockers[blockers >= 0]
-                if blockers.size and promoted[v] < max_promotions:
+                if blockers.size and promoted[v] < max_promotions and promotions < max_total_promotions:
                     first_pos = min(order.index(b) for b in blockers)
                     order.pop(pos)
                     order.insert(first_pos, v)
