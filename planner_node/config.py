@@ -38,7 +38,8 @@ class PlannerConfig:
     # sample validation (anything failing goes to the fallback)
     max_lane_deviation_m: float = 2.5
     max_speed_margin_mps: float = 0.5
-    max_accel_mps2: float = 5.0
+    max_accel_mps2: float = 5.0        # |dv/dt| over 0.3 s windows
+    max_step_accel_mps2: float = 8.0   # |dv/dt| between consecutive 0.1 s steps (abrupt: > 9)
     # fallback
     fallback_max_decel_mps2: float = 4.5
     fallback_emergency_decel_mps2: float = 8.0
@@ -62,7 +63,8 @@ class PlannerConfig:
             raise ValueError(f"plan_every_steps must be >= 1, got {self.plan_every_steps}")
         if self.horizon_points < 8:
             raise ValueError(f"horizon_points must be >= 8, got {self.horizon_points}")
-        for name in ("time_step_s", "cbs_budget_s", "max_lane_deviation_m", "max_accel_mps2"):
+        for name in ("time_step_s", "cbs_budget_s", "max_lane_deviation_m", "max_accel_mps2",
+                     "max_step_accel_mps2"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and v > 0 and math.isfinite(v)):
                 raise ValueError(f"{name} must be a positive finite number, got {v!r}")

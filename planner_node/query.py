@@ -225,7 +225,14 @@ class Planner:
         v0 = np.array([max(task.state.speed_mps, 0.0) for task in tasks])
         v_full = np.concatenate([v0[:, None], v], axis=1)
         speed_ok = (v <= v_lim[:, None] + cfg.max_speed_margin_mps).all(axis=1)
-        accel_ok = (np.abs(np.diff(v_full, axis=1)) / cfg.time_step_s <= cfg.max_accel_mps2).all(axis=1)
+        # per step: strictly below the 9 m/s^2 an abrupt deceleration is counted at (the metric works
+        # on per-step displacements); over 0.3 s windows: the configured bound (a few cm of sample
+        # jitter per point would otherwise read as large per-step accelerations)
+        step_ok = (np.abs(np.diff(v_full, axis=1)) / cfg.time_step_s <= cfg.max_step_accel_mps2).all(axis=1)
+        win = 3
+        window_ok = (np.abs(v_full[:, win:] - v_full[:, :-win]) / (win * cfg.time_step_s)
+                     <= cfg.max_accel_mps2).all(axis=1)
+        accel_ok = step_ok & window_ok
         # near its reference path: distance of every point to the nearest path point
         paths = np.stack([task.path_xy_m for task in tasks])                                # (n, P, 2)
         d2 = ((safe[:, :, None, :] - paths[:, None, :, :]) ** 2).sum(-1).min(-1)             # (n, T)

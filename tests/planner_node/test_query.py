@@ -125,3 +125,18 @@ def test_speeds_come_from_the_executed_displacement_when_the_previous_step_is_kn
     assert calls[-1].start_speed_mps[0] == pytest.approx(13.0)
     p.plan(snapshot(dataclasses.replace(west("a", -20.0), speed_mps=6.6), step=12))   # stale: reported
     assert calls[-1].start_speed_mps[0] == pytest.approx(6.6)
+
+
+def test_an_invalid_sample_is_never_executed():
+    class Wild(SpeedScaleDouble):
+        def plan(self, batch):
+            out = super().plan(batch)
+            out[:, 10:, 1] += 6.0          # leaves its lane sideways: must not be executed
+            return out
+
+    p = Planner(PlannerConfig(), Wild())
+    p.set_map(crossing_map())
+    out = p.plan(snapshot(west("a", -30.0)))
+    (tr,) = out.plan.trajectories
+    assert tr.source == t.SOURCE_FALLBACK and out.report.fallback_ids == ("a",)
+    assert np.allclose(tr.points_xy_m[:, 1], -1.6)    # the fallback follows the lane
