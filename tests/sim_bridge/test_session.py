@@ -205,3 +205,39 @@ def test_offline_cli_writes_metrics_and_timeseries(tmp_path, monkeypatch, capsys
     rows = list(csv.DictReader((out / "timeseries.csv").open()))
     assert [float(r["time_s"]) for r in rows] == [10.0, 20.0]
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["density"] == "LowD"
+
+
+def test_driving_a_movement_chain_with_movetoxy_follows_internal_lanes(make_scenario):
+    """What the DSIP executors do: place a vehicle along its chain polyline every step (10 m/s)."""
+    import numpy as np
+
+    from sim_bridge.netmap import chain_polyline, movement_lane_chains
+
+    files = make_scenario(lanes_per_direction=3, density="MinD", duration_s=60.0, controller="dsip")
+    with SumoSession(files) as s:
+        imap = s.intersection_map()
+        r = s.step()
+        while not any(x.id.startswith("NL") for x in r.snapshot.vehicles):
+            r = s.step()
+        veh = next(x for x in r.snapshot.vehicles if x.id.startswith("NL"))
+        chain = next(c for c in movement_lane_chains(imap)
+                     if c[0] == veh.lane_id and imap.lane(c[-1]).edge_id == veh.route_edges[-1])
+        poly = np.array(chain_polyline(imap, chain))
+        cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(poly, axis=0).T))])
+        pos = math.hypot(veh.x_m - poly[0, 0], veh.y_m - poly[0, 1])
+        lanes_seen = [veh.lane_id]
+        state = veh
+        while pos + 1.5 < cum[-1]:
+            pos += 1.0
+            x, y = np.interp(pos, cum, poly[:, 0]), np.interp(pos, cum, poly[:, 1])
+            xa, ya = np.interp(pos + 0.5, cum, poly[:, 0]), np.interp(pos + 0.5, cum, poly[:, 1])
+            cmd = VehicleCommand(veh.id, s.next_step_index, MODE_TRAJECTORY, float(x), float(y),
+                                 math.atan2(ya - y, xa - x), 10.0)
+            out = s.apply_command(cmd)
+            assert out.accepted, out
+            state = next(w for w in s.step().snapshot.vehicles if w.id == veh.id)
+            assert math.hypot(state.x_m - x, state.y_m - y) < 1e-3
+            if lanes_seen[-1] != state.lane_id:
+                lanes_seen.append(state.lane_id)
+        assert tuple(lanes_seen) == chain                      # entry lane, internal lane(s), exit lane
+        assert state.route_index == 1 and state.route_edges == veh.route_edges
