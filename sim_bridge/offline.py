@@ -22,6 +22,9 @@ class OfflineRun:
     timeseries: tuple[TimeseriesRow, ...]
     session_summary: dict
     tripinfo_file: Path | None
+    session_step_ms: float = float("nan")     # mean wall time of SumoSession.step()
+    metrics_update_ms: float = float("nan")   # mean wall time of MetricsCollector.update()
+    mean_active_vehicles: float = float("nan")
 
 
 def run_offline_detailed(files: ScenarioFiles, duration_s: float | None = None, *,
@@ -35,21 +38,35 @@ def run_offline_detailed(files: ScenarioFiles, duration_s: float | None = None, 
     try:
         session.start()
         collector = MetricsCollector.for_session(session)
+        step_s = update_s = 0.0
+        active = 0
         for _ in range(n_steps):
+            a = time.perf_counter()
             r = session.step()
+            b = time.perf_counter()
             collector.update(r.snapshot, r.departed_ids, r.arrived_ids, r.pending_ids, r.sumo_warnings)
+            update_s += time.perf_counter() - b
+            step_s += b - a
+            active += len(r.snapshot.vehicles)
         summary = session.metrics_summary()
     finally:
         session.close()
     wall = time.perf_counter() - t0
+    n = max(n_steps, 1)
     return OfflineRun(metrics=collector.result().with_wall_time(wall),
                       timeseries=tuple(collector.timeseries_rows()), session_summary=summary,
-                      tripinfo_file=session.tripinfo_file)
+                      tripinfo_file=session.tripinfo_file, session_step_ms=1000.0 * step_s / n,
+                      metrics_update_ms=1000.0 * update_s / n, mean_active_vehicles=active / n)
 
 
 def run_offline(files: ScenarioFiles, duration_s: float | None = None, *,
                 sumo: ModuleType | None = None) -> RunMetrics:
     return run_offline_detailed(files, duration_s, sumo=sumo).metrics
+
+
+def timing(run: OfflineRun) -> dict[str, float]:
+    return {"session_step_ms": run.session_step_ms, "metrics_update_ms": run.metrics_update_ms,
+            "mean_active_vehicles": run.mean_active_vehicles}
 
 
 def write_outputs(run: OfflineRun, out_dir: Path) -> None:
@@ -61,6 +78,7 @@ def write_outputs(run: OfflineRun, out_dir: Path) -> None:
     out_dir.mkdir(parents=True, exist_ok=True)
     data = run.metrics.to_json_dict()
     data["session"] = run.session_summary
+    data["timing"] = timing(run)
     data["source"] = "offline"
     (out_dir / "metrics.json").write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
     with open(out_dir / "timeseries.csv", "w", newline="") as fh:
@@ -90,7 +108,7 @@ def main(argv: list[str] | None = None) -> int:
     run = run_offline_detailed(generate_scenario(spec))
     if args.out is not None:
         write_outputs(run, args.out)
-    print(json.dumps(run.metrics.to_json_dict(), sort_keys=True))
+    print(json.dumps({**run.metrics.to_json_dict(), "timing": timing(run)}, sort_keys=True))
     return 0
 
 
