@@ -35,6 +35,8 @@ class PlannerConfig:
     clearance_m: float = 1.5
     safety_margin_m: float = 0.1
     disks_per_vehicle: int = 3
+    # samples: refinement onto the lane with feasible accelerations (planner_node/refine.py)
+    refine_samples: bool = True
     # sample validation (anything failing goes to the fallback)
     max_lane_deviation_m: float = 2.5
     max_speed_margin_mps: float = 0.5

@@ -27,6 +27,7 @@ from planner_node.config import PlannerConfig
 from planner_node.confirmation import Exclusion, MapIndex, VehicleTask, confirm
 from planner_node.conflicts import Bodies, body_disks, detect_conflicts, trajectory_headings
 from planner_node.lowlevel import LowLevelError, LowLevelPlanner, PlanningBatch, pad_disks
+from planner_node.refine import refine
 
 REFERENCE_POINTS = 64          # reference path points passed to the low-level planner
 REFERENCE_SPACING_M = 2.0
@@ -210,6 +211,9 @@ class Planner:
             raise LowLevelError(f"low-level planner returned shape {out.shape}, expected {want}")
         out = out.copy()
         out[:, 0] = batch.start_xy_m
+        if self.config.refine_samples:
+            out = refine(out, np.asarray(batch.reference_xy_m), batch.start_speed_mps, batch.speed_limit_mps,
+                         batch.time_step_s)
         return out
 
     def _valid(self, xy: np.ndarray, tasks: list[VehicleTask], index: MapIndex) -> np.ndarray:

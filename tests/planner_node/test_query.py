@@ -134,9 +134,15 @@ def test_an_invalid_sample_is_never_executed():
             out[:, 10:, 1] += 6.0          # leaves its lane sideways: must not be executed
             return out
 
-    p = Planner(PlannerConfig(), Wild())
+    p = Planner(PlannerConfig(refine_samples=False), Wild())
     p.set_map(crossing_map())
     out = p.plan(snapshot(west("a", -30.0)))
     (tr,) = out.plan.trajectories
     assert tr.source == t.SOURCE_FALLBACK and out.report.fallback_ids == ("a",)
     assert np.allclose(tr.points_xy_m[:, 1], -1.6)    # the fallback follows the lane
+    # with refinement (the default) the sample's progress is kept and put back on the lane
+    p = Planner(PlannerConfig(), Wild())
+    p.set_map(crossing_map())
+    (tr,) = p.plan(snapshot(west("a", -30.0))).plan.trajectories
+    assert tr.source == t.SOURCE_DIFFUSION
+    assert np.allclose(tr.points_xy_m[:, 1], -1.6)
