@@ -32,7 +32,7 @@ class GuidanceWeights:
 
     goal: float = 1.0
     lane: float = 1.0
-    smooth: float = 0.05
+    smooth: float = 2.0
     collision: float = 4.0
 
     def __post_init__(self) -> None:

@@ -26,6 +26,9 @@ and ``guidance_only_iters`` plain gradient-descent steps of eq. 12 follow (step 
 what the costs alone produce, with as many gradient evaluations as the learned path uses or more
 (warm-started rows start from the shifted previous plan instead of noise).
 
+Finally (``speed_limit_mps``, default 13.89 m/s), steps longer than v_max * dt are shortened and the
+waypoints re-accumulated (a projection onto the speed limit; it only acts where a sample exceeds it).
+
 Validation: non-finite starts, headings, speeds, goals, paths, disks or warm starts raise
 :class:`InvalidQueryError` naming the vehicle (``find_invalid`` lists all of them so a caller can drop
 them and plan the others); nothing is computed before validation, and rows never interact.
@@ -35,7 +38,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
@@ -73,8 +76,10 @@ class VehicleQuery:
 
 @dataclass(frozen=True)
 class SamplerConfig:
-    scheduler: str = "ddim"          # "ddim" | "ddpm"
+    scheduler: str = "ddpm"          # "ddpm" | "ddim"
     num_steps: int = 5               # denoising steps from noise
+    max_timestep: int | None = 89    # first timestep from noise (None: M-1)
+    min_timestep: int | None = 9     # last timestep (None: 0 / trailing spacing)
     warm_steps: int = 2              # denoising steps after re-noising a warm start
     samples_per_vehicle: int = 1
     ddim_eta: float = 0.0
@@ -82,15 +87,17 @@ class SamplerConfig:
     eta: float = 1.0                 # guidance step size of eq. 17
     guide_fraction: float = 0.6      # guide the last fraction of the denoising steps
     guide_iters: int = 1
-    final_guide_iters: int = 4
+    final_guide_iters: int = 10
     final_step: float = 0.2          # step size of the final guidance iterations
     max_guide_step_m: float = 2.0
+    collision_margin_m: float = 0.25  # guidance pushes to rho + margin (soft costs settle inside otherwise)
     guidance_only_iters: int = 60
     weights: GuidanceWeights = field(default_factory=GuidanceWeights)
     lane_mode: str = "segments"
     lane_points: int = 48            # reference points per vehicle for the lane cost
     lane_back_m: float = 6.0         # lane points start this far behind the start
     clip_sample_range: float | None = 6.0
+    speed_limit_mps: float | None = 13.89  # final projection: no step longer than v * dt (None: off)
     seed: int | None = 0             # None: nondeterministic noise
     threads: int | None = None       # torch.set_num_threads when set
 
@@ -104,10 +111,13 @@ class SamplerConfig:
             raise ValueError(f"warm_steps ({self.warm_steps}) must be <= num_steps ({self.num_steps})")
         if not 0.0 <= self.guide_fraction <= 1.0:
             raise ValueError(f"guide_fraction must be in [0, 1], got {self.guide_fraction}")
-        for name in ("eta", "final_step", "max_guide_step_m"):
+        for name in ("eta", "final_step", "max_guide_step_m", "collision_margin_m"):
             v = getattr(self, name)
             if not (v >= 0 and math.isfinite(v)):
                 raise ValueError(f"SamplerConfig.{name} must be finite and >= 0, got {v}")
+        v = self.speed_limit_mps
+        if v is not None and not (v > 0 and math.isfinite(v)):
+            raise ValueError(f"speed_limit_mps must be positive and finite or None, got {v}")
         if self.lane_mode not in ("segments", "points"):
             raise ValueError(f"lane_mode must be 'segments' or 'points', got {self.lane_mode!r}")
 
@@ -221,6 +231,15 @@ def find_invalid(queries: Sequence[VehicleQuery], horizon: int) -> list[InvalidQ
     return bad
 
 
+def limit_speed(x_m: torch.Tensor, max_step_m: float) -> torch.Tensor:
+    """Shorten every waypoint step longer than ``max_step_m`` to that length (direction kept) and
+    re-accumulate from waypoint 0: a feasibility projection onto the speed limit."""
+    d = x_m[:, 1:] - x_m[:, :-1]
+    n = d.norm(dim=-1, keepdim=True)
+    d = d * (max_step_m / n.clamp_min(max_step_m))
+    return torch.cat([x_m[:, :1], x_m[:, :1] + d.cumsum(dim=1)], dim=1)
+
+
 # --- batched preparation ---------------------------------------------------------------------------
 
 
@@ -326,9 +345,16 @@ class TrajectorySampler:
         if cfg.scheduler == "ddim":
             kwargs["eta"] = cfg.ddim_eta
         self.scheduler = make_scheduler(cfg.scheduler, prior.schedule, **kwargs)
-        self.scheduler.set_timesteps(cfg.num_steps)
+        if cfg.max_timestep is None and cfg.min_timestep is None:
+            self.scheduler.set_timesteps(cfg.num_steps)
+        else:
+            top = prior.schedule.num_train_timesteps - 1  # bounds are clamped to the prior's schedule
+            hi = top if cfg.max_timestep is None else min(cfg.max_timestep, top)
+            lo = 0 if cfg.min_timestep is None else min(cfg.min_timestep, hi)
+            self.scheduler.set_timesteps(cfg.num_steps, max_timestep=hi, min_timestep=lo)
         self._mean, self._std = prior.normaliser.torch()
         self._start_n = ((torch.zeros(2) - self._mean[0]) / self._std[0])
+        self._prox_cache: dict[float, torch.Tensor] = {}
 
     # encode/decode between metres (start frame) and normalised model space
     def _enc(self, x_m: torch.Tensor) -> torch.Tensor:
@@ -337,17 +363,48 @@ class TrajectorySampler:
     def _dec(self, x_n: torch.Tensor) -> torch.Tensor:
         return x_n * self._std + self._mean
 
+    def _smoothing_operator(self, step: float) -> torch.Tensor:
+        """(H-1, H-1) inverse of (I + step * lambda_s * A) on waypoints 1..H-1 (waypoint 0 pinned at
+        the origin), A = D2^T D2 the Hessian/2 of the smoothness cost: its proximal operator."""
+        key = round(step, 9)
+        op = self._prox_cache.get(key)
+        if op is None:
+            h = self.prior.spec.horizon
+            d2 = torch.zeros(h - 2, h, dtype=torch.float64)
+            idx = torch.arange(h - 2)
+            d2[idx, idx] = 1.0
+            d2[idx, idx + 1] = -2.0
+            d2[idx, idx + 2] = 1.0
+            a = (d2.T @ d2)[1:, 1:]
+            eye = torch.eye(h - 1, dtype=torch.float64)
+            op = torch.linalg.inv(eye + 2 * step * self.config.weights.smooth * a)
+            op = op.to(torch.float32)
+            self._prox_cache[key] = op
+        return op
+
     def _guide(self, x_m: torch.Tensor, terms: GuidanceTerms, step: float, iters: int) -> torch.Tensor:
+        """``iters`` proximal-gradient steps on eq. 12: explicit gradient step on goal, lane and
+        collision (step capped at 1 / their Lipschitz bound), exact (implicit) step on smoothness."""
         cfg = self.config
-        lip = cfg.weights.lipschitz_bound()
-        step = min(step, 1.0 / lip)  # never beyond the stability bound of gradient descent
+        w = cfg.weights
+        explicit = replace(w, smooth=0.0)
+        step = min(step, 1.0 / max(explicit.lipschitz_bound(), 1e-9))
+        if step <= 0 or iters <= 0:
+            return x_m
+        op = self._smoothing_operator(step) if w.smooth > 0 else None
+        if terms.disks is not None and cfg.collision_margin_m > 0:
+            d = terms.disks.clone()
+            d[..., 2] = torch.where(d[..., 2] > 0, d[..., 2] + cfg.collision_margin_m, d[..., 2])
+            terms = replace(terms, disks=d)
         for _ in range(iters):
-            _, g = total_cost(x_m, terms, cfg.weights, lane_mode=cfg.lane_mode)
+            _, g = total_cost(x_m, terms, explicit, lane_mode=cfg.lane_mode)
             delta = step * g
             norm = delta.norm(dim=-1, keepdim=True)
             delta = delta * (cfg.max_guide_step_m / norm.clamp_min(cfg.max_guide_step_m))
             x_m = x_m - delta
             x_m[:, 0] = 0.0
+            if op is not None:
+                x_m = torch.cat([x_m[:, :1], torch.einsum("ij,njc->nic", op, x_m[:, 1:])], dim=1)
         return x_m
 
     def _denoise(self, x: torch.Tensor, timesteps: list[int], cond: torch.Tensor, terms: GuidanceTerms,
@@ -426,6 +483,8 @@ class TrajectorySampler:
             out_m[:, 0] = 0.0
             if cfg.final_guide_iters:
                 out_m = self._guide(out_m, terms, cfg.final_step, cfg.final_guide_iters)
+        if cfg.speed_limit_mps is not None:
+            out_m = limit_speed(out_m, cfg.speed_limit_mps * spec.dt_s)
         costs, _ = total_cost(out_m, terms, cfg.weights, lane_mode=cfg.lane_mode)
         if terms.disks is not None:  # prefer collision-free samples
             costs = costs + 1e6 * disk_violations(out_m, terms.disks).to(costs.dtype)

@@ -21,13 +21,25 @@ class _SchedulerBase:
         self.timesteps: list[int] = []
         self.set_timesteps(self.num_train_timesteps)
 
-    def set_timesteps(self, num_inference_steps: int) -> None:
-        """Descending timesteps, "trailing" spacing: always starts at M-1 (pure noise), ends near 0."""
+    def set_timesteps(
+        self, num_inference_steps: int, *, max_timestep: int | None = None, min_timestep: int | None = None
+    ) -> None:
+        """Descending timesteps. Default "trailing" spacing: starts at M-1 (pure noise), ends near 0.
+        With ``max_timestep``/``min_timestep``: evenly spaced from max to min (both included); starting
+        below M-1 avoids the first x0 estimate at abar ~ 0, which few-step samplers amplify."""
         m = self.num_train_timesteps
         if not 1 <= num_inference_steps <= m:
             raise ValueError(f"num_inference_steps must be in 1..{m}, got {num_inference_steps}")
-        ratio = m / num_inference_steps
-        steps = [round(m - i * ratio) - 1 for i in range(num_inference_steps)]
+        if max_timestep is None and min_timestep is None:
+            ratio = m / num_inference_steps
+            steps = [round(m - i * ratio) - 1 for i in range(num_inference_steps)]
+        else:
+            hi = m - 1 if max_timestep is None else int(max_timestep)
+            lo = 0 if min_timestep is None else int(min_timestep)
+            if not 0 <= lo <= hi <= m - 1:
+                raise ValueError(f"need 0 <= min_timestep <= max_timestep <= {m - 1}, got {lo}, {hi}")
+            n = num_inference_steps
+            steps = [round(hi - i * (hi - lo) / max(1, n - 1)) for i in range(n)]
         self.timesteps = sorted({max(s, 0) for s in steps}, reverse=True)
         self.num_inference_steps = len(self.timesteps)
 

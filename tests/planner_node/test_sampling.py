@@ -112,7 +112,8 @@ def test_ddpm_and_guidance_only_configs(tiny_prior):
     q = [straight_query("v0")]
     ddpm = TrajectorySampler(tiny_prior, SamplerConfig(scheduler="ddpm", num_steps=20)).sample(q)
     assert np.all(np.isfinite(ddpm.samples_xy_m))
-    g = TrajectorySampler(tiny_prior, SamplerConfig(use_prior=False, guidance_only_iters=200)).sample(q)
+    g_cfg = SamplerConfig(use_prior=False, guidance_only_iters=200, speed_limit_mps=None)
+    g = TrajectorySampler(tiny_prior, g_cfg).sample(q)
     # the costs alone pull every waypoint onto the lane (y = 0) and the last one towards the goal
     assert np.abs(g.best_xy_m[:, :, 1]).max() < 0.5
     assert abs(g.best_xy_m[0, -1, 0] - 45.0) < 2.0
@@ -130,3 +131,17 @@ def test_progress_goal():
     # 13.89 -> 0 at 3 m/s^2 stops after 4.63 s, 32.2 m
     gx, _ = progress_goal(path, (0.0, 0.0), 13.89, 6.3, target_speed_mps=0.0)
     assert gx == pytest.approx(13.89 ** 2 / 6.0, rel=1e-6)
+
+
+def test_limit_speed_projection():
+    import torch
+
+    from planner_node.sampling import limit_speed
+
+    x = torch.zeros(1, 5, 2)
+    x[0, :, 0] = torch.tensor([0.0, 1.0, 3.0, 4.0, 7.0])
+    y = limit_speed(x, 1.5)
+    steps = (y[0, 1:] - y[0, :-1]).norm(dim=-1)
+    assert torch.all(steps <= 1.5 + 1e-6)
+    assert torch.allclose(y[0, :, 0], torch.tensor([0.0, 1.0, 2.5, 3.5, 5.0]))
+    assert torch.equal(limit_speed(y, 1.5), y)  # idempotent where nothing exceeds the limit

@@ -98,3 +98,12 @@ def test_step_beta_and_final_step(schedule):
     out = s.step(torch.zeros_like(x), 9, x)
     assert torch.equal(out.prev_sample, out.mean)  # no noise after the last step
     assert s.step_beta(9) == pytest.approx(1 - float(abar[9]))
+
+
+def test_timesteps_bounded(schedule):
+    s = DDPMScheduler(schedule)
+    s.set_timesteps(5, max_timestep=44, min_timestep=4)
+    assert s.timesteps == [44, 34, 24, 14, 4]
+    assert s.previous_timestep(4) == -1
+    with pytest.raises(ValueError):
+        s.set_timesteps(5, max_timestep=60)
