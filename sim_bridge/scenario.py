@@ -266,15 +266,23 @@ def write_plain_network(spec: ScenarioSpec, out_dir: Path) -> tuple[Path, Path, 
 
 
 def netconvert_binary() -> Path:
-    candidate = Path(sys.prefix) / "bin" / "netconvert"
-    if candidate.exists():
-        return candidate
+    """The venv's netconvert, else eclipse-sumo's ``SUMO_HOME/bin``, else the one on PATH."""
+    candidates = [Path(sys.prefix) / "bin" / "netconvert"]
+    try:
+        import sumo
+
+        candidates.append(Path(sumo.SUMO_HOME) / "bin" / "netconvert")
+    except (ImportError, AttributeError):
+        pass
+    for candidate in candidates:
+        if candidate.exists():
+            return candidate
     found = shutil.which("netconvert")
     if found:
         return Path(found)
     raise ScenarioError(
-        f"netconvert not found (looked for {candidate} and on PATH): install eclipse-sumo into this "
-        "environment (pip install eclipse-sumo)"
+        f"netconvert not found (looked for {', '.join(map(str, candidates))} and on PATH): install "
+        "eclipse-sumo into this environment (pip install eclipse-sumo)"
     )
 
 
