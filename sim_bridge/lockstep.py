@@ -106,6 +106,7 @@ class StepTracker:
         self._plan_step: int | None = None
         self._plan_seen = False
         self._early_plans: set[int] = set()
+        self._owner: dict[str, str] = {}     # vehicle id -> host id (cache of the hash)
 
     @property
     def step(self) -> int | None:
@@ -114,8 +115,14 @@ class StepTracker:
     def begin(self, step: int, vehicle_ids: Iterable[str], plan_step: int | None) -> None:
         by_host: dict[str, list[str]] = {h: [] for h in self._host_ids}
         if self.num_hosts:
+            owner = self._owner
             for vid in vehicle_ids:
-                by_host[host_id(host_for_vehicle(vid, self.num_hosts))].append(vid)
+                h = owner.get(vid)
+                if h is None:
+                    if len(owner) > 100_000:
+                        owner.clear()
+                    h = owner[vid] = host_id(host_for_vehicle(vid, self.num_hosts))
+                by_host[h].append(vid)
         self._step = step
         self._vehicles_by_host = {h: tuple(v) for h, v in by_host.items()}
         self._arrays = {}

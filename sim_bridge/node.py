@@ -202,8 +202,9 @@ def build_bridge_node(sumo=None):
                     snap.step + 1, (v.id for v in snap.vehicles),
                     snap.step if needs_plan(snap.step, s.planner_driven) else None,
                 )
-                self._clock_pub.publish(Clock(clock=conversions.time_to_msg(snap.time_s)))
+                # states first: the hosts start working on them while /clock goes out
                 self._states_pub.publish(wire.encode_states(snap))
+                self._clock_pub.publish(Clock(clock=conversions.time_to_msg(snap.time_s)))
                 t0 = time.monotonic()
                 if c.sync == "lockstep":
                     deadline = t0 + c.lockstep_timeout_s

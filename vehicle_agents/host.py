@@ -33,7 +33,7 @@ from dsip_ros.config import HostConfig
 from sim_bridge.lockstep import needs_plan, plan_header_from_cdr
 from vehicle_agents import wire
 from vehicle_agents.assignment import host_for_vehicle, host_id, vehicle_node_name
-from vehicle_agents.executor import REASON_CONTROLLER, Bounds, VehicleExecutor, fallback_command, reason_key
+from vehicle_agents.executor import REASON_CONTROLLER, Bounds, VehicleExecutor, reason_key
 
 
 @dataclass
@@ -240,26 +240,33 @@ def build_host_node(config_overrides: HostConfig | None = None):
         def _answer(self, p: _Pending) -> None:
             c = self.config
             cmd_step = p.step + 1   # commands are stamped with the step they are executed in
+            me = host_id(c.host_index)
+            if not c.planner_driven:
+                # every vehicle is SUMO's: MODE_SUMO bytes without building a command object each
+                # (the same bytes as fallback_command(...) per vehicle through encode_commands)
+                ids = list(p.headings)
+                self.stats.fallbacks[REASON_CONTROLLER] += len(ids)
+                self._pub.publish(wire.encode_sumo_commands(cmd_step, me, p.time_s, ids, REASON_CONTROLLER))
+                self._count_answer(p, len(ids))
+                return
+            self._apply_plans(up_to_step=p.step)
             target_time_s = p.time_s + p.step_length_s
             cmds = []
-            if c.planner_driven:
-                self._apply_plans(up_to_step=p.step)
-                for vid, heading in p.headings.items():
-                    ex = self._executors.get(vid)
-                    if ex is None:
-                        continue
-                    cmd = ex.command(cmd_step, target_time_s, self._bounds, heading)
-                    cmds.append(cmd)
-            else:
-                cmds = [fallback_command(vid, cmd_step, REASON_CONTROLLER) for vid in p.headings]
+            for vid, heading in p.headings.items():
+                ex = self._executors.get(vid)
+                if ex is not None:
+                    cmds.append(ex.command(cmd_step, target_time_s, self._bounds, heading))
             for cmd in cmds:
                 if cmd.reason:
                     self.stats.fallbacks[reason_key(cmd.reason)] += 1
                 else:
                     self.stats.trajectory_commands += 1
-            self._pub.publish(wire.encode_commands(cmd_step, host_id(c.host_index), p.time_s, cmds))
+            self._pub.publish(wire.encode_commands(cmd_step, me, p.time_s, cmds))
+            self._count_answer(p, len(cmds))
+
+        def _count_answer(self, p: _Pending, n_commands: int) -> None:
             self.stats.steps_answered += 1
-            self.stats.commands += len(cmds)
+            self.stats.commands += n_commands
             self._last_step = p.step
 
         def vehicle_node_count(self) -> int:

@@ -20,7 +20,7 @@ import struct
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from dsip_ros.types import StateSnapshot, VehicleCommand, VehicleState
+from dsip_ros.types import MODE_SUMO, StateSnapshot, VehicleCommand, VehicleState
 
 _ENCAP_LE = b"\x00\x01\x00\x00"
 _NS = 1_000_000_000
@@ -255,6 +255,47 @@ def encode_commands(step: int, host: str, time_s: float, commands: Sequence[Vehi
     return bytes(buf)
 
 
+_COMMAND_FIELDS = ("vehicle_id", "step", "mode", "x_m", "y_m", "heading_rad", "speed_mps", "plan_id",
+                   "reason")
+
+
+def _fast_command(*values) -> VehicleCommand:
+    """A VehicleCommand without the frozen-dataclass __init__ (object.__setattr__ per field).
+
+    Same value as ``VehicleCommand(*values)`` (tests compare them); several times faster, which
+    matters at 350 commands per step.
+    """
+    cmd = object.__new__(VehicleCommand)
+    cmd.__dict__.update(zip(_COMMAND_FIELDS, values, strict=True))
+    return cmd
+
+
+def encode_sumo_commands(step: int, host: str, time_s: float, vehicle_ids: Sequence[str], reason: str,
+                         frame_id: str = "") -> bytes:
+    """The same bytes as ``encode_commands`` of MODE_SUMO commands (NaN targets, plan 0) for
+    ``vehicle_ids``, without building a VehicleCommand per vehicle (non-planner controllers)."""
+    w = _Writer()
+    w.header(time_s, frame_id)
+    w.pack(8, "<Q", step)
+    w.string(host)
+    w.u32(len(vehicle_ids))
+    buf = w.buf
+    zeros = _ZEROS
+    cstr = _cdr_string
+    mode_part = _QB.pack(step, MODE_SUMO)
+    target_part = _4DQ.pack(math.nan, math.nan, math.nan, math.nan, 0)
+    reason_part = cstr(reason)
+    for vid in vehicle_ids:
+        buf += zeros[(-(len(buf) - 4)) % 4]
+        buf += cstr(vid)
+        buf += zeros[(-(len(buf) - 4)) % 8]
+        buf += mode_part
+        buf += zeros[(-(len(buf) - 4)) % 8]
+        buf += target_part
+        buf += reason_part
+    return bytes(buf)
+
+
 @dataclass(frozen=True)
 class CommandBatch:
     step: int
@@ -296,8 +337,7 @@ def decode_commands(data: bytes) -> CommandBatch:
                 raise WireError(f"bad string length {ln} at byte {off}")
             reason = data[off + 4:off + 3 + ln].decode("utf-8", errors="replace") if ln > 1 else ""
             off += 4 + ln
-            cmds.append(VehicleCommand(vehicle_id=vid, step=cstep, mode=mode, x_m=x, y_m=y, heading_rad=h,
-                                       speed_mps=sp, plan_id=plan_id, reason=reason))
+            cmds.append(_fast_command(vid, cstep, mode, x, y, h, sp, plan_id, reason))
     except struct.error as exc:
         raise WireError(f"message truncated at byte {off}") from exc
     return CommandBatch(step=step, host_id=host, time_s=time_s, commands=tuple(cmds))

@@ -51,6 +51,14 @@ def _settings(args: argparse.Namespace) -> list[tuple[int, str, float | None]]:
     return out
 
 
+def _children_cpu_s() -> float:
+    """User + system CPU seconds of every child process this process has waited for."""
+    import resource
+
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
 def run(args: argparse.Namespace) -> int:
     from dsip_ros.cli import CliError
     from dsip_ros.commands.run import check_components, launch
@@ -61,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
     root = args.keep or Path(tempfile.mkdtemp(prefix="dsip-bench-run-"))
     results = []
     for layout, density, goal in _settings(args):
-        rtfs, walls, totals, rss, active, misses = [], [], [], [], [], []
+        rtfs, walls, totals, rss, active, misses, cpus = [], [], [], [], [], [], []
         for rep in range(args.repeats):
             try:
                 cfg = RunConfig(
@@ -75,7 +83,9 @@ def run(args: argparse.Namespace) -> int:
                 raise CliError(f"bad benchmark setting: {exc}") from exc
             check_components(cfg)
             t0 = time.monotonic()
+            cpu0 = _children_cpu_s()
             res = launch(cfg)
+            cpus.append(_children_cpu_s() - cpu0)
             totals.append(time.monotonic() - t0)
             m = res.metrics
             rtfs.append(float(m["real_time_factor"]))
@@ -87,7 +97,8 @@ def run(args: argparse.Namespace) -> int:
             misses.append(int(ls["host_misses_total"]) + int(ls["plan_misses"]))
             if not args.json:
                 print(f"layout {layout} {density} rep {rep}: RTF {rtfs[-1]:.2f} (stepping {walls[-1]:.1f} s, "
-                      f"total {totals[-1]:.1f} s), peak RSS {rss[-1]:.0f} MiB", file=sys.stderr, flush=True)
+                      f"total {totals[-1]:.1f} s), CPU {cpus[-1]:.1f} s, peak RSS {rss[-1]:.0f} MiB",
+                      file=sys.stderr, flush=True)
         rtf = statistics.median(rtfs)
         results.append({
             "layout": layout, "density": density, "controller": args.controller,
@@ -96,6 +107,11 @@ def run(args: argparse.Namespace) -> int:
             "real_time_factor": {"median": rtf, "min": min(rtfs), "max": max(rtfs)},
             "goal_rtf": goal, "meets_goal": None if goal is None else rtf >= goal,
             "stepping_wall_s_median": statistics.median(walls),
+            # CPU seconds of all the run's processes per simulated second (start-up included): a
+            # figure the machine's other load does not distort; 1 / it is the RTF the run would reach
+            # if its processes never waited for each other nor for other programs
+            "cpu_s_per_sim_s_median": statistics.median(cpus) / args.duration,
+            "cpu_bound_rtf": args.duration / statistics.median(cpus) if statistics.median(cpus) > 0 else None,
             "total_wall_s_median": statistics.median(totals),
             "peak_rss_mb_median": statistics.median(rss),
             "max_active_vehicles": max(active),
@@ -104,11 +120,12 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps({"results": results}, indent=2))
     else:
-        print(f"{'layout':>6} {'density':>7} {'RTF':>7} {'goal':>5} {'active':>6} {'peak RSS':>9} "
-              f"{'misses':>6}")
+        print(f"{'layout':>6} {'density':>7} {'RTF':>7} {'goal':>5} {'CPU-bound RTF':>13} {'active':>6} "
+              f"{'peak RSS':>9} {'misses':>6}")
         for r in results:
             goal = "-" if r["goal_rtf"] is None else f"{r['goal_rtf']:.0f}"
+            cpu_rtf = "-" if r["cpu_bound_rtf"] is None else f"{r['cpu_bound_rtf']:.2f}"
             print(f"{r['layout']:>6} {r['density']:>7} {r['real_time_factor']['median']:7.2f} {goal:>5} "
-                  f"{r['max_active_vehicles']:>6} {r['peak_rss_mb_median']:7.0f} MB "
+                  f"{cpu_rtf:>13} {r['max_active_vehicles']:>6} {r['peak_rss_mb_median']:7.0f} MB "
                   f"{r['lockstep_misses']:>6}")
     return 0

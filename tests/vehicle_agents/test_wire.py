@@ -143,3 +143,17 @@ def test_plan_decoder_rejects_truncated_bytes() -> None:
     for cut in (10, 60, len(data) // 2, len(data) - 3):
         with pytest.raises(wire.WireError):
             wire.decode_plan(data[:cut], {"v0"})
+
+
+def test_sumo_batch_encoding_equals_the_general_encoder_and_fast_commands_are_values() -> None:
+    ids = ["a", "bé", "c.1", "d" * 13]
+    general = wire.encode_commands(9, "executor_host_0", 0.9,
+                                   [VehicleCommand(v, 9, MODE_SUMO, reason="controller") for v in ids])
+    assert wire.encode_sumo_commands(9, "executor_host_0", 0.9, ids, "controller") == general
+    decoded = wire.decode_commands(general).commands
+    assert [c.vehicle_id for c in decoded] == ids and all(c.mode == MODE_SUMO for c in decoded)
+    plain = VehicleCommand("x", 3, MODE_TRAJECTORY, 1.0, 2.0, 0.5, 3.0, 7, "")
+    fast = wire.decode_commands(wire.encode_commands(3, "h", 0.3, [plain])).commands[0]
+    assert fast == plain and hash(fast) == hash(plain) and repr(fast) == repr(plain)
+    with pytest.raises(AttributeError):
+        fast.x_m = 5.0   # still frozen
