@@ -6,7 +6,8 @@ accelerations far beyond a car's (|dv/dt| ~ 100 m/s^2 from 0.1 s differences) an
 as abrupt decelerations when executed. ``refine`` keeps the decision and removes the jitter:
 
 1. each waypoint is projected onto the vehicle's reference path (arc length s_h);
-2. s_h is made non-decreasing (no reversing);
+2. s_h is made non-decreasing (no reversing) and its per-step speeds are low-passed (0.9 s
+   moving average: clipping raw jitter against asymmetric bounds would bias the speed down);
 3. the per-step speeds ds/dt are passed forward through the acceleration bounds (SUMO's default
    +2.6 / -4.5 m/s^2, starting from the vehicle's current speed) and the speed limit;
 4. the waypoints are placed on the path at the resulting arc lengths.
@@ -55,8 +56,20 @@ def points_at(paths: np.ndarray, s: np.ndarray) -> np.ndarray:
     return p0 + u[..., None] * (p1 - p0)
 
 
+def _smooth(v: np.ndarray, window: int) -> np.ndarray:
+    """Centred moving average along axis 1 (window shrinks at the ends)."""
+    if window <= 1:
+        return v
+    half = window // 2
+    c = np.concatenate([np.zeros((v.shape[0], 1)), np.cumsum(v, axis=1)], axis=1)
+    k = np.arange(v.shape[1])
+    lo = np.maximum(k - half, 0)
+    hi = np.minimum(k + half + 1, v.shape[1])
+    return (c[:, hi] - c[:, lo]) / (hi - lo)
+
+
 def refine(xy: np.ndarray, paths: np.ndarray, v0_mps: np.ndarray, v_limit_mps: np.ndarray, dt_s: float,
-           accel_mps2: float = 2.6, decel_mps2: float = 4.5) -> np.ndarray:
+           accel_mps2: float = 2.6, decel_mps2: float = 4.5, window: int = 9) -> np.ndarray:
     """Refined (n, T, 2) trajectories; rows with non-finite samples are returned unchanged (NaN)."""
     xy = np.asarray(xy, dtype=float)
     out = xy.copy()
@@ -66,7 +79,9 @@ def refine(xy: np.ndarray, paths: np.ndarray, v0_mps: np.ndarray, v_limit_mps: n
     x, pth = xy[ok], np.asarray(paths, dtype=float)[ok]
     s = np.maximum.accumulate(project_arc_length(pth, x), axis=1)
     s -= s[:, :1]
-    v_raw = np.diff(s, axis=1) / dt_s                                    # (m, T-1)
+    # low-pass the progress before differentiating: clipping raw per-step jitter against the
+    # asymmetric bounds (-4.5 / +2.6) would bias the speed down
+    v_raw = _smooth(np.diff(s, axis=1) / dt_s, window)                   # (m, T-1)
     v0 = np.maximum(np.asarray(v0_mps, dtype=float)[ok], 0.0)
     vmax = np.maximum(np.asarray(v_limit_mps, dtype=float)[ok], v0)
     v = np.empty_like(v_raw)
