@@ -56,4 +56,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    # Run the imported module's main, not this __main__ copy: verbs raise dsip_ros.cli.CliError,
+    # which is a different class from __main__.CliError.
+    from dsip_ros.cli import main as _main
+
+    raise SystemExit(_main())

@@ -18,3 +18,17 @@ def test_unknown_verb_is_an_error(capsys) -> None:
     with pytest.raises(SystemExit) as exc:
         cli.main(["no-such-verb"])
     assert exc.value.code == 2
+
+
+def test_user_errors_are_caught_when_run_as_module(tmp_path) -> None:
+    """`python -m dsip_ros.cli` reports a CliError as `dsip: ...` with exit 2, not a traceback."""
+    import subprocess
+    import sys
+
+    missing = tmp_path / "no-such-bag"
+    for argv in (["-m", "dsip_ros.cli"], ["-m", "dsip_ros"]):
+        result = subprocess.run(
+            [sys.executable, *argv, "bag", "info", str(missing)], capture_output=True, text=True, check=False,
+        )
+        assert result.returncode == 2, result.stderr
+        assert result.stderr.startswith("dsip: ") and "Traceback" not in result.stderr

@@ -1,0 +1,5 @@
+"""``python -m dsip_ros`` = ``dsip``."""
+
+from dsip_ros.cli import main
+
+raise SystemExit(main())
