@@ -105,6 +105,11 @@ def check_components(cfg: RunConfig) -> None:
             "--controller dsip needs the roadside planner node (planner_node/node.py, `dsip-planner`), "
             "which is not part of this installation yet; use --controller fixed-time or sumo-unregulated"
         )
+    if cfg.scenario.planner_driven and not planner_ready():
+        raise CliError(
+            "--controller dsip needs the planner's trained diffusion prior planner_node/models/prior.pt, "
+            "which is missing: train it with `dsip train` (or use --controller fixed-time)"
+        )
     if cfg.record and not available(RECORDER_MODULE):
         raise CliError(
             "--record needs the recorder node (dsip_ros/bag/recorder_node.py, `dsip-recorder`), which is "

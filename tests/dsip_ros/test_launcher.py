@@ -120,6 +120,12 @@ def test_run_refuses_missing_components_with_a_clear_message(monkeypatch, tmp_pa
         run_cmd.check_components(rec)
     run_cmd.check_components(RunConfig(scenario=ScenarioChoice(), out_dir=tmp_path))  # nothing missing
     assert run_cmd.best_controller() == "fixed-time"
+    # planner code present but no trained prior: refused before anything starts
+    monkeypatch.setattr(run_cmd, "available", lambda module: True)
+    monkeypatch.setattr(run_cmd, "planner_ready", lambda: False)
+    with pytest.raises(CliError, match=r"prior\.pt"):
+        run_cmd.check_components(dsip)
+    assert run_cmd.best_controller() == "fixed-time"
 
 
 def test_run_arguments_become_a_validated_config(tmp_path: Path) -> None:
