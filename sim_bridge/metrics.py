@@ -16,10 +16,11 @@ Definitions (docs/scenarios-and-metrics.md has the reasoning):
   alike for every controller; queued vehicles stand at SUMO's minGap (2.5 m), so they are not
   violations, and side-by-side vehicles in adjacent 3.5 m lanes are 1.7 m apart.
 - abrupt decelerations: (v_prev - v) / dt above ``abrupt_decel_mps2`` (9 m/s^2, SUMO's passenger
-  emergencyDecel), counted once per episode per vehicle, with v the EXECUTED speed (displacement
-  between consecutive snapshots / dt). For vehicles SUMO drives this equals SUMO's speed; for
-  vehicles placed with moveToXY SUMO's reported speed never drops faster than 9 m/s^2 even when
-  the placement does, so only the displacement shows an abrupt stop.
+  emergencyDecel), counted once per episode per vehicle, with v the EXECUTED speed: SUMO's speed,
+  replaced by displacement / dt where that is lower by more than ``DISPLACEMENT_NOISE_MPS``. For
+  vehicles placed with moveToXY SUMO's reported speed never drops faster than 9 m/s^2 even when the
+  placement does, so only the displacement shows such an abrupt stop; for SUMO-driven vehicles the
+  displacement is too noisy at lane transitions (up to ~0.34 m/s) to use directly.
 """
 
 from __future__ import annotations
@@ -35,6 +36,9 @@ from dsip_ros.types import IntersectionMap, StateSnapshot
 GAP_THRESHOLD_M = 1.5
 ABRUPT_DECEL_MPS2 = 9.0
 TIMESERIES_PERIOD_S = 10.0
+# |displacement / dt - SUMO speed| reaches ~0.34 m/s for SUMO-driven cars at lane transitions (lane
+# lengths differ from their shape lengths), measured on 4- and 8-lane MedD
+DISPLACEMENT_NOISE_MPS = 0.5
 _BROAD_MARGIN_M = 3.0   # pairs are examined exactly when their footprints may be within this
 
 
@@ -215,6 +219,7 @@ class RunMetrics:
     gap_violations_in_junction: int    # of those, episodes starting inside the junction polygon
     min_gap_m: float                   # nan when no two vehicles were ever within 2 * radius + 3 m
     abrupt_decelerations: int
+    max_decel_mps2: float              # largest executed deceleration seen (nan before two steps)
     sumo_emergency_braking_warnings: int
     sumo_collisions: int
     wall_time_s: float = math.nan      # filled by the caller
@@ -280,6 +285,7 @@ class MetricsCollector:
         self.gap_violations_in_junction = 0
         self.min_gap_m = math.inf
         self.abrupt_decelerations = 0
+        self.max_decel_mps2 = -math.inf
         self.sumo_emergency_braking = 0
         self.sumo_collisions = 0
         self._rows: list[TimeseriesRow] = []
@@ -363,15 +369,19 @@ class MetricsCollector:
             self._time_loss[slots] += np.where(moved, dt * np.clip(1.0 - speed / vmax, 0.0, 1.0), 0.0)
             self._speed_sum += float(speed.sum())
             self._speed_count += len(vehicles)
-            # abrupt decelerations from the executed motion (displacement / dt; SUMO's own speed on
-            # the first appearance), once per episode
+            # abrupt decelerations from the executed motion, once per episode: SUMO's speed, unless
+            # the displacement says the vehicle moved slower by more than the geometric noise of
+            # SUMO positions (moveToXY placements whose reported speed lags a hard stop)
             xy = np.array([(v.x_m, v.y_m) for v in vehicles], dtype=float)
             prev_xy = self._prev_xy[slots]
-            moved_m = np.hypot(xy[:, 0] - prev_xy[:, 0], xy[:, 1] - prev_xy[:, 1])
-            executed = np.where(np.isnan(moved_m), speed, moved_m / dt)
+            moved_mps = np.hypot(xy[:, 0] - prev_xy[:, 0], xy[:, 1] - prev_xy[:, 1]) / dt
+            lagging = np.nan_to_num(speed - moved_mps, nan=0.0) > DISPLACEMENT_NOISE_MPS
+            executed = np.where(lagging, moved_mps, speed)
             decel = (self._prev_speed[slots] - executed) / dt
             abrupt_now = np.nan_to_num(decel, nan=0.0) > self.abrupt_decel_mps2
             self.abrupt_decelerations += int((abrupt_now & ~self._abrupt[slots]).sum())
+            if np.isfinite(decel).any():
+                self.max_decel_mps2 = max(self.max_decel_mps2, float(np.nanmax(decel)))
             self._abrupt[slots] = abrupt_now
             self._prev_speed[slots] = executed
             self._prev_xy[slots] = xy
@@ -446,6 +456,7 @@ class MetricsCollector:
             gap_violations_in_junction=self.gap_violations_in_junction,
             min_gap_m=self.min_gap_m if math.isfinite(self.min_gap_m) else math.nan,
             abrupt_decelerations=self.abrupt_decelerations,
+            max_decel_mps2=self.max_decel_mps2 if math.isfinite(self.max_decel_mps2) else math.nan,
             sumo_emergency_braking_warnings=self.sumo_emergency_braking,
             sumo_collisions=self.sumo_collisions,
         )

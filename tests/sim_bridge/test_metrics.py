@@ -172,7 +172,21 @@ def test_abrupt_decelerations_count_episodes_of_the_executed_motion():
     for k, v in enumerate([10.0, 8.9, 7.8, 7.7, 6.0, 6.0], start=1):
         x += v * DT                                         # positions follow the speeds
         mc.update(snap(k, veh("a", x, 0, speed=v)))
-    assert mc.result().abrupt_decelerations == 2       # 10->8.9->7.8 is one episode, 7.7->6.0 another
+    r = mc.result()
+    assert r.abrupt_decelerations == 2       # 10->8.9->7.8 is one episode, 7.7->6.0 another
+    assert r.max_decel_mps2 == pytest.approx(17.0)
+
+
+def test_displacement_noise_of_sumo_positions_is_not_a_deceleration():
+    """SUMO-driven car at a constant 10 m/s whose positions jitter by up to 0.3 m/s x dt."""
+    mc = collector()
+    rng = np.random.default_rng(2)
+    x = 0.0
+    for k in range(1, 200):
+        x += (10.0 + rng.uniform(-0.3, 0.3)) * DT
+        mc.update(snap(k, veh("a", x, 0, speed=10.0)))
+    r = mc.result()
+    assert r.abrupt_decelerations == 0 and r.max_decel_mps2 == pytest.approx(0.0)
 
 
 def test_abrupt_deceleration_seen_in_displacement_even_if_reported_speed_lags():
