@@ -76,12 +76,23 @@ def goal_cost(x: torch.Tensor, goal_xy: torch.Tensor, goal_mask: torch.Tensor | 
 
 def _nearest_vertex(x: torch.Tensor, lane_xy: torch.Tensor) -> torch.Tensor:
     """(N, H) index of the nearest lane point, via one batched matmul (no (N, H, P, 2) temporaries)."""
-    d2 = (lane_xy * lane_xy).sum(-1)[:, None, :] - 2 * torch.bmm(x, lane_xy.transpose(1, 2))
+    sq = lane_xy[..., 0] * lane_xy[..., 0] + lane_xy[..., 1] * lane_xy[..., 1]
+    d2 = torch.baddbmm(sq[:, None, :], x, lane_xy.transpose(1, 2), alpha=-2.0)
     return d2.argmin(dim=2)
 
 
 def _gather_points(lane_xy: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
     return torch.gather(lane_xy, 1, k[..., None].expand(-1, -1, 2))
+
+
+def _foot(x: torch.Tensor, a: torch.Tensor, b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Nearest point of segment a-b to x and its squared distance (explicit 2-D arithmetic)."""
+    sx, sy = b[..., 0] - a[..., 0], b[..., 1] - a[..., 1]
+    rx, ry = x[..., 0] - a[..., 0], x[..., 1] - a[..., 1]
+    u = ((rx * sx + ry * sy) / (sx * sx + sy * sy).clamp_min(1e-9)).clamp(0.0, 1.0)
+    fx, fy = a[..., 0] + u * sx, a[..., 1] + u * sy
+    dx, dy = x[..., 0] - fx, x[..., 1] - fy
+    return torch.stack([fx, fy], dim=-1), dx * dx + dy * dy
 
 
 def lane_cost(x: torch.Tensor, lane_xy: torch.Tensor, mode: str = "segments"):
@@ -90,22 +101,13 @@ def lane_cost(x: torch.Tensor, lane_xy: torch.Tensor, mode: str = "segments"):
         nearest = _gather_points(lane_xy, k)
     elif mode == "segments":
         # the nearest polyline point lies on a segment next to the nearest vertex (dense, smooth lanes)
-        p_count = lane_xy.shape[1]
-        best = None
-        best_d2 = None
-        for lo in (k - 1, k):
-            lo = lo.clamp(0, p_count - 2)
-            a = _gather_points(lane_xy, lo)
-            seg = _gather_points(lane_xy, lo + 1) - a
-            u = (((x - a) * seg).sum(-1) / (seg * seg).sum(-1).clamp_min(1e-9)).clamp(0.0, 1.0)
-            foot = a + u[..., None] * seg
-            d2 = ((x - foot) ** 2).sum(-1)
-            if best is None:
-                best, best_d2 = foot, d2
-            else:
-                closer = (d2 < best_d2)[..., None]
-                best = torch.where(closer, foot, best)
-        nearest = best
+        p_last = lane_xy.shape[1] - 1
+        pk = _gather_points(lane_xy, k)
+        prev = _gather_points(lane_xy, (k - 1).clamp(0, p_last))
+        nxt = _gather_points(lane_xy, (k + 1).clamp(0, p_last))
+        f1, d1 = _foot(x, prev, pk)
+        f2, d2 = _foot(x, pk, nxt)
+        nearest = torch.where((d2 < d1)[..., None], f2, f1)
     else:
         raise ValueError(f"lane cost mode must be 'segments' or 'points', got {mode!r}")
     d = x - nearest
