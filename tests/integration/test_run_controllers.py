@@ -126,3 +126,19 @@ def test_record_puts_every_step_into_the_bag(tmp_path: Path) -> None:
     # it subscribes volatile and misses the transient-local sample; reported to the recorder's owner)
     custom = meta.get("custom_data") or {}
     assert custom.get("controller") == "fixed-time" and custom.get("seed") == "0"
+
+
+def test_dsip_with_the_real_planner(tmp_path: Path) -> None:
+    from dsip_ros.commands.run import planner_ready
+
+    if not planner_ready():
+        pytest.skip("the planner node or its trained prior is not part of this installation")
+    out = tmp_path / "dsip"
+    proc = dsip_run(out, "--controller", "dsip", "--duration", "20", "--json", "--lockstep-timeout", "10")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    m = json.loads(proc.stdout)
+    check_sane(m, 20.0)
+    assert m["controller"] == "dsip" and m["planner_queries"] == 50   # steps 4, 8, ..., 200
+    assert m["planner_latency_ms"]["p50"] > 0
+    stats = host_stats(out)
+    assert stats["trajectory_commands"] > 0.5 * stats["commands"], stats
