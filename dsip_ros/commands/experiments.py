@@ -48,6 +48,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--ablations", action="store_true",
                    help="add dsip-no-cbs and dsip-guidance-only at 4-lane MedD and 8-lane MaxD")
     p.add_argument("--only-ablations", action="store_true", help="run the ablation rows only")
+    p.add_argument("--ablation-at", action="append", default=None, metavar="LAYOUT:DENSITY",
+                   help="where the ablations run (repeatable; default 4:MedD and 8:MaxD)")
     p.add_argument("--out", type=Path, default=Path("runs/experiments"), metavar="DIR")
     p.add_argument("--lockstep-timeout", type=float, default=30.0, metavar="S",
                    help="wall seconds a step may wait for plans/commands (default 30: a slow query is "
@@ -68,8 +70,18 @@ def plan_rows(args: argparse.Namespace) -> list[tuple[int, str, int, Variant]]:
             for density in args.densities:
                 for seed in args.seeds:
                     rows.extend((layout, density, seed, v) for v in variants)
+    settings = ABLATION_SETTINGS
+    if args.ablation_at:
+        try:
+            settings = tuple((int(a.split(":")[0]), a.split(":")[1]) for a in args.ablation_at)
+        except (IndexError, ValueError) as exc:
+            from dsip_ros.cli import CliError
+
+            raise CliError(
+                f"--ablation-at wants LAYOUT:DENSITY such as 4:MedD, got {args.ablation_at}"
+            ) from exc
     if args.ablations or args.only_ablations:
-        for layout, density in ABLATION_SETTINGS:
+        for layout, density in settings:
             for seed in args.seeds:
                 rows.extend((layout, density, seed, v) for v in (NO_CBS, GUIDANCE_ONLY))
     return rows
