@@ -17,7 +17,8 @@ def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--n", type=int, default=256, help="queries per quality set")
     p.add_argument("--batch-sizes", default="1,8,64,128,256,350,512")
     p.add_argument("--repeats", type=int, default=10, help="timed calls per batch size (median)")
-    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch threads (2 threads were ~10x slower than 1 on the loaded shared box)")
     p.add_argument("--scheduler", choices=("ddim", "ddpm"), default=None)
     p.add_argument("--steps", type=int, default=None, help="denoising steps from noise")
     p.add_argument("--no-sumo", action="store_true", help="skip the SUMO layout set")
