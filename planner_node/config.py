@@ -51,7 +51,7 @@ class PlannerConfig:
     # low-level planner (helper C's sampler)
     low_level: str = "diffusion"       # "diffusion" (learned prior + guidance) or "guidance_only"
     checkpoint: str = ""               # "" = the shipped planner_node/models/prior.pt
-    sampler: str = "ddim"
+    sampler: str = "ddpm"              # the shipped prior's tuned default (docs/prior.md)
     denoise_steps: int = 5
     warm_start_steps: int = 2
     warm_start: bool = True

@@ -146,7 +146,7 @@ class DiffusionLowLevelPlanner:
         self.sampler = sampler
 
     @classmethod
-    def create(cls, *, checkpoint: str = "", use_prior: bool = True, scheduler: str = "ddim",
+    def create(cls, *, checkpoint: str = "", use_prior: bool = True, scheduler: str = "ddpm",
                num_steps: int = 5, warm_steps: int = 2, seed: int = 0, threads: int | None = 2,
                ) -> DiffusionLowLevelPlanner:
         """Load the checkpoint ("" = the shipped model) and build the sampler (imports torch)."""
