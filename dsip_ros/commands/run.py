@@ -17,6 +17,10 @@ DEFAULT_DURATION_S = 300.0
 RUNS_DIR = Path("runs")
 PLANNER_MODULE = "planner_node.node"
 RECORDER_MODULE = "dsip_ros.bag.recorder_node"
+LOCKSTEP_TIMEOUT_S = 2.0
+# a planning query on 2 CPU cores takes up to ~1 s at 4-lane MedD (p99 0.7 s measured): a step that
+# waits for the planner gets more room, so that misses stay exceptional and runs stay deterministic
+PLANNER_LOCKSTEP_TIMEOUT_S = 10.0
 
 
 def available(module: str) -> bool:
@@ -63,8 +67,9 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--record", action="store_true",
                    help="record all topics into DIR/bag (needs dsip-recorder)")
     p.add_argument("--executor-hosts", type=int, default=1, metavar="N")
-    p.add_argument("--lockstep-timeout", type=float, default=2.0, metavar="S",
-                   help="wall-clock seconds a step waits for commands/plans; default 2")
+    p.add_argument("--lockstep-timeout", type=float, default=None, metavar="S",
+                   help="wall-clock seconds a step waits for commands/plans; default 2, with the planner "
+                        f"(dsip) {PLANNER_LOCKSTEP_TIMEOUT_S:.0f}")
     p.add_argument("--rtf", type=float, default=1.0, help="realtime mode: real-time factor; default 1")
     p.add_argument("--startup-timeout", type=float, default=90.0, metavar="S")
     p.add_argument("--no-vehicle-nodes", action="store_true",
@@ -89,7 +94,9 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
         out = args.out or RUNS_DIR / f"{scenario.label()}-{time.strftime('%Y%m%d-%H%M%S')}"
         return RunConfig(
             scenario=scenario, out_dir=out.resolve(), sync=args.sync, record=args.record,
-            executor_hosts=args.executor_hosts, lockstep_timeout_s=args.lockstep_timeout,
+            executor_hosts=args.executor_hosts,
+            lockstep_timeout_s=args.lockstep_timeout if args.lockstep_timeout is not None else (
+                PLANNER_LOCKSTEP_TIMEOUT_S if scenario.planner_driven else LOCKSTEP_TIMEOUT_S),
             realtime_factor=args.rtf, startup_timeout_s=args.startup_timeout,
             vehicle_nodes=not args.no_vehicle_nodes, progress=not args.no_progress,
         )

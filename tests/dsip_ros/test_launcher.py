@@ -141,7 +141,11 @@ def test_run_arguments_become_a_validated_config(tmp_path: Path) -> None:
          "--out", str(tmp_path), "--executor-hosts", "2", "--sync", "realtime"]))
     s = cfg.scenario
     assert (s.layout, s.density, cfg.executor_hosts, cfg.sync) == (8, "MaxD", 2, "realtime")
-    assert cfg.out_dir == tmp_path.resolve()
+    assert cfg.out_dir == tmp_path.resolve() and cfg.lockstep_timeout_s == run_cmd.LOCKSTEP_TIMEOUT_S
+    dsip = run_cmd.config_from_args(p.parse_args(["--controller", "dsip"]))
+    assert dsip.lockstep_timeout_s == run_cmd.PLANNER_LOCKSTEP_TIMEOUT_S
+    assert run_cmd.config_from_args(p.parse_args(["--controller", "dsip", "--lockstep-timeout", "3"])
+                                    ).lockstep_timeout_s == 3.0
     with pytest.raises(CliError, match="duration_s"):
         run_cmd.config_from_args(p.parse_args(["--duration", "-5", "--controller", "fixed-time"]))
     with pytest.raises(CliError, match="executor_hosts"):

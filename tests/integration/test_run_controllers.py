@@ -134,7 +134,7 @@ def test_dsip_with_the_real_planner(tmp_path: Path) -> None:
     if not planner_ready():
         pytest.skip("the planner node or its trained prior is not part of this installation")
     out = tmp_path / "dsip"
-    proc = dsip_run(out, "--controller", "dsip", "--duration", "20", "--json", "--lockstep-timeout", "10")
+    proc = dsip_run(out, "--controller", "dsip", "--duration", "20", "--json")
     assert proc.returncode == 0, proc.stderr[-3000:]
     m = json.loads(proc.stdout)
     check_sane(m, 20.0)
