@@ -178,7 +178,9 @@ class RunConfig:
         return HostConfig(
             host_index=host_index, num_hosts=self.executor_hosts, controller=self.scenario.controller,
             sync=self.sync, vehicle_nodes=self.vehicle_nodes,
-            plan_wait_s=max(self.lockstep_timeout_s, 0.1),
+            # a host gives up waiting for a plan before the bridge gives up waiting for the host, so
+            # a late plan costs a counted plan miss, not a released host as well
+            plan_wait_s=max(0.8 * self.lockstep_timeout_s, 0.05),
         )
 
     def to_json_dict(self) -> dict[str, Any]:

@@ -56,6 +56,7 @@ def test_expected_subscribers_count_hosts_planner_and_recorder() -> None:
     assert plain.expected_subscribers == 1
     h = run.host_config(2)
     assert (h.host_index, h.num_hosts, h.controller, h.planner_driven) == (2, 3, "dsip", True)
+    assert 0 < h.plan_wait_s < run.lockstep_timeout_s
 
 
 def test_bridge_config_round_trips_through_flat_parameters() -> None:
