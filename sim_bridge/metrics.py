@@ -15,12 +15,13 @@ Definitions (docs/scenarios-and-metrics.md has the reasoning):
   (1.5 m) is a violation, counted once per contiguous episode of that pair. Every pair counts
   alike for every controller; queued vehicles stand at SUMO's minGap (2.5 m), so they are not
   violations, and side-by-side vehicles in adjacent 3.5 m lanes are 1.7 m apart.
-- abrupt decelerations: (v_prev - v) / dt above ``abrupt_decel_mps2`` (9 m/s^2, SUMO's passenger
-  emergencyDecel), counted once per episode per vehicle, with v the EXECUTED speed: SUMO's speed,
-  replaced by displacement / dt where that is lower by more than ``DISPLACEMENT_NOISE_MPS``. For
-  vehicles placed with moveToXY SUMO's reported speed never drops faster than 9 m/s^2 even when the
-  placement does, so only the displacement shows such an abrupt stop; for SUMO-driven vehicles the
-  displacement is too noisy at lane transitions (up to ~0.34 m/s) to use directly.
+- abrupt decelerations: (v_prev - v) / dt at or above ``abrupt_decel_mps2`` (9 m/s^2, SUMO's
+  passenger emergencyDecel: SUMO-driven cars brake at exactly that cap in an emergency, so a strict
+  ">" would count them by float rounding), counted once per episode per vehicle, with v the
+  EXECUTED speed: SUMO's speed, replaced by displacement / dt where that is lower by more than
+  ``DISPLACEMENT_NOISE_MPS``. After moveToXY SUMO's reported speed never drops faster than
+  9 m/s^2 even when the placement does, so only the displacement shows such a stop; for SUMO-driven
+  cars the displacement is too noisy at lane transitions (up to ~0.34 m/s) to use directly.
 """
 
 from __future__ import annotations
@@ -378,7 +379,8 @@ class MetricsCollector:
             lagging = np.nan_to_num(speed - moved_mps, nan=0.0) > DISPLACEMENT_NOISE_MPS
             executed = np.where(lagging, moved_mps, speed)
             decel = (self._prev_speed[slots] - executed) / dt
-            abrupt_now = np.nan_to_num(decel, nan=0.0) > self.abrupt_decel_mps2
+            # ">= threshold" up to float noise: SUMO brakes at exactly emergencyDecel and warns for it
+            abrupt_now = np.nan_to_num(decel, nan=0.0) >= self.abrupt_decel_mps2 - 1e-6
             self.abrupt_decelerations += int((abrupt_now & ~self._abrupt[slots]).sum())
             if np.isfinite(decel).any():
                 self.max_decel_mps2 = max(self.max_decel_mps2, float(np.nanmax(decel)))
