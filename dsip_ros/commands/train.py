@@ -11,10 +11,9 @@ from pathlib import Path
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    from planner_node.prior.checkpoint import default_checkpoint_path
-
     p = subparsers.add_parser("train", help="train the trajectory diffusion prior (writes prior.pt)")
-    p.add_argument("--out", type=Path, default=default_checkpoint_path(), help="checkpoint path")
+    p.add_argument("--out", type=Path, default=None,
+                   help="checkpoint path (default: the shipped planner_node/models/prior.pt)")
     p.add_argument("--loss-png", type=Path, default=None,
                    help="loss curve PNG (default: <out dir>/prior_loss.png)")
     p.add_argument("--seed", type=int, default=0)
@@ -33,7 +32,11 @@ def run(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from dsip_ros.cli import CliError
+    from planner_node.prior.checkpoint import default_checkpoint_path
     from planner_node.prior.train import TrainConfig, train_and_save
+
+    if args.out is None:
+        args.out = default_checkpoint_path()
 
     overrides = {k: v for k, v in {
         "steps": args.steps, "batch_size": args.batch_size, "n_samples": args.samples,

@@ -32,3 +32,16 @@ def test_user_errors_are_caught_when_run_as_module(tmp_path) -> None:
         )
         assert result.returncode == 2, result.stderr
         assert result.stderr.startswith("dsip: ") and "Traceback" not in result.stderr
+
+
+def test_building_the_parser_imports_no_heavy_dependency() -> None:
+    """`dsip --help` stays fast: verbs import torch, rclpy and libsumo only when they run."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, dsip_ros.cli as c; c.build_parser(); "
+        "print(','.join(m for m in ('torch', 'rclpy', 'libsumo') if m in sys.modules))"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert result.stdout.strip() == ""
