@@ -193,6 +193,7 @@ def launch(cfg: RunConfig, *, planner_argv: tuple[str, ...] | None = None) -> Ru
     from dsip_ros.progress import parse_progress, render_bar
 
     cfg.out_dir.mkdir(parents=True, exist_ok=True)
+    _RSS_SAMPLES.clear()
     for stale in ("metrics.json", "timeseries.csv", "planner.json"):   # never report a previous run
         (cfg.out_dir / stale).unlink(missing_ok=True)
     (cfg.out_dir / "run_config.json").write_text(json.dumps(cfg.to_json_dict(), indent=2) + "\n")
