@@ -174,9 +174,9 @@ def _child_specs(cfg: RunConfig, python: str, planner_argv: tuple[str, ...] | No
                   f"controller={s.controller}", f"seed={s.seed}", f"duration_s={s.duration_s}",
                   f"sync={cfg.sync}", f"executor_hosts={cfg.executor_hosts}",
                   f"planner={'planner_node' if s.planner_driven else 'none'}", f"version={__version__}"]
-        # no --use-sim-time: the recorder's discovery timer would then wait for /clock, which the bridge
-        # only starts once the recorder has subscribed; log times are wall receive times (rosbag2's default)
-        argv = (python, "-m", RECORDER_MODULE, "--output", str(cfg.out_dir / "bag"), "--custom", *custom)
+        # log times on the simulation clock, like every other node of the run
+        argv = (python, "-m", RECORDER_MODULE, "--output", str(cfg.out_dir / "bag"), "--use-sim-time",
+                "--custom", *custom)
         recorder = ChildSpec("recorder", argv, ready_marker="RECORDER READY")
     return bridge, hosts, planner, recorder
 
