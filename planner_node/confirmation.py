@@ -38,6 +38,8 @@ EXCLUDE_BAD_ROUTE = "bad_route"
 EXCLUDE_NO_PATH = "no_path_to_destination"
 EXCLUDE_DUPLICATE = "duplicate_id"
 
+PRIORITY_DECEL_MPS2 = 3.0
+
 
 @dataclass(frozen=True)
 class ConfirmationSettings:
@@ -63,7 +65,8 @@ class VehicleTask:
     goal_xy_m: np.ndarray        # (2,) horizon goal
     destination_xy_m: np.ndarray  # (2,) end of the route (clipped to the map)
     speed_limit_mps: float
-    priority_key_m: float        # arc length to the junction exit (smaller = goes first)
+    priority_key_m: float        # smaller = goes first (see confirm())
+    along_m: float = 0.0         # arc length to the junction entry (lane order of followers)
 
 
 @dataclass(frozen=True)
@@ -109,6 +112,7 @@ class _Chain:
     exit_s: float           # arc length where the chain leaves the last junction-internal lane
     destination: np.ndarray
     speed_limit_mps: float  # the road's limit: the highest of the chain's lanes (see confirm())
+    entry_s: float = 0.0    # arc length where the chain enters the junction (first internal lane)
 
 
 class MapIndex:
@@ -191,15 +195,19 @@ class MapIndex:
                 continue
             cum = _cum(path)
             exit_s = 0.0
+            entry_s = None
             lengths = np.cumsum([_cum(p)[-1] for p in parts])
             for k, lid in enumerate(lanes):
                 if lid.startswith(":"):
                     exit_s = float(lengths[k])
+                    if entry_s is None:
+                        entry_s = float(lengths[k - 1]) if k > 0 else 0.0
             dest = path[-1].copy()
             dest[0] = min(max(dest[0], self.bounds[0]), self.bounds[2])
             dest[1] = min(max(dest[1], self.bounds[1]), self.bounds[3])
             limit = max((self.lanes[lid].speed_limit_mps for lid in lanes), default=0.0)
-            result = _Chain(path=path, cum=cum, exit_s=exit_s, destination=dest, speed_limit_mps=float(limit))
+            result = _Chain(path=path, cum=cum, exit_s=exit_s, destination=dest, speed_limit_mps=float(limit),
+                            entry_s=entry_s if entry_s is not None else 0.0)
             break
         self._chains[key] = result
         return result
@@ -269,6 +277,11 @@ def confirm(snapshot: StateSnapshot, index: MapIndex, settings: ConfirmationSett
         goal[1] = min(max(goal[1], min_y), max_y)
         tasks.append(VehicleTask(
             state=st, path_xy_m=ahead, goal_xy_m=goal, destination_xy_m=chain.destination,
-            speed_limit_mps=v_lim, priority_key_m=float(chain.exit_s - s0),
+            speed_limit_mps=v_lim,
+            # first come, first served at the junction ENTRY, counting a vehicle as arrived as soon
+            # as it could no longer stop comfortably (3 m/s^2) before entering; inside the junction
+            # the further along goes first
+            priority_key_m=float(chain.entry_s - s0 - v0 * v0 / (2 * PRIORITY_DECEL_MPS2)),
+            along_m=float(chain.entry_s - s0),
         ))
     return Confirmation(tasks=tasks, excluded=excluded, released=released)

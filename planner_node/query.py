@@ -92,15 +92,21 @@ def follow_leaders(tasks: list[VehicleTask]) -> list[VehicleTask]:
     for rows in by_lane.values():
         if len(rows) < 2:
             continue
-        rows.sort(key=lambda b: tasks[b].priority_key_m)
+        rows.sort(key=lambda b: tasks[b].along_m)
         travel_prev = None
+        key_prev = -np.inf
         for pos, b in enumerate(rows):
             task = out[b]
             path = task.path_xy_m
             travel = float(np.argmin(((path - task.goal_xy_m) ** 2).sum(axis=1)))
+            if task.priority_key_m <= key_prev:
+                # never ahead of its own leader in the priority order
+                task = dataclasses.replace(task, priority_key_m=key_prev + 1e-3)
+                out[b] = task
+            key_prev = task.priority_key_m
             if pos > 0 and travel_prev is not None:
                 lead = out[rows[pos - 1]]
-                ahead = task.priority_key_m - lead.priority_key_m
+                ahead = task.along_m - lead.along_m
                 cap = ahead + travel_prev - (lead.state.length_m + FOLLOW_SPACING_M)
                 if cap < travel:
                     travel = max(0.0, cap)

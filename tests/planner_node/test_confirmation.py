@@ -34,9 +34,10 @@ def test_valid_vehicles_get_paths_goals_and_priorities():
     assert np.allclose(a.path_xy_m[:, 1], -1.6)
     assert a.destination_xy_m.tolist() == pytest.approx([100.0, -1.6])
     assert -40 < a.goal_xy_m[0] <= 100
-    # b is closer to its junction exit: it goes first
+    # first come first served at the junction entry, minus the comfortable stopping distance
     assert b.priority_key_m < a.priority_key_m
-    assert b.priority_key_m == pytest.approx(25.0)
+    assert b.along_m == pytest.approx(15.0) and a.along_m == pytest.approx(35.0)
+    assert b.priority_key_m == pytest.approx(15.0 - 10.0**2 / 6.0)
 
 
 def test_each_bad_state_is_excluded_with_its_reason_and_others_are_planned():
@@ -66,6 +67,7 @@ def test_vehicle_inside_the_junction_and_on_exit_lane():
     tasks, excluded, released = _confirm(snapshot(inside, out), imap, ConfirmationSettings())
     assert excluded == []
     (j,) = tasks
-    assert j.priority_key_m == pytest.approx(5.0)
+    assert j.along_m == pytest.approx(-5.0)      # 5 m inside the junction
+    assert j.priority_key_m == pytest.approx(-5.0 - 10.0**2 / 6.0)
     # on its route's last edge: released to SUMO (drives it out), an obstacle for the others
     assert [s.id for s in released] == ["x"]
