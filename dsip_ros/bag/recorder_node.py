@@ -126,6 +126,9 @@ def make_recorder_node(config: RecorderConfig, writer: BagWriter):
             self.skipped: dict[str, str] = {}
             self._raw_subs: dict[str, object] = {}
             self._types: dict[str, str] = {}
+            # topics subscribed (volatile) before any publisher existed: upgraded to the publishers'
+            # durability once they appear, so a latched (transient-local) map is not missed
+            self._provisional: set[str] = set()
             # timers on the steady clock: with use_sim_time they must run before /clock exists
             steady = Clock(clock_type=ClockType.STEADY_TIME)
             self.create_timer(config.discovery_period_s, self.discover, clock=steady)
@@ -139,7 +142,25 @@ def make_recorder_node(config: RecorderConfig, writer: BagWriter):
             finally:
                 self.discovery_cpu_s += time.process_time() - start
 
+        def _upgrade_provisional(self) -> None:
+            for name in list(self._provisional):
+                publishers = self.get_publishers_info_by_topic(name)
+                if not publishers:
+                    continue
+                self._provisional.discard(name)
+                offers = tuple(qos_yaml.from_rclpy(p.qos_profile) for p in publishers)
+                qos = qos_yaml.adapted(offers, config.subscription_depth)
+                if qos.durability != "transient_local" or self.received[name]:
+                    continue  # volatile is right, or the message already arrived: keep the subscription
+                self.destroy_subscription(self._raw_subs.pop(name))
+                self._raw_subs[name] = self.create_subscription(
+                    message_class(self._types[name]), name, partial(self._on_message, name),
+                    qos_yaml.to_rclpy(qos), raw=True,
+                )
+                self.get_logger().info(f"re-subscribed {name} as transient-local (its publisher latches)")
+
         def _discover(self) -> None:
+            self._upgrade_provisional()
             for name, types in self.get_topic_names_and_types():
                 if name in self._raw_subs or name in self.skipped or not config.wants(name):
                     continue
@@ -166,6 +187,7 @@ def make_recorder_node(config: RecorderConfig, writer: BagWriter):
                     qos = qos_yaml.adapted(readers, config.subscription_depth)
                     qos = qos_yaml.QosData(history="keep_last", depth=qos.depth, reliability=qos.reliability,
                                            durability="volatile")
+                    self._provisional.add(name)
                 self._types[name] = type_name
                 self._raw_subs[name] = self.create_subscription(
                     cls, name, partial(self._on_message, name), qos_yaml.to_rclpy(qos), raw=True,

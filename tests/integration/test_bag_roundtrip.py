@@ -205,3 +205,35 @@ def test_topic_known_only_from_a_subscriber_is_recorded_from_its_first_message(s
     # the publisher's offer (DDS discovery does not carry the depth), learnt at the first message
     assert [q.durability for q in stats.topic.offered_qos] == ["transient_local"]
     assert silent.message_count == 0 and silent.topic.type == "std_msgs/msg/String"
+
+
+def test_latched_topic_first_seen_through_a_subscriber_is_recorded_once(spawn, tmp_path: Path) -> None:
+    """A transient-local topic the recorder first meets as a subscriber (e.g. a planner waiting for the
+    map) is upgraded to transient-local once the publisher appears: the latched message is recorded
+    even if it was published before the recorder's reader matched, and exactly once."""
+    bag = tmp_path / "latched"
+    map_type = message_class("dsip_msgs/msg/IntersectionMap")
+    rclpy.init()
+    node = Node("dsip_test_latched")
+    try:
+        node.create_subscription(map_type, topics.MAP, lambda _msg: None, MAP_QOS)
+        recorder = spawn([sys.executable, "-m", "dsip_ros.bag.recorder_node", "--output", str(bag),
+                          "--topics", topics.MAP])
+        out = LineWaiter(recorder)
+        assert out.wait_for("RECORDER READY", 30), out.join(1)
+        assert out.wait_for(f"recording {topics.MAP}", 30), out.join(1)
+        publisher_node = Node("dsip_test_latched_pub")
+        map_pub = publisher_node.create_publisher(map_type, topics.MAP, MAP_QOS)
+        map_msg = filled(map_type)
+        map_pub.publish(map_msg)   # at once: the recorder's reader has not matched this writer yet
+        _wait(lambda: False, 3.0, node)
+        publisher_node.destroy_node()
+    finally:
+        node.destroy_node()
+        rclpy.shutdown()
+    recorder.send_signal(signal.SIGINT)
+    assert recorder.wait(timeout=30) == 0, out.join(1)
+    with BagReader(bag) as reader:
+        recorded = list(reader.messages([topics.MAP]))
+    assert len(recorded) == 1, out.join(1)
+    assert deserialize_message(recorded[0].data, map_type) == map_msg
