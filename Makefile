@@ -9,7 +9,7 @@ MSGS_STAMP := build/msgs/stamp
 .PHONY: run test setup msgs lint clean-build
 
 run: setup
-	$(VENV)/bin/dsip run
+	$(VENV)/bin/dsip run --record
 
 test: setup
 	$(PY) -m pytest
