@@ -2,9 +2,10 @@
 dsip-planner over DDS, lockstep): every planning step gets its plan, every fallback is counted, the
 executed motion keeps the 1.5 m gap.
 
-The planner loads a tiny UNTRAINED checkpoint (through its ``checkpoint`` parameter), so nearly all
-of its samples fail validation and the safe-by-construction fallback drives the vehicles: this test
-is about the deployment and the safety layer, not about the learned prior's quality."""
+The planner loads a tiny UNTRAINED checkpoint (through its ``checkpoint`` parameter) with sample
+refinement off, so nearly all of its samples fail validation and the safe-by-construction fallback
+drives the vehicles: this test is about the deployment and the safety layer, not about the learned
+prior's quality (docs/planner.md reports the runs with the shipped prior)."""
 
 from __future__ import annotations
 
@@ -28,7 +29,7 @@ def test_dsip_run_with_the_real_planner_is_safe_and_counts_fallbacks(tmp_path: P
                                             duration_s=DURATION_S),
                     out_dir=tmp_path / "run", lockstep_timeout_s=30.0, progress=False)
     argv = (sys.executable, "-m", "planner_node.node", "--ros-args", "-p", f"checkpoint:={ckpt}",
-            "-p", "denoise_steps:=2", "--")
+            "-p", "denoise_steps:=2", "-p", "refine_samples:=false", "--")
     m = launch(cfg, planner_argv=argv).metrics
     assert m["completed"] is True
     steps = round(DURATION_S / 0.1)
