@@ -10,10 +10,10 @@ lane chain that reaches the route's last edge. A vehicle failing any check is EX
 (reported in the planner status) and, when its position is finite, becomes a fixed obstacle
 (constant-velocity prediction) for the others; the others are planned as usual.
 
-Vehicles on the LAST edge of their route (past the junction) are not planned: they are released
-to SUMO, which drives them out of the network (a planned trajectory would have to end at the map
-boundary, where the vehicle would never leave its route), and kept as constant-velocity obstacles
-for the vehicles behind them (``released``).
+Vehicles more than ``release_after_m`` (25 m) into the LAST edge of their route are not planned:
+they are released to SUMO, which drives them out of the network (a planned trajectory would have
+to end at the map boundary, where the vehicle would never leave its route), and kept as
+constant-velocity obstacles for the vehicles behind them (``released``).
 
 Output per planned vehicle: a ``VehicleTask`` with the reference path ahead (starting at its
 position), the horizon goal (where it would be accelerating to the speed limit along the path,
@@ -49,6 +49,7 @@ class ConfirmationSettings:
     path_reach_m: float = 120.0
     accel_mps2: float = 1.5          # horizon goals: the prior's training accel (progress_goal)
     horizon_s: float = 6.3
+    release_after_m: float = 25.0    # distance into the last edge after which SUMO drives a vehicle
 
     def __post_init__(self) -> None:
         for name in ("path_spacing_m", "path_reach_m", "horizon_s"):
@@ -252,7 +253,10 @@ def confirm(snapshot: StateSnapshot, index: MapIndex, settings: ConfirmationSett
         if not st.route_edges or not 0 <= st.route_index < len(st.route_edges):
             excluded.append(Exclusion(st.id, EXCLUDE_BAD_ROUTE, st))
             continue
-        if not st.lane_id.startswith(":") and lane.edge_id == st.route_edges[-1] and len(st.route_edges) > 1:
+        # released only once straight on its exit lane (the constant-velocity prediction holds)
+        on_last = (not st.lane_id.startswith(":") and lane.edge_id == st.route_edges[-1]
+                   and len(st.route_edges) > 1)
+        if on_last and (len(center) < 2 or project(center, xy)[0] >= settings.release_after_m):
             released.append(st)
             continue
         chain = index.chain_for(st.lane_id, tuple(st.route_edges), st.route_index)
