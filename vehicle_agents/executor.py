@@ -29,10 +29,13 @@ REASON_MALFORMED = "malformed"
 REASON_NOT_COVERED = "not_covered"
 REASON_NO_MAP = "no_map"
 REASON_CONTROLLER = "controller"   # a non-planner controller (fixed-time, sumo-unregulated)
+# the newest plan leaves the vehicle out (the planner released it to SUMO or excluded it): an older
+# plan's trajectory was verified against OLD trajectories of the others and must not be executed
+REASON_NOT_IN_PLAN = "not_in_latest_plan"
 
 FALLBACK_REASONS = (
     REASON_NO_TRAJECTORY, REASON_STALE, REASON_MALFORMED, REASON_NOT_COVERED, REASON_NO_MAP,
-    REASON_CONTROLLER,
+    REASON_CONTROLLER, REASON_NOT_IN_PLAN,
 )
 
 # Tolerance on times (floating point sums of 0.1 s steps), s.
@@ -211,6 +214,7 @@ class VehicleExecutor:
         self.commands_sent = 0
         self.fallbacks = 0
         self.last_reason = ""
+        self.withdrawn_by_plan = 0   # id of the plan that left this vehicle out (0: none)
 
     def offer(self, trajectory: Trajectory) -> bool:
         """Keep ``trajectory`` when it is at least as new as the current one (by plan id)."""
@@ -219,14 +223,30 @@ class VehicleExecutor:
         if self.trajectory is not None and trajectory.plan_id < self.trajectory.plan_id:
             return False
         self.trajectory = trajectory
+        self.withdrawn_by_plan = 0
+        return True
+
+    def withdraw(self, plan_id: int) -> bool:
+        """Plan ``plan_id`` has no (valid) trajectory for this vehicle: drop any older one.
+
+        Each plan is verified as a whole, so a trajectory of an older plan is not safe to execute
+        next to the newer trajectories of the others. Returns True when a trajectory was dropped.
+        """
+        if self.trajectory is None or self.trajectory.plan_id >= plan_id:
+            return False
+        self.trajectory = None
+        self.withdrawn_by_plan = plan_id
         return True
 
     def command(
         self, step: int, target_time_s: float, bounds: Bounds | None, current_heading_rad: float = 0.0
     ) -> VehicleCommand:
-        cmd = command_for_step(
-            self.vehicle_id, step, target_time_s, self.trajectory, bounds, current_heading_rad
-        )
+        if self.trajectory is None and self.withdrawn_by_plan:
+            cmd = fallback_command(self.vehicle_id, step, REASON_NOT_IN_PLAN, self.withdrawn_by_plan)
+        else:
+            cmd = command_for_step(
+                self.vehicle_id, step, target_time_s, self.trajectory, bounds, current_heading_rad
+            )
         self.commands_sent += 1
         if cmd.mode == MODE_SUMO:
             self.fallbacks += 1

@@ -58,6 +58,7 @@ class HostStats:
         self.max_active = 0
         self.plans_received = 0
         self.trajectories_rejected = 0
+        self.trajectories_withdrawn = 0   # older trajectories dropped because a newer plan left them out
         self.plan_waits_timed_out = 0
         self.steps_skipped = 0
         self.bad_messages = 0
@@ -72,6 +73,7 @@ class HostStats:
             "nodes_created": self.nodes_created, "nodes_destroyed": self.nodes_destroyed,
             "max_active_vehicles": self.max_active, "plans_received": self.plans_received,
             "trajectories_rejected": self.trajectories_rejected,
+            "trajectories_withdrawn": self.trajectories_withdrawn,
             "plan_waits_timed_out": self.plan_waits_timed_out, "steps_skipped": self.steps_skipped,
             "bad_messages": self.bad_messages,
             "node_create_ms_mean": 1000 * self.node_create_s / max(self.nodes_created, 1),
@@ -235,6 +237,10 @@ def build_host_node(config_overrides: HostConfig | None = None):
                 for vid, why in plan.rejected:
                     self.stats.trajectories_rejected += 1
                     self.get_logger().warning(f"trajectory of {vid!r} rejected: {why}")
+                planned = {traj.vehicle_id for traj in plan.trajectories}
+                for vid, executor in self._executors.items():
+                    if vid not in planned and executor.withdraw(plan.plan_id):
+                        self.stats.trajectories_withdrawn += 1
 
         # --- output -------------------------------------------------------------------------
         def _answer(self, p: _Pending) -> None:

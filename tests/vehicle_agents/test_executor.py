@@ -129,3 +129,17 @@ def test_vehicle_executor_keeps_newest_plan_and_counts_fallbacks() -> None:
     assert v.trajectory is not None and v.trajectory.plan_id == 5
     assert v.command(1, 10.1, BOUNDS).mode == MODE_TRAJECTORY
     assert (v.commands_sent, v.fallbacks) == (2, 1)
+
+
+def test_a_newer_plan_that_leaves_the_vehicle_out_withdraws_its_older_trajectory() -> None:
+    """Plans are verified as a whole: an older plan's trajectory is never executed beside a newer plan."""
+    v = ex.VehicleExecutor("v0")
+    assert v.offer(straight(plan_id=5))
+    assert not v.withdraw(5), "the plan that carries the trajectory does not withdraw it"
+    assert v.command(1, 10.1, BOUNDS).mode == MODE_TRAJECTORY
+    assert v.withdraw(6)
+    cmd = v.command(2, 10.2, BOUNDS)
+    assert cmd.mode == MODE_SUMO and cmd.reason == ex.REASON_NOT_IN_PLAN and cmd.plan_id == 6
+    assert ex.reason_key(cmd.reason) in ex.FALLBACK_REASONS
+    assert v.offer(straight(plan_id=7)), "a later plan that includes the vehicle takes over again"
+    assert v.command(3, 10.3, BOUNDS).mode == MODE_TRAJECTORY
