@@ -107,6 +107,7 @@ class SumoSession:
         self._step_index = 0
         self._static: dict[str, tuple[tuple[str, ...], float, float]] = {}
         self._positions: dict[str, tuple[float, float]] = {}
+        self._prev_positions: dict[str, tuple[float, float]] = {}
         self._arrived: set[str] = set()
         self._managed: set[str] = set()
         self._colliding: set[tuple[str, str]] = set()
@@ -264,6 +265,7 @@ class SumoSession:
                 length_m=length, width_m=width,
             ))
             positions[vid] = (float(x), float(y))
+        self._prev_positions = self._positions
         self._positions = positions
         self._pending_ids = pending_ids
         emergency = self._count_new_warnings()
@@ -279,6 +281,13 @@ class SumoSession:
                                  vehicles=tuple(vehicles))
         return StepResult(snapshot=snapshot, departed_ids=departed, arrived_ids=arrived,
                           sumo_warnings=warnings, pending=len(pending_ids), pending_ids=pending_ids)
+
+    def _executed_speed_mps(self, vid: str) -> float | None:
+        """Displacement over the last step / dt (None when the vehicle was not there a step ago)."""
+        now, before = self._positions.get(vid), self._prev_positions.get(vid)
+        if now is None or before is None:
+            return None
+        return math.hypot(now[0] - before[0], now[1] - before[1]) / self.step_length_s
 
     def _count_new_warnings(self) -> int:
         if self._log_handle is None:
@@ -306,6 +315,12 @@ class SumoSession:
                 if vid in self._managed:
                     sumo.vehicle.setLaneChangeMode(vid, DEFAULT_LANE_CHANGE_MODE)
                     sumo.vehicle.setSpeed(vid, -1)
+                    # SUMO's own speed of a vehicle placed by moveToXY lags the placements (it never
+                    # falls faster than 9 m/s^2): hand over at the speed it was really moving, so its
+                    # car-following does not start from a speed the vehicle never had
+                    executed = self._executed_speed_mps(vid)
+                    if executed is not None:
+                        sumo.vehicle.setPreviousSpeed(vid, executed)
                     self._managed.discard(vid)
             else:
                 if vid not in self._managed:

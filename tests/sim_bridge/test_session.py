@@ -241,3 +241,25 @@ def test_driving_a_movement_chain_with_movetoxy_follows_internal_lanes(make_scen
                 lanes_seen.append(state.lane_id)
         assert tuple(lanes_seen) == chain                      # entry lane, internal lane(s), exit lane
         assert state.route_index == 1 and state.route_edges == veh.route_edges
+
+
+def test_release_hands_over_at_the_executed_speed(make_scenario):
+    """SUMO's own speed lags moveToXY placements; a released vehicle continues from the speed it was
+    really moving at (displacement / dt), not from SUMO's lagging speed."""
+    files = make_scenario(lanes_per_direction=2, density="LowD", duration_s=60.0, controller="dsip")
+    with SumoSession(files) as s:
+        r = _steps(s, 100)
+        target = next(veh for veh in r.snapshot.vehicles
+                      if veh.lane_id.endswith("_in_0") and veh.speed_mps > 10.0)
+        vid, state = target.id, target
+        for _ in range(3):   # placed 0.4 m per step: 4 m/s, far below what SUMO believes
+            nx = state.x_m + 0.4 * math.cos(state.heading_rad)
+            ny = state.y_m + 0.4 * math.sin(state.heading_rad)
+            assert s.apply_command(VehicleCommand(vid, s.next_step_index, MODE_TRAJECTORY, nx, ny,
+                                                  state.heading_rad, 4.0)).accepted
+            state = next(veh for veh in s.step().snapshot.vehicles if veh.id == vid)
+        assert s.apply_command(VehicleCommand(vid, s.next_step_index, MODE_SUMO, reason="test")).accepted
+        after = next(veh for veh in s.step().snapshot.vehicles if veh.id == vid)
+        moved_m = math.hypot(after.x_m - state.x_m, after.y_m - state.y_m)
+        assert after.speed_mps <= 4.0 + 2.6 * 0.1 + 1e-6
+        assert moved_m / 0.1 <= 4.0 + 2.6 * 0.1 + 1e-3
