@@ -23,19 +23,10 @@ from pathlib import Path
 
 import numpy as np
 
+from dsip_ros.stats import latency_percentiles
 from planner_node.config import PlannerConfig
 
 STATS_EVERY_QUERIES = 25
-
-
-def latency_summary(latencies_ms: list[float]) -> dict[str, float]:
-    if not latencies_ms:
-        return {"p50": 0.0, "p95": 0.0, "p99": 0.0, "max": 0.0}
-    arr = np.asarray(latencies_ms, dtype=float)
-    return {
-        "p50": float(np.percentile(arr, 50)), "p95": float(np.percentile(arr, 95)),
-        "p99": float(np.percentile(arr, 99)), "max": float(arr.max()),
-    }
 
 
 class PlannerStats:
@@ -72,7 +63,7 @@ class PlannerStats:
         return {
             "planner_queries": self.queries,
             "fallbacks": self.fallbacks,
-            "planner_latency_ms": latency_summary(self.latencies_ms),
+            "planner_latency_ms": latency_percentiles(self.latencies_ms),
             "failed_queries": self.failed_queries,
             "conflicts_found": self.conflicts_found,
             "conflicts_resolved": self.conflicts_resolved,

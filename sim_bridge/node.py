@@ -19,6 +19,7 @@ from dataclasses import fields
 from pathlib import Path
 
 from dsip_ros.config import BridgeConfig, ScenarioChoice, bridge_param_values
+from dsip_ros.stats import latency_percentiles
 from dsip_ros.types import MODE_SUMO, VehicleCommand
 from sim_bridge.lockstep import StepTracker, needs_plan, plan_header_from_cdr
 from vehicle_agents import wire
@@ -28,18 +29,6 @@ EXIT_STARTUP_FAILED = 3
 
 class BridgeStartupError(RuntimeError):
     """The deployment did not come together before ``startup_timeout_s``."""
-
-
-def _percentiles(values: list[float]) -> dict[str, float]:
-    import numpy as np
-
-    if not values:
-        return {"p50": 0.0, "p95": 0.0, "p99": 0.0, "max": 0.0}
-    arr = np.asarray(values, dtype=float)
-    return {
-        "p50": float(np.percentile(arr, 50)), "p95": float(np.percentile(arr, 95)),
-        "p99": float(np.percentile(arr, 99)), "max": float(arr.max()),
-    }
 
 
 def _default_values() -> dict:
@@ -303,7 +292,7 @@ def build_bridge_node(sumo=None):
             if c.scenario.planner_driven:
                 data["planner_queries"] = self.planner_queries
                 data["fallbacks"] = self.planner_fallbacks
-                data["planner_latency_ms"] = _percentiles(self.planner_latency_ms)
+                data["planner_latency_ms"] = latency_percentiles(self.planner_latency_ms)
             out = c.out_dir
             out.mkdir(parents=True, exist_ok=True)
             tmp = out / "metrics.json.tmp"

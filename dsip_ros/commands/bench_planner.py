@@ -13,6 +13,8 @@ import argparse
 import json
 import sys
 
+from dsip_ros.stats import latency_percentiles
+
 LAYOUTS = (4, 6, 8)
 DENSITIES = ("MinD", "LowD", "MedD", "HigD", "MaxD")
 
@@ -33,16 +35,6 @@ def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
                    help="prior checkpoint (default: the shipped one)")
     p.add_argument("--json", action="store_true", help="print the JSON result only")
     p.set_defaults(func=run_bench)
-
-
-def percentiles(values: list[float]) -> dict[str, float]:
-    import numpy as np
-
-    if not values:
-        return {"p50": 0.0, "p95": 0.0, "p99": 0.0, "max": 0.0}
-    arr = np.asarray(values, dtype=float)
-    return {"p50": round(float(np.percentile(arr, 50)), 2), "p95": round(float(np.percentile(arr, 95)), 2),
-            "p99": round(float(np.percentile(arr, 99)), 2), "max": round(float(arr.max()), 2)}
 
 
 def bench_setting(layout: int, density: str, *, warmup_s: float, queries: int, seed: int, planner) -> dict:
@@ -75,7 +67,7 @@ def bench_setting(layout: int, density: str, *, warmup_s: float, queries: int, s
         "layout": layout, "density": density, "queries": len(snaps),
         "active_vehicles_mean": round(sum(active) / len(active), 1) if active else 0.0,
         "active_vehicles_max": max(active) if active else 0,
-        "latency_ms": percentiles(latencies),
+        "latency_ms": latency_percentiles(latencies, ndigits=2),
         "fallbacks": fallbacks, "root_conflicts": conflicts,
     }
 
