@@ -126,9 +126,13 @@ class HostConfig:
     sync: str = "lockstep"
     vehicle_nodes: bool = True         # one rclpy node per active vehicle (False: measure without)
     plan_wait_s: float = 5.0           # lockstep: how long a planning step waits for its plan
+    # readers of the commands topic to match before the host answers any step: the bridge, and the
+    # recorder when recording (so no command is lost to discovery)
+    command_subscribers: int = 1
 
     def __post_init__(self) -> None:
         _int_range("num_hosts", self.num_hosts, 1, 32)
+        _int_range("command_subscribers", self.command_subscribers, 1, 16)
         _int_range("host_index", self.host_index, 0, self.num_hosts - 1)
         _choice("controller", self.controller, CONTROLLERS)
         _choice("sync", self.sync, SYNC_MODES)

@@ -309,10 +309,31 @@ def _config_from_argv(argv: list[str]) -> tuple[HostConfig, str]:
     p.add_argument("--no-vehicle-nodes", action="store_true")
     p.add_argument("--plan-wait-s", type=float, default=HostConfig.plan_wait_s)
     p.add_argument("--stats-file", default="")
+    p.add_argument("--command-subscribers", type=int, default=HostConfig.command_subscribers,
+                   help="readers of the commands topic to match before answering (bridge [+ recorder])")
     ns, _ = p.parse_known_args(argv)
     cfg = HostConfig(host_index=ns.host_index, num_hosts=ns.num_hosts, controller=ns.controller,
-                     sync=ns.sync, vehicle_nodes=not ns.no_vehicle_nodes, plan_wait_s=ns.plan_wait_s)
+                     sync=ns.sync, vehicle_nodes=not ns.no_vehicle_nodes, plan_wait_s=ns.plan_wait_s,
+                     command_subscribers=ns.command_subscribers)
     return cfg, ns.stats_file
+
+
+def _wait_for_command_readers(node, wanted: int, timeout_s: float = 30.0) -> None:
+    """Wait until the commands publisher has matched ``wanted`` readers (or the timeout passes).
+
+    Matching happens in DDS's own threads; the node is NOT spun meanwhile, so no step is answered
+    (and no command published) before every reader can receive it. The first states message waits
+    in the subscription's queue, and the lockstep bridge waits for the answer.
+    """
+    deadline = time.monotonic() + timeout_s
+    while node._pub.get_subscription_count() < wanted and time.monotonic() < deadline:
+        time.sleep(0.02)
+    have = node._pub.get_subscription_count()
+    if have < wanted:
+        node.get_logger().warning(
+            f"only {have} of {wanted} readers of the commands topic matched within {timeout_s:.0f} s; "
+            "going on (commands sent before a reader matches are lost to it)"
+        )
 
 
 def main(args: list[str] | None = None) -> None:
@@ -333,6 +354,7 @@ def main(args: list[str] | None = None) -> None:
         node = build_host_node(cfg)
         executor = SingleThreadedExecutor()
         executor.add_node(node)
+        _wait_for_command_readers(node, cfg.command_subscribers)
         print(f"HOST READY {host_id(cfg.host_index)}", flush=True)
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -162,6 +162,8 @@ def _child_specs(cfg: RunConfig, python: str, planner_argv: tuple[str, ...] | No
                 "--stats-file", str(cfg.out_dir / f"executor_host_{i}.json")]
         if not h.vehicle_nodes:
             argv.append("--no-vehicle-nodes")
+        if cfg.record:   # the recorder reads the commands too: match it before the first answer
+            argv += ["--command-subscribers", "2"]
         hosts.append(ChildSpec(f"executor_host_{i}", (*argv, *sim_time), ready_marker="HOST READY"))
     planner = None
     if cfg.scenario.planner_driven:
