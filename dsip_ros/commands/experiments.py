@@ -59,6 +59,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="extra dsip-planner ROS parameter for every DSIP row (repeatable), e.g. "
                         "checkpoint:=/path/prior.pt")
     p.add_argument("--dry-run", action="store_true", help="list the rows, run nothing")
+    p.add_argument("--table-only", action="store_true",
+                   help="run nothing: build the table from the rows that have a metrics.json and list "
+                        "the others as not run")
     p.set_defaults(func=run)
 
 
@@ -133,10 +136,14 @@ def run(args: argparse.Namespace) -> int:
     out_root = args.out.resolve()
     out_root.mkdir(parents=True, exist_ok=True)
     results = []
+    not_run: list[str] = []
     for layout, density, seed, variant in rows:
         out = out_root / f"L{layout}-{density}-s{seed}-{variant.name}-{args.duration:g}s"
         metrics_file = out / "metrics.json"
-        if args.force or not metrics_file.exists():
+        if args.table_only and not metrics_file.exists():
+            not_run.append(out.name)
+            continue
+        if not args.table_only and (args.force or not metrics_file.exists()):
             try:
                 cfg = RunConfig(
                     scenario=ScenarioChoice(layout=layout, density=density, controller=variant.controller,
@@ -157,6 +164,8 @@ def run(args: argparse.Namespace) -> int:
         results.append(table_row(layout, density, seed, variant, metrics))
         (out_root / "results.json").write_text(json.dumps(results, indent=2) + "\n")
     table = markdown(results)
+    if not_run:
+        table += "\n\nNot run: " + ", ".join(not_run)
     (out_root / "table.md").write_text(
         f"Command: dsip experiments {' '.join(sys.argv[2:])}\n\n{table}\n"
     )

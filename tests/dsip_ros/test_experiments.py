@@ -1,0 +1,40 @@
+"""`dsip experiments` row planning and the table built from existing rows (no run started)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from dsip_ros import cli
+
+
+def _metrics(time_loss: float) -> dict:
+    return {
+        "mean_time_loss_s": time_loss, "mean_depart_delay_s": 1.0, "mean_speed_mps": 9.5,
+        "throughput_veh_per_h": 1200.0, "gap_violations": 0, "abrupt_decelerations": 0,
+        "planner_latency_ms": {"p50": 10.0, "p95": 20.0, "p99": 30.0, "max": 40.0}, "fallbacks": 3,
+        "planner_queries": 10,
+    }
+
+
+def test_dry_run_lists_every_row(capsys) -> None:
+    assert cli.main(["experiments", "--layouts", "4", "8", "--densities", "MedD", "--seeds", "0",
+                     "--ablations", "--dry-run"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    # dsip + fixed-time per setting, then both ablations at 4-lane MedD and at 8-lane MaxD (the default)
+    assert len(lines) == 2 * 2 + 2 * 2
+    assert "layout 4 MedD seed 0 dsip-no-cbs use_cbs:=false" in lines
+    assert "layout 8 MaxD seed 0 dsip-guidance-only low_level:=guidance_only" in lines
+
+
+def test_table_only_uses_existing_rows_and_names_the_missing(tmp_path: Path, capsys) -> None:
+    row = tmp_path / "L4-MedD-s0-dsip-60s"
+    row.mkdir()
+    (row / "metrics.json").write_text(json.dumps(_metrics(12.5)))
+    assert cli.main(["experiments", "--layouts", "4", "--densities", "MedD", "--seeds", "0",
+                     "--duration", "60", "--out", str(tmp_path), "--table-only"]) == 0
+    out = capsys.readouterr().out
+    assert "| 4 | MedD | dsip | 0 | 12.50 |" in out
+    assert "Not run: L4-MedD-s0-fixed-time-60s" in out
+    assert not (tmp_path / "L4-MedD-s0-fixed-time-60s").exists(), "--table-only must not start a run"
+    assert "Not run" in (tmp_path / "table.md").read_text()
