@@ -49,6 +49,19 @@ class FootprintModel:
     def gap_m(self) -> float:
         return self.clearance_m + self.margin_m
 
+    def is_conflict(self, dist: np.ndarray, d0: np.ndarray, steps: np.ndarray) -> np.ndarray:
+        """Pair-steps that conflict: closer than ``gap_m`` and getting closer than at the start.
+
+        A pair already closer than ``gap_m`` at the plan's start (a jam no plan can undo) may keep
+        its gap, and may shrink by up to ``tolerance_m`` while still above ``clearance_m`` (the
+        margin). Below ``clearance_m`` any shrink beyond rounding (1 mm) is a conflict: otherwise
+        the allowance ratchets down by ``tolerance_m`` per query (each query measures from the gap
+        the previous plan left).
+        """
+        shrinking = dist < d0 - self.tolerance_m
+        below_clearance = (dist < self.clearance_m) & (dist < d0 - 1e-3)
+        return (dist < self.gap_m) & (shrinking | below_clearance) & (steps >= 1)
+
 
 def trajectory_headings(xy: np.ndarray, start_heading_rad: np.ndarray,
                         min_move_m: float = 1e-3) -> np.ndarray:
@@ -255,7 +268,7 @@ def detect_conflicts(bodies: Bodies, model: FootprintModel, pair_mask: np.ndarra
     steps = np.minimum(cc[:, None] * model.chunk_steps + np.arange(model.chunk_steps)[None, :], t - 1)
     dist, arg, ca, cb = _narrow(bodies, bodies, ci, cj, steps, gap)
     d0, _, _, _ = _narrow(bodies, bodies, ci, cj, np.zeros((ci.size, 1), dtype=int), gap)
-    bad = (dist < gap) & (dist < d0 - model.tolerance_m) & (steps >= 1)
+    bad = model.is_conflict(dist, d0, steps)
     rows = np.nonzero(bad.any(axis=1))[0]
     if rows.size == 0:
         return _empty()
@@ -321,7 +334,7 @@ def conflicts_against_boxes(cand: Bodies, cand_boxes: tuple[np.ndarray, np.ndarr
     steps = np.minimum(cc[:, None] * model.chunk_steps + np.arange(model.chunk_steps)[None, :], t - 1)
     dist, _, _, _ = _narrow(cand, others, ia, ib, steps, gap)
     d0, _, _, _ = _narrow(cand, others, ia, ib, np.zeros((ia.size, 1), dtype=int), gap)
-    bad = ((dist < gap) & (dist < d0 - model.tolerance_m) & (steps >= 1)).any(axis=1)
+    bad = model.is_conflict(dist, d0, steps).any(axis=1)
     out[ia[bad], ib[bad]] = True
     return out
 

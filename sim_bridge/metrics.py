@@ -18,10 +18,12 @@ Definitions (docs/scenarios-and-metrics.md has the reasoning):
 - abrupt decelerations: (v_prev - v) / dt at or above ``abrupt_decel_mps2`` (9 m/s^2, SUMO's
   passenger emergencyDecel: SUMO-driven cars brake at exactly that cap in an emergency, so a strict
   ">" would count them by float rounding), counted once per episode per vehicle, with v the
-  EXECUTED speed: SUMO's speed, replaced by displacement / dt where that is lower by more than
+  EXECUTED speed: SUMO's speed, replaced by displacement / dt where the two differ by more than
   ``DISPLACEMENT_NOISE_MPS``. After moveToXY SUMO's reported speed never drops faster than
-  9 m/s^2 even when the placement does, so only the displacement shows such a stop; for SUMO-driven
-  cars the displacement is too noisy at lane transitions (up to ~0.34 m/s) to use directly.
+  9 m/s^2 even when the placement does, and on entering a junction-internal lane it is clamped to
+  that lane's speed (lower than the motion), so only the displacement shows the executed motion;
+  for SUMO-driven cars the displacement is too noisy at lane transitions (up to ~0.34 m/s) to use
+  directly.
 """
 
 from __future__ import annotations
@@ -376,8 +378,11 @@ class MetricsCollector:
             xy = np.array([(v.x_m, v.y_m) for v in vehicles], dtype=float)
             prev_xy = self._prev_xy[slots]
             moved_mps = np.hypot(xy[:, 0] - prev_xy[:, 0], xy[:, 1] - prev_xy[:, 1]) / dt
-            lagging = np.nan_to_num(speed - moved_mps, nan=0.0) > DISPLACEMENT_NOISE_MPS
-            executed = np.where(lagging, moved_mps, speed)
+            # two-sided: SUMO's reported speed of a moveToXY placement can also be LOWER than the
+            # motion (clamped to an internal lane's speed on entering it: 6.6 m/s on right turns),
+            # which would otherwise read as a hard brake that the positions do not show
+            differs = np.abs(np.nan_to_num(speed - moved_mps, nan=0.0)) > DISPLACEMENT_NOISE_MPS
+            executed = np.where(differs, moved_mps, speed)
             decel = (self._prev_speed[slots] - executed) / dt
             # ">= threshold" up to float noise: SUMO brakes at exactly emergencyDecel and warns for it
             abrupt_now = np.nan_to_num(decel, nan=0.0) >= self.abrupt_decel_mps2 - 1e-6

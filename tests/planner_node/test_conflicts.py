@@ -112,7 +112,8 @@ def test_many_vehicles_match_brute_force():
     for i in range(n):
         for j in range(i + 1, n):
             d = rect_gap(bodies.corners[i], bodies.corners[j])       # every step, no broad phase
-            bad = (d < model.gap_m) & (d < d[0] - model.tolerance_m)
+            getting_closer = (d < d[0] - model.tolerance_m) | ((d < model.clearance_m) & (d < d[0] - 1e-3))
+            bad = (d < model.gap_m) & getting_closer
             bad[0] = False
             if bad.any():
                 brute.add((i, j, int(np.argmax(bad))))
@@ -152,3 +153,19 @@ def test_side_by_side_on_adjacent_lanes_is_not_a_conflict():
     assert detect_conflicts(_bodies([a, b], [0, 0]), model).count == 0
     c = _line(-45, -4.0, 13.0, 0)      # 2.25 m lanes: 0.45 m apart once it catches up
     assert detect_conflicts(_bodies([a, c], [0, 0]), model).count == 1
+
+
+def test_gap_allowance_does_not_ratchet_below_the_clearance():
+    """A pair starting 1.51 m apart that creeps to 1.495 m shrinks by less than the tolerance, but
+    below the 1.5 m clearance: a conflict (else each query could take another 2 cm)."""
+    model = FootprintModel()
+    lead = _line(0, 0, 0, 0)
+    start_gap = 1.51
+    follower_far = _line(-5.0 - start_gap, 0, 0, 0)
+    assert detect_conflicts(_bodies([lead, follower_far], [0, 0]), model).count == 0
+    creep = np.stack([np.full(T, -5.0 - start_gap) + np.linspace(0, 0.015, T), np.zeros(T)], axis=1)
+    assert detect_conflicts(_bodies([lead, creep], [0, 0]), model).count == 1
+    # above the clearance the margin keeps its small allowance
+    roomy = 1.58
+    creep_roomy = np.stack([np.full(T, -5.0 - roomy) + np.linspace(0, 0.015, T), np.zeros(T)], axis=1)
+    assert detect_conflicts(_bodies([lead, creep_roomy], [0, 0]), model).count == 0

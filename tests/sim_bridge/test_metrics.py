@@ -243,3 +243,16 @@ def test_bad_collector_arguments():
         MetricsCollector(META, 0.0, DT)
     with pytest.raises(ValueError):
         MetricsCollector(META, 13.89, math.nan)
+
+
+def test_reported_speed_clamped_on_an_internal_lane_is_not_a_deceleration():
+    """SUMO clamps a moveToXY vehicle's reported speed to an internal lane's speed (6.62 m/s on a
+    right turn) on entering it; the positions show a steady ~11 m/s: no abrupt deceleration."""
+    mc = collector()
+    x = 0.0
+    for k, reported in enumerate([11.1, 11.1, 11.1, 6.62, 6.62], start=1):
+        x += 11.1 * DT
+        mc.update(snap(k, veh("a", x, 0, speed=reported)))
+    r = mc.result()
+    assert r.abrupt_decelerations == 0
+    assert r.max_decel_mps2 < 1.0
