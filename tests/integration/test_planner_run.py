@@ -50,10 +50,9 @@ def test_dsip_run_with_the_real_planner_plans_every_period_and_counts_fallbacks(
     assert m["mean_speed_mps"] > 3.0
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "known gap (docs/planner.md): the executor host keeps a vehicle's trajectory from an OLDER plan "
-    "when the newest plan leaves it out (released/excluded vehicles), and SUMO resumes a released "
-    "vehicle from the speed it clamped during moveToXY; both show up as abrupt decelerations"))
+# Was an expected failure until the executor withdrew trajectories that a newer plan leaves out, a
+# released vehicle kept its executed speed, the conflict allowance stopped ratcheting below 1.5 m
+# and the deceleration metric stopped reading SUMO's clamped internal-lane speed as braking.
 def test_dsip_run_keeps_gaps_above_1_5_m_and_no_abrupt_decelerations(fallback_run: dict) -> None:
     assert fallback_run["gap_violations"] == 0, fallback_run["min_gap_m"]
     assert fallback_run["abrupt_decelerations"] == 0
