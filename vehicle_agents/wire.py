@@ -304,6 +304,15 @@ class CommandBatch:
     commands: tuple[VehicleCommand, ...]
 
 
+def _read_id(data: bytes, off: int, size: int, u32) -> tuple[str, int]:
+    """A CDR string (4-aligned length incl. NUL, then bytes) at ``off``; returns it and the next offset."""
+    off += (-(off - 4)) % 4
+    (ln,) = u32(data, off)
+    if ln == 0 or off + 4 + ln > size:
+        raise WireError(f"bad string length {ln} at byte {off}")
+    return data[off + 4:off + 3 + ln].decode("utf-8", errors="replace"), off + 4 + ln
+
+
 def decode_commands(data: bytes) -> CommandBatch:
     """VehicleCommandArray CDR bytes -> CommandBatch; raises WireError when malformed."""
     r = _Reader(data)
@@ -320,12 +329,7 @@ def decode_commands(data: bytes) -> CommandBatch:
     cmds = []
     try:
         for _ in range(n):
-            off += (-(off - 4)) % 4
-            (ln,) = u32(data, off)
-            if ln == 0 or off + 4 + ln > size:
-                raise WireError(f"bad string length {ln} at byte {off}")
-            vid = data[off + 4:off + 3 + ln].decode("utf-8", errors="replace")
-            off += 4 + ln
+            vid, off = _read_id(data, off, size, u32)
             off += (-(off - 4)) % 8
             cstep, mode = qb(data, off)
             off += 9
@@ -387,12 +391,7 @@ def decode_plan(data: bytes, wanted) -> PlanTrajectories:
     rejected = []
     try:
         for _ in range(n):
-            off += (-(off - 4)) % 4
-            (ln,) = u32(data, off)
-            if ln == 0 or off + 4 + ln > size:
-                raise WireError(f"bad string length {ln} at byte {off}")
-            vid = data[off + 4:off + 3 + ln].decode("utf-8", errors="replace")
-            off += 4 + ln
+            vid, off = _read_id(data, off, size, u32)
             off += (-(off - 4)) % 8
             (tplan,) = q(data, off)
             source = data[off + 8]
