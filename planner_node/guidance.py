@@ -74,11 +74,23 @@ def goal_cost(x: torch.Tensor, goal_xy: torch.Tensor, goal_mask: torch.Tensor | 
     return cost, grad
 
 
-def _nearest_vertex(x: torch.Tensor, lane_xy: torch.Tensor) -> torch.Tensor:
+def nearest_vertex(x: torch.Tensor, lane_xy: torch.Tensor) -> torch.Tensor:
     """(N, H) index of the nearest lane point, via one batched matmul (no (N, H, P, 2) temporaries)."""
     sq = lane_xy[..., 0] * lane_xy[..., 0] + lane_xy[..., 1] * lane_xy[..., 1]
     d2 = torch.baddbmm(sq[:, None, :], x, lane_xy.transpose(1, 2), alpha=-2.0)
     return d2.argmin(dim=2)
+
+
+def track_nearest_vertex(x: torch.Tensor, lane_xy: torch.Tensor, k: torch.Tensor, window: int = 2) -> torch.Tensor:
+    """(N, H) nearest lane point among ``k - window .. k + window``: the nearest vertex of waypoints
+    that moved by less than the lane point spacing since ``k`` was found (the guidance iterations)."""
+    p_last = lane_xy.shape[1] - 1
+    cand = (k[..., None] + torch.arange(-window, window + 1, device=k.device)).clamp(0, p_last)  # (N, H, C)
+    n, h, c = cand.shape
+    pts = torch.gather(lane_xy, 1, cand.reshape(n, h * c, 1).expand(-1, -1, 2)).reshape(n, h, c, 2)
+    d = pts - x[:, :, None, :]
+    best = (d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1]).argmin(dim=2, keepdim=True)
+    return torch.gather(cand, 2, best)[..., 0]
 
 
 def _gather_points(lane_xy: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
@@ -95,8 +107,10 @@ def _foot(x: torch.Tensor, a: torch.Tensor, b: torch.Tensor) -> tuple[torch.Tens
     return torch.stack([fx, fy], dim=-1), dx * dx + dy * dy
 
 
-def lane_cost(x: torch.Tensor, lane_xy: torch.Tensor, mode: str = "segments"):
-    k = _nearest_vertex(x, lane_xy)                                  # (N, H)
+def lane_cost(x: torch.Tensor, lane_xy: torch.Tensor, mode: str = "segments", k: torch.Tensor | None = None):
+    """``k``: the (N, H) nearest lane-point index when the caller already knows it."""
+    if k is None:
+        k = nearest_vertex(x, lane_xy)                              # (N, H)
     if mode == "points":
         nearest = _gather_points(lane_xy, k)
     elif mode == "segments":
@@ -159,9 +173,11 @@ def disk_violations(x: torch.Tensor, disks: torch.Tensor | None, tolerance_m: fl
 
 
 def total_cost(
-    x: torch.Tensor, terms: GuidanceTerms, weights: GuidanceWeights, *, lane_mode: str = "segments"
+    x: torch.Tensor, terms: GuidanceTerms, weights: GuidanceWeights, *, lane_mode: str = "segments",
+    lane_k: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Eq. 12: lambda_g L_goal + lambda_l L_lane + lambda_s L_smooth + lambda_c L_col, and its gradient."""
+    """Eq. 12: lambda_g L_goal + lambda_l L_lane + lambda_s L_smooth + lambda_c L_col, and its gradient.
+    ``lane_k``: nearest lane-point indices already known (see :func:`track_nearest_vertex`)."""
     cost = x.new_zeros(x.shape[0])
     grad = torch.zeros_like(x)
     if weights.goal:
@@ -169,7 +185,7 @@ def total_cost(
         cost += weights.goal * c
         grad += weights.goal * g
     if weights.lane:
-        c, g = lane_cost(x, terms.lane_xy, lane_mode)
+        c, g = lane_cost(x, terms.lane_xy, lane_mode, lane_k)
         cost += weights.lane * c
         grad += weights.lane * g
     if weights.smooth:

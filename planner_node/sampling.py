@@ -45,7 +45,15 @@ import torch
 
 from dsip_ros.types import DiskConstraint, Trajectory
 from planner_node.diffusion import make_scheduler
-from planner_node.guidance import DISK_FIELDS, GuidanceTerms, GuidanceWeights, disk_violations, total_cost
+from planner_node.guidance import (
+    DISK_FIELDS,
+    GuidanceTerms,
+    GuidanceWeights,
+    disk_violations,
+    nearest_vertex,
+    total_cost,
+    track_nearest_vertex,
+)
 from planner_node.prior.checkpoint import Prior
 from planner_node.prior.representation import build_condition
 
@@ -88,6 +96,7 @@ class SamplerConfig:
     guide_fraction: float = 0.6      # guide the last fraction of the denoising steps
     guide_iters: int = 1
     final_guide_iters: int = 10
+    warm_final_guide_iters: int = 6  # warm-started rows start near a plan: fewer final iterations
     final_step: float = 0.2          # step size of the final guidance iterations
     max_guide_step_m: float = 2.0
     collision_margin_m: float = 0.25  # guidance pushes to rho + margin (soft costs settle inside otherwise)
@@ -104,6 +113,9 @@ class SamplerConfig:
     def __post_init__(self) -> None:
         if self.scheduler not in ("ddim", "ddpm"):
             raise ValueError(f"scheduler must be 'ddim' or 'ddpm', got {self.scheduler!r}")
+        for name in ("final_guide_iters", "warm_final_guide_iters"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"SamplerConfig.{name} must be >= 0, got {getattr(self, name)}")
         for name in ("num_steps", "warm_steps", "samples_per_vehicle", "lane_points"):
             if getattr(self, name) < 1:
                 raise ValueError(f"SamplerConfig.{name} must be >= 1, got {getattr(self, name)}")
@@ -195,8 +207,30 @@ def _finite(a) -> bool:
     return bool(np.all(np.isfinite(np.asarray(a, dtype=float))))
 
 
+def _all_valid_fast(queries: Sequence[VehicleQuery], horizon: int) -> bool:
+    """One vectorised pass over the whole batch; False means "look closer" (``find_invalid``)."""
+    try:
+        scal = np.array([(*q.start_xy_m, q.heading_rad, q.speed_mps, *q.goal_xy_m) for q in queries], dtype=float)
+        paths = [np.asarray(q.reference_path_xy_m, dtype=float) for q in queries]
+        warms = [np.asarray(q.warm_xy_m, dtype=float) for q in queries if q.warm_xy_m is not None]
+    except (TypeError, ValueError):
+        return False
+    if scal.ndim != 2 or scal.shape[1] != 6 or not np.isfinite(scal).all() or (scal[:, 3] < 0).any():
+        return False
+    if any(p.ndim != 2 or p.shape[1] != 2 or len(p) < 2 for p in paths):
+        return False
+    flat = np.concatenate(paths)
+    if not np.isfinite(flat).all() or any(float(np.ptp(p, axis=0).max()) < 1e-6 for p in paths):
+        return False
+    if any(w.shape != (horizon, 2) for w in warms) or (warms and not np.isfinite(np.stack(warms)).all()):
+        return False
+    return not any(q.disks for q in queries)  # disks: the detailed check
+
+
 def find_invalid(queries: Sequence[VehicleQuery], horizon: int) -> list[InvalidQueryError]:
     """Every invalid query (empty list when all are fine)."""
+    if _all_valid_fast(queries, horizon):
+        return []
     bad = []
     for i, q in enumerate(queries):
         reason = None
@@ -396,8 +430,13 @@ class TrajectorySampler:
             d = terms.disks.clone()
             d[..., 2] = torch.where(d[..., 2] > 0, d[..., 2] + cfg.collision_margin_m, d[..., 2])
             terms = replace(terms, disks=d)
+        lane_k = None
         for _ in range(iters):
-            _, g = total_cost(x_m, terms, explicit, lane_mode=cfg.lane_mode)
+            # the full nearest-point search once, then a local one: a waypoint moves by at most
+            # max_guide_step_m per iteration, about one lane-point spacing
+            lane_k = (nearest_vertex(x_m, terms.lane_xy) if lane_k is None
+                      else track_nearest_vertex(x_m, terms.lane_xy, lane_k, window=2))
+            _, g = total_cost(x_m, terms, explicit, lane_mode=cfg.lane_mode, lane_k=lane_k)
             delta = step * g
             norm = delta.norm(dim=-1, keepdim=True)
             delta = delta * (cfg.max_guide_step_m / norm.clamp_min(cfg.max_guide_step_m))
@@ -481,8 +520,9 @@ class TrajectorySampler:
                 x = self._denoise(x, ts, cond[warm], terms.select(warm), gen)
                 out_m[warm] = self._dec(x)
             out_m[:, 0] = 0.0
-            if cfg.final_guide_iters:
-                out_m = self._guide(out_m, terms, cfg.final_step, cfg.final_guide_iters)
+            for rows, iters in ((cold, cfg.final_guide_iters), (warm, cfg.warm_final_guide_iters)):
+                if len(rows) and iters:
+                    out_m[rows] = self._guide(out_m[rows], terms.select(rows), cfg.final_step, iters)
         if cfg.speed_limit_mps is not None:
             out_m = limit_speed(out_m, cfg.speed_limit_mps * spec.dt_s)
         costs, _ = total_cost(out_m, terms, cfg.weights, lane_mode=cfg.lane_mode)

@@ -56,7 +56,8 @@ def _latency(sampler: TrajectorySampler, queries, batch_sizes, repeats: int) -> 
     for b in batch_sizes:
         reps = max(3, repeats if b <= 128 else repeats // 2)
         sub = (queries * (b // len(queries) + 1))[:b]
-        sampler.sample(sub)  # warm-up
+        for _ in range(3):  # warm-up: the first calls of a new batch size pay for allocations
+            sampler.sample(sub)
         ts = []
         for _ in range(reps):
             t0 = time.perf_counter()

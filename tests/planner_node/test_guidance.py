@@ -10,8 +10,10 @@ from planner_node.guidance import (
     disk_violations,
     goal_cost,
     lane_cost,
+    nearest_vertex,
     smooth_cost,
     total_cost,
+    track_nearest_vertex,
 )
 
 
@@ -102,3 +104,17 @@ def test_total_cost_is_weighted_sum(x):
     assert torch.allclose(grad, finite_diff(lambda y: total_cost(y, terms, w)[0], x), atol=1e-4)
     with pytest.raises(ValueError, match="lane"):
         GuidanceWeights(lane=float("nan"))
+
+
+def test_tracked_nearest_vertex_follows_small_moves_like_the_full_search(x):
+    lane = lane_points()
+    k = nearest_vertex(x, lane)
+    gen = torch.Generator().manual_seed(1)
+    moved = x.clone()
+    for _ in range(5):   # moves below the lane-point spacing (2.5 m) per call, as in the guidance
+        moved = moved + 0.8 * torch.randn(moved.shape, generator=gen, dtype=moved.dtype)
+        k = track_nearest_vertex(moved, lane, k, window=2)
+        assert torch.equal(k, nearest_vertex(moved, lane))
+    c_full, g_full = lane_cost(moved, lane)
+    c_k, g_k = lane_cost(moved, lane, k=k)
+    assert torch.equal(c_full, c_k) and torch.equal(g_full, g_k)

@@ -121,6 +121,8 @@ def test_ddpm_and_guidance_only_configs(tiny_prior):
         SamplerConfig(scheduler="euler")
     with pytest.raises(ValueError, match="warm_steps"):
         SamplerConfig(num_steps=2, warm_steps=3)
+    with pytest.raises(ValueError, match="warm_final_guide_iters"):
+        SamplerConfig(warm_final_guide_iters=-1)
 
 
 def test_progress_goal():
