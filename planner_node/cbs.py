@@ -16,7 +16,9 @@ centre at that step, radius rho = (half-diagonal of the other's body) + clearanc
 the constrained vehicle's width, so the constrained vehicle's front (the point the sampler moves)
 keeps the clearance from the other body. The open list is ordered by (number of conflicts, depth);
 the search stops at a conflict-free node, when the wall-clock budget would be exceeded by another
-expansion, or after ``max_expansions``; it returns the best node found. Whatever conflicts remain
+expansion, or after ``max_expansions``; it returns the best node found. With ``budget_s = inf``
+only ``max_expansions`` bounds it, so the same inputs give the same result on any machine.
+Whatever conflicts remain
 go to the fallback (``planner_node.fallback``), which is safe by construction.
 """
 
@@ -71,7 +73,7 @@ class CbsResult:
     expansions: int
     low_level_rows: int
     low_level_calls: int
-    budget_exceeded: bool
+    budget_exceeded: bool                        # the time or expansion budget ran out with conflicts left
     elapsed_s: float
     constrained_vehicles: tuple[int, ...] = field(default_factory=tuple)
 
@@ -126,6 +128,7 @@ def search(root_xy: np.ndarray, priority_key: np.ndarray, sample: SampleFn, dete
             best = node
             break
         if expansions >= settings.max_expansions:
+            budget_exceeded = True       # the expansion budget ran out with conflicts left
             break
         now = clock()
         if now - t0 + last_expansion_s > settings.budget_s:

@@ -14,6 +14,7 @@ from planner_node.cbs import CbsSettings
 from planner_node.confirmation import ConfirmationSettings
 from planner_node.conflicts import FootprintModel
 from planner_node.fallback import FallbackProfiles
+from planner_node.yielding import FollowLimits
 
 LOW_LEVEL_KINDS = ("diffusion", "guidance_only")
 
@@ -27,6 +28,7 @@ class PlannerConfig:
     # coordination
     use_cbs: bool = True
     cbs_budget_s: float = 0.25
+    cbs_deterministic: bool = False    # True: no wall-clock budget, only cbs_max_expansions (reproducible)
     cbs_max_expansions: int = 16
     cbs_window_steps: int = 3
     cbs_window_after_steps: int = 10
@@ -45,6 +47,11 @@ class PlannerConfig:
     # fallback
     fallback_max_decel_mps2: float = 4.5
     fallback_emergency_decel_mps2: float = 8.0
+    follow_fallback: bool = True       # car-following along the path before the stop ladder (yielding.py)
+    follow_buffer_m: float = 0.5       # spacing kept behind a blocker on top of the footprint gap
+    box_rule: bool = True              # no waiting inside the junction: yield at the stop line (fallback.py)
+    slow_obstacle_mps: float = 2.0     # uncommitted vehicles this slow are obstacles in the walk (< 0: off)
+    promotions_per_vehicle: float = 0.5  # fallback promotions per planned vehicle and query (at least 12)
     # path confirmation
     map_margin_m: float = 5.0
     lane_tolerance_m: float = 1.5
@@ -79,7 +86,11 @@ class PlannerConfig:
             raise ValueError(f"low_level must be one of {LOW_LEVEL_KINDS}, got {self.low_level!r}")
         if self.denoise_steps < 1 or self.warm_start_steps < 0 or self.torch_threads < 1:
             raise ValueError("denoise_steps and torch_threads must be >= 1, warm_start_steps >= 0")
+        if not (self.promotions_per_vehicle >= 0 and math.isfinite(self.promotions_per_vehicle)):
+            raise ValueError(
+                f"promotions_per_vehicle must be finite and >= 0, got {self.promotions_per_vehicle}")
         # the sub-settings validate themselves
+        self.follow_limits()
         self.footprint()
         self.cbs()
         self.fallback_profiles()
@@ -94,7 +105,8 @@ class PlannerConfig:
                               disks_per_vehicle=self.disks_per_vehicle)
 
     def cbs(self) -> CbsSettings:
-        return CbsSettings(budget_s=self.cbs_budget_s, max_expansions=self.cbs_max_expansions,
+        return CbsSettings(budget_s=math.inf if self.cbs_deterministic else self.cbs_budget_s,
+                           max_expansions=self.cbs_max_expansions,
                            window_steps=self.cbs_window_steps, window_after_steps=self.cbs_window_after_steps,
                            max_disks_per_vehicle=self.cbs_max_disks_per_vehicle)
 
@@ -103,6 +115,13 @@ class PlannerConfig:
         stops = tuple(sorted({round(top * f, 2) for f in (0.33, 0.67, 1.0)}))
         emergency = () if self.fallback_emergency_decel_mps2 <= top else (self.fallback_emergency_decel_mps2,)
         return FallbackProfiles(stop_decels_mps2=stops, emergency_decels_mps2=emergency)
+
+    def follow_limits(self) -> FollowLimits:
+        return FollowLimits(decel_mps2=self.fallback_max_decel_mps2,
+                            max_decel_mps2=self.fallback_emergency_decel_mps2, buffer_m=self.follow_buffer_m)
+
+    def max_total_promotions(self, n_vehicles: int) -> int:
+        return max(12, round(self.promotions_per_vehicle * n_vehicles))
 
     def confirmation(self) -> ConfirmationSettings:
         return ConfirmationSettings(map_margin_m=self.map_margin_m, lane_tolerance_m=self.lane_tolerance_m,

@@ -17,8 +17,8 @@ constant-velocity obstacles for the vehicles behind them (``released``).
 
 Output per planned vehicle: a ``VehicleTask`` with the reference path ahead (starting at its
 position), the horizon goal (where it would be accelerating to the speed limit along the path,
-capped at the destination) and its priority key (arc length left to the junction exit; negative
-once past it), used by the CBS split and the fallback order.
+capped at the destination) and its priority key (``priority_key``: vehicles inside the junction
+first, then first come first served at the entry), used by the CBS split and the fallback order.
 """
 
 from __future__ import annotations
@@ -39,6 +39,18 @@ EXCLUDE_NO_PATH = "no_path_to_destination"
 EXCLUDE_DUPLICATE = "duplicate_id"
 
 PRIORITY_DECEL_MPS2 = 3.0
+INSIDE_PRIORITY_OFFSET_M = 1.0e4
+
+
+def priority_key(to_entry_m: float, speed_mps: float) -> float:
+    """Smaller goes first. Every vehicle inside the junction (``to_entry_m <= 0``) before every
+    vehicle outside it, the furthest in first; outside, first come first served at the entry,
+    a vehicle counting as arrived once it can no longer stop comfortably (PRIORITY_DECEL_MPS2)
+    before it. A fast approacher must never outrank a vehicle already in the junction: that
+    vehicle would have to yield where it stands, inside the junction, in everybody's way."""
+    if to_entry_m <= 0.0:
+        return float(to_entry_m - INSIDE_PRIORITY_OFFSET_M)
+    return float(to_entry_m - speed_mps * speed_mps / (2 * PRIORITY_DECEL_MPS2))
 
 
 @dataclass(frozen=True)
@@ -68,6 +80,7 @@ class VehicleTask:
     speed_limit_mps: float
     priority_key_m: float        # smaller = goes first (see confirm())
     along_m: float = 0.0         # arc length to the junction entry (lane order of followers)
+    exit_m: float = 0.0          # arc length to the junction exit (negative once left)
 
 
 @dataclass(frozen=True)
@@ -285,7 +298,8 @@ def confirm(snapshot: StateSnapshot, index: MapIndex, settings: ConfirmationSett
             # first come, first served at the junction ENTRY, counting a vehicle as arrived as soon
             # as it could no longer stop comfortably (3 m/s^2) before entering; inside the junction
             # the further along goes first
-            priority_key_m=float(chain.entry_s - s0 - v0 * v0 / (2 * PRIORITY_DECEL_MPS2)),
+            priority_key_m=priority_key(chain.entry_s - s0, v0),
             along_m=float(chain.entry_s - s0),
+            exit_m=float(chain.exit_s - s0),
         ))
     return Confirmation(tasks=tasks, excluded=excluded, released=released)

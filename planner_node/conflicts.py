@@ -12,8 +12,8 @@ below the clearance get the exact rectangle gap (separating axes for overlap, el
 vertex-to-edge distance). The exact stage matters: side-by-side vehicles on adjacent 3.5 m lanes
 are 1.7 m apart, which any disk cover of a 1.8 m wide body overestimates into a conflict.
 
-Headings along a trajectory follow the motion (backward difference, eq. 23's displacement), held
-while the vehicle stands and seeded by the vehicle's current heading; the plan's trajectories carry
+Headings along a planned trajectory are a tractrix: the rear follows the front bumper (see
+``trajectory_headings``), seeded by the vehicle's current heading; the plan's trajectories carry
 exactly these headings to the executors, so checked and executed bodies coincide at every 0.1 s.
 
 A pair already closer than the clearance at h = 0 (the current states: nothing can change them)
@@ -26,6 +26,7 @@ and only pairs whose boxes overlap in the same chunk reach the narrow phase. Eve
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -63,14 +64,40 @@ class FootprintModel:
         return (dist < self.gap_m) & (shrinking | below_clearance) & (steps >= 1)
 
 
-def trajectory_headings(xy: np.ndarray, start_heading_rad: np.ndarray,
+def trajectory_headings(xy: np.ndarray, start_heading_rad: np.ndarray, length_m: np.ndarray | None = None,
                         min_move_m: float = 1e-3) -> np.ndarray:
-    """(n, T) heading of each point: direction of arrival from the previous point, held when standing."""
+    """(n, T) body heading at each point of front-bumper trajectories ``xy`` (n, T, 2).
+
+    With ``length_m`` (n,) the rear follows the front (a tractrix, as a car's rear axle trails its
+    front): the rear point starts ``length_m`` behind the front along the start heading and, at each
+    step, the body points from the previous rear point to the new front point. A sideways step of
+    the front by e turns the body by about e / L and leaves the rear where it was, whereas the
+    direction of the step itself (without ``length_m``: direction of arrival, held while standing)
+    turns the body by atan(e / step) and swings the rear by about L times that: a creeping vehicle
+    whose plan drifts by millimetres would swing its rear by centimetres towards its neighbour.
+    """
     xy = np.asarray(xy, dtype=float)
     n, t = xy.shape[:2]
     heading = np.empty((n, t))
-    heading[:, 0] = start_heading_rad
+    h0 = np.broadcast_to(np.asarray(start_heading_rad, dtype=float), (n,))
+    heading[:, 0] = h0
     if t == 1:
+        return heading
+    if length_m is not None:
+        length = np.broadcast_to(np.asarray(length_m, dtype=float), (n,))
+        if n <= 4:      # the fallback's one-vehicle calls: plain floats beat numpy's per-call overhead
+            for i in range(n):
+                heading[i] = _tractrix_row(xy[i], float(h0[i]), float(length[i]))
+            return heading
+        x, y = xy[..., 0], xy[..., 1]
+        rx, ry = x[:, 0] - length * np.cos(h0), y[:, 0] - length * np.sin(h0)
+        prev = h0.copy()
+        for k in range(1, t):
+            dx, dy = x[:, k] - rx, y[:, k] - ry
+            hk = np.where(dx * dx + dy * dy > 1e-18, np.arctan2(dy, dx), prev)
+            rx, ry = x[:, k] - length * np.cos(hk), y[:, k] - length * np.sin(hk)
+            heading[:, k] = hk
+            prev = hk
         return heading
     d = np.diff(xy, axis=1)
     moving = np.hypot(d[..., 0], d[..., 1]) > min_move_m
@@ -79,8 +106,22 @@ def trajectory_headings(xy: np.ndarray, start_heading_rad: np.ndarray,
     idx = np.where(moving, np.arange(t - 1)[None, :], -1)
     np.maximum.accumulate(idx, axis=1, out=idx)
     filled = np.take_along_axis(seg, np.maximum(idx, 0), axis=1)
-    heading[:, 1:] = np.where(idx >= 0, filled, np.asarray(start_heading_rad, dtype=float)[:, None])
+    heading[:, 1:] = np.where(idx >= 0, filled, h0[:, None])
     return heading
+
+
+def _tractrix_row(xy: np.ndarray, h0: float, length: float) -> list[float]:
+    pts = xy.tolist()
+    rx, ry = pts[0][0] - length * math.cos(h0), pts[0][1] - length * math.sin(h0)
+    out = [h0]
+    h = h0
+    for px, py in pts[1:]:
+        dx, dy = px - rx, py - ry
+        if dx * dx + dy * dy > 1e-18:
+            h = math.atan2(dy, dx)
+        rx, ry = px - length * math.cos(h), py - length * math.sin(h)
+        out.append(h)
+    return out
 
 
 @dataclass(frozen=True, eq=False)

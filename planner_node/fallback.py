@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planner_node import yielding
 from planner_node.conflicts import (
     Bodies,
     FootprintModel,
@@ -54,7 +55,13 @@ class FallbackProfiles:
 
 
 SOURCE_SAMPLE = 0
-SOURCE_YIELD = 1
+SOURCE_YIELD = 1      # a profile of the ladder (keep going / slow down / stop)
+SOURCE_FOLLOW = 2     # car-following behind the blockers along the path (planner_node.yielding)
+
+STOP_LINE_M = 3.0           # a vehicle waiting for the junction stops this far before its entry:
+#                             turning paths pass within the clearance of the lane ends of the other legs
+BOX_FREE_SPEED_MPS = 3.0    # ending the horizon inside the junction slower than this blocks it
+SLOW_MPS = 2.0              # a vehicle this slow is an obstacle (its hardest stop) before it commits
 
 
 def speed_profiles(v0_mps: float, v_limit_mps: float, n_points: int, dt_s: float,
@@ -123,10 +130,90 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
             length_m: np.ndarray, width_m: np.ndarray, priority_order: np.ndarray,
             model: FootprintModel, dt_s: float, profiles: FallbackProfiles,
             obstacles: Bodies | None = None, max_promotions: int = 2,
-            max_total_promotions: int = 12) -> Resolution:
+            max_total_promotions: int = 12, ref_paths: list[np.ndarray] | None = None,
+            follow: yielding.FollowLimits | None = None, follow_iters: int = 3,
+            entry_m: np.ndarray | None = None, exit_m: np.ndarray | None = None,
+            slow_obstacle_mps: float = SLOW_MPS) -> Resolution:
+    """See the module docstring. With ``follow`` and ``ref_paths`` (each vehicle's reference path),
+    a vehicle whose sample is not clear first tries the car-following profile along its reference
+    path behind the committed trajectories it runs into (``SOURCE_FOLLOW``, up to ``follow_iters``
+    rounds of adding the blockers it still meets), before the ladder of ``profiles``.
+
+    ``entry_m`` / ``exit_m`` (arc length along each reference path to the junction entry / exit)
+    turn on the box rule for vehicles that have not entered yet: a sample or follow profile that
+    ends the horizon inside the junction slower than ``BOX_FREE_SPEED_MPS`` (it would wait in the
+    junction, in everybody's way: the gridlock of yielding inside the box) is not taken; the
+    follow profile then stops at the stop line (``STOP_LINE_M`` before the entry) instead, when it
+    can do so within the planning deceleration."""
     n, t = candidates.shape[:2]
     d = model.disks_per_vehicle
-    cand_bodies = body_disks(candidates, trajectory_headings(candidates, heading0_rad), length_m, width_m, d)
+    box = entry_m is not None and exit_m is not None and ref_paths is not None
+
+    def blocks_box(v: int, xy: np.ndarray, path: np.ndarray, cum: np.ndarray, s0: float,
+                   s_end: float | None = None) -> bool:
+        if not box or entry_m[v] <= STOP_LINE_M:
+            return False
+        if s_end is None:
+            s_end = float(yielding.project(path, cum, xy[-1][None])[0][0]) - s0
+        v_end = float(np.hypot(*(xy[-1] - xy[-2]))) / dt_s
+        return entry_m[v] - STOP_LINE_M < s_end < exit_m[v] + length_m[v] and v_end < BOX_FREE_SPEED_MPS
+
+    def one_body(xy: np.ndarray, v: int) -> tuple[Bodies, tuple[np.ndarray, np.ndarray]]:
+        b = body_disks(xy[None], trajectory_headings(xy[None], heading0_rad[v:v + 1], length_m[v:v + 1]),
+                       length_m[v:v + 1], width_m[v:v + 1], d)
+        return b, chunk_boxes(b, model)
+
+    def try_follow(v: int, k: int, committed: Bodies, committed_boxes) -> tuple | None:
+        path = np.asarray(ref_paths[v], dtype=float)
+        cum = yielding.arc_lengths(path)
+        s0 = 0.0 if np.array_equal(path[0], start_xy[v]) else float(
+            yielding.project(path, cum, start_xy[v][None])[0][0])
+        # a car-following policy of its own (not the rejected sample's speeds, which may wait for
+        # nothing): accelerate to the limit, slow for curves, stay behind the blockers
+        wish = None
+        env = yielding.curve_speed_envelope(path, s0, follow)
+        ceiling = np.full(t, np.inf)
+        blockers = np.zeros(k, dtype=bool)
+        rows_seen: list[np.ndarray] = [np.full((1, t), np.inf)]
+        stop_line = None
+        soft_seen: list[int] = []
+        for _ in range(follow_iters + 2):
+            s_rel = yielding.follow_profile(v0_mps[v], v_limit_mps[v], wish, ceiling, dt_s, follow, env)
+            xy = points_along(path, s0 + s_rel)
+            xy += start_xy[v] - xy[0]
+            if stop_line is None and blocks_box(v, xy, path, cum, s0, s_rel[-1]):
+                line = entry_m[v] - STOP_LINE_M
+                if max(v0_mps[v], 0.0) ** 2 / (2 * follow.decel_mps2) <= line:
+                    stop_line = np.full((1, t), line)
+                    rows_seen.append(stop_line)
+                    ceiling = yielding.effective_ceiling(np.concatenate(rows_seen))
+                    continue
+            body, boxes = one_body(xy, v)
+            hit = conflicts_against_boxes(body, boxes, committed, committed_boxes, model)[0]
+            s_hit = soft_hits(body, boxes, v)
+            if not hit.any() and s_hit.size == 0:
+                return xy, body, (boxes[0][0], boxes[1][0])
+            new = hit & ~blockers
+            s_new = np.setdiff1d(s_hit, soft_seen)
+            if not new.any() and s_new.size == 0:
+                return None                     # the same blockers again: following cannot help
+            blockers |= new
+            soft_seen.extend(s_new.tolist())
+            rows = np.nonzero(new)[0]
+            corners = np.concatenate([committed.corners[rows], soft.corners[s_new] if s_new.size else
+                                      np.zeros((0, *committed.corners.shape[1:]))])   # (K, T, 4, 2)
+            front = 0.5 * (corners[:, :, 0] + corners[:, :, 1])
+            axis = corners[:, :, 0] - corners[:, :, 3]
+            heads = np.arctan2(axis[..., 1], axis[..., 0])
+            speeds = np.hypot(*np.diff(front, axis=1).transpose(2, 0, 1)) / dt_s
+            speeds = np.concatenate([speeds[:, :1], speeds], axis=1)
+            rows_seen.append(yielding.blocker_ceilings(path, s0, corners, heads, speeds, width_m[v] / 2,
+                                                       model.gap_m, follow))
+            ceiling = yielding.effective_ceiling(np.concatenate(rows_seen))
+        return None
+
+    cand_heads = trajectory_headings(candidates, heading0_rad, length_m)
+    cand_bodies = body_disks(candidates, cand_heads, length_m, width_m, d)
     n_obs = 0 if obstacles is None else obstacles.n
     # committed storage: obstacles first, then vehicles in commit order
     store = Bodies.empty_like(cand_bodies, n_obs + n)
@@ -155,6 +242,41 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
         pair[ok_idx[found.j], ok_idx[found.i]] = True
     vs_obs = (conflicts_against(cand_bodies, obstacles, model).any(axis=1) if n_obs
               else np.zeros(n, dtype=bool))
+    sample_blocks_box = np.zeros(n, dtype=bool)
+    if box:
+        for v in np.nonzero(candidate_ok & (np.asarray(entry_m) > STOP_LINE_M))[0]:
+            path = np.asarray(ref_paths[v], dtype=float)
+            cum = yielding.arc_lengths(path)
+            s0 = float(yielding.project(path, cum, start_xy[v][None])[0][0])
+            sample_blocks_box[v] = blocks_box(v, candidates[v], path, cum, s0)
+    # slow vehicles not committed yet cannot get out of the way: their hardest stop along their path
+    # (nearly where they stand) is an obstacle for everything committed before them, so that no
+    # earlier commitment drives into a vehicle that can do nothing about it (found as unresolved
+    # conflicts and gridlock in the junction otherwise)
+    slow = np.nonzero(np.asarray(v0_mps, dtype=float) <= slow_obstacle_mps)[0]
+    soft = None
+    if slow.size:
+        hard_s = np.stack([speed_profiles(v0_mps[u], v_limit_mps[u], t, dt_s, profiles)[0][-1] for u in slow])
+        soft_xy = np.stack([points_along(paths[u], hard_s[i]) for i, u in enumerate(slow)])
+        soft_xy += start_xy[slow][:, None] - soft_xy[:, :1]
+        soft = body_disks(soft_xy, trajectory_headings(soft_xy, heading0_rad[slow], length_m[slow]),
+                          length_m[slow], width_m[slow], d)
+        soft_lo, soft_hi = chunk_boxes(soft, model)
+        soft_glo, soft_ghi = soft_lo.min(axis=1), soft_hi.max(axis=1)
+    done = np.zeros(n, dtype=bool)
+
+    def soft_hits(body: Bodies, boxes, v: int) -> np.ndarray:
+        """Indices into ``slow`` of uncommitted slow vehicles that ``body`` (one row) runs into."""
+        if soft is None:
+            return np.zeros(0, dtype=int)
+        glo, ghi = boxes[0][0].min(axis=0), boxes[1][0].max(axis=0)
+        cand = np.nonzero(~done[slow] & (slow != v) & (soft_glo <= ghi).all(axis=1)
+                          & (soft_ghi >= glo).all(axis=1))[0]
+        if cand.size == 0:
+            return cand
+        hit = conflicts_against_boxes(body, boxes, soft.take(cand), (soft_lo[cand], soft_hi[cand]), model)[0]
+        return cand[hit]
+
     is_sample = np.zeros(n_obs + n, dtype=bool)     # committed row holds its vehicle's own candidate
     pos = 0
     promotions = 0
@@ -165,7 +287,7 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
         committed_boxes = (store_lo[:k], store_hi[:k])
         chosen_xy = None
         chosen_bodies = None
-        if candidate_ok[v] and not vs_obs[v]:
+        if candidate_ok[v] and not vs_obs[v] and not sample_blocks_box[v]:
             single = cand_bodies.take(v)
             rows = np.arange(n_obs, k)
             sample_rows = rows[is_sample[n_obs:k]]
@@ -181,19 +303,32 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
                 clear = not conflicts_against_boxes(
                     single, (cand_lo[v:v + 1], cand_hi[v:v + 1]), store.take(yield_rows),
                     (store_lo[yield_rows], store_hi[yield_rows]), model).any()
+            if clear and soft is not None:
+                clear = soft_hits(single, (cand_lo[v:v + 1], cand_hi[v:v + 1]), v).size == 0
             if clear:
                 chosen_xy, chosen_bodies, src = candidates[v], single, SOURCE_SAMPLE
                 chosen_boxes = (cand_lo[v], cand_hi[v])
+        if chosen_xy is None and follow is not None and ref_paths is not None:
+            got = try_follow(v, k, committed, committed_boxes)
+            if got is not None:
+                chosen_xy, chosen_bodies, chosen_boxes = got
+                src = SOURCE_FOLLOW
         if chosen_xy is None:
             path = paths[v]
             s, _ = speed_profiles(v0_mps[v], v_limit_mps[v], t, dt_s, profiles)
             prof = points_along(path, s)
             prof += (start_xy[v] - prof[:, :1])            # start exactly at the current position
-            pb = body_disks(prof, trajectory_headings(prof, np.full(len(prof), heading0_rad[v])),
+            pb = body_disks(prof, trajectory_headings(prof, np.full(len(prof), heading0_rad[v]),
+                                                      np.full(len(prof), length_m[v])),
                             np.full(len(prof), length_m[v]), np.full(len(prof), width_m[v]), d)
             pb_boxes = chunk_boxes(pb, model)
             hit_mat = conflicts_against_boxes(pb, pb_boxes, committed, committed_boxes, model)
             clear = np.nonzero(~hit_mat.any(axis=1))[0]
+            if clear.size > 1 and soft is not None:
+                soft_clear = [c for c in clear if soft_hits(
+                    pb.take(c), (pb_boxes[0][c:c + 1], pb_boxes[1][c:c + 1]), v).size == 0]
+                if soft_clear:
+                    clear = np.asarray(soft_clear)
             if clear.size:
                 c = clear[0]
                 chosen_xy = prof[c]
@@ -206,6 +341,7 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
                 blockers = blockers[blockers >= 0]
                 if blockers.size and promoted[v] < max_promotions and promotions < max_total_promotions:
                     first_pos = min(order.index(b) for b in blockers)
+                    done[np.asarray(order[first_pos:pos], dtype=int)] = False
                     order.pop(pos)
                     order.insert(first_pos, v)
                     promoted[v] += 1
@@ -224,6 +360,7 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
         store.corners[k] = chosen_bodies.corners[0]
         store_lo[k], store_hi[k] = chosen_boxes
         owner[k] = v
+        done[v] = True
         is_sample[k] = src == SOURCE_SAMPLE
         pos += 1
     return Resolution(xy=xy_out, source=source, unresolved=unresolved, promotions=promotions,
@@ -233,7 +370,8 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
 def verify(xy: np.ndarray, heading0_rad: np.ndarray, length_m: np.ndarray, width_m: np.ndarray,
            model: FootprintModel, obstacles: Bodies | None = None) -> int:
     """Number of conflicting pairs in the whole set (vehicles and obstacles), 0 when the set is safe."""
-    bodies = body_disks(xy, trajectory_headings(xy, heading0_rad), length_m, width_m, model.disks_per_vehicle)
+    bodies = body_disks(xy, trajectory_headings(xy, heading0_rad, length_m), length_m, width_m,
+                        model.disks_per_vehicle)
     if obstacles is not None and obstacles.n:
         bodies = Bodies.concat([bodies, obstacles])
         n = xy.shape[0]

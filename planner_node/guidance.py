@@ -81,7 +81,8 @@ def nearest_vertex(x: torch.Tensor, lane_xy: torch.Tensor) -> torch.Tensor:
     return d2.argmin(dim=2)
 
 
-def track_nearest_vertex(x: torch.Tensor, lane_xy: torch.Tensor, k: torch.Tensor, window: int = 2) -> torch.Tensor:
+def track_nearest_vertex(x: torch.Tensor, lane_xy: torch.Tensor, k: torch.Tensor,
+                         window: int = 2) -> torch.Tensor:
     """(N, H) nearest lane point among ``k - window .. k + window``: the nearest vertex of waypoints
     that moved by less than the lane point spacing since ``k`` was found (the guidance iterations)."""
     p_last = lane_xy.shape[1] - 1

@@ -35,6 +35,8 @@ class PlannerStats:
     def __init__(self) -> None:
         self.latencies_ms: list[float] = []
         self.fallbacks = 0
+        self.follow_fallbacks = 0
+        self.trajectories = 0
         self.queries = 0
         self.failed_queries = 0
         self.conflicts_found = 0
@@ -50,6 +52,8 @@ class PlannerStats:
         self.queries += 1
         self.latencies_ms.append(report.latency_ms)
         self.fallbacks += report.fallbacks
+        self.follow_fallbacks += report.follow_fallbacks
+        self.trajectories += report.vehicles_planned
         self.conflicts_found += report.conflicts_found
         self.conflicts_resolved += report.conflicts_resolved
         self.unresolved += len(report.unresolved_ids)
@@ -63,6 +67,10 @@ class PlannerStats:
         return {
             "planner_queries": self.queries,
             "fallbacks": self.fallbacks,
+            "fallbacks_follow": self.follow_fallbacks,
+            "fallbacks_stop_ladder": self.fallbacks - self.follow_fallbacks,
+            "trajectories_planned": self.trajectories,
+            "diffusion_share": (1.0 - self.fallbacks / self.trajectories) if self.trajectories else None,
             "planner_latency_ms": latency_percentiles(self.latencies_ms),
             "failed_queries": self.failed_queries,
             "conflicts_found": self.conflicts_found,

@@ -54,6 +54,7 @@ class QueryReport:
     budget_exceeded: bool
     verified_conflicts: int
     unresolved_ids: tuple[str, ...] = field(default_factory=tuple)
+    follow_fallbacks: int = 0       # of the fallbacks: car-following profiles (the rest: the stop ladder)
     stage_ms: tuple[tuple[str, float], ...] = field(default_factory=tuple)
 
     @property
@@ -283,12 +284,12 @@ class Planner:
         footprint = self._footprint
 
         def detect(xy: np.ndarray):
-            heads = trajectory_headings(xy, heading0)
+            heads = trajectory_headings(xy, heading0, length)
             bodies = body_disks(xy, heads, length, width, footprint.disks_per_vehicle)
             return detect_conflicts(bodies, footprint)
 
         def centers(xy: np.ndarray) -> np.ndarray:
-            h = trajectory_headings(xy, heading0)
+            h = trajectory_headings(xy, heading0, length)
             return xy - np.stack([np.cos(h), np.sin(h)], axis=-1) * (length / 2)[:, None, None]
 
         def sample(sel: np.ndarray, disks: list[np.ndarray], warm_rows: np.ndarray, it: int) -> np.ndarray:
@@ -299,10 +300,11 @@ class Planner:
         rho = half_diag[None, :] + footprint.gap_m + width[:, None] / 2
         t0 = self.clock()
         if cfg.use_cbs:
-            remaining = max(1e-3, cfg.cbs_budget_s - (self.clock() - t_start))
-            result = cbs_mod.search(root, priority, sample, detect, centers, rho,
-                                    dataclasses.replace(cfg.cbs(), budget_s=remaining),
-                                    clock=self.clock)
+            settings = cfg.cbs()
+            if not cfg.cbs_deterministic:     # the budget counts from the start of the query
+                settings = dataclasses.replace(settings, budget_s=max(1e-3, cfg.cbs_budget_s
+                                                                      - (self.clock() - t_start)))
+            result = cbs_mod.search(root, priority, sample, detect, centers, rho, settings, clock=self.clock)
             best_xy = result.best.xy
             found, expanded, calls = result.root_conflicts, result.expansions, 1 + result.low_level_calls
             budget_exceeded = result.budget_exceeded
@@ -319,7 +321,13 @@ class Planner:
         order = np.lexsort((np.arange(n), priority))
         res = fb.resolve(best_xy, ok, paths, np.array([task.state.speed_mps for task in tasks]),
                          np.array([task.speed_limit_mps for task in tasks]), heading0, length, width,
-                         order, footprint, cfg.time_step_s, self._profiles, obstacles=obstacles)
+                         order, footprint, cfg.time_step_s, self._profiles, obstacles=obstacles,
+                         max_total_promotions=cfg.max_total_promotions(n),
+                         ref_paths=[task.path_xy_m for task in tasks],
+                         follow=cfg.follow_limits() if cfg.follow_fallback else None,
+                         entry_m=np.array([task.along_m for task in tasks]) if cfg.box_rule else None,
+                         exit_m=np.array([task.exit_m for task in tasks]) if cfg.box_rule else None,
+                         slow_obstacle_mps=cfg.slow_obstacle_mps)
         verified = fb.verify(res.xy, heading0, length, width, footprint, obstacles=obstacles)
         stages.append(("fallback_verify", (self.clock() - t0) * 1e3))
         return self._outcome(snapshot, plan_id, tasks, res.xy, res.source, excluded, found,
@@ -347,21 +355,27 @@ class Planner:
         prev: dict[str, tuple[float, np.ndarray]] = {}
         if tasks:
             heading0 = np.array([task.state.heading_rad for task in tasks])
-            headings = trajectory_headings(xy, heading0)
+            headings = trajectory_headings(xy, heading0, np.array([task.state.length_m for task in tasks]))
             speeds = np.concatenate(
                 [np.array([[max(task.state.speed_mps, 0.0)] for task in tasks]),
                  np.hypot(*np.diff(xy, axis=1).transpose(2, 0, 1)) / cfg.time_step_s], axis=1)
         for b, task in enumerate(tasks):
-            src = t.SOURCE_FALLBACK if source[b] == fb.SOURCE_YIELD else t.SOURCE_DIFFUSION
+            kind = int(source[b])
+            src = t.SOURCE_DIFFUSION if kind == fb.SOURCE_SAMPLE else t.SOURCE_FALLBACK
             trajs.append(t.Trajectory(
                 vehicle_id=task.state.id, plan_id=plan_id, start_time_s=snapshot.time_s,
                 time_step_s=cfg.time_step_s, points_xy_m=xy[b],
                 valid_until_s=snapshot.time_s + cfg.horizon_s, source=src,
                 headings_rad=headings[b], speeds_mps=speeds[b],
             ))
-            prev[task.state.id] = (snapshot.time_s, xy[b].copy())
-        self._prev = prev      # departed vehicles drop out here
-        fallback_ids = tuple(task.state.id for b, task in enumerate(tasks) if source[b] == fb.SOURCE_YIELD)
+            if kind == fb.SOURCE_SAMPLE:
+                # warm starts re-noise the previous SAMPLE only: re-noising a fallback profile (a
+                # vehicle held at a stop, say) would hand its decision to the prior, which then keeps
+                # the vehicle waiting long after the road is free
+                prev[task.state.id] = (snapshot.time_s, xy[b].copy())
+        self._prev = prev      # departed vehicles and fallbacks drop out here
+        fallback_ids = tuple(task.state.id for b, task in enumerate(tasks) if source[b] != fb.SOURCE_SAMPLE)
+        follow_count = int(np.count_nonzero(np.asarray(source) == fb.SOURCE_FOLLOW))
         self.fallbacks_total += len(fallback_ids)
         latency_ms = (self.clock() - t_start) * 1e3
         report = QueryReport(
@@ -371,6 +385,7 @@ class Planner:
             low_level_calls=calls, fallback_ids=fallback_ids, fallbacks_total=self.fallbacks_total,
             budget_exceeded=budget_exceeded, verified_conflicts=verified,
             unresolved_ids=tuple(task.state.id for b, task in enumerate(tasks) if unresolved[b]),
+            follow_fallbacks=follow_count,
             stage_ms=tuple(stages),
         )
         plan = t.Plan(plan_id=plan_id, step=snapshot.step, time_s=snapshot.time_s, trajectories=tuple(trajs))

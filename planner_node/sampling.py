@@ -210,7 +210,8 @@ def _finite(a) -> bool:
 def _all_valid_fast(queries: Sequence[VehicleQuery], horizon: int) -> bool:
     """One vectorised pass over the whole batch; False means "look closer" (``find_invalid``)."""
     try:
-        scal = np.array([(*q.start_xy_m, q.heading_rad, q.speed_mps, *q.goal_xy_m) for q in queries], dtype=float)
+        scal = np.array([(*q.start_xy_m, q.heading_rad, q.speed_mps, *q.goal_xy_m) for q in queries],
+                        dtype=float)
         paths = [np.asarray(q.reference_path_xy_m, dtype=float) for q in queries]
         warms = [np.asarray(q.warm_xy_m, dtype=float) for q in queries if q.warm_xy_m is not None]
     except (TypeError, ValueError):

@@ -42,6 +42,7 @@ TIMESERIES_PERIOD_S = 10.0
 # |displacement / dt - SUMO speed| reaches ~0.34 m/s for SUMO-driven cars at lane transitions (lane
 # lengths differ from their shape lengths), measured on 4- and 8-lane MedD
 DISPLACEMENT_NOISE_MPS = 0.5
+LANE_CHANGE_JUMP_M = 1.0   # sideways per step: SUMO's instantaneous lane change (lanes are >= 3 m apart)
 _BROAD_MARGIN_M = 3.0   # pairs are examined exactly when their footprints may be within this
 
 
@@ -272,6 +273,8 @@ class MetricsCollector:
         self._time_loss = np.zeros(cap)
         self._prev_speed = np.full(cap, np.nan)
         self._prev_xy = np.full((cap, 2), np.nan)
+        self._placed = np.zeros(cap, dtype=bool)
+        self._prev_moved = np.full(cap, np.nan)
         self._abrupt = np.zeros(cap, dtype=bool)
         self._arrived_flag = np.zeros(cap, dtype=bool)
         self._depart_delay: list[float] = []
@@ -323,6 +326,8 @@ class MetricsCollector:
             grow = cap - self._prev_speed.shape[0]
             self._prev_speed = np.concatenate([self._prev_speed, np.full(grow, np.nan)])
             self._prev_xy = np.concatenate([self._prev_xy, np.full((grow, 2), np.nan)])
+            self._placed = np.concatenate([self._placed, np.zeros(grow, dtype=bool)])
+            self._prev_moved = np.concatenate([self._prev_moved, np.full(grow, np.nan)])
             self._abrupt = np.concatenate([self._abrupt, np.zeros(grow, dtype=bool)])
             self._arrived_flag = np.concatenate([self._arrived_flag, np.zeros(grow, dtype=bool)])
         return np.fromiter((self._slot[v] for v in ids), dtype=np.int64, count=len(ids))
@@ -372,18 +377,33 @@ class MetricsCollector:
             self._time_loss[slots] += np.where(moved, dt * np.clip(1.0 - speed / vmax, 0.0, 1.0), 0.0)
             self._speed_sum += float(speed.sum())
             self._speed_count += len(vehicles)
-            # abrupt decelerations from the executed motion, once per episode: SUMO's speed, unless
-            # the displacement says the vehicle moved slower by more than the geometric noise of
-            # SUMO positions (moveToXY placements whose reported speed lags a hard stop)
+            # abrupt decelerations from the executed motion, once per episode. SUMO's reported speed
+            # is the motion of the vehicles SUMO drives; for a vehicle placed by moveToXY it is not:
+            # it lags a hard stop (never falls faster than 9 m/s^2), is clamped to an internal
+            # lane's speed on entering it (6.6 m/s on right turns) and is measured along the lane
+            # shape on curved internal lanes. Once a vehicle's reported speed disagrees with its
+            # displacement by more than the geometric noise of SUMO positions, it counts as placed
+            # and its displacement is its speed from then on; a sideways jump of more than
+            # LANE_CHANGE_JUMP_M in one step is SUMO's instantaneous lane change, for which only the
+            # displacement along the heading is motion (in a tight turn the body axis and the front
+            # bumper's direction of motion differ by up to L / R, so the along-heading part alone
+            # would read a turn as braking)
             xy = np.array([(v.x_m, v.y_m) for v in vehicles], dtype=float)
+            heading = np.fromiter((v.heading_rad for v in vehicles), dtype=float, count=len(vehicles))
             prev_xy = self._prev_xy[slots]
-            moved_mps = np.hypot(xy[:, 0] - prev_xy[:, 0], xy[:, 1] - prev_xy[:, 1]) / dt
-            # two-sided: SUMO's reported speed of a moveToXY placement can also be LOWER than the
-            # motion (clamped to an internal lane's speed on entering it: 6.6 m/s on right turns),
-            # which would otherwise read as a hard brake that the positions do not show
+            dx, dy = xy[:, 0] - prev_xy[:, 0], xy[:, 1] - prev_xy[:, 1]
+            along = dx * np.cos(heading) + dy * np.sin(heading)
+            side = -dx * np.sin(heading) + dy * np.cos(heading)
+            moved_mps = np.where(np.abs(side) > LANE_CHANGE_JUMP_M, along, np.hypot(dx, dy)) / dt
             differs = np.abs(np.nan_to_num(speed - moved_mps, nan=0.0)) > DISPLACEMENT_NOISE_MPS
-            executed = np.where(differs, moved_mps, speed)
-            decel = (self._prev_speed[slots] - executed) / dt
+            newly = differs & ~self._placed[slots]
+            self._placed[slots] |= differs
+            executed = np.where(self._placed[slots] & np.isfinite(moved_mps), moved_mps, speed)
+            # the step a vehicle turns out placed compares displacement with displacement (its
+            # reported speed before was not its motion either)
+            decel = np.where(newly, self._prev_moved[slots] - moved_mps,
+                             self._prev_speed[slots] - executed) / dt
+            self._prev_moved[slots] = moved_mps
             # ">= threshold" up to float noise: SUMO brakes at exactly emergencyDecel and warns for it
             abrupt_now = np.nan_to_num(decel, nan=0.0) >= self.abrupt_decel_mps2 - 1e-6
             self.abrupt_decelerations += int((abrupt_now & ~self._abrupt[slots]).sum())

@@ -15,6 +15,7 @@ from planner_node.confirmation import (
     ConfirmationSettings,
     MapIndex,
     confirm,
+    priority_key,
 )
 from tests.planner_node.planner_doubles import crossing_map, snapshot, south, west
 
@@ -68,6 +69,9 @@ def test_vehicle_inside_the_junction_and_on_exit_lane():
     assert excluded == []
     (j,) = tasks
     assert j.along_m == pytest.approx(-5.0)      # 5 m inside the junction
-    assert j.priority_key_m == pytest.approx(-5.0 - 10.0**2 / 6.0)
+    # inside the junction: before every vehicle outside it, the furthest in first
+    assert j.priority_key_m == pytest.approx(-5.0 - 1.0e4)
+    assert priority_key(-5.0, 10.0) < priority_key(-1.0, 0.0)
+    assert priority_key(-1.0, 0.0) < priority_key(30.0, 13.89) < priority_key(1.0, 0.0)
     # on its route's last edge: released to SUMO (drives it out), an obstacle for the others
     assert [s.id for s in released] == ["x"]

@@ -169,3 +169,22 @@ def test_gap_allowance_does_not_ratchet_below_the_clearance():
     roomy = 1.58
     creep_roomy = np.stack([np.full(T, -5.0 - roomy) + np.linspace(0, 0.015, T), np.zeros(T)], axis=1)
     assert detect_conflicts(_bodies([lead, creep_roomy], [0, 0]), model).count == 0
+
+
+def test_tractrix_headings_turn_the_body_by_the_lateral_offset_over_the_length():
+    # a creeping vehicle whose front drifts 1 cm sideways per step: its rear stays put
+    xy = np.stack([np.arange(4) * 0.01, np.arange(4) * 0.01], axis=1)[None]
+    h = trajectory_headings(xy, np.array([0.0]), np.array([5.0]))
+    assert abs(h[0, 1]) < 0.01 / 5.0 * 1.01          # about e / L, not atan(e / step) = 45 deg
+    assert h[0, 1] > 0
+    # following a straight line, the tractrix is the line's direction
+    line = np.stack([np.arange(10) * 1.0, np.arange(10) * 1.0], axis=1)[None]
+    h = trajectory_headings(line, np.array([np.pi / 4]), np.array([5.0]))
+    assert np.allclose(h, np.pi / 4)
+    # batch and single-row paths agree
+    rng = np.random.default_rng(0)
+    xy = np.cumsum(rng.normal(size=(6, 64, 2)) * 0.3 + [0.5, 0.1], axis=1)
+    h0 = rng.normal(size=6)
+    batch = trajectory_headings(xy, h0, np.full(6, 5.0))
+    single = np.stack([trajectory_headings(xy[i:i + 1], h0[i:i + 1], np.full(1, 5.0))[0] for i in range(6)])
+    assert np.allclose(batch, single, atol=1e-12)

@@ -81,6 +81,14 @@ def test_stuck_vehicle_is_promoted_and_the_other_yields():
     mover = _line(-20, 0, 10, 0)
     paths = [np.array([[-20, 0], [200, 0]]), np.array([[10, 0], [200, 0]])]
     res = _resolve([mover, standing], [True, True], paths, [10, 0], [0, 0], [0, 1])
+    # a standing vehicle not yet committed is an obstacle (its hardest stop) for the mover already
+    assert res.promotions == 0
+    assert res.source[0] == SOURCE_YIELD
+    assert verify(res.xy, np.zeros(2), np.full(2, 5.0), np.full(2, 1.8), FootprintModel()) == 0
+    # a slow (3 m/s) vehicle ahead is no obstacle before it commits; the mover's sample runs into it,
+    # so it cannot avoid the mover by any profile and is promoted in front of it
+    slow = _line(10, 0, 3, 0)
+    res = _resolve([mover, slow], [True, True], paths, [10, 3], [0, 0], [0, 1])
     assert res.promotions >= 1
     assert res.source[0] == SOURCE_YIELD
     assert verify(res.xy, np.zeros(2), np.full(2, 5.0), np.full(2, 1.8), FootprintModel()) == 0

@@ -146,3 +146,28 @@ def test_an_invalid_sample_is_never_executed():
     (tr,) = p.plan(snapshot(west("a", -30.0))).plan.trajectories
     assert tr.source == t.SOURCE_DIFFUSION
     assert np.allclose(tr.points_xy_m[:, 1], -1.6)
+
+
+def test_deterministic_cbs_does_not_depend_on_the_machine_speed():
+    """cbs_deterministic: only cbs_max_expansions bounds the search, whatever the clock says."""
+    class Slow:                          # a machine where every clock read is one second later
+        def __init__(self):
+            self.now = 0.0
+
+        def __call__(self):
+            self.now += 1.0
+            return self.now
+
+    states = snapshot(west("a", -30.0), south("b", -32.0), step=8)
+    plans = []
+    for clock in (Slow(), __import__("time").perf_counter):
+        p = Planner(PlannerConfig(cbs_deterministic=True), SpeedScaleDouble(), clock=clock)
+        p.set_map(crossing_map())
+        out = p.plan(states)
+        assert out.report.conflicts_resolved == 1 and not out.report.budget_exceeded
+        plans.append(np.stack([tr.points_xy_m for tr in out.plan.trajectories]))
+    assert np.array_equal(plans[0], plans[1])
+    # with the wall-clock budget, the slow machine runs out of it before the first expansion
+    p = Planner(PlannerConfig(), SpeedScaleDouble(), clock=Slow())
+    p.set_map(crossing_map())
+    assert p.plan(states).report.budget_exceeded

@@ -256,3 +256,47 @@ def test_reported_speed_clamped_on_an_internal_lane_is_not_a_deceleration():
     r = mc.result()
     assert r.abrupt_decelerations == 0
     assert r.max_decel_mps2 < 1.0
+
+
+def test_placed_vehicle_on_a_curve_is_measured_by_its_displacement():
+    """A moveToXY vehicle on a curved internal lane: SUMO's reported speed (along the lane shape)
+    wanders around the motion (0.8 m/s off at one step); the positions brake at <= 5.7 m/s^2. Mixing
+    the two series read as a 9 m/s^2 brake before; once placed, the displacement is the speed."""
+    mc = collector()
+    x = 0.0
+    moved = [6.54, 6.09, 5.64, 5.19, 4.62, 4.17]
+    reported = [6.54, 6.04, 5.59, 5.99, 5.09, 4.19]
+    for k, (v, rep) in enumerate(zip(moved, reported, strict=True), start=1):
+        x += v * DT
+        mc.update(snap(k, veh("a", x, 0, speed=rep)))
+    r = mc.result()
+    assert r.abrupt_decelerations == 0
+    assert r.max_decel_mps2 == pytest.approx((5.19 - 4.62) / DT)
+
+
+def test_sideways_lane_change_jump_is_not_a_speed_change():
+    """SUMO's default lane change moves a car 3.5 m sideways in one step: no longitudinal motion."""
+    mc = collector()
+    x = 0.0
+    for k in range(1, 12):
+        x += 10.0 * DT
+        y = 3.5 if k >= 6 else 0.0
+        speed = 10.0 if k != 3 else 11.0          # one disagreement makes the vehicle count as placed
+        mc.update(snap(k, veh("a", x, y, speed=speed)))
+    r = mc.result()
+    assert r.abrupt_decelerations == 0 and r.max_decel_mps2 < 1e-6
+
+
+def test_turning_vehicle_whose_body_axis_lags_its_motion_is_not_braking():
+    """In a tight turn the body axis (rear following the front) and the front bumper's motion differ
+    by up to L / R: 35 degrees at R = 7 m. The speed is the displacement, not its part along the axis."""
+    mc = collector()
+    x = y = 0.0
+    for k in range(1, 12):
+        direction = 0.1 * k                            # the front turns 0.1 rad per step at 4 m/s
+        x += 4.0 * DT * math.cos(direction)
+        y += 4.0 * DT * math.sin(direction)
+        heading = direction - 0.6                      # the body axis lags by 0.6 rad (34 deg)
+        mc.update(snap(k, veh("a", x, y, heading=heading, speed=5.0)))   # SUMO reports 5: placed
+    r = mc.result()
+    assert r.abrupt_decelerations == 0 and r.max_decel_mps2 < 1e-6

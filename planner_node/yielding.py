@@ -1,0 +1,170 @@
+"""Yielding along the path: the fallback's car-following profile (pure numpy, no ROS).
+
+A vehicle whose diffusion sample conflicts with trajectories already committed (by vehicles of
+higher priority) keeps its path and changes only its speed: ``follow_profile`` returns the fastest
+progress s(t) along the path that stays behind every blocker. Blockers are the committed bodies
+the vehicle's own wish (its sample's speed profile, or accelerating to the speed limit) runs into;
+``blocker_ceilings`` turns their committed corners into a ceiling C(t) on the vehicle's front-bumper
+arc length: the nearest blocker corner lying on the path (within half the vehicle's width plus the
+footprint gap of its centreline), minus the gap and a buffer.
+
+The forward pass is Gipps' safe speed against that ceiling: at every step the vehicle must be
+able to stop at ``decel_mps2`` before E(t+1) = min over t' > t of [C(t') + the blocker's stopping
+distance when it moves along the path] (the min over the future makes a crossing vehicle's window
+a stop line until it has passed). Speeds stay within +``accel_mps2``, -``max_decel_mps2`` per
+step and the speed limit. The result is only a candidate: the fallback checks it against
+everything committed (exact footprints, all steps) before it is executed.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class FollowLimits:
+    accel_mps2: float = 2.6          # SUMO passenger default
+    decel_mps2: float = 4.5          # braking the safe speed plans with (SUMO's default decel)
+    max_decel_mps2: float = 8.0      # per-step floor (abrupt is > 9)
+    buffer_m: float = 0.5            # spacing kept on top of the footprint gap
+    aligned_cos: float = 0.7         # a blocker heading within ~45 deg of the path is a leader
+    lateral_accel_mps2: float = 4.0  # curve speed cap sqrt(a_lat R), as in the prior's training data
+    curve_decel_mps2: float = 2.0    # braking before a curve
+
+    def __post_init__(self) -> None:
+        for name in ("accel_mps2", "decel_mps2", "max_decel_mps2", "lateral_accel_mps2", "curve_decel_mps2"):
+            v = getattr(self, name)
+            if not (v > 0 and math.isfinite(v)):
+                raise ValueError(f"FollowLimits.{name} must be positive and finite, got {v}")
+        if self.max_decel_mps2 > 9.0 or self.max_decel_mps2 < self.decel_mps2:
+            raise ValueError("FollowLimits.max_decel_mps2 must be in [decel_mps2, 9] (abrupt is > 9 m/s^2)")
+        if self.buffer_m < 0:
+            raise ValueError(f"FollowLimits.buffer_m must be >= 0, got {self.buffer_m}")
+
+
+def arc_lengths(path_xy: np.ndarray) -> np.ndarray:
+    seg = np.hypot(*np.diff(path_xy, axis=0).T)
+    return np.concatenate([[0.0], np.cumsum(seg)])
+
+
+def project(path_xy: np.ndarray, cum: np.ndarray,
+            pts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Arc length, lateral distance and path tangent (unit) of the nearest path point of each point
+    (nearest vertex first, then the better of its two segments: exact for paths sampled densely
+    compared with their curvature, as the planner's 1 m reference paths are)."""
+    flat = pts.reshape(-1, 2)
+    m, p = flat.shape[0], path_xy.shape[0]
+    shape = pts.shape[:-1]
+    sq = (path_xy * path_xy).sum(-1)
+    d2v = sq[None, :] - 2.0 * flat @ path_xy.T                        # (m, P) up to |x|^2
+    kv = d2v.argmin(axis=1)
+    best_s = np.zeros(m)
+    best_d2 = np.full(m, np.inf)
+    best_tan = np.zeros((m, 2))
+    for seg in (np.clip(kv - 1, 0, p - 2), np.clip(kv, 0, p - 2)):
+        a, b = path_xy[seg], path_xy[seg + 1]
+        d = b - a
+        l2 = np.maximum((d * d).sum(-1), 1e-12)
+        u = np.clip(((flat - a) * d).sum(-1) / l2, 0.0, 1.0)
+        e = flat - a - u[:, None] * d
+        d2 = (e * e).sum(-1)
+        better = d2 < best_d2
+        best_d2 = np.where(better, d2, best_d2)
+        best_s = np.where(better, cum[seg] + u * np.sqrt(l2), best_s)
+        best_tan = np.where(better[:, None], d / np.sqrt(l2)[:, None], best_tan)
+    return best_s.reshape(shape), np.sqrt(best_d2).reshape(shape), best_tan.reshape((*shape, 2))
+
+
+def blocker_ceilings(path_xy: np.ndarray, s_start_m: float, corners: np.ndarray, headings_rad: np.ndarray,
+                     speeds_mps: np.ndarray, half_width_m: float, gap_m: float,
+                     limits: FollowLimits) -> np.ndarray:
+    """(K, T) ceiling each blocker puts on the front bumper's arc length (relative to ``s_start_m``)
+    at each step; ``inf`` where it is not on the path ahead.
+
+    ``corners`` (K, T, 4, 2), ``headings_rad`` and ``speeds_mps`` (K, T): the blockers' committed
+    bodies. A body counts where one of its corners lies within ``half_width_m + gap_m`` of the path
+    and not behind the vehicle's front; a blocker moving along the path (heading within
+    ``aligned_cos``) adds its stopping distance at ``decel_mps2`` (Gipps).
+    """
+    coarse = path_xy[::2] if len(path_xy) > 4 else path_xy             # 2 m vertices for the search
+    cum = arc_lengths(coarse)
+    s, lat, tangent = project(coarse, cum, corners)                   # (K, T, 4)
+    relevant = (lat <= half_width_m + gap_m) & (s >= s_start_m - 0.5)
+    masked = np.where(relevant, s, np.inf)
+    k_near = masked.argmin(axis=2)                                     # (K, T)
+    s_min = np.take_along_axis(masked, k_near[..., None], axis=2)[..., 0]
+    tan = np.take_along_axis(tangent, k_near[..., None, None], axis=2)[:, :, 0]
+    cos = tan[..., 0] * np.cos(headings_rad) + tan[..., 1] * np.sin(headings_rad)
+    along = np.where(cos >= limits.aligned_cos, np.maximum(speeds_mps, 0.0) * cos, 0.0)
+    return s_min - s_start_m - gap_m - limits.buffer_m + along ** 2 / (2 * limits.decel_mps2)
+
+
+def effective_ceiling(ceilings: np.ndarray) -> np.ndarray:
+    """(T,) E(t) = min over blockers and over t' >= t: the future bounds the present."""
+    c = ceilings.min(axis=0)
+    return np.minimum.accumulate(c[::-1])[::-1]
+
+
+def curve_speed_envelope(path_xy: np.ndarray, s_start_m: float,
+                         limits: FollowLimits) -> tuple[np.ndarray, np.ndarray]:
+    """(arc lengths relative to ``s_start_m``, speed cap) along the path: sqrt(a_lat / curvature),
+    reached by braking at ``curve_decel_mps2`` before the curve (the training data's rule)."""
+    cum = arc_lengths(path_xy)
+    d = np.diff(path_xy, axis=0)
+    heading = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
+    seg = np.maximum(np.diff(cum), 1e-6)
+    kappa = np.zeros(len(path_xy))
+    if len(heading) > 1:
+        # turn over about 3 m of path (the 1 m polyline's vertices carry rounding kinks)
+        k = np.abs(np.diff(heading)) / (0.5 * (seg[1:] + seg[:-1]))
+        kappa[1:-1] = np.convolve(k, np.ones(3) / 3, mode="same")
+    cap = np.sqrt(limits.lateral_accel_mps2 / np.maximum(kappa, 1e-9))
+    # backward pass: the cap ahead bounds the speed here
+    env = cap.copy()
+    for i in range(len(env) - 2, -1, -1):
+        env[i] = min(env[i], math.sqrt(env[i + 1] ** 2 + 2 * limits.curve_decel_mps2 * (cum[i + 1] - cum[i])))
+    return cum - s_start_m, env
+
+
+def follow_profile(v0_mps: float, v_limit_mps: float, v_wish_mps: np.ndarray | None, ceiling_m: np.ndarray,
+                   dt_s: float, limits: FollowLimits,
+                   envelope: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+    """(T,) arc length travelled from the start, the fastest progress that respects the ceiling
+    (and the curve-speed ``envelope`` over arc length, when given)."""
+    t_n = len(ceiling_m)
+    a, b, b_max = limits.accel_mps2, limits.decel_mps2, limits.max_decel_mps2
+    v = max(float(v0_mps), 0.0)
+    v_lim = max(float(v_limit_mps), v)
+    if envelope is not None:       # plain floats: s only grows, so one pointer walks the envelope
+        env_s, env_v = envelope[0].tolist(), envelope[1].tolist()
+        last = len(env_s) - 1
+    j = 0
+    s = 0.0
+    out = np.empty(t_n)
+    out[0] = 0.0
+    bd = b * dt_s / 2
+    for k in range(t_n - 1):
+        # b dt^2 / 8: the discrete stop's last partial step travels more than the continuous one
+        g = float(ceiling_m[k + 1]) - s - v * dt_s / 2 - b * dt_s * dt_s / 8
+        v_safe = (-bd + math.sqrt(bd * bd + 2 * b * g)) if g > 0 else 0.0
+        v_n = min(v + a * dt_s, v_lim, v_safe)
+        if envelope is not None:
+            x = s + v * dt_s
+            while j < last and env_s[j + 1] <= x:
+                j += 1
+            if j >= last or x <= env_s[j]:
+                cap = env_v[min(j, last)]
+            else:
+                u = (x - env_s[j]) / (env_s[j + 1] - env_s[j])
+                cap = env_v[j] + u * (env_v[j + 1] - env_v[j])
+            v_n = min(v_n, max(cap, v - b * dt_s))
+        if v_wish_mps is not None:
+            v_n = min(v_n, float(v_wish_mps[k + 1]))
+        v_n = max(v_n, v - b_max * dt_s, 0.0)
+        s += (v + v_n) * dt_s / 2
+        v = v_n
+        out[k + 1] = s
+    return out
