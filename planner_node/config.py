@@ -50,6 +50,7 @@ class PlannerConfig:
     follow_fallback: bool = True       # car-following along the path before the stop ladder (yielding.py)
     follow_buffer_m: float = 0.5       # spacing kept behind a blocker on top of the footprint gap
     box_rule: bool = True              # no waiting inside the junction: yield at the stop line (fallback.py)
+    box_free_speed_mps: float = 3.0    # box rule: ending the horizon inside slower than this is waiting
     slow_obstacle_mps: float = 2.0     # uncommitted vehicles this slow are obstacles in the walk (< 0: off)
     promotions_per_vehicle: float = 0.5  # fallback promotions per planned vehicle and query (at least 12)
     # path confirmation

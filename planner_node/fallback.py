@@ -133,7 +133,7 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
             max_total_promotions: int = 12, ref_paths: list[np.ndarray] | None = None,
             follow: yielding.FollowLimits | None = None, follow_iters: int = 3,
             entry_m: np.ndarray | None = None, exit_m: np.ndarray | None = None,
-            slow_obstacle_mps: float = SLOW_MPS) -> Resolution:
+            slow_obstacle_mps: float = SLOW_MPS, box_free_speed_mps: float = BOX_FREE_SPEED_MPS) -> Resolution:
     """See the module docstring. With ``follow`` and ``ref_paths`` (each vehicle's reference path),
     a vehicle whose sample is not clear first tries the car-following profile along its reference
     path behind the committed trajectories it runs into (``SOURCE_FOLLOW``, up to ``follow_iters``
@@ -156,7 +156,7 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
         if s_end is None:
             s_end = float(yielding.project(path, cum, xy[-1][None])[0][0]) - s0
         v_end = float(np.hypot(*(xy[-1] - xy[-2]))) / dt_s
-        return entry_m[v] - STOP_LINE_M < s_end < exit_m[v] + length_m[v] and v_end < BOX_FREE_SPEED_MPS
+        return entry_m[v] - STOP_LINE_M < s_end < exit_m[v] + length_m[v] and v_end < box_free_speed_mps
 
     def one_body(xy: np.ndarray, v: int) -> tuple[Bodies, tuple[np.ndarray, np.ndarray]]:
         b = body_disks(xy[None], trajectory_headings(xy[None], heading0_rad[v:v + 1], length_m[v:v + 1]),

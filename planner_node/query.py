@@ -327,7 +327,7 @@ class Planner:
                          follow=cfg.follow_limits() if cfg.follow_fallback else None,
                          entry_m=np.array([task.along_m for task in tasks]) if cfg.box_rule else None,
                          exit_m=np.array([task.exit_m for task in tasks]) if cfg.box_rule else None,
-                         slow_obstacle_mps=cfg.slow_obstacle_mps)
+                         slow_obstacle_mps=cfg.slow_obstacle_mps, box_free_speed_mps=cfg.box_free_speed_mps)
         verified = fb.verify(res.xy, heading0, length, width, footprint, obstacles=obstacles)
         stages.append(("fallback_verify", (self.clock() - t0) * 1e3))
         return self._outcome(snapshot, plan_id, tasks, res.xy, res.source, excluded, found,

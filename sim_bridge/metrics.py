@@ -18,12 +18,16 @@ Definitions (docs/scenarios-and-metrics.md has the reasoning):
 - abrupt decelerations: (v_prev - v) / dt at or above ``abrupt_decel_mps2`` (9 m/s^2, SUMO's
   passenger emergencyDecel: SUMO-driven cars brake at exactly that cap in an emergency, so a strict
   ">" would count them by float rounding), counted once per episode per vehicle, with v the
-  EXECUTED speed: SUMO's speed, replaced by displacement / dt where the two differ by more than
-  ``DISPLACEMENT_NOISE_MPS``. After moveToXY SUMO's reported speed never drops faster than
-  9 m/s^2 even when the placement does, and on entering a junction-internal lane it is clamped to
-  that lane's speed (lower than the motion), so only the displacement shows the executed motion;
-  for SUMO-driven cars the displacement is too noisy at lane transitions (up to ~0.34 m/s) to use
-  directly.
+  EXECUTED speed: SUMO's speed while it agrees with the displacement / dt; from the first step
+  where the two differ by more than ``DISPLACEMENT_NOISE_MPS`` the vehicle counts as placed (by
+  moveToXY) and its displacement / dt is its speed (that first step compares displacement with
+  displacement). After moveToXY SUMO's reported speed never drops faster than 9 m/s^2 even when
+  the placement does, on entering a junction-internal lane it is clamped to that lane's speed, and
+  on curved internal lanes it is measured along the lane shape, so only the displacement shows the
+  executed motion; mixing the two series step by step read 0.5 m/s differences as 9 m/s^2 brakes.
+  A sideways jump of more than ``LANE_CHANGE_JUMP_M`` in one step (SUMO's instantaneous lane
+  change) counts only its part along the heading. For SUMO-driven cars the displacement is noisy at
+  lane transitions (up to ~0.34 m/s), below the threshold that marks a vehicle placed.
 """
 
 from __future__ import annotations
