@@ -133,7 +133,8 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
             max_total_promotions: int = 12, ref_paths: list[np.ndarray] | None = None,
             follow: yielding.FollowLimits | None = None, follow_iters: int = 3,
             entry_m: np.ndarray | None = None, exit_m: np.ndarray | None = None,
-            slow_obstacle_mps: float = SLOW_MPS, box_free_speed_mps: float = BOX_FREE_SPEED_MPS) -> Resolution:
+            slow_obstacle_mps: float = SLOW_MPS,
+            box_free_speed_mps: float = BOX_FREE_SPEED_MPS) -> Resolution:
     """See the module docstring. With ``follow`` and ``ref_paths`` (each vehicle's reference path),
     a vehicle whose sample is not clear first tries the car-following profile along its reference
     path behind the committed trajectories it runs into (``SOURCE_FOLLOW``, up to ``follow_iters``
