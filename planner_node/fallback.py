@@ -2,15 +2,17 @@
 
 ``resolve(...)`` walks the vehicles in priority order (``priority_order``: index 0 goes first) and
 commits one trajectory per vehicle so that each committed trajectory is conflict-free against
-everything committed before it (and against fixed obstacles: vehicles that could not be planned,
-predicted at constant velocity). A vehicle keeps its diffusion sample when that sample is valid and
-clear; otherwise it yields: it follows its path (its sample's geometry when usable, else its
-reference path) with the gentlest speed profile from ``profiles`` that is clear. Stopping profiles
-end at rest inside the horizon, so a yielding vehicle never ends the horizon moving towards the
-conflict it avoids. When even the hardest stop is not clear (something will hit the vehicle from
-behind or it is already standing in another's way), the vehicle is promoted in front of the
-vehicles it conflicts with and the walk resumes from there, so those vehicles yield to it; after
-``max_promotions`` the hardest stop is kept and the pair is reported unresolved.
+everything committed before it, against fixed obstacles (vehicles that could not be planned,
+predicted at constant velocity) and against the slow vehicles not committed yet (their hardest
+stop: they cannot get out of the way). A vehicle keeps its diffusion sample when that sample is
+valid, clear and not against the box rule; otherwise it yields along its path: first with the
+car-following profile of ``planner_node.yielding`` behind what it runs into (``SOURCE_FOLLOW``),
+else with the gentlest clear speed profile from ``profiles`` (``SOURCE_YIELD``: keep going, slow
+down, stop; stopping profiles end at rest inside the horizon). When even the hardest stop is not
+clear (something will hit the vehicle from behind or it already stands in another's way), the
+vehicle is promoted in front of the vehicles it conflicts with and the walk resumes from there, so
+those vehicles yield to it; after ``max_promotions`` the hardest stop is kept and the pair is
+reported unresolved.
 
 By construction the committed set is pairwise conflict-free except for reported unresolved pairs;
 ``verify`` re-checks the whole set with ``detect_conflicts`` independently of the walk.
@@ -171,7 +173,6 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
             yielding.project(path, cum, start_xy[v][None])[0][0])
         # a car-following policy of its own (not the rejected sample's speeds, which may wait for
         # nothing): accelerate to the limit, slow for curves, stay behind the blockers
-        wish = None
         env = yielding.curve_speed_envelope(path, s0, follow)
         ceiling = np.full(t, np.inf)
         blockers = np.zeros(k, dtype=bool)
@@ -179,7 +180,7 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
         stop_line = None
         soft_seen: list[int] = []
         for _ in range(follow_iters + 2):
-            s_rel = yielding.follow_profile(v0_mps[v], v_limit_mps[v], wish, ceiling, dt_s, follow, env)
+            s_rel = yielding.follow_profile(v0_mps[v], v_limit_mps[v], None, ceiling, dt_s, follow, env)
             xy = points_along(path, s0 + s_rel)
             xy += start_xy[v] - xy[0]
             if stop_line is None and blocks_box(v, xy, path, cum, s0, s_rel[-1]):

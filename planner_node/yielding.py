@@ -3,7 +3,7 @@
 A vehicle whose diffusion sample conflicts with trajectories already committed (by vehicles of
 higher priority) keeps its path and changes only its speed: ``follow_profile`` returns the fastest
 progress s(t) along the path that stays behind every blocker. Blockers are the committed bodies
-the vehicle's own wish (its sample's speed profile, or accelerating to the speed limit) runs into;
+the vehicle runs into when it accelerates to the speed limit (``v_wish_mps`` can cap it further);
 ``blocker_ceilings`` turns their committed corners into a ceiling C(t) on the vehicle's front-bumper
 arc length: the nearest blocker corner lying on the path (within half the vehicle's width plus the
 footprint gap of its centreline), minus the gap and a buffer.
