@@ -49,6 +49,7 @@ class PlannerConfig:
     fallback_emergency_decel_mps2: float = 8.0
     follow_fallback: bool = True       # car-following along the path before the stop ladder (yielding.py)
     follow_buffer_m: float = 0.5       # spacing kept behind a blocker on top of the footprint gap
+    follow_max_decel_mps2: float = 6.0  # per-step braking floor of the car-following profile
     box_rule: bool = True              # no waiting inside the junction: yield at the stop line (fallback.py)
     box_free_speed_mps: float = 3.0    # box rule: ending the horizon inside slower than this is waiting
     slow_obstacle_mps: float = 2.0     # uncommitted vehicles this slow are obstacles in the walk (< 0: off)
@@ -119,7 +120,7 @@ class PlannerConfig:
 
     def follow_limits(self) -> FollowLimits:
         return FollowLimits(decel_mps2=self.fallback_max_decel_mps2,
-                            max_decel_mps2=self.fallback_emergency_decel_mps2, buffer_m=self.follow_buffer_m)
+                            max_decel_mps2=self.follow_max_decel_mps2, buffer_m=self.follow_buffer_m)
 
     def max_total_promotions(self, n_vehicles: int) -> int:
         return max(12, round(self.promotions_per_vehicle * n_vehicles))

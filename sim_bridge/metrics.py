@@ -26,8 +26,8 @@ Definitions (docs/scenarios-and-metrics.md has the reasoning):
   on curved internal lanes it is measured along the lane shape, so only the displacement shows the
   executed motion; mixing the two series step by step read 0.5 m/s differences as 9 m/s^2 brakes.
   A sideways jump of more than ``LANE_CHANGE_JUMP_M`` in one step (SUMO's instantaneous lane
-  change) counts only its part along the heading. For SUMO-driven cars the displacement is noisy at
-  lane transitions (up to ~0.34 m/s), below the threshold that marks a vehicle placed.
+  change) counts only its part along the heading. SUMO-driven cars whose displacement differs at a
+  lane transition (up to ~0.34 m/s) count as placed too: their displacement is their motion.
 """
 
 from __future__ import annotations
@@ -43,9 +43,12 @@ from dsip_ros.types import IntersectionMap, StateSnapshot
 GAP_THRESHOLD_M = 1.5
 ABRUPT_DECEL_MPS2 = 9.0
 TIMESERIES_PERIOD_S = 10.0
-# |displacement / dt - SUMO speed| reaches ~0.34 m/s for SUMO-driven cars at lane transitions (lane
-# lengths differ from their shape lengths), measured on 4- and 8-lane MedD
-DISPLACEMENT_NOISE_MPS = 0.5
+# a reported speed this far from displacement / dt marks a vehicle as placed (its displacement is its
+# speed from then on). SUMO-driven cars reach ~0.34 m/s at lane transitions (lane lengths differ from
+# their shape lengths; 4- and 8-lane MedD) and then count as placed too, which is harmless: their
+# displacement is their motion. Vehicles moved by moveToXY differ by ~0.3 m/s in the first step of a
+# new plan, which 0.5 m/s missed (a 6 m/s^2 planned brake then read as 9 m/s^2).
+DISPLACEMENT_NOISE_MPS = 0.2
 LANE_CHANGE_JUMP_M = 1.0   # sideways per step: SUMO's instantaneous lane change (lanes are >= 3 m apart)
 _BROAD_MARGIN_M = 3.0   # pairs are examined exactly when their footprints may be within this
 

@@ -178,12 +178,12 @@ def test_abrupt_decelerations_count_episodes_of_the_executed_motion():
 
 
 def test_displacement_noise_of_sumo_positions_is_not_a_deceleration():
-    """SUMO-driven car at a constant 10 m/s whose positions jitter by up to 0.3 m/s x dt."""
+    """SUMO-driven car at a constant 10 m/s whose positions jitter by up to 0.15 m/s x dt."""
     mc = collector()
     rng = np.random.default_rng(2)
     x = 0.0
     for k in range(1, 200):
-        x += (10.0 + rng.uniform(-0.3, 0.3)) * DT
+        x += (10.0 + rng.uniform(-0.15, 0.15)) * DT
         mc.update(snap(k, veh("a", x, 0, speed=10.0)))
     r = mc.result()
     assert r.abrupt_decelerations == 0 and r.max_decel_mps2 == pytest.approx(0.0)
@@ -300,3 +300,29 @@ def test_turning_vehicle_whose_body_axis_lags_its_motion_is_not_braking():
         mc.update(snap(k, veh("a", x, y, heading=heading, speed=5.0)))   # SUMO reports 5: placed
     r = mc.result()
     assert r.abrupt_decelerations == 0 and r.max_decel_mps2 < 1e-6
+
+
+def test_lane_transition_blip_of_a_sumo_driven_car_is_no_abrupt_deceleration():
+    """SUMO's displacement differs by 0.34 m/s at a lane transition: the car counts as placed from
+    then on, and the blip (3.4 m/s^2 each way) stays far below the abrupt threshold."""
+    mc = collector()
+    x = 0.0
+    for k in range(1, 40):
+        x += (10.0 + (0.34 if k == 20 else 0.0)) * DT
+        mc.update(snap(k, veh("a", x, 0, speed=10.0)))
+    r = mc.result()
+    assert r.abrupt_decelerations == 0 and r.max_decel_mps2 == pytest.approx(3.4, abs=1e-6)
+
+
+def test_first_step_of_a_new_plan_reads_the_displacement():
+    """moveToXY car braking at 6 m/s^2 whose reported speed is 0.3 m/s high in one step (the first
+    step of a new plan): 0.5 m/s of tolerance read it as a 9 m/s^2 brake."""
+    mc = collector()
+    x = 0.0
+    moved = [4.69, 4.09, 3.48, 2.95, 2.65, 2.05, 1.45]
+    reported = [4.69, 4.09, 3.48, 2.94, 2.97, 2.07, 1.45]
+    for k, (v, rep) in enumerate(zip(moved, reported, strict=True), start=1):
+        x += v * DT
+        mc.update(snap(k, veh("a", x, 0, speed=rep)))
+    r = mc.result()
+    assert r.abrupt_decelerations == 0 and r.max_decel_mps2 == pytest.approx(6.1, abs=0.01)
