@@ -28,7 +28,7 @@ import numpy as np
 class FollowLimits:
     accel_mps2: float = 2.6          # SUMO passenger default
     decel_mps2: float = 4.5          # braking the safe speed plans with (SUMO's default decel)
-    max_decel_mps2: float = 8.0      # per-step floor (abrupt is > 9)
+    max_decel_mps2: float = 6.0      # per-step floor (abrupt is >= 9; SUMO places cars a few cm off)
     buffer_m: float = 0.5            # spacing kept on top of the footprint gap
     aligned_cos: float = 0.7         # a blocker heading within ~45 deg of the path is a leader
     lateral_accel_mps2: float = 4.0  # curve speed cap sqrt(a_lat R), as in the prior's training data
