@@ -161,16 +161,21 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
         v_end = float(np.hypot(*(xy[-1] - xy[-2]))) / dt_s
         return entry_m[v] - STOP_LINE_M < s_end < exit_m[v] + length_m[v] and v_end < box_free_speed_mps
 
+    def path_frame(v: int) -> tuple[np.ndarray, np.ndarray, float]:
+        """Vehicle v's reference path, its arc lengths, and the arc length of v's start on it."""
+        path = np.asarray(ref_paths[v], dtype=float)
+        cum = yielding.arc_lengths(path)
+        s0 = 0.0 if np.array_equal(path[0], start_xy[v]) else float(
+            yielding.project(path, cum, start_xy[v][None])[0][0])
+        return path, cum, s0
+
     def one_body(xy: np.ndarray, v: int) -> tuple[Bodies, tuple[np.ndarray, np.ndarray]]:
         b = body_disks(xy[None], trajectory_headings(xy[None], heading0_rad[v:v + 1], length_m[v:v + 1]),
                        length_m[v:v + 1], width_m[v:v + 1], d)
         return b, chunk_boxes(b, model)
 
     def try_follow(v: int, k: int, committed: Bodies, committed_boxes) -> tuple | None:
-        path = np.asarray(ref_paths[v], dtype=float)
-        cum = yielding.arc_lengths(path)
-        s0 = 0.0 if np.array_equal(path[0], start_xy[v]) else float(
-            yielding.project(path, cum, start_xy[v][None])[0][0])
+        path, cum, s0 = path_frame(v)
         # a car-following policy of its own (not the rejected sample's speeds, which may wait for
         # nothing): accelerate to the limit, slow for curves, stay behind the blockers
         env = yielding.curve_speed_envelope(path, s0, follow)
@@ -247,10 +252,7 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
     sample_blocks_box = np.zeros(n, dtype=bool)
     if box:
         for v in np.nonzero(candidate_ok & (np.asarray(entry_m) > STOP_LINE_M))[0]:
-            path = np.asarray(ref_paths[v], dtype=float)
-            cum = yielding.arc_lengths(path)
-            s0 = float(yielding.project(path, cum, start_xy[v][None])[0][0])
-            sample_blocks_box[v] = blocks_box(v, candidates[v], path, cum, s0)
+            sample_blocks_box[v] = blocks_box(v, candidates[v], *path_frame(v))
     # slow vehicles not committed yet cannot get out of the way: their hardest stop along their path
     # (nearly where they stand) is an obstacle for everything committed before them, so that no
     # earlier commitment drives into a vehicle that can do nothing about it (found as unresolved

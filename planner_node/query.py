@@ -132,6 +132,7 @@ class Planner:
         self.queries = 0
         self._footprint = config.footprint()
         self._profiles = config.fallback_profiles()
+        self._follow = config.follow_limits() if config.follow_fallback else None
         self._last_positions: tuple[int, dict[str, tuple[float, float]]] | None = None
 
     def note_positions(self, step: int, positions: dict[str, tuple[float, float]]) -> None:
@@ -324,7 +325,7 @@ class Planner:
                          order, footprint, cfg.time_step_s, self._profiles, obstacles=obstacles,
                          max_total_promotions=cfg.max_total_promotions(n),
                          ref_paths=[task.path_xy_m for task in tasks],
-                         follow=cfg.follow_limits() if cfg.follow_fallback else None,
+                         follow=self._follow,
                          entry_m=np.array([task.along_m for task in tasks]) if cfg.box_rule else None,
                          exit_m=np.array([task.exit_m for task in tasks]) if cfg.box_rule else None,
                          slow_obstacle_mps=cfg.slow_obstacle_mps, box_free_speed_mps=cfg.box_free_speed_mps)
