@@ -14,6 +14,7 @@ from planner_node.cbs import CbsSettings
 from planner_node.confirmation import ConfirmationSettings
 from planner_node.conflicts import FootprintModel
 from planner_node.fallback import FallbackProfiles
+from planner_node.reservation import ReservationSettings
 from planner_node.yielding import FollowLimits
 
 LOW_LEVEL_KINDS = ("diffusion", "guidance_only")
@@ -50,7 +51,9 @@ class PlannerConfig:
     follow_fallback: bool = True       # car-following along the path before the stop ladder (yielding.py)
     follow_buffer_m: float = 0.5       # spacing kept behind a blocker on top of the footprint gap
     follow_max_decel_mps2: float = 6.0  # per-step braking floor of the car-following profile
-    box_rule: bool = True              # no waiting inside the junction: yield at the stop line (fallback.py)
+    start_assist_mps: float = 2.0      # slower (or admitted): a sample slower than following yields (<0: off)
+    reservation: bool = True           # conflict-zone reservations, first come first served (reservation.py)
+    box_rule: bool = True              # without reservations: no waiting inside the junction (fallback.py)
     box_free_speed_mps: float = 3.0    # box rule: ending the horizon inside slower than this is waiting
     slow_obstacle_mps: float = 2.0     # uncommitted vehicles this slow are obstacles in the walk (< 0: off)
     promotions_per_vehicle: float = 0.5  # fallback promotions per planned vehicle and query (at least 12)
@@ -97,6 +100,7 @@ class PlannerConfig:
         self.cbs()
         self.fallback_profiles()
         self.confirmation()
+        self.reservation_settings()
 
     @property
     def horizon_s(self) -> float:
@@ -121,6 +125,10 @@ class PlannerConfig:
     def follow_limits(self) -> FollowLimits:
         return FollowLimits(decel_mps2=self.fallback_max_decel_mps2,
                             max_decel_mps2=self.follow_max_decel_mps2, buffer_m=self.follow_buffer_m)
+
+    def reservation_settings(self) -> ReservationSettings:
+        return ReservationSettings(gap_m=self.clearance_m + self.safety_margin_m,
+                                   hold_decel_mps2=self.follow_max_decel_mps2)
 
     def max_total_promotions(self, n_vehicles: int) -> int:
         return max(12, round(self.promotions_per_vehicle * n_vehicles))

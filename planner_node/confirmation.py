@@ -81,6 +81,7 @@ class VehicleTask:
     priority_key_m: float        # smaller = goes first (see confirm())
     along_m: float = 0.0         # arc length to the junction entry (lane order of followers)
     exit_m: float = 0.0          # arc length to the junction exit (negative once left)
+    lanes: tuple[str, ...] = ()  # the lane chain from the current lane on (planner_node.reservation)
 
 
 @dataclass(frozen=True)
@@ -127,6 +128,7 @@ class _Chain:
     destination: np.ndarray
     speed_limit_mps: float  # the road's limit: the highest of the chain's lanes (see confirm())
     entry_s: float = 0.0    # arc length where the chain enters the junction (first internal lane)
+    lanes: tuple[str, ...] = ()
 
 
 class MapIndex:
@@ -221,7 +223,7 @@ class MapIndex:
             dest[1] = min(max(dest[1], self.bounds[1]), self.bounds[3])
             limit = max((self.lanes[lid].speed_limit_mps for lid in lanes), default=0.0)
             result = _Chain(path=path, cum=cum, exit_s=exit_s, destination=dest, speed_limit_mps=float(limit),
-                            entry_s=entry_s if entry_s is not None else 0.0)
+                            entry_s=entry_s if entry_s is not None else 0.0, lanes=tuple(lanes))
             break
         self._chains[key] = result
         return result
@@ -301,5 +303,6 @@ def confirm(snapshot: StateSnapshot, index: MapIndex, settings: ConfirmationSett
             priority_key_m=priority_key(chain.entry_s - s0, v0),
             along_m=float(chain.entry_s - s0),
             exit_m=float(chain.exit_s - s0),
+            lanes=chain.lanes,
         ))
     return Confirmation(tasks=tasks, excluded=excluded, released=released)

@@ -64,17 +64,25 @@ class FootprintModel:
         return (dist < self.gap_m) & (shrinking | below_clearance) & (steps >= 1)
 
 
+TRAIL_FRACTION = 0.6    # the trailing point of the tractrix headings, as a fraction of the length
+
+
 def trajectory_headings(xy: np.ndarray, start_heading_rad: np.ndarray, length_m: np.ndarray | None = None,
                         min_move_m: float = 1e-3) -> np.ndarray:
     """(n, T) body heading at each point of front-bumper trajectories ``xy`` (n, T, 2).
 
     With ``length_m`` (n,) the rear follows the front (a tractrix, as a car's rear axle trails its
-    front): the rear point starts ``length_m`` behind the front along the start heading and, at each
-    step, the body points from the previous rear point to the new front point. A sideways step of
-    the front by e turns the body by about e / L and leaves the rear where it was, whereas the
+    front): a trailing point starts ``TRAIL_FRACTION`` x ``length_m`` (about a passenger car's
+    wheelbase) behind the front along the start heading and, at each step, the body points from
+    the previous trailing point to the new front point. A sideways step of the front by e turns
+    the body by about e / (0.6 L) and leaves the rear where it was, whereas the
     direction of the step itself (without ``length_m``: direction of arrival, held while standing)
     turns the body by atan(e / step) and swings the rear by about L times that: a creeping vehicle
     whose plan drifts by millimetres would swing its rear by centimetres towards its neighbour.
+    The trailing distance is the wheelbase rather than the whole length because the body's
+    off-tracking after a turn decays over about that distance: with the whole 5 m, the rear of a
+    car leaving a left turn stayed within 1.6 m of a car waiting on the adjacent opposite lane
+    (1.7 m apart when both are straight) for 15 m, and blocked it (session 3).
     """
     xy = np.asarray(xy, dtype=float)
     n, t = xy.shape[:2]
@@ -84,7 +92,7 @@ def trajectory_headings(xy: np.ndarray, start_heading_rad: np.ndarray, length_m:
     if t == 1:
         return heading
     if length_m is not None:
-        length = np.broadcast_to(np.asarray(length_m, dtype=float), (n,))
+        length = np.broadcast_to(np.asarray(length_m, dtype=float) * TRAIL_FRACTION, (n,))
         if n <= 4:      # the fallback's one-vehicle calls: plain floats beat numpy's per-call overhead
             for i in range(n):
                 heading[i] = _tractrix_row(xy[i], float(h0[i]), float(length[i]))

@@ -63,6 +63,9 @@ SOURCE_FOLLOW = 2     # car-following behind the blockers along the path (planne
 STOP_LINE_M = 3.0           # a vehicle waiting for the junction stops this far before its entry:
 #                             turning paths pass within the clearance of the lane ends of the other legs
 BOX_FREE_SPEED_MPS = 3.0    # ending the horizon inside the junction slower than this blocks it
+START_STEPS = 10            # start assist: progress compared over the first second
+START_GAIN_M = 0.3
+HOLD_TOLERANCE_M = 0.05     # a sample may end this far past its hold line (rounding of the projection)
 SLOW_MPS = 2.0              # a vehicle this slow is an obstacle (its hardest stop) before it commits
 
 
@@ -136,7 +139,8 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
             follow: yielding.FollowLimits | None = None, follow_iters: int = 3,
             entry_m: np.ndarray | None = None, exit_m: np.ndarray | None = None,
             slow_obstacle_mps: float = SLOW_MPS,
-            box_free_speed_mps: float = BOX_FREE_SPEED_MPS) -> Resolution:
+            box_free_speed_mps: float = BOX_FREE_SPEED_MPS,
+            hold_m: np.ndarray | None = None, assist: np.ndarray | None = None) -> Resolution:
     """See the module docstring. With ``follow`` and ``ref_paths`` (each vehicle's reference path),
     a vehicle whose sample is not clear first tries the car-following profile along its reference
     path behind the committed trajectories it runs into (``SOURCE_FOLLOW``, up to ``follow_iters``
@@ -147,7 +151,18 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
     ends the horizon inside the junction slower than ``BOX_FREE_SPEED_MPS`` (it would wait in the
     junction, in everybody's way: the gridlock of yielding inside the box) is not taken; the
     follow profile then stops at the stop line (``STOP_LINE_M`` before the entry) instead, when it
-    can do so within the planning deceleration."""
+    can do so within the planning deceleration.
+
+    ``hold_m`` (arc length along each reference path to a line the vehicle must not pass in this
+    query, ``inf`` = none; ``planner_node.reservation``): a sample that ends past its line is not
+    taken, and the follow profile keeps the line as a ceiling.
+
+    ``assist`` (n,) bool: such a vehicle whose clear sample gets it less far in the first second
+    than the car-following profile would (by ``START_GAIN_M``) takes the profile instead (counted
+    as a fallback). The prior's samples from rest start slowly and accelerate later; re-planned
+    every 0.4 s, only their slow start is ever executed, and a vehicle whose road was free stood
+    for seconds; through the junction its samples crawled at 3-4 m/s while the vehicles that
+    hold for it waited (session 3)."""
     n, t = candidates.shape[:2]
     d = model.disks_per_vehicle
     box = entry_m is not None and exit_m is not None and ref_paths is not None
@@ -160,6 +175,13 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
             s_end = float(yielding.project(path, cum, xy[-1][None])[0][0]) - s0
         v_end = float(np.hypot(*(xy[-1] - xy[-2]))) / dt_s
         return entry_m[v] - STOP_LINE_M < s_end < exit_m[v] + length_m[v] and v_end < box_free_speed_mps
+
+    holds = None if hold_m is None or ref_paths is None else np.asarray(hold_m, dtype=float)
+
+    def past_hold(v: int, xy: np.ndarray, path: np.ndarray, cum: np.ndarray, s0: float) -> bool:
+        if holds is None or not np.isfinite(holds[v]):
+            return False
+        return float(yielding.project(path, cum, xy[-1][None])[0][0]) - s0 > holds[v] + HOLD_TOLERANCE_M
 
     def path_frame(v: int) -> tuple[np.ndarray, np.ndarray, float]:
         """Vehicle v's reference path, its arc lengths, and the arc length of v's start on it."""
@@ -182,6 +204,9 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
         ceiling = np.full(t, np.inf)
         blockers = np.zeros(k, dtype=bool)
         rows_seen: list[np.ndarray] = [np.full((1, t), np.inf)]
+        if holds is not None and np.isfinite(holds[v]):
+            rows_seen.append(np.full((1, t), holds[v]))
+            ceiling = yielding.effective_ceiling(np.concatenate(rows_seen))
         stop_line = None
         soft_seen: list[int] = []
         for _ in range(follow_iters + 2):
@@ -253,6 +278,9 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
     if box:
         for v in np.nonzero(candidate_ok & (np.asarray(entry_m) > STOP_LINE_M))[0]:
             sample_blocks_box[v] = blocks_box(v, candidates[v], *path_frame(v))
+    if holds is not None:
+        for v in np.nonzero(candidate_ok & np.isfinite(holds))[0]:
+            sample_blocks_box[v] |= past_hold(v, candidates[v], *path_frame(v))
     # slow vehicles not committed yet cannot get out of the way: their hardest stop along their path
     # (nearly where they stand) is an obstacle for everything committed before them, so that no
     # earlier commitment drives into a vehicle that can do nothing about it (found as unresolved
@@ -312,6 +340,13 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
             if clear:
                 chosen_xy, chosen_bodies, src = candidates[v], single, SOURCE_SAMPLE
                 chosen_boxes = (cand_lo[v], cand_hi[v])
+                if assist is not None and assist[v] and follow is not None and ref_paths is not None:
+                    got = try_follow(v, k, committed, committed_boxes)
+                    kk = min(START_STEPS, t - 1)
+                    if got is not None and (np.hypot(*(got[0][kk] - got[0][0]))
+                                            > np.hypot(*(chosen_xy[kk] - chosen_xy[0])) + START_GAIN_M):
+                        chosen_xy, chosen_bodies, chosen_boxes = got
+                        src = SOURCE_FOLLOW
         if chosen_xy is None and follow is not None and ref_paths is not None:
             got = try_follow(v, k, committed, committed_boxes)
             if got is not None:
@@ -328,6 +363,10 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
             pb_boxes = chunk_boxes(pb, model)
             hit_mat = conflicts_against_boxes(pb, pb_boxes, committed, committed_boxes, model)
             clear = np.nonzero(~hit_mat.any(axis=1))[0]
+            if clear.size > 1 and holds is not None and np.isfinite(holds[v]):
+                within = clear[s[clear, -1] <= holds[v] + HOLD_TOLERANCE_M]
+                if within.size:
+                    clear = within          # the hold line too, when some clear profile keeps it
             if clear.size > 1 and soft is not None:
                 soft_clear = [c for c in clear if soft_hits(
                     pb.take(c), (pb_boxes[0][c:c + 1], pb_boxes[1][c:c + 1]), v).size == 0]

@@ -36,6 +36,7 @@ class PlannerStats:
         self.latencies_ms: list[float] = []
         self.fallbacks = 0
         self.follow_fallbacks = 0
+        self.admissions = 0
         self.trajectories = 0
         self.queries = 0
         self.failed_queries = 0
@@ -53,6 +54,7 @@ class PlannerStats:
         self.latencies_ms.append(report.latency_ms)
         self.fallbacks += report.fallbacks
         self.follow_fallbacks += report.follow_fallbacks
+        self.admissions += report.admissions
         self.trajectories += report.vehicles_planned
         self.conflicts_found += report.conflicts_found
         self.conflicts_resolved += report.conflicts_resolved
@@ -71,6 +73,7 @@ class PlannerStats:
             "fallbacks_stop_ladder": self.fallbacks - self.follow_fallbacks,
             "trajectories_planned": self.trajectories,
             "diffusion_share": (1.0 - self.fallbacks / self.trajectories) if self.trajectories else None,
+            "reservation_admissions": self.admissions,
             "planner_latency_ms": latency_percentiles(self.latencies_ms),
             "failed_queries": self.failed_queries,
             "conflicts_found": self.conflicts_found,
@@ -83,6 +86,7 @@ class PlannerStats:
             "vehicles_planned_mean": float(np.mean(self.vehicles_planned)) if self.vehicles_planned else 0.0,
             "low_level": config.low_level,
             "use_cbs": config.use_cbs,
+            "reservation": config.reservation,
         }
 
     def write(self, out_dir: str, config: PlannerConfig) -> None:

@@ -14,6 +14,7 @@ vehicle could not be protected even by its hardest stop, which is reported as un
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -24,13 +25,15 @@ from dsip_ros import types as t
 from planner_node import cbs as cbs_mod
 from planner_node import fallback as fb
 from planner_node.config import PlannerConfig
-from planner_node.confirmation import Exclusion, MapIndex, VehicleTask, confirm
+from planner_node.confirmation import Exclusion, MapIndex, VehicleTask, confirm, project
 from planner_node.conflicts import Bodies, body_disks, detect_conflicts, trajectory_headings
 from planner_node.lowlevel import LowLevelError, LowLevelPlanner, PlanningBatch, pad_disks
 from planner_node.refine import refine
+from planner_node.reservation import Reservations, ReservationView, ZoneTable
 
 REFERENCE_POINTS = 64          # reference path points passed to the low-level planner
 REFERENCE_SPACING_M = 2.0
+WARM_GOAL_JUMP_M = 5.0         # no warm start when the previous sample ends this far from the new goal
 
 
 class PlannerError(RuntimeError):
@@ -55,6 +58,9 @@ class QueryReport:
     verified_conflicts: int
     unresolved_ids: tuple[str, ...] = field(default_factory=tuple)
     follow_fallbacks: int = 0       # of the fallbacks: car-following profiles (the rest: the stop ladder)
+    admitted: int = 0               # vehicles holding a junction reservation (planner_node.reservation)
+    admissions: int = 0             # of them, admitted by this query
+    holding: int = 0                # vehicles told to hold at a line (not admitted, or an earlier one's zone)
     stage_ms: tuple[tuple[str, float], ...] = field(default_factory=tuple)
 
     @property
@@ -68,11 +74,77 @@ class QueryOutcome:
     report: QueryReport
 
 
-def _cv_prediction(state: t.VehicleState, n_points: int, dt_s: float) -> np.ndarray:
-    v = state.speed_mps if np.isfinite(state.speed_mps) else 0.0
+def _cv_prediction(state: t.VehicleState, n_points: int, dt_s: float, decel_mps2: float = 0.0) -> np.ndarray:
+    """Straight along the heading at the current speed (braking at ``decel_mps2`` to a stop)."""
+    v = max(state.speed_mps if np.isfinite(state.speed_mps) else 0.0, 0.0)
     h = state.heading_rad if np.isfinite(state.heading_rad) else 0.0
-    k = np.arange(n_points) * dt_s * max(v, 0.0)
+    tt = np.arange(n_points) * dt_s
+    if decel_mps2 > 0:
+        tt = np.minimum(tt, v / decel_mps2)
+    k = v * tt - 0.5 * decel_mps2 * tt * tt
     return np.stack([state.x_m + k * np.cos(h), state.y_m + k * np.sin(h)], axis=-1)
+
+
+SUMO_DECEL_MPS2 = 4.5        # SUMO's passenger deceleration (Krauss brakes a released vehicle at most this)
+SUMO_MIN_GAP_M = 2.5         # the scenario vType's minGap and tau: the gap SUMO's car-following wants
+SUMO_TAU_S = 1.0
+
+
+def sumo_will_brake(released: list[t.VehicleState], vehicles: tuple[t.VehicleState, ...],
+                    index: MapIndex) -> frozenset[str]:
+    """Released vehicles closer to the vehicle ahead on their lane than SUMO's car-following wants
+    (minGap + tau v): SUMO will brake them, so they are predicted braking, not at constant speed.
+    Session 3: platoons leaving the junction at 13 m/s with 2-3 m gaps were released to SUMO,
+    which braked them; the planned vehicle behind, predicting constant speed, could not stop."""
+    if not released:
+        return frozenset()
+    by_lane: dict[str, list[tuple[float, t.VehicleState]]] = {}
+    for v in vehicles:
+        center = index.centerlines.get(v.lane_id)
+        if center is None or len(center) < 2 or not (np.isfinite(v.x_m) and np.isfinite(v.y_m)):
+            continue
+        by_lane.setdefault(v.lane_id, []).append((project(center, np.array([v.x_m, v.y_m]))[0], v))
+    ids = {v.id for v in released}
+    out = set()
+    for rows in by_lane.values():
+        rows.sort(key=lambda r: r[0])
+        for (s_back, back), (s_front, front) in itertools.pairwise(rows):
+            if back.id in ids:
+                gap = s_front - front.length_m - s_back
+                if gap < SUMO_MIN_GAP_M + SUMO_TAU_S * max(back.speed_mps, 0.0):
+                    out.add(back.id)
+    return frozenset(out)
+
+
+PAST_JUNCTION_KEY = -2.0e6   # priority keys: vehicles past the junction, then the admitted, then the rest
+ADMITTED_KEY = -1.0e6
+
+
+def apply_reservations(tasks: list[VehicleTask], view: ReservationView) -> list[VehicleTask]:
+    """Priority keys from the admission order and horizon goals capped at each vehicle's hold line.
+
+    Vehicles with no junction ahead (past it) first, the furthest along first; then the admitted
+    vehicles in order of admission; then the others by their own key (first come first served).
+    A hold line caps the horizon goal (the sample is drawn towards stopping there).
+    """
+    out = []
+    for b, task in enumerate(tasks):
+        if view.rank[b] >= 0:
+            key = ADMITTED_KEY + float(view.rank[b])
+        elif view.movement[b] < 0:
+            key = PAST_JUNCTION_KEY + task.along_m
+        else:
+            key = task.priority_key_m
+        goal = task.goal_xy_m
+        hold = view.hold_m[b]
+        if np.isfinite(hold):
+            path = task.path_xy_m
+            travel = int(np.argmin(((path - goal) ** 2).sum(axis=1)))
+            cap = int(np.floor(hold))
+            if cap < travel:
+                goal = path[max(0, min(cap, len(path) - 1))].copy()
+        out.append(dataclasses.replace(task, priority_key_m=key, goal_xy_m=goal))
+    return out
 
 
 FOLLOW_SPACING_M = 3.0     # bumper-to-bumper spacing a follower's horizon goal keeps to its leader
@@ -134,6 +206,7 @@ class Planner:
         self._profiles = config.fallback_profiles()
         self._follow = config.follow_limits() if config.follow_fallback else None
         self._last_positions: tuple[int, dict[str, tuple[float, float]]] | None = None
+        self._reservations: Reservations | None = None
 
     def note_positions(self, step: int, positions: dict[str, tuple[float, float]]) -> None:
         """Positions of every vehicle at ``step`` (call it for EVERY states message).
@@ -162,6 +235,8 @@ class Planner:
 
     def set_map(self, imap: t.IntersectionMap) -> None:
         self.index = MapIndex(imap)
+        self._reservations = (Reservations(ZoneTable(self.index, self.config.reservation_settings()))
+                              if self.config.reservation else None)
 
     # --- helpers ---------------------------------------------------------------------------
     def _warm(self, tasks: list[VehicleTask], time_s: float) -> tuple[np.ndarray, np.ndarray]:
@@ -185,6 +260,10 @@ class Planner:
             w = np.concatenate([part, extra])[:n_pts]
             start = np.array([task.state.x_m, task.state.y_m])
             if np.hypot(*(w[0] - start)) > 2.0:
+                continue
+            if np.hypot(*(w[-1] + (start - w[0]) - task.goal_xy_m)) > WARM_GOAL_JUMP_M:
+                # the goal moved (a hold line was released): the old sample's decision (stop there)
+                # would survive the partial re-noising and brake a vehicle that may go
                 continue
             warm[b] = w + (start - w[0])
             ok[b] = True
@@ -260,10 +339,18 @@ class Planner:
         stages: list[tuple[str, float]] = []
         snapshot = self._displacement_speeds(snapshot)
         confirmed = confirm(snapshot, self.index, cfg.confirmation())
-        tasks, excluded = follow_leaders(confirmed.tasks), confirmed.excluded
+        tasks, excluded = confirmed.tasks, confirmed.excluded
+        view = None
+        if self._reservations is not None:
+            view = self._reservations.update(tasks)
+            tasks = apply_reservations(tasks, view)
+        tasks = follow_leaders(tasks)
+        box = cfg.box_rule and view is None
         n = len(tasks)
         n_pts = cfg.horizon_points
-        obstacles = self._obstacles([e.state for e in excluded if e.state is not None] + confirmed.released)
+        braking = sumo_will_brake(confirmed.released, snapshot.vehicles, self.index)
+        obstacles = self._obstacles([e.state for e in excluded if e.state is not None] + confirmed.released,
+                                    braking=braking)
         stages.append(("confirm", (self.clock() - t_start) * 1e3))
         plan_id = self._next_plan_id
         self._next_plan_id += 1
@@ -326,21 +413,37 @@ class Planner:
                          max_total_promotions=cfg.max_total_promotions(n),
                          ref_paths=[task.path_xy_m for task in tasks],
                          follow=self._follow,
-                         entry_m=np.array([task.along_m for task in tasks]) if cfg.box_rule else None,
-                         exit_m=np.array([task.exit_m for task in tasks]) if cfg.box_rule else None,
-                         slow_obstacle_mps=cfg.slow_obstacle_mps, box_free_speed_mps=cfg.box_free_speed_mps)
+                         entry_m=np.array([task.along_m for task in tasks]) if box else None,
+                         exit_m=np.array([task.exit_m for task in tasks]) if box else None,
+                         slow_obstacle_mps=cfg.slow_obstacle_mps, box_free_speed_mps=cfg.box_free_speed_mps,
+                         hold_m=None if view is None else view.hold_m,
+                         assist=self._assist(tasks, view))
         verified = fb.verify(res.xy, heading0, length, width, footprint, obstacles=obstacles)
         stages.append(("fallback_verify", (self.clock() - t0) * 1e3))
         return self._outcome(snapshot, plan_id, tasks, res.xy, res.source, excluded, found,
                              max(0, found - verified), expanded, calls, budget_exceeded, verified,
-                             res.unresolved, stages, t_start)
+                             res.unresolved, stages, t_start, view)
 
-    def _obstacles(self, candidates: list[t.VehicleState]) -> Bodies | None:
+    def _assist(self, tasks: list[VehicleTask], view: ReservationView | None) -> np.ndarray | None:
+        """Vehicles whose sample yields to the car-following profile when that gets off faster:
+        the slow ones (``start_assist_mps``) and every vehicle holding a reservation (others wait
+        for it)."""
+        cfg = self.config
+        if cfg.start_assist_mps < 0:
+            return None
+        mask = np.array([task.state.speed_mps < cfg.start_assist_mps for task in tasks])
+        if view is not None:
+            mask |= view.rank >= 0
+        return mask
+
+    def _obstacles(self, candidates: list[t.VehicleState],
+                   braking: frozenset[str] = frozenset()) -> Bodies | None:
         states = [s for s in candidates if np.isfinite(s.x_m) and np.isfinite(s.y_m)]
         if not states:
             return None
         cfg = self.config
-        xy = np.stack([_cv_prediction(s, cfg.horizon_points, cfg.time_step_s) for s in states])
+        xy = np.stack([_cv_prediction(s, cfg.horizon_points, cfg.time_step_s,
+                                      SUMO_DECEL_MPS2 if s.id in braking else 0.0) for s in states])
         heading = np.array([s.heading_rad if np.isfinite(s.heading_rad) else 0.0 for s in states])
         length = np.array([s.length_m if np.isfinite(s.length_m) and s.length_m > 0 else 5.0 for s in states])
         width = np.array([s.width_m if np.isfinite(s.width_m) and s.width_m > 0 else 1.8 for s in states])
@@ -350,7 +453,8 @@ class Planner:
     def _outcome(self, snapshot: t.StateSnapshot, plan_id: int, tasks: list[VehicleTask], xy: np.ndarray,
                  source: np.ndarray, excluded: list[Exclusion], found: int, resolved: int, expanded: int,
                  calls: int, budget_exceeded: bool, verified: int, unresolved: np.ndarray,
-                 stages: list[tuple[str, float]], t_start: float) -> QueryOutcome:
+                 stages: list[tuple[str, float]], t_start: float,
+                 view: ReservationView | None = None) -> QueryOutcome:
         cfg = self.config
         trajs = []
         prev: dict[str, tuple[float, np.ndarray]] = {}
@@ -387,6 +491,9 @@ class Planner:
             budget_exceeded=budget_exceeded, verified_conflicts=verified,
             unresolved_ids=tuple(task.state.id for b, task in enumerate(tasks) if unresolved[b]),
             follow_fallbacks=follow_count,
+            admitted=0 if view is None else view.admitted,
+            admissions=0 if view is None else view.admitted_now,
+            holding=0 if view is None else view.holding,
             stage_ms=tuple(stages),
         )
         plan = t.Plan(plan_id=plan_id, step=snapshot.step, time_s=snapshot.time_s, trajectories=tuple(trajs))

@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 
 from planner_node.conflicts import (
+    TRAIL_FRACTION,
     FootprintModel,
     body_disks,
     conflicts_against,
@@ -175,7 +176,7 @@ def test_tractrix_headings_turn_the_body_by_the_lateral_offset_over_the_length()
     # a creeping vehicle whose front drifts 1 cm sideways per step: its rear stays put
     xy = np.stack([np.arange(4) * 0.01, np.arange(4) * 0.01], axis=1)[None]
     h = trajectory_headings(xy, np.array([0.0]), np.array([5.0]))
-    assert abs(h[0, 1]) < 0.01 / 5.0 * 1.01          # about e / L, not atan(e / step) = 45 deg
+    assert abs(h[0, 1]) < 0.01 / (5.0 * TRAIL_FRACTION) * 1.01   # about e / (0.6 L), not atan(e / step)
     assert h[0, 1] > 0
     # following a straight line, the tractrix is the line's direction
     line = np.stack([np.arange(10) * 1.0, np.arange(10) * 1.0], axis=1)[None]

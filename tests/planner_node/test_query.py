@@ -31,7 +31,8 @@ def test_query_before_the_map_is_a_clear_error():
 
 
 def test_crossing_conflict_is_resolved_by_cbs_without_fallback():
-    p = _planner(cbs_budget_s=5.0)
+    # CBS on its own (the reservations would hold the later vehicle at its zone: tested apart)
+    p = _planner(cbs_budget_s=5.0, reservation=False)
     out = p.plan(snapshot(west("a", -30.0), south("b", -32.0), step=8))
     r = out.report
     assert r.conflicts_found == 1 and r.conflicts_resolved == 1
@@ -46,7 +47,7 @@ def test_crossing_conflict_is_resolved_by_cbs_without_fallback():
 
 
 def test_without_cbs_the_fallback_makes_the_plan_safe_and_is_counted():
-    p = _planner(use_cbs=False)
+    p = _planner(use_cbs=False, reservation=False)
     out = p.plan(snapshot(west("a", -30.0), south("b", -32.0)))
     r = out.report
     assert r.conflicts_found == 1 and r.cbs_nodes_expanded == 0
@@ -171,3 +172,16 @@ def test_deterministic_cbs_does_not_depend_on_the_machine_speed():
     p = Planner(PlannerConfig(), SpeedScaleDouble(), clock=Slow())
     p.set_map(crossing_map())
     assert p.plan(states).report.budget_exceeded
+
+
+def test_with_reservations_the_later_vehicle_stops_before_its_zone_and_the_report_counts_it():
+    p = _planner(use_cbs=False)
+    # b reaches its stop line first (its crossing is 3.4 m into the box, a's 6.6 m)
+    out = p.plan(snapshot(west("a", -30.0), south("b", -32.0)))
+    r = out.report
+    assert r.admitted == 2 and r.admissions == 2 and r.holding == 1
+    assert _verify(out.plan) == 0
+    zone_in = p._reservations.table.zone_in[1, 0]      # a's zone with b, from the junction entry
+    a = next(tr for tr in out.plan.trajectories if tr.vehicle_id == "a")
+    assert a.points_xy_m[:, 0].max() <= -5.0 + zone_in - 0.5 + 0.05
+    assert r.fallback_ids == ("a",)     # the double ignores the hold line: its sample is not taken
