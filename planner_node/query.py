@@ -86,8 +86,8 @@ def _cv_prediction(state: t.VehicleState, n_points: int, dt_s: float, decel_mps2
 
 
 SUMO_DECEL_MPS2 = 4.5        # SUMO's passenger deceleration (Krauss brakes a released vehicle at most this)
-SUMO_MIN_GAP_M = 2.5         # the scenario vType's minGap and tau: the gap SUMO's car-following wants
-SUMO_TAU_S = 1.0
+SUMO_MIN_GAP_M = 1.5         # minGap and tau of released vehicles (sim_bridge.session): the gap SUMO's
+SUMO_TAU_S = 0.3             # car-following wants behind the vehicle ahead
 
 
 def sumo_will_brake(released: list[t.VehicleState], vehicles: tuple[t.VehicleState, ...],

@@ -44,6 +44,8 @@ _ACTIVE_SESSION: SumoSession | None = None
 
 DEFAULT_LANE_CHANGE_MODE = 0b011001010101   # SUMO's default (1621)
 MANAGED_LANE_CHANGE_MODE = 0
+RELEASED_TAU_S = 0.3                          # car-following of released (planner-driven before) vehicles
+RELEASED_MIN_GAP_M = 1.5                      # the planner's clearance
 KEEP_ROUTE_EXACT = 3
 MATCH_THRESHOLD_M = 10.0
 _EMERGENCY_RE = re.compile(r"performs emergency braking")
@@ -315,6 +317,12 @@ class SumoSession:
                 if vid in self._managed:
                     sumo.vehicle.setLaneChangeMode(vid, DEFAULT_LANE_CHANGE_MODE)
                     sumo.vehicle.setSpeed(vid, -1)
+                    # a released vehicle is still a connected automated vehicle: SUMO's car-following
+                    # keeps the short headway it was planned with (with the vType's tau = 1 s and
+                    # minGap = 2.5 m, Krauss emergency-braked platoons leaving the junction at
+                    # 13 m/s with 2-3 m gaps on release, session 3)
+                    sumo.vehicle.setTau(vid, RELEASED_TAU_S)
+                    sumo.vehicle.setMinGap(vid, RELEASED_MIN_GAP_M)
                     # SUMO's own speed of a vehicle placed by moveToXY lags the placements (it never
                     # falls faster than 9 m/s^2): hand over at the speed it was really moving, so its
                     # car-following does not start from a speed the vehicle never had

@@ -13,7 +13,7 @@ from sim_bridge.errors import SessionError
 from sim_bridge.metrics import MetricsCollector
 from sim_bridge.offline import run_offline, run_offline_detailed
 from sim_bridge.scenario import FIXED_PROGRAM_ID
-from sim_bridge.session import SumoSession
+from sim_bridge.session import RELEASED_MIN_GAP_M, RELEASED_TAU_S, SumoSession
 
 libsumo = pytest.importorskip("libsumo")
 
@@ -75,6 +75,9 @@ def test_trajectory_command_moves_exactly_and_release_returns_to_sumo(make_scena
         assert s.apply_command(VehicleCommand(vid, s.next_step_index, MODE_SUMO, reason="test")).accepted
         state = next(veh for veh in s.step().snapshot.vehicles if veh.id == vid)
         assert libsumo.vehicle.getLaneChangeMode(vid) == 1621
+        # and keeps the planner's short headway under SUMO's car-following
+        assert libsumo.vehicle.getTau(vid) == pytest.approx(RELEASED_TAU_S)
+        assert libsumo.vehicle.getMinGap(vid) == pytest.approx(RELEASED_MIN_GAP_M)
         assert state.speed_mps <= 12.0 + 2.6 * 0.1 + 1e-6           # SUMO's accel limit applies again
         assert s.metrics_summary()["accepted_commands"] == 6
 
