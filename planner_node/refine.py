@@ -7,8 +7,8 @@ as abrupt decelerations when executed. ``refine`` keeps the decision and removes
 
 1. each waypoint is projected onto the vehicle's reference path (arc length s_h);
 2. the per-step speeds of s_h are low-passed (0.9 s moving average) before anything is clipped:
-   clipping raw jitter (against the asymmetric bounds, or at zero by making s_h non-decreasing)
-   would bias the speed down;
+   clipping raw jitter (against the asymmetric bounds, or by making s_h non-decreasing first)
+   would bias the speed;
 3. the per-step speeds ds/dt are passed forward through the acceleration bounds (SUMO's default
    +2.6 / -4.5 m/s^2, starting from the vehicle's current speed) and the speed limit;
 4. the waypoints are placed on the path at the resulting arc lengths.
@@ -81,10 +81,10 @@ def refine(xy: np.ndarray, paths: np.ndarray, v0_mps: np.ndarray, v_limit_mps: n
     s = project_arc_length(pth, x)
     s -= s[:, :1]
     # low-pass the progress before differentiating and before any clipping: clipping raw per-step
-    # jitter against the asymmetric bounds (-4.5 / +2.6) would bias the speed down, and so would
-    # making the raw progress non-decreasing first (session 3: the jitter of a sample that starts
-    # from rest, a few decimetres, flattened its first half second, so a vehicle that replanned
-    # every 0.4 s never got going); the forward pass below keeps the speeds >= 0
+    # jitter against the asymmetric bounds (-4.5 / +2.6) would bias the speed down, and making the
+    # raw progress non-decreasing first (as until session 3) biases it up (synthetic start from
+    # rest at 1.5 m/s^2 with 0.15 m jitter: 0.20 m after 0.4 s against the true 0.12 m; now
+    # 0.16 m); the forward pass below keeps the speeds >= 0
     v_raw = _smooth(np.diff(s, axis=1) / dt_s, window)                   # (m, T-1)
     v0 = np.maximum(np.asarray(v0_mps, dtype=float)[ok], 0.0)
     vmax = np.maximum(np.asarray(v_limit_mps, dtype=float)[ok], v0)

@@ -3,6 +3,7 @@ import pytest
 
 from planner_node.conflicts import FootprintModel
 from planner_node.fallback import (
+    SOURCE_FOLLOW,
     SOURCE_SAMPLE,
     SOURCE_YIELD,
     FallbackProfiles,
@@ -11,6 +12,7 @@ from planner_node.fallback import (
     speed_profiles,
     verify,
 )
+from planner_node.yielding import FollowLimits
 
 T, DT = 64, 0.1
 TT = np.arange(T) * DT
@@ -92,3 +94,32 @@ def test_stuck_vehicle_is_promoted_and_the_other_yields():
     assert res.promotions >= 1
     assert res.source[0] == SOURCE_YIELD
     assert verify(res.xy, np.zeros(2), np.full(2, 5.0), np.full(2, 1.8), FootprintModel()) == 0
+
+
+def _resolve_one(cand, v0, **kw):
+    path = np.array([[-60.0, -1.6], [100.0, -1.6]])
+    return resolve(np.asarray(cand, float)[None], np.array([True]), [path], np.array([v0]), np.array([13.89]),
+                   np.zeros(1), np.full(1, 5.0), np.full(1, 1.8), np.array([0]), FootprintModel(), DT,
+                   FallbackProfiles(), ref_paths=[path], follow=FollowLimits(), **kw)
+
+
+def test_a_sample_past_its_hold_line_is_not_taken_and_the_follow_profile_stops_there():
+    sample = _line(-40, -1.6, 8, 0)                      # 50 m in 6.3 s
+    free = _resolve_one(sample, 8.0)
+    assert free.source.tolist() == [SOURCE_SAMPLE]
+    held = _resolve_one(sample, 8.0, hold_m=np.array([20.0]))
+    assert held.source.tolist() == [SOURCE_FOLLOW]
+    assert held.xy[0, :, 0].max() - (-40.0) <= 20.0 + 1e-6
+
+
+def test_start_assist_replaces_a_sample_that_is_slow_off_the_mark():
+    # from rest: 0.05 m in the first second, then off at 2 m/s^2 (the prior's late start)
+    tt = np.maximum(TT - 1.0, 0.0)
+    sample = np.stack([-40 + 0.05 * np.minimum(TT, 1.0) + tt * tt, np.full(T, -1.6)], axis=1)
+    assert _resolve_one(sample, 0.0).source.tolist() == [SOURCE_SAMPLE]
+    out = _resolve_one(sample, 0.0, assist=np.array([True]))
+    assert out.source.tolist() == [SOURCE_FOLLOW]
+    assert out.xy[0, 10, 0] - (-40.0) > 0.05 + 0.3        # the car-following start (2.6 m/s^2)
+    # a sample that gets off as fast as the profile is kept
+    brisk = np.stack([-40 + 1.3 * TT * TT, np.full(T, -1.6)], axis=1)
+    assert _resolve_one(brisk, 0.0, assist=np.array([True])).source.tolist() == [SOURCE_SAMPLE]

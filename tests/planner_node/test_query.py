@@ -185,3 +185,38 @@ def test_with_reservations_the_later_vehicle_stops_before_its_zone_and_the_repor
     a = next(tr for tr in out.plan.trajectories if tr.vehicle_id == "a")
     assert a.points_xy_m[:, 0].max() <= -5.0 + zone_in - 0.5 + 0.05
     assert r.fallback_ids == ("a",)     # the double ignores the hold line: its sample is not taken
+
+
+def test_released_vehicles_too_close_for_sumo_are_predicted_braking():
+    from planner_node.confirmation import MapIndex
+    from planner_node.query import SUMO_DECEL_MPS2, _cv_prediction, sumo_will_brake
+
+    def on_exit(vid, x, speed):
+        return dataclasses.replace(west(vid, x, speed), lane_id="e_0", route_index=1)
+
+    index = MapIndex(crossing_map())
+    # "close" is 2 m behind "lead" (bumper to bumper) at 13 m/s: SUMO wants 1.5 + 0.3 * 13 = 5.4 m
+    close, lead, far = on_exit("close", 50.0, 13.0), on_exit("lead", 57.0, 13.0), on_exit("far", 90.0, 13.0)
+    assert sumo_will_brake([close, lead, far], (close, lead, far), index) == frozenset({"close"})
+    assert sumo_will_brake([], (close, lead), index) == frozenset()
+    pts = _cv_prediction(close, 64, 0.1, SUMO_DECEL_MPS2)
+    travel = pts[:, 0] - 50.0
+    assert travel[-1] == pytest.approx(13.0 ** 2 / (2 * SUMO_DECEL_MPS2), abs=1e-6)   # stops, holds
+    assert np.all(np.diff(travel) >= -1e-12)
+    assert _cv_prediction(close, 64, 0.1)[-1, 0] == pytest.approx(50.0 + 13.0 * 6.3)
+
+
+def test_warm_start_is_dropped_when_the_goal_moved():
+    p = _planner(use_cbs=False, reservation=False)
+    first = p.plan(snapshot(west("a", -60.0), step=0))
+    assert first.plan.trajectories[0].source == t.SOURCE_DIFFUSION
+    task = next(iter(p._prev))
+    assert task == "a"
+    from planner_node.confirmation import confirm
+    x4 = float(p._prev["a"][1][4, 0])          # where the plan puts a after 0.4 s
+    tasks = confirm(snapshot(west("a", x4), step=4), p.index, p.config.confirmation()).tasks
+    _, ok = p._warm(tasks, 0.4)
+    assert ok.tolist() == [True]
+    moved = [dataclasses.replace(tasks[0], goal_xy_m=tasks[0].goal_xy_m + np.array([30.0, 0.0]))]
+    _, ok = p._warm(moved, 0.4)
+    assert ok.tolist() == [False]

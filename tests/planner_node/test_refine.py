@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from planner_node.refine import project_arc_length, refine
 
@@ -27,3 +28,20 @@ def test_projection_and_nan_rows():
     assert np.allclose(s, [[5.0, 14.0]])
     bad = np.full((1, 4, 2), np.nan)
     assert np.isnan(refine(bad, path, np.array([1.0]), np.array([13.89]), DT)).all()
+
+
+def test_jitter_of_a_start_from_rest_is_not_turned_into_progress():
+    # a start from rest at 1.5 m/s^2 along a straight path, every waypoint jittered by 0.15 m:
+    # making the raw progress non-decreasing before the low-pass (session 2) read 0.20 m after
+    # 0.4 s on average; the low-pass of the unclipped progress stays near the true 0.12 m
+    tt = np.arange(64) * 0.1
+    rng = np.random.default_rng(0)
+    path = np.stack([np.linspace(0, 120, 121), np.zeros(121)], 1)[None]
+    got = []
+    for _ in range(200):
+        s = 0.75 * tt ** 2 + rng.normal(0, 0.15, 64)
+        s[0] = 0.0
+        out = refine(np.stack([s, np.zeros(64)], 1)[None], path, np.array([0.0]), np.array([13.89]), 0.1)
+        got.append(out[0, 4, 0])
+        assert np.all(np.diff(out[0, :, 0]) >= -1e-9)            # never backwards
+    assert np.mean(got) == pytest.approx(0.12, abs=0.05)
