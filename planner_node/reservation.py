@@ -271,7 +271,6 @@ class Reservations:
         self.table = table
         self._admitted: dict[str, tuple[int, int]] = {}     # id -> (rank, movement)
         self._next_rank = 0
-        self.reordered = 0        # vehicles let through ahead of earlier ones (``_let_through``)
         self._passed: dict[str, int] = {}    # id -> how often a platoon was moved ahead of it
 
     def update(self, tasks: list[VehicleTask]) -> ReservationView:
@@ -303,7 +302,7 @@ class Reservations:
             if held is not None and held[1] != movement[b]:
                 self._admitted[vid] = (held[0], int(movement[b]))   # chain changed (lane change)
         admitted_now = self._admit(tasks, movement, u)
-        self.reordered += self._let_through(tasks, movement, u)
+        self._let_through(tasks, movement, u)
         rank = np.full(n, -1)
         for vid, b in present.items():
             if vid in self._admitted:
@@ -326,7 +325,6 @@ class Reservations:
         stop = speed * speed / (2 * s.hold_decel_mps2)
         feasible = stop <= hold + s.hold_margin_m
         hold = np.where(feasible, np.maximum(hold, 0.0), np.inf)
-        hold[~np.isfinite(hold)] = np.inf
         return ReservationView(rank=rank, hold_m=hold, movement=movement, admitted_now=admitted_now)
 
     def _let_through(self, tasks: list[VehicleTask], movement: np.ndarray, u: np.ndarray) -> int:

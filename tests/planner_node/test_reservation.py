@@ -116,3 +116,24 @@ def test_settings_validate():
     with pytest.raises(ValueError, match="hold_margin_m"):
         ReservationSettings(hold_margin_m=-1.0)
     assert dataclasses.replace(ReservationSettings(), gap_m=2.0).gap_m == 2.0
+
+
+def test_a_platoon_follower_moves_up_behind_its_leader_and_the_crossing_vehicle_holds_for_it(index):
+    res = Reservations(ZoneTable(index, ReservationSettings()))
+    lead, b = west("lead", -3.0, speed=0.0), south("b", -7.5, speed=0.0)
+
+    def ranks(view, tasks):
+        return {tk.state.id: int(r) for tk, r in zip(tasks, view.rank, strict=True)}
+
+    tasks = _tasks(index, lead, b, west("f", -18.0, speed=8.0))     # f 15 m behind: not its platoon
+    res.update(tasks)
+    tasks = _tasks(index, lead, b, west("f", -18.0, speed=8.0))
+    view = res.update(tasks)
+    assert ranks(view, tasks) == {"lead": 0, "b": 1, "f": 2}
+    tasks = _tasks(index, lead, b, west("f", -12.0, speed=2.0))     # closed up to 9 m
+    view = res.update(tasks)
+    r = ranks(view, tasks)
+    assert r["lead"] < r["f"] < r["b"]
+    assert np.isfinite(view.hold_m[1])                             # b holds (for lead and f)
+    # each vehicle is passed this way at most platoon_max times
+    assert res._passed == {"b": 1}
