@@ -301,8 +301,9 @@ class Reservations:
             held = self._admitted.get(vid)
             if held is not None and held[1] != movement[b]:
                 self._admitted[vid] = (held[0], int(movement[b]))   # chain changed (lane change)
-        admitted_now = self._admit(tasks, movement, u)
-        self._let_through(tasks, movement, u)
+        leader = _lane_leaders(tasks, u)
+        admitted_now = self._admit(tasks, movement, u, leader)
+        self._let_through(tasks, movement, u, leader)
         rank = np.full(n, -1)
         for vid, b in present.items():
             if vid in self._admitted:
@@ -327,7 +328,8 @@ class Reservations:
         hold = np.where(feasible, np.maximum(hold, 0.0), np.inf)
         return ReservationView(rank=rank, hold_m=hold, movement=movement, admitted_now=admitted_now)
 
-    def _let_through(self, tasks: list[VehicleTask], movement: np.ndarray, u: np.ndarray) -> int:
+    def _let_through(self, tasks: list[VehicleTask], movement: np.ndarray, u: np.ndarray,
+                     leader: np.ndarray) -> int:
         """Gap acceptance: move an admitted vehicle B ahead of the earlier vehicles it would wait for
         when B clears the shared zones (accelerating gently) ``gap_s`` before any of them could
         reach them (accelerating hard), and every one of them can still stop before its zone with
@@ -340,7 +342,6 @@ class Reservations:
                        key=lambda b: self._admitted[tasks[b].state.id][0])
         if len(order) < 2:
             return 0
-        leader = _lane_leaders(tasks, u)
         speed = [max(task.state.speed_mps, 0.0) for task in tasks]
         moved = 0
         for pos in range(1, len(order)):
@@ -411,7 +412,8 @@ class Reservations:
         order.insert(p_lead + 1, order.pop(pos))
         return True
 
-    def _admit(self, tasks: list[VehicleTask], movement: np.ndarray, u: np.ndarray) -> int:
+    def _admit(self, tasks: list[VehicleTask], movement: np.ndarray, u: np.ndarray,
+               leader: np.ndarray) -> int:
         table, s = self.table, self.table.settings
         waiting = [b for b in range(len(tasks))
                    if movement[b] >= 0 and tasks[b].state.id not in self._admitted]
@@ -429,7 +431,6 @@ class Reservations:
         inside_set = set(inside)
         arrived = sorted((b for b in waiting if b not in inside_set and to_line(b) <= s.admit_margin_m),
                          key=to_line)
-        leader = _lane_leaders(tasks, u)
         follower = np.full(len(tasks), -1)
         for b, lead in enumerate(leader):
             if lead >= 0:
