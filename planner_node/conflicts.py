@@ -193,22 +193,25 @@ def _point_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def sat_gap(ca: np.ndarray, cb: np.ndarray) -> np.ndarray:
     """Largest separation of the projections on the four edge normals: a lower bound of the gap
-    (exact for parallel rectangles side by side or in line); <= 0 when they overlap."""
-    best = np.full(ca.shape[:-2], -np.inf)
-    for c in (ca, cb):
-        for e in (c[..., 1, :] - c[..., 0, :], c[..., 3, :] - c[..., 0, :]):
-            e = e / np.maximum(np.sqrt(_dot(e, e)), 1e-12)[..., None]
-            pa = _dot(ca, e[..., None, :])
-            pb = _dot(cb, e[..., None, :])
-            best = np.maximum(best, np.maximum(pb.min(-1) - pa.max(-1), pa.min(-1) - pb.max(-1)))
-    return best
+    (exact for parallel rectangles side by side or in line); <= 0 when they overlap. All four
+    axes in one set of array operations (the walk calls this thousands of times per query)."""
+    e = np.stack([ca[..., 1, :] - ca[..., 0, :], ca[..., 3, :] - ca[..., 0, :],
+                  cb[..., 1, :] - cb[..., 0, :], cb[..., 3, :] - cb[..., 0, :]], axis=-2)   # (..., 4, 2)
+    e = e / np.maximum(np.sqrt(_dot(e, e)), 1e-12)[..., None]
+    pa = _dot(ca[..., None, :, :], e[..., :, None, :])          # (..., axis, corner)
+    pb = _dot(cb[..., None, :, :], e[..., :, None, :])
+    return np.maximum(pb.min(-1) - pa.max(-1), pa.min(-1) - pb.max(-1)).max(-1)
 
 
-def rect_gap(ca: np.ndarray, cb: np.ndarray) -> np.ndarray:
-    """Exact gap between rectangles given by corners (..., 4, 2) in order; 0 when they overlap."""
-    separated = sat_gap(ca, cb) > 0
-    a_next = np.roll(ca, -1, axis=-2)
-    b_next = np.roll(cb, -1, axis=-2)
+_NEXT_CORNER = np.array([1, 2, 3, 0])
+
+
+def rect_gap(ca: np.ndarray, cb: np.ndarray, sat: np.ndarray | None = None) -> np.ndarray:
+    """Exact gap between rectangles given by corners (..., 4, 2) in order; 0 when they overlap.
+    ``sat``: their ``sat_gap``, when the caller has it already."""
+    separated = (sat_gap(ca, cb) if sat is None else sat) > 0
+    a_next = ca[..., _NEXT_CORNER, :]
+    b_next = cb[..., _NEXT_CORNER, :]
     d_ab = _point_segment(ca[..., :, None, :], cb[..., None, :, :], b_next[..., None, :, :])
     d_ba = _point_segment(cb[..., :, None, :], ca[..., None, :, :], a_next[..., None, :, :])
     dist = np.minimum(d_ab.min(axis=(-1, -2)), d_ba.min(axis=(-1, -2)))
@@ -284,8 +287,17 @@ def _narrow(bodies_a: Bodies, bodies_b: Bodies, ia: np.ndarray, ib: np.ndarray, 
         gap[need] = np.maximum(lower[need], sat)
         exact = sat < gap_m
         if exact.any():
-            gap[need[0][exact], need[1][exact]] = rect_gap(ra[exact], rb[exact])
+            gap[need[0][exact], need[1][exact]] = rect_gap(ra[exact], rb[exact], sat[exact])
     return gap, arg, ca, cb
+
+
+def _narrow_with_start(bodies_a: Bodies, bodies_b: Bodies, ia: np.ndarray, ib: np.ndarray, steps: np.ndarray,
+                       gap_m: float):
+    """``_narrow`` at ``steps`` and at step 0 (the current states) in one pass:
+    (gap (m, s), gap at step 0 (m, 1), disk pair index, disk centres of a and b)."""
+    both = np.concatenate([np.zeros((steps.shape[0], 1), dtype=steps.dtype), steps], axis=1)
+    gap, arg, ca, cb = _narrow(bodies_a, bodies_b, ia, ib, both, gap_m)
+    return gap[:, 1:], gap[:, :1], arg[:, 1:], ca[:, 1:], cb[:, 1:]
 
 
 def detect_conflicts(bodies: Bodies, model: FootprintModel, pair_mask: np.ndarray | None = None) -> Conflicts:
@@ -315,8 +327,7 @@ def detect_conflicts(bodies: Bodies, model: FootprintModel, pair_mask: np.ndarra
     if ci.size == 0:
         return _empty()
     steps = np.minimum(cc[:, None] * model.chunk_steps + np.arange(model.chunk_steps)[None, :], t - 1)
-    dist, arg, ca, cb = _narrow(bodies, bodies, ci, cj, steps, gap)
-    d0, _, _, _ = _narrow(bodies, bodies, ci, cj, np.zeros((ci.size, 1), dtype=int), gap)
+    dist, d0, arg, ca, cb = _narrow_with_start(bodies, bodies, ci, cj, steps, gap)
     bad = model.is_conflict(dist, d0, steps)
     rows = np.nonzero(bad.any(axis=1))[0]
     if rows.size == 0:
@@ -359,8 +370,10 @@ def chunk_boxes(bodies: Bodies, model: FootprintModel) -> tuple[np.ndarray, np.n
 
 
 def conflicts_against_boxes(cand: Bodies, cand_boxes: tuple[np.ndarray, np.ndarray], others: Bodies,
-                            other_boxes: tuple[np.ndarray, np.ndarray], model: FootprintModel) -> np.ndarray:
-    """``conflicts_against`` with precomputed ``chunk_boxes`` of both sides."""
+                            other_boxes: tuple[np.ndarray, np.ndarray], model: FootprintModel,
+                            other_whole: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+    """``conflicts_against`` with precomputed ``chunk_boxes`` of both sides (and, optionally, the
+    others' whole-horizon boxes: their chunk boxes' min / max over the chunks)."""
     m, t = cand.centers.shape[:2]
     c = others.n
     out = np.zeros((m, c), dtype=bool)
@@ -368,7 +381,8 @@ def conflicts_against_boxes(cand: Bodies, cand_boxes: tuple[np.ndarray, np.ndarr
         return out
     gap = model.gap_m
     (a_lo, a_hi), (b_lo, b_hi) = cand_boxes, other_boxes
-    ov = _box_overlap(a_lo.min(1), a_hi.max(1), b_lo.min(1), b_hi.max(1))
+    b_glo, b_ghi = (b_lo.min(1), b_hi.max(1)) if other_whole is None else other_whole
+    ov = _box_overlap(a_lo.min(1), a_hi.max(1), b_glo, b_ghi)
     pa, pb = np.nonzero(ov)
     if pa.size == 0:
         return out
@@ -381,8 +395,7 @@ def conflicts_against_boxes(cand: Bodies, cand_boxes: tuple[np.ndarray, np.ndarr
         return out
     ia, ib = pa[rows], pb[rows]
     steps = np.minimum(cc[:, None] * model.chunk_steps + np.arange(model.chunk_steps)[None, :], t - 1)
-    dist, _, _, _ = _narrow(cand, others, ia, ib, steps, gap)
-    d0, _, _, _ = _narrow(cand, others, ia, ib, np.zeros((ia.size, 1), dtype=int), gap)
+    dist, d0, _, _, _ = _narrow_with_start(cand, others, ia, ib, steps, gap)
     bad = model.is_conflict(dist, d0, steps).any(axis=1)
     out[ia[bad], ib[bad]] = True
     return out

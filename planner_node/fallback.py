@@ -221,7 +221,8 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
                     ceiling = yielding.effective_ceiling(np.concatenate(rows_seen))
                     continue
             body, boxes = one_body(xy, v)
-            hit = conflicts_against_boxes(body, boxes, committed, committed_boxes, model)[0]
+            hit = conflicts_against_boxes(body, boxes, committed, committed_boxes, model,
+                                          (store_glo[:k], store_ghi[:k]))[0]
             s_hit = soft_hits(body, boxes, v)
             if not hit.any() and s_hit.size == 0:
                 return xy, body, (boxes[0][0], boxes[1][0])
@@ -254,6 +255,8 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
     store_hi = np.zeros_like(store_lo)
     if n_obs:
         store_lo[:n_obs], store_hi[:n_obs] = chunk_boxes(obstacles, model)
+    # whole-horizon boxes of the committed rows, kept alongside (the broad phase of every check)
+    store_glo, store_ghi = store_lo.min(axis=1), store_hi.max(axis=1)
     if n_obs:
         store.centers[:n_obs] = obstacles.centers
         store.radius[:n_obs] = obstacles.radius
@@ -306,7 +309,8 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
                           & (soft_ghi >= glo).all(axis=1))[0]
         if cand.size == 0:
             return cand
-        hit = conflicts_against_boxes(body, boxes, soft.take(cand), (soft_lo[cand], soft_hi[cand]), model)[0]
+        hit = conflicts_against_boxes(body, boxes, soft.take(cand), (soft_lo[cand], soft_hi[cand]), model,
+                                      (soft_glo[cand], soft_ghi[cand]))[0]
         return cand[hit]
 
     is_sample = np.zeros(n_obs + n, dtype=bool)     # committed row holds its vehicle's own candidate
@@ -328,13 +332,14 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
             if clear and yield_rows.size:
                 # only yielded rows whose whole-horizon box meets v's can matter
                 glo, ghi = cand_lo[v].min(axis=0), cand_hi[v].max(axis=0)
-                near = ((store_lo[yield_rows].min(axis=1) <= ghi).all(axis=1)
-                        & (store_hi[yield_rows].max(axis=1) >= glo).all(axis=1))
+                near = ((store_glo[yield_rows] <= ghi).all(axis=1)
+                        & (store_ghi[yield_rows] >= glo).all(axis=1))
                 yield_rows = yield_rows[near]
             if clear and yield_rows.size:
                 clear = not conflicts_against_boxes(
                     single, (cand_lo[v:v + 1], cand_hi[v:v + 1]), store.take(yield_rows),
-                    (store_lo[yield_rows], store_hi[yield_rows]), model).any()
+                    (store_lo[yield_rows], store_hi[yield_rows]), model,
+                    (store_glo[yield_rows], store_ghi[yield_rows])).any()
             if clear and soft is not None:
                 clear = soft_hits(single, (cand_lo[v:v + 1], cand_hi[v:v + 1]), v).size == 0
             if clear:
@@ -361,7 +366,8 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
                                                       np.full(len(prof), length_m[v])),
                             np.full(len(prof), length_m[v]), np.full(len(prof), width_m[v]), d)
             pb_boxes = chunk_boxes(pb, model)
-            hit_mat = conflicts_against_boxes(pb, pb_boxes, committed, committed_boxes, model)
+            hit_mat = conflicts_against_boxes(pb, pb_boxes, committed, committed_boxes, model,
+                                              (store_glo[:k], store_ghi[:k]))
             clear = np.nonzero(~hit_mat.any(axis=1))[0]
             if clear.size > 1 and holds is not None and np.isfinite(holds[v]):
                 within = clear[s[clear, -1] <= holds[v] + HOLD_TOLERANCE_M]
@@ -402,6 +408,7 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
         store.radius[k] = chosen_bodies.radius[0]
         store.corners[k] = chosen_bodies.corners[0]
         store_lo[k], store_hi[k] = chosen_boxes
+        store_glo[k], store_ghi[k] = chosen_boxes[0].min(axis=0), chosen_boxes[1].max(axis=0)
         owner[k] = v
         done[v] = True
         is_sample[k] = src == SOURCE_SAMPLE
