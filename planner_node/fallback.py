@@ -183,8 +183,24 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
             return False
         return float(yielding.project(path, cum, xy[-1][None])[0][0]) - s0 > holds[v] + HOLD_TOLERANCE_M
 
+    frames: dict[int, tuple] = {}        # per vehicle, once per walk (promotions walk vehicles again)
+    envelopes: dict[int, tuple] = {}
+
     def path_frame(v: int) -> tuple[np.ndarray, np.ndarray, float]:
         """Vehicle v's reference path, its arc lengths, and the arc length of v's start on it."""
+        got = frames.get(v)
+        if got is None:
+            got = frames[v] = _path_frame(v)
+        return got
+
+    def envelope(v: int) -> tuple[np.ndarray, np.ndarray]:
+        got = envelopes.get(v)
+        if got is None:
+            path, _, s0 = path_frame(v)
+            got = envelopes[v] = yielding.curve_speed_envelope(path, s0, follow)
+        return got
+
+    def _path_frame(v: int) -> tuple[np.ndarray, np.ndarray, float]:
         path = np.asarray(ref_paths[v], dtype=float)
         cum = yielding.arc_lengths(path)
         s0 = 0.0 if np.array_equal(path[0], start_xy[v]) else float(
@@ -200,7 +216,7 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
         path, cum, s0 = path_frame(v)
         # a car-following policy of its own (not the rejected sample's speeds, which may wait for
         # nothing): accelerate to the limit, slow for curves, stay behind the blockers
-        env = yielding.curve_speed_envelope(path, s0, follow)
+        env = envelope(v)
         ceiling = np.full(t, np.inf)
         blockers = np.zeros(k, dtype=bool)
         rows_seen: list[np.ndarray] = [np.full((1, t), np.inf)]
