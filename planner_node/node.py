@@ -48,6 +48,7 @@ class PlannerStats:
         self.excluded = Counter()
         self.vehicles_planned: list[int] = []
         self.bad_messages = 0
+        self.stage_ms: dict[str, list[float]] = {}
 
     def add(self, report) -> None:
         self.queries += 1
@@ -64,6 +65,8 @@ class PlannerStats:
         self.vehicles_planned.append(report.vehicles_planned)
         for e in report.excluded:
             self.excluded[e.reason] += 1
+        for name, ms in report.stage_ms:
+            self.stage_ms.setdefault(name, []).append(float(ms))
 
     def to_json_dict(self, config: PlannerConfig) -> dict:
         return {
@@ -75,6 +78,8 @@ class PlannerStats:
             "diffusion_share": (1.0 - self.fallbacks / self.trajectories) if self.trajectories else None,
             "reservation_admissions": self.admissions,
             "planner_latency_ms": latency_percentiles(self.latencies_ms),
+            # where a query's time goes: median ms of each stage (confirm, root_sample, cbs, fallback_verify)
+            "planner_stage_ms_p50": {name: float(np.median(v)) for name, v in sorted(self.stage_ms.items())},
             "failed_queries": self.failed_queries,
             "conflicts_found": self.conflicts_found,
             "conflicts_resolved": self.conflicts_resolved,

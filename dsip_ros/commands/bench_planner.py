@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import statistics
 import sys
 
 from dsip_ros.stats import latency_percentiles
@@ -57,9 +58,12 @@ def bench_setting(layout: int, density: str, *, warmup_s: float, queries: int, s
     finally:
         session.close()
     latencies, active, fallbacks, conflicts = [], [], 0, 0
+    stages: dict[str, list[float]] = {}
     for snap in snaps:
         out = planner.plan(snap)
         latencies.append(out.report.latency_ms)
+        for name, ms in out.report.stage_ms:
+            stages.setdefault(name, []).append(ms)
         active.append(out.report.vehicles_active)
         fallbacks += out.report.fallbacks
         conflicts += out.report.conflicts_found
@@ -68,6 +72,7 @@ def bench_setting(layout: int, density: str, *, warmup_s: float, queries: int, s
         "active_vehicles_mean": round(sum(active) / len(active), 1) if active else 0.0,
         "active_vehicles_max": max(active) if active else 0,
         "latency_ms": latency_percentiles(latencies, ndigits=2),
+        "stage_ms_p50": {name: round(statistics.median(v), 2) for name, v in sorted(stages.items())},
         "fallbacks": fallbacks, "root_conflicts": conflicts,
     }
 
