@@ -93,7 +93,8 @@ def test_planner_node_plans_reports_and_restarts(tmp_path: Path, spawn) -> None:
         assert first["planner_queries"] == 2 and first["excluded_by_reason"] == {"non_finite_state": 2}
         assert set(first["planner_latency_ms"]) == {"p50", "p95", "p99", "max"}
         stages = first["planner_stage_ms_p50"]
-        assert {"confirm", "root_sample", "fallback_verify"} <= set(stages) and all(v >= 0 for v in stages.values())
+        assert {"confirm", "root_sample", "cbs", "fallback_verify"} == set(stages)
+        assert all(0 <= ms <= first["planner_latency_ms"]["max"] for ms in stages.values())
         proc = spawn(_planner_argv(ckpt, tmp_path))
         assert spin_until(lambda: states_pub.get_subscription_count() >= 1)
         time.sleep(0.5)
