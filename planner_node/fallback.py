@@ -339,6 +339,7 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
         committed_boxes = (store_lo[:k], store_hi[:k])
         chosen_xy = None
         chosen_bodies = None
+        unresolved[v] = False       # walked again after a promotion: only its last choice counts
         if candidate_ok[v] and not vs_obs[v] and not sample_blocks_box[v]:
             single = cand_bodies.take(v)
             rows = np.arange(n_obs, k)

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from planner_node.conflicts import FootprintModel
+from planner_node.conflicts import FootprintModel, body_disks, detect_conflicts, trajectory_headings
 from planner_node.fallback import (
     SOURCE_FOLLOW,
     SOURCE_SAMPLE,
@@ -123,3 +123,38 @@ def test_start_assist_replaces_a_sample_that_is_slow_off_the_mark():
     # a sample that gets off as fast as the profile is kept
     brisk = np.stack([-40 + 1.3 * TT * TT, np.full(T, -1.6)], axis=1)
     assert _resolve_one(brisk, 0.0, assist=np.array([True])).source.tolist() == [SOURCE_SAMPLE]
+
+
+def _crowd(seed, n=14):
+    """n vehicles on the four approaches of a crossing, each along its lane at a random speed."""
+    rng = np.random.default_rng(seed)
+    cands, paths, v0, h0 = [], [], [], []
+    for _ in range(n):
+        ang = rng.choice([0, np.pi / 2, np.pi, -np.pi / 2])
+        d = np.array([np.cos(ang), np.sin(ang)])
+        start = -d * rng.uniform(5, 30) + np.array([-d[1], d[0]]) * rng.choice([-1.75, 1.75])
+        v = rng.uniform(0, 12)
+        cands.append(start + d * (v * TT)[:, None])
+        paths.append(np.stack([start, start + 200 * d]))
+        v0.append(v)
+        h0.append(ang)
+    return np.array(cands), paths, np.array(v0), np.array(h0)
+
+
+def test_only_vehicles_left_in_a_conflict_are_reported_unresolved():
+    # promotions walk vehicles again; a vehicle unresolved on an earlier walk and clear on the last
+    # one was still reported (9 of these 60 crowds, session 4)
+    model = FootprintModel()
+    promoted = 0
+    for seed in range(60):
+        cands, paths, v0, h0 = _crowd(seed)
+        n = len(cands)
+        res = resolve(cands, np.ones(n, bool), paths, v0, np.full(n, 13.89), h0, np.full(n, 5.0),
+                      np.full(n, 1.8), np.arange(n), model, DT, FallbackProfiles())
+        promoted += res.promotions > 0
+        bodies = body_disks(res.xy, trajectory_headings(res.xy, h0, np.full(n, 5.0)), np.full(n, 5.0),
+                            np.full(n, 1.8), model.disks_per_vehicle)
+        found = detect_conflicts(bodies, model)
+        in_conflict = set(found.i.tolist()) | set(found.j.tolist())
+        assert set(np.nonzero(res.unresolved)[0].tolist()) <= in_conflict, f"crowd {seed}"
+    assert promoted >= 10, "the crowds must exercise promotions for this test to mean anything"
