@@ -53,6 +53,7 @@ class PlannerConfig:
     follow_max_decel_mps2: float = 6.0  # per-step braking floor of the car-following profile
     start_assist_mps: float = 2.0      # slower (or admitted): a sample slower than following yields (<0: off)
     reservation: bool = True           # conflict-zone reservations, first come first served (reservation.py)
+    enter_clear: bool = False          # reservations: enter the junction only once every zone ahead is clear
     box_rule: bool = True              # without reservations: no waiting inside the junction (fallback.py)
     box_free_speed_mps: float = 3.0    # box rule: ending the horizon inside slower than this is waiting
     slow_obstacle_mps: float = 2.0     # uncommitted vehicles this slow are obstacles in the walk (< 0: off)
@@ -128,7 +129,7 @@ class PlannerConfig:
 
     def reservation_settings(self) -> ReservationSettings:
         return ReservationSettings(gap_m=self.clearance_m + self.safety_margin_m,
-                                   hold_decel_mps2=self.follow_max_decel_mps2)
+                                   hold_decel_mps2=self.follow_max_decel_mps2, enter_clear=self.enter_clear)
 
     def max_total_promotions(self, n_vehicles: int) -> int:
         return max(12, round(self.promotions_per_vehicle * n_vehicles))

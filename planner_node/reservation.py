@@ -24,6 +24,13 @@ The rule (AIM-style, at the level of conflict zones instead of tiles):
   shares with any vehicle A admitted before it until A has **cleared** that zone (A's front past
   its ``out``), unless B can no longer stop before it within ``hold_decel_mps2``.
 - The walk commits admitted vehicles first, in admission order.
+- With ``enter_clear`` (off by default; ``enter_clear:=true``) an admitted vehicle that has not
+  passed its stop line holds there, not at its first uncleared zone, until every zone an earlier
+  vehicle shares with it is clear: it enters the junction only when it can drive through. Without
+  it, admitted vehicles drove into the junction up to the next uncleared zone and stood there
+  inside the zones of later vehicles of other movements, which then waited too although their
+  way was free (a 4-lane MedD trace, session 4). It only moves waits back to the stop line, which
+  lies outside every zone, so the argument below holds as it is.
 
 Why this cannot gridlock: a vehicle only ever waits for vehicles admitted before it (or for the
 vehicle ahead on its lane, admitted before it too), and where it waits its body is outside the
@@ -64,6 +71,7 @@ class ReservationSettings:
     clear_accel_mps2: float = 1.5   # gap acceptance: B's estimate (the prior's gentle acceleration)
     reach_accel_mps2: float = 2.6   # gap acceptance: A's estimate (SUMO's acceleration: the earliest)
     hold_decel_mps2: float = 6.0    # a hold it cannot make at this deceleration is dropped (the follow floor)
+    enter_clear: bool = False       # an admitted vehicle enters only once every zone ahead of it is clear
 
     def __post_init__(self) -> None:
         for name in ("gap_m", "body_length_m", "body_width_m", "spacing_m", "approach_m",
@@ -322,6 +330,8 @@ class Reservations:
                 if u[a] > table.zone_out[ma, mb]:
                     continue                     # A has cleared the zone (or there is none)
                 line = min(line, table.zone_in[mb, ma] - s.hold_margin_m - u[b])
+            if s.enter_clear and np.isfinite(line) and u[b] < table.stop_u_m[mb]:
+                line = min(line, table.stop_u_m[mb] - u[b])   # not into the junction before it is clear
             hold[b] = line
         stop = speed * speed / (2 * s.hold_decel_mps2)
         feasible = stop <= hold + s.hold_margin_m

@@ -137,3 +137,27 @@ def test_a_platoon_follower_moves_up_behind_its_leader_and_the_crossing_vehicle_
     assert np.isfinite(view.hold_m[1])                             # b holds (for lead and f)
     # each vehicle is passed this way at most platoon_max times
     assert res._passed == {"b": 1}
+
+
+@pytest.mark.parametrize("enter_clear", [False, True])
+def test_enter_clear_holds_an_admitted_vehicle_at_its_stop_line_until_every_zone_ahead_is_clear(index,
+                                                                                               enter_clear):
+    table = ZoneTable(index, ReservationSettings(enter_clear=enter_clear))
+    sn, we = 0, 1
+    # pretend the west-east movement crossed another movement 6 m before its zone with the
+    # northbound one: its stop line lies before that first zone
+    table.stop_u_m[we] = table.zone_in[we, sn] - 6.0
+    res = Reservations(table)
+    tasks = _tasks(index, west("a", -14.0, speed=8.0), south("b", -10.0, speed=8.0))
+    view = res.update(tasks)
+    by_id = {t.state.id: k for k, t in enumerate(tasks)}
+    a, b = by_id["a"], by_id["b"]
+    assert 0 <= view.rank[b] < view.rank[a]          # both admitted, b first: a waits for b's crossing
+    a_u = table.movements[we].progress_m(np.array([tasks[a].state.x_m, tasks[a].state.y_m]))
+    zone_line = table.zone_in[we, sn] - 0.5
+    if enter_clear:
+        # not into the junction while b's zone ahead is uncleared: a waits at its stop line,
+        # outside every zone, instead of advancing to its zone with b
+        assert view.hold_m[a] == pytest.approx(table.stop_u_m[we] - a_u, abs=0.05)
+    else:
+        assert view.hold_m[a] == pytest.approx(zone_line - a_u, abs=0.05)
