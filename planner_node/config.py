@@ -14,6 +14,7 @@ from planner_node.cbs import CbsSettings
 from planner_node.confirmation import ConfirmationSettings
 from planner_node.conflicts import FootprintModel
 from planner_node.fallback import FallbackProfiles
+from planner_node.phases import PhaseSettings
 from planner_node.reservation import ReservationSettings
 from planner_node.yielding import FollowLimits
 
@@ -54,6 +55,11 @@ class PlannerConfig:
     start_assist_mps: float = 2.0      # slower (or admitted): a sample slower than following yields (<0: off)
     reservation: bool = True           # conflict-zone reservations, first come first served (reservation.py)
     enter_clear: bool = False          # reservations: enter the junction only once every zone ahead is clear
+    phases: bool = False               # reservations: admit compatible movements together (phases.py)
+    phase_min_green_s: float = 4.0     # phases: a phase is kept at least this long ...
+    phase_max_green_s: float = 20.0    # ... and ended after this when another movement has demand
+    phase_demand_range_m: float = 60.0  # phases: vehicles this close to their stop line are demand
+    phase_max_wait_s: float = 60.0     # phases: a vehicle waiting this long is served next
     box_rule: bool = True              # without reservations: no waiting inside the junction (fallback.py)
     box_free_speed_mps: float = 3.0    # box rule: ending the horizon inside slower than this is waiting
     slow_obstacle_mps: float = 2.0     # uncommitted vehicles this slow are obstacles in the walk (< 0: off)
@@ -102,6 +108,7 @@ class PlannerConfig:
         self.fallback_profiles()
         self.confirmation()
         self.reservation_settings()
+        self.phase_settings()
 
     @property
     def horizon_s(self) -> float:
@@ -130,6 +137,10 @@ class PlannerConfig:
     def reservation_settings(self) -> ReservationSettings:
         return ReservationSettings(gap_m=self.clearance_m + self.safety_margin_m,
                                    hold_decel_mps2=self.follow_max_decel_mps2, enter_clear=self.enter_clear)
+
+    def phase_settings(self) -> PhaseSettings:
+        return PhaseSettings(min_green_s=self.phase_min_green_s, max_green_s=self.phase_max_green_s,
+                             demand_range_m=self.phase_demand_range_m, max_wait_s=self.phase_max_wait_s)
 
     def max_total_promotions(self, n_vehicles: int) -> int:
         return max(12, round(self.promotions_per_vehicle * n_vehicles))

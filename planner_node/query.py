@@ -28,6 +28,7 @@ from planner_node.config import PlannerConfig
 from planner_node.confirmation import Exclusion, MapIndex, VehicleTask, confirm, project
 from planner_node.conflicts import Bodies, body_disks, detect_conflicts, trajectory_headings
 from planner_node.lowlevel import LowLevelError, LowLevelPlanner, PlanningBatch, pad_disks
+from planner_node.phases import PhaseScheduler, compatibility, maximal_phases
 from planner_node.refine import refine
 from planner_node.reservation import Reservations, ReservationView, ZoneTable
 
@@ -235,8 +236,14 @@ class Planner:
 
     def set_map(self, imap: t.IntersectionMap) -> None:
         self.index = MapIndex(imap)
-        self._reservations = (Reservations(ZoneTable(self.index, self.config.reservation_settings()))
-                              if self.config.reservation else None)
+        self._reservations = None
+        if self.config.reservation:
+            table = ZoneTable(self.index, self.config.reservation_settings())
+            scheduler = None
+            if self.config.phases:
+                scheduler = PhaseScheduler(maximal_phases(compatibility(table.zone_in)),
+                                           len(table.movements), self.config.phase_settings())
+            self._reservations = Reservations(table, scheduler)
 
     # --- helpers ---------------------------------------------------------------------------
     def _warm(self, tasks: list[VehicleTask], time_s: float) -> tuple[np.ndarray, np.ndarray]:
@@ -342,7 +349,7 @@ class Planner:
         tasks, excluded = confirmed.tasks, confirmed.excluded
         view = None
         if self._reservations is not None:
-            view = self._reservations.update(tasks)
+            view = self._reservations.update(tasks, now_s=snapshot.time_s)
             tasks = apply_reservations(tasks, view)
         tasks = follow_leaders(tasks)
         box = cfg.box_rule and view is None

@@ -49,6 +49,7 @@ import numpy as np
 
 from planner_node.confirmation import MapIndex, VehicleTask, at_arc_length, project
 from planner_node.conflicts import rect_gap, trajectory_headings
+from planner_node.phases import PhaseScheduler
 
 TRACTRIX_STEP_M = 0.5        # front positions the zone bodies' headings are integrated over
 
@@ -262,6 +263,8 @@ class ReservationView:
     hold_m: np.ndarray         # (n,) arc length from the vehicle's front to its hold line, inf = none
     movement: np.ndarray       # (n,) int
     admitted_now: int          # admissions made by this query
+    forced_now: int = 0        # of them, outside the active phase because they could not stop
+    phase: int = -1            # the active phase (planner_node.phases), -1: no batching
 
     @property
     def admitted(self) -> int:
@@ -273,16 +276,29 @@ class ReservationView:
 
 
 class Reservations:
-    """The admission order across queries. ``update(tasks)`` once per query, in query order."""
+    """The admission order across queries. ``update(tasks, now_s)`` once per query, in query order.
 
-    def __init__(self, table: ZoneTable) -> None:
+    With ``phases`` (``planner_node.phases``) an arriving vehicle is admitted only while its
+    movement is in the active phase, or when it can no longer stop comfortably before its stop
+    line (``forced``)."""
+
+    def __init__(self, table: ZoneTable, phases: PhaseScheduler | None = None) -> None:
+        if phases is not None and phases.n_movements != len(table.movements):
+            raise ValueError(f"the phase scheduler has {phases.n_movements} movements, "
+                             f"the zone table {len(table.movements)}")
         self.table = table
+        self.phases = phases
+        self.forced = 0                      # admissions outside the active phase (could not stop)
+        self.revoked = 0                     # admissions withdrawn when their phase ended
         self._admitted: dict[str, tuple[int, int]] = {}     # id -> (rank, movement)
         self._next_rank = 0
         self._passed: dict[str, int] = {}    # id -> how often a platoon was moved ahead of it
+        self._waiting_since: dict[str, float] = {}   # id -> first query it was phase demand
 
-    def update(self, tasks: list[VehicleTask]) -> ReservationView:
+    def update(self, tasks: list[VehicleTask], now_s: float | None = None) -> ReservationView:
         table, s = self.table, self.table.settings
+        if self.phases is not None and (now_s is None or not math.isfinite(now_s)):
+            raise ValueError(f"Reservations with phases need the query's time now_s, got {now_s!r}")
         n = len(tasks)
         movement = np.full(n, -1)
         u = np.full(n, np.nan)
@@ -310,7 +326,12 @@ class Reservations:
             if held is not None and held[1] != movement[b]:
                 self._admitted[vid] = (held[0], int(movement[b]))   # chain changed (lane change)
         leader = _lane_leaders(tasks, u)
-        admitted_now = self._admit(tasks, movement, u, leader)
+        allowed = None
+        if self.phases is not None:
+            allowed = self._phase_demand(tasks, movement, u, now_s)
+            self.revoked += self._revoke(tasks, movement, u, leader, allowed)
+        admitted_now, forced_now = self._admit(tasks, movement, u, leader, allowed)
+        self.forced += forced_now
         self._let_through(tasks, movement, u, leader)
         rank = np.full(n, -1)
         for vid, b in present.items():
@@ -336,7 +357,73 @@ class Reservations:
         stop = speed * speed / (2 * s.hold_decel_mps2)
         feasible = stop <= hold + s.hold_margin_m
         hold = np.where(feasible, np.maximum(hold, 0.0), np.inf)
-        return ReservationView(rank=rank, hold_m=hold, movement=movement, admitted_now=admitted_now)
+        phase = -1 if self.phases is None or self.phases.active is None else self.phases.active
+        return ReservationView(rank=rank, hold_m=hold, movement=movement, admitted_now=admitted_now,
+                               forced_now=forced_now, phase=phase)
+
+    def _before_zones(self, k: int, u_m: float) -> bool:
+        """Whether a front at ``u_m`` on movement ``k`` is before every zone (at most at its stop line
+        plus ``hold_margin_m``, where the first zone begins): there it is in nobody's way."""
+        return bool(u_m < self.table.stop_u_m[k] + self.table.settings.hold_margin_m)
+
+    def _can_stop(self, task: VehicleTask, k: int, u_m: float, decel_mps2: float) -> bool:
+        """Whether the vehicle can still stop at its stop line braking at ``decel_mps2``."""
+        v = max(task.state.speed_mps, 0.0)
+        return bool(self.table.stop_u_m[k] - u_m >= v * v / (2 * decel_mps2))
+
+    def _revoke(self, tasks: list[VehicleTask], movement: np.ndarray, u: np.ndarray, leader: np.ndarray,
+                allowed: np.ndarray) -> int:
+        """Withdraw the admission of every vehicle whose movement is not in the active phase and
+        that can still stop comfortably at its stop line, and of the vehicles behind it on its lane.
+
+        Without this the vehicles admitted under the previous phase, standing at their stop lines
+        and holding for earlier ones, stayed before the new phase's vehicles in the order, which
+        then held for them (a 4-lane MedD trace, session 5). A withdrawn vehicle is one not
+        admitted: it holds at its stop line, outside every zone, and is admitted again (with a new
+        rank) when its phase comes; so the argument against gridlock is unchanged."""
+        follower = np.full(len(tasks), -1)
+        for b, lead in enumerate(leader):
+            if lead >= 0:
+                follower[lead] = b
+        drop = set()
+        for b, task in enumerate(tasks):
+            k = movement[b]
+            if (k < 0 or allowed[k] or task.state.id not in self._admitted
+                    or not self._before_zones(k, u[b])
+                    or not self._can_stop(task, k, u[b], self.table.settings.admit_decel_mps2)):
+                continue
+            f = b
+            while f >= 0 and f not in drop:
+                if tasks[f].state.id in self._admitted:
+                    drop.add(f)
+                f = follower[f]
+        for b in drop:
+            del self._admitted[tasks[b].state.id]
+            self._passed.pop(tasks[b].state.id, None)
+        return len(drop)
+
+    def _phase_demand(self, tasks: list[VehicleTask], movement: np.ndarray, u: np.ndarray,
+                      now_s: float) -> np.ndarray:
+        """Each movement's demand (vehicles not admitted within ``demand_range_m`` of their stop
+        line, before it) and longest wait, handed to the scheduler; returns the allowed movements."""
+        table, scheduler = self.table, self.phases
+        n_mov = len(table.movements)
+        demand = np.zeros(n_mov)
+        wait = np.zeros(n_mov)
+        since: dict[str, float] = {}
+        for b, task in enumerate(tasks):
+            k = movement[b]
+            vid = task.state.id
+            if k < 0 or vid in self._admitted:
+                continue
+            to_line = table.stop_u_m[k] - u[b]
+            if not 0.0 <= to_line <= scheduler.settings.demand_range_m:
+                continue
+            since[vid] = self._waiting_since.get(vid, now_s)
+            demand[k] += 1
+            wait[k] = max(wait[k], now_s - since[vid])
+        self._waiting_since = since
+        return scheduler.update(now_s, demand, wait)
 
     def _let_through(self, tasks: list[VehicleTask], movement: np.ndarray, u: np.ndarray,
                      leader: np.ndarray) -> int:
@@ -423,12 +510,15 @@ class Reservations:
         return True
 
     def _admit(self, tasks: list[VehicleTask], movement: np.ndarray, u: np.ndarray,
-               leader: np.ndarray) -> int:
+               leader: np.ndarray, allowed: np.ndarray | None) -> tuple[int, int]:
+        """Admissions of this query and, of them, those outside the active phase (``allowed``:
+        the movements of the active phase, None without batching)."""
         table, s = self.table, self.table.settings
         waiting = [b for b in range(len(tasks))
                    if movement[b] >= 0 and tasks[b].state.id not in self._admitted]
         if not waiting:
-            return 0
+            return 0, 0
+
 
         def to_line(b: int) -> float:
             v = max(tasks[b].state.speed_mps, 0.0)
@@ -445,7 +535,7 @@ class Reservations:
         for b, lead in enumerate(leader):
             if lead >= 0:
                 follower[lead] = b
-        count = 0
+        count = forced = 0
         for b in inside + arrived:
             if tasks[b].state.id in self._admitted:
                 continue                         # came in with the platoon of the vehicle ahead
@@ -453,19 +543,24 @@ class Reservations:
             if (b not in inside_set and lead >= 0 and movement[lead] >= 0
                     and tasks[lead].state.id not in self._admitted):
                 continue                         # never before the vehicle ahead on its lane
+            if allowed is not None and not allowed[movement[b]] and self._before_zones(movement[b], u[b]):
+                if self._can_stop(tasks[b], movement[b], u[b] - s.hold_margin_m, s.hold_decel_mps2):
+                    continue                     # not its phase: it holds at its stop line
+                forced += 1
             self._admitted[tasks[b].state.id] = (self._next_rank, int(movement[b]))
             self._next_rank += 1
             count += 1
             # its platoon: the vehicles queued right behind it on its lane go with it
             f, size = follower[b], 1
             while (f >= 0 and size < s.platoon_max and movement[f] >= 0
+                   and (allowed is None or allowed[movement[f]])
                    and tasks[f].state.id not in self._admitted and u[leader[f]] - u[f] <= s.platoon_gap_m):
                 self._admitted[tasks[f].state.id] = (self._next_rank, int(movement[f]))
                 self._next_rank += 1
                 count += 1
                 size += 1
                 f = follower[f]
-        return count
+        return count, forced
 
 
 def _travel_time_s(d_m: float, v_mps: float, a_mps2: float, cap_mps: float) -> float:

@@ -1,0 +1,164 @@
+"""Movement batching for the reservations: admit compatible movements together, like phases.
+
+Why: first come, first served alternates conflicting movements vehicle by vehicle, and every
+alternation costs a start from rest behind a vehicle that has to clear a long zone first. The
+fixed-time signal serves compatible movements (opposite straights, opposite left turns, the right
+turns) together for 20-40 s, and at every density of the 15 settings it passed more vehicles than
+the first-come-first-served reservations (session 4). Batching keeps the junction signal-free
+(no signal heads, no amber, no all-red: an admitted vehicle still holds only for the zones of the
+vehicles admitted before it and crosses as soon as they are clear), but decides WHO is admitted
+next by movement groups instead of by arrival alone.
+
+- A **phase** is a maximal set of movements no two of which share a conflict zone
+  (``maximal_phases`` over ``compatibility``, Bron-Kerbosch with pivoting; 4-lane: 8 phases, among
+  them the signal's four: each pair of opposite straights or opposite left turns with the right
+  turns that cross neither).
+- ``PhaseScheduler.update`` keeps one phase **active**. Every query it is given, per movement, the
+  number of vehicles not yet admitted within ``demand_range_m`` of their stop line and how long
+  the longest of them has waited. The active phase stays at least ``min_green_s``; it ends when
+  none of its movements has demand and another has (gap-out), or after ``max_green_s`` when
+  another movement has demand (max-out). The next phase is the one with the most demand among
+  the phases that serve a movement with demand outside the active one, except that a vehicle
+  waiting ``max_wait_s`` or longer gets a phase with its movement next, even before max-out
+  (no starvation).
+- The reservations then admit an arriving vehicle only when its movement is in the active phase,
+  unless it can no longer stop comfortably before its stop line (it is admitted anyway: counted
+  in ``Reservations.forced``). Gating only delays admissions and a vehicle not admitted holds at
+  its stop line, outside every zone, so the argument of ``planner_node.reservation`` against
+  gridlock holds unchanged, and with a bounded green every movement with demand is served.
+
+Pure core: no ROS, no SUMO; ``compatibility`` needs only the zone table's matrices.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class PhaseSettings:
+    min_green_s: float = 4.0       # a phase is kept at least this long
+    max_green_s: float = 20.0      # then ended when another movement has demand
+    demand_range_m: float = 60.0   # vehicles not admitted this close to their stop line are demand
+    max_wait_s: float = 60.0       # a vehicle waiting this long gets a phase with its movement next
+
+    def __post_init__(self) -> None:
+        for name in ("min_green_s", "max_green_s", "demand_range_m", "max_wait_s"):
+            v = getattr(self, name)
+            if not (v > 0 and math.isfinite(v)):
+                raise ValueError(f"PhaseSettings.{name} must be positive and finite, got {v}")
+        if self.min_green_s > self.max_green_s:
+            raise ValueError(f"PhaseSettings.min_green_s ({self.min_green_s}) must not exceed "
+                             f"max_green_s ({self.max_green_s})")
+
+
+def compatibility(zone_in: np.ndarray) -> np.ndarray:
+    """(n, n) bool: movements i and j may be admitted together (no conflict zone either way).
+
+    ``zone_in[i, j]`` is finite where movement i has a zone with movement j (``ZoneTable``); pairs
+    that share their incoming lane have none (car-following orders them) and are compatible."""
+    zone_in = np.asarray(zone_in, dtype=float)
+    if zone_in.ndim != 2 or zone_in.shape[0] != zone_in.shape[1]:
+        raise ValueError(f"zone_in must be a square matrix, got shape {zone_in.shape}")
+    conflict = np.isfinite(zone_in)
+    return ~(conflict | conflict.T)
+
+
+def maximal_phases(compat: np.ndarray) -> tuple[frozenset[int], ...]:
+    """Every maximal set of pairwise compatible movements (Bron-Kerbosch with pivoting), sorted."""
+    compat = np.asarray(compat, dtype=bool)
+    n = compat.shape[0]
+    neighbours = [frozenset(j for j in range(n) if j != i and compat[i, j] and compat[j, i])
+                  for i in range(n)]
+    found: list[frozenset[int]] = []
+
+    def expand(chosen: frozenset[int], candidates: set[int], excluded: set[int]) -> None:
+        if not candidates and not excluded:
+            found.append(chosen)
+            return
+        pivot = max(candidates | excluded, key=lambda v: len(candidates & neighbours[v]))
+        for v in sorted(candidates - neighbours[pivot]):
+            expand(chosen | {v}, candidates & neighbours[v], excluded & neighbours[v])
+            candidates = candidates - {v}
+            excluded = excluded | {v}
+
+    if n:
+        expand(frozenset(), set(range(n)), set())
+    return tuple(sorted(found, key=lambda p: sorted(p)))
+
+
+class PhaseScheduler:
+    """The active phase across queries. ``update(now_s, demand, wait_s)`` once per query."""
+
+    def __init__(self, phases: tuple[frozenset[int], ...], n_movements: int,
+                 settings: PhaseSettings | None = None) -> None:
+        if not phases:
+            raise ValueError("PhaseScheduler needs at least one phase")
+        covered = frozenset().union(*phases)
+        if covered != frozenset(range(n_movements)):
+            missing = sorted(set(range(n_movements)) - covered)
+            raise ValueError(f"phases must cover every movement; movements {missing} are in none")
+        self.phases = phases
+        self.n_movements = n_movements
+        self.settings = settings or PhaseSettings()
+        self.active: int | None = None      # index into phases
+        self.started_s = -math.inf
+        self.switches = 0
+        self._members = np.zeros((len(phases), n_movements), dtype=bool)
+        for p, movements in enumerate(phases):
+            self._members[p, list(movements)] = True
+
+    def allowed(self) -> np.ndarray:
+        """(n_movements,) bool: the movements of the active phase (none before the first update)."""
+        if self.active is None:
+            return np.zeros(self.n_movements, dtype=bool)
+        return self._members[self.active].copy()
+
+    def update(self, now_s: float, demand: np.ndarray, wait_s: np.ndarray) -> np.ndarray:
+        """Advance to ``now_s`` given each movement's demand (vehicles) and longest wait (s);
+        returns ``allowed()``."""
+        if not math.isfinite(now_s):
+            raise ValueError(f"now_s must be finite, got {now_s}")
+        demand = np.asarray(demand, dtype=float)
+        wait_s = np.asarray(wait_s, dtype=float)
+        if demand.shape != (self.n_movements,) or wait_s.shape != (self.n_movements,):
+            raise ValueError(f"demand and wait_s must have shape ({self.n_movements},), "
+                             f"got {demand.shape} and {wait_s.shape}")
+        s = self.settings
+        if now_s < self.started_s:
+            self.started_s = now_s          # the clock went back (a replay restarted): restart the green
+        has = demand > 0
+        if self.active is None:
+            if has.any():
+                self._switch(self._best(has, demand, wait_s, has), now_s)
+            return self.allowed()
+        green = now_s - self.started_s
+        mine = self._members[self.active]
+        outside = has & ~mine
+        if green < s.min_green_s or not outside.any():
+            return self.allowed()
+        starving = outside & (wait_s >= s.max_wait_s)
+        if starving.any():
+            # the longest-waiting starving movement is served next
+            k = int(np.argmax(np.where(starving, wait_s, -np.inf)))
+            self._switch(self._best(has, demand, wait_s, np.arange(self.n_movements) == k), now_s)
+        elif not (has & mine).any() or green >= s.max_green_s:
+            self._switch(self._best(has, demand, wait_s, outside), now_s)
+        return self.allowed()
+
+    def _best(self, has: np.ndarray, demand: np.ndarray, wait_s: np.ndarray, serve: np.ndarray) -> int:
+        """The phase with the most demand among those that serve a movement of ``serve`` (ties: the
+        longer total wait, then the lower index)."""
+        rows = np.nonzero(self._members[:, serve].any(axis=1))[0]
+        score = (self._members[rows] * np.where(has, demand, 0.0)).sum(axis=1)
+        waited = (self._members[rows] * np.where(has, wait_s, 0.0)).sum(axis=1)
+        return int(rows[np.lexsort((rows, -waited, -score))[0]])
+
+    def _switch(self, phase: int, now_s: float) -> None:
+        if phase != self.active:
+            self.switches += int(self.active is not None)
+            self.active = phase
+        self.started_s = now_s
