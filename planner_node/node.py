@@ -37,6 +37,10 @@ class PlannerStats:
         self.fallbacks = 0
         self.follow_fallbacks = 0
         self.admissions = 0
+        self.forced_admissions = 0
+        self.revoked_admissions = 0
+        self.phase_switches = 0
+        self._phase = -1
         self.trajectories = 0
         self.queries = 0
         self.failed_queries = 0
@@ -56,6 +60,11 @@ class PlannerStats:
         self.fallbacks += report.fallbacks
         self.follow_fallbacks += report.follow_fallbacks
         self.admissions += report.admissions
+        self.forced_admissions += report.forced_admissions
+        self.revoked_admissions += report.revoked_admissions
+        if report.phase >= 0:
+            self.phase_switches += int(self._phase >= 0 and report.phase != self._phase)
+            self._phase = report.phase
         self.trajectories += report.vehicles_planned
         self.conflicts_found += report.conflicts_found
         self.conflicts_resolved += report.conflicts_resolved
@@ -77,6 +86,9 @@ class PlannerStats:
             "trajectories_planned": self.trajectories,
             "diffusion_share": (1.0 - self.fallbacks / self.trajectories) if self.trajectories else None,
             "reservation_admissions": self.admissions,
+            "reservation_forced_admissions": self.forced_admissions,
+            "reservation_revoked_admissions": self.revoked_admissions,
+            "phase_switches": self.phase_switches,
             "planner_latency_ms": latency_percentiles(self.latencies_ms),
             # where a query's time goes: median ms of each stage (confirm, root_sample, cbs, fallback_verify)
             "planner_stage_ms_p50": {name: float(np.median(v)) for name, v in sorted(self.stage_ms.items())},
@@ -92,6 +104,7 @@ class PlannerStats:
             "low_level": config.low_level,
             "use_cbs": config.use_cbs,
             "reservation": config.reservation,
+            "phases": config.phases and config.reservation,
         }
 
     def write(self, out_dir: str, config: PlannerConfig) -> None:

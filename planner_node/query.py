@@ -62,6 +62,9 @@ class QueryReport:
     admitted: int = 0               # vehicles holding a junction reservation (planner_node.reservation)
     admissions: int = 0             # of them, admitted by this query
     holding: int = 0                # vehicles told to hold at a line (not admitted, or an earlier one's zone)
+    phase: int = -1                 # the active phase of the batching (planner_node.phases), -1: none
+    forced_admissions: int = 0      # admitted outside the active phase (they could not stop)
+    revoked_admissions: int = 0     # admissions withdrawn because their phase ended
     stage_ms: tuple[tuple[str, float], ...] = field(default_factory=tuple)
 
     @property
@@ -501,6 +504,9 @@ class Planner:
             admitted=0 if view is None else view.admitted,
             admissions=0 if view is None else view.admitted_now,
             holding=0 if view is None else view.holding,
+            phase=-1 if view is None else view.phase,
+            forced_admissions=0 if view is None else view.forced_now,
+            revoked_admissions=0 if view is None else view.revoked_now,
             stage_ms=tuple(stages),
         )
         plan = t.Plan(plan_id=plan_id, step=snapshot.step, time_s=snapshot.time_s, trajectories=tuple(trajs))

@@ -264,7 +264,8 @@ class ReservationView:
     movement: np.ndarray       # (n,) int
     admitted_now: int          # admissions made by this query
     forced_now: int = 0        # of them, outside the active phase because they could not stop
-    phase: int = -1            # the active phase (planner_node.phases), -1: no batching
+    revoked_now: int = 0       # admissions withdrawn by this query (their phase ended)
+    phase: int = -1            # the active phase (planner_node.phases), -1: none or no batching
 
     @property
     def admitted(self) -> int:
@@ -327,9 +328,11 @@ class Reservations:
                 self._admitted[vid] = (held[0], int(movement[b]))   # chain changed (lane change)
         leader = _lane_leaders(tasks, u)
         allowed = None
+        revoked_now = 0
         if self.phases is not None:
             allowed = self._phase_demand(tasks, movement, u, now_s)
-            self.revoked += self._revoke(tasks, movement, u, leader, allowed)
+            revoked_now = self._revoke(tasks, movement, u, leader, allowed)
+            self.revoked += revoked_now
         admitted_now, forced_now = self._admit(tasks, movement, u, leader, allowed)
         self.forced += forced_now
         self._let_through(tasks, movement, u, leader)
@@ -359,7 +362,7 @@ class Reservations:
         hold = np.where(feasible, np.maximum(hold, 0.0), np.inf)
         phase = -1 if self.phases is None or self.phases.active is None else self.phases.active
         return ReservationView(rank=rank, hold_m=hold, movement=movement, admitted_now=admitted_now,
-                               forced_now=forced_now, phase=phase)
+                               forced_now=forced_now, revoked_now=revoked_now, phase=phase)
 
     def _before_zones(self, k: int, u_m: float) -> bool:
         """Whether a front at ``u_m`` on movement ``k`` is before every zone (at most at its stop line

@@ -175,7 +175,7 @@ def test_deterministic_cbs_does_not_depend_on_the_machine_speed():
 
 
 def test_with_reservations_the_later_vehicle_stops_before_its_zone_and_the_report_counts_it():
-    p = _planner(use_cbs=False)
+    p = _planner(use_cbs=False, phases=False)     # first come, first served
     # b reaches its stop line first (its crossing is 3.4 m into the box, a's 6.6 m)
     out = p.plan(snapshot(west("a", -30.0), south("b", -32.0)))
     r = out.report
