@@ -407,8 +407,12 @@ class Reservations:
 
     def _phase_demand(self, tasks: list[VehicleTask], movement: np.ndarray, u: np.ndarray,
                       now_s: float) -> np.ndarray:
-        """Each movement's demand (vehicles not admitted within ``demand_range_m`` of their stop
-        line, before it) and longest wait, handed to the scheduler; returns the allowed movements."""
+        """Each movement's demand and longest wait, handed to the scheduler; returns the allowed
+        movements. Demand: the vehicles within ``demand_range_m`` of their stop line and before
+        their zones, admitted or not (an admitted vehicle that has not entered still needs its
+        phase: counting only the others ended a phase as soon as its platoons were admitted, and
+        withdrew their admissions, in session 5's first try). Wait: since a vehicle not admitted
+        became demand."""
         table, scheduler = self.table, self.phases
         n_mov = len(table.movements)
         demand = np.zeros(n_mov)
@@ -416,14 +420,16 @@ class Reservations:
         since: dict[str, float] = {}
         for b, task in enumerate(tasks):
             k = movement[b]
-            vid = task.state.id
-            if k < 0 or vid in self._admitted:
+            if k < 0:
                 continue
             to_line = table.stop_u_m[k] - u[b]
-            if not 0.0 <= to_line <= scheduler.settings.demand_range_m:
+            if not (-table.settings.hold_margin_m < to_line <= scheduler.settings.demand_range_m):
+                continue
+            demand[k] += 1
+            vid = task.state.id
+            if vid in self._admitted:
                 continue
             since[vid] = self._waiting_since.get(vid, now_s)
-            demand[k] += 1
             wait[k] = max(wait[k], now_s - since[vid])
         self._waiting_since = since
         return scheduler.update(now_s, demand, wait)
