@@ -77,7 +77,7 @@ def past_junction(snapshots) -> list[tuple[float, int]]:
 def run_closed_loop_verb(args: argparse.Namespace) -> int:
     from dsip_ros.cli import CliError
     from planner_node.closed_loop import run_closed_loop
-    from planner_node.node import build_low_level
+    from planner_node.node import PlannerStats, build_low_level
     from planner_node.query import Planner
     from sim_bridge.scenario import ScenarioSpec, generate_scenario
 
@@ -94,6 +94,10 @@ def run_closed_loop_verb(args: argparse.Namespace) -> int:
                              keep_snapshots_every=10)
     reports = result.reports
     planned = sum(r.vehicles_planned for r in reports)
+    stats = PlannerStats()
+    for r in reports:
+        stats.add(r)
+    summary = stats.to_json_dict(cfg)
     out = {
         "layout": args.layout, "density": args.density, "seed": args.seed, "duration_s": args.duration,
         "params": args.param,
@@ -105,6 +109,10 @@ def run_closed_loop_verb(args: argparse.Namespace) -> int:
             "unresolved": sum(len(r.unresolved_ids) for r in reports),
             "verified_conflicts": sum(r.verified_conflicts for r in reports),
             "latency_ms_p50": statistics.median(r.latency_ms for r in reports) if reports else None,
+            "phases": summary["phases"],
+            "phase_switches": summary["phase_switches"],
+            "forced_admissions": summary["reservation_forced_admissions"],
+            "revoked_admissions": summary["reservation_revoked_admissions"],
         },
         "wall_s": round(result.wall_s, 1),
     }

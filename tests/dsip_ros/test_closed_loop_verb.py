@@ -21,6 +21,7 @@ def test_params_become_typed_planner_settings() -> None:
     ("use_cbs=maybe", "not a boolean"),
     ("cbs_budget_s=fast", "not a float"),
     ("promotions_per_vehicle=-3", "invalid planner settings"),
+    ("phase_min_green_s=30", "max_green_s"),
 ])
 def test_bad_params_are_clear_errors_that_name_them(param: str, message: str, capsys) -> None:
     assert cli.main(["closed-loop", "--param", param]) != 0

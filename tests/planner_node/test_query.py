@@ -220,3 +220,27 @@ def test_warm_start_is_dropped_when_the_goal_moved():
     moved = [dataclasses.replace(tasks[0], goal_xy_m=tasks[0].goal_xy_m + np.array([30.0, 0.0]))]
     _, ok = p._warm(moved, 0.4)
     assert ok.tolist() == [False]
+
+
+def test_with_phases_only_one_of_two_crossing_movements_is_admitted_and_planner_json_counts_it():
+    from planner_node.node import PlannerStats
+
+    p = _planner(use_cbs=False)                    # phases are on by default
+    # both can still stop before their stop lines: only the active phase's vehicle is admitted
+    out = p.plan(snapshot(west("a", -16.0, speed=6.0), south("b", -14.0, speed=6.0)))
+    r = out.report
+    assert r.phase >= 0 and r.admitted == 1 and r.forced_admissions == 0
+    assert _verify(out.plan) == 0
+    table = p._reservations.table
+    (waiting,) = [tr for tr in out.plan.trajectories
+                  if p._reservations._admitted.get(tr.vehicle_id) is None]
+    k = 1 if waiting.vehicle_id == "a" else 0
+    # it stays before its stop line (a: along x, b: along y; the junction box starts at -5)
+    along = waiting.points_xy_m[:, 0] if k == 1 else waiting.points_xy_m[:, 1]
+    assert along.max() <= -5.0 + table.stop_u_m[k] + 0.05
+    stats = PlannerStats()
+    stats.add(r)
+    stats.add(dataclasses.replace(r, phase=r.phase + 1, revoked_admissions=2))
+    stats.add(dataclasses.replace(r, phase=r.phase + 1))
+    d = stats.to_json_dict(p.config)
+    assert d["phases"] is True and d["phase_switches"] == 1 and d["reservation_revoked_admissions"] == 2
