@@ -31,6 +31,11 @@ The rule (AIM-style, at the level of conflict zones instead of tiles):
   inside the zones of later vehicles of other movements, which then waited too although their
   way was free (a 4-lane MedD trace, session 4). It only moves waits back to the stop line, which
   lies outside every zone, so the argument below holds as it is.
+- With ``phases`` (on by default, ``planner_node.phases``) an arriving vehicle is admitted only
+  while its movement is in the active phase (or when it can no longer stop before its first zone
+  at ``hold_decel_mps2``), and when a phase ends the admissions of the vehicles that can still stop
+  comfortably at their stop line are withdrawn: both only make vehicles wait at their stop lines,
+  outside every zone, so the argument below holds as it is.
 
 Why this cannot gridlock: a vehicle only ever waits for vehicles admitted before it (or for the
 vehicle ahead on its lane, admitted before it too), and where it waits its body is outside the
@@ -527,7 +532,6 @@ class Reservations:
                    if movement[b] >= 0 and tasks[b].state.id not in self._admitted]
         if not waiting:
             return 0, 0
-
 
         def to_line(b: int) -> float:
             v = max(tasks[b].state.speed_mps, 0.0)
