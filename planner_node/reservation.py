@@ -389,10 +389,7 @@ class Reservations:
         then held for them (a 4-lane MedD trace, session 5). A withdrawn vehicle is one not
         admitted: it holds at its stop line, outside every zone, and is admitted again (with a new
         rank) when its phase comes; so the argument against gridlock is unchanged."""
-        follower = np.full(len(tasks), -1)
-        for b, lead in enumerate(leader):
-            if lead >= 0:
-                follower[lead] = b
+        follower = _lane_followers(leader)
         drop = set()
         for b, task in enumerate(tasks):
             k = movement[b]
@@ -544,10 +541,7 @@ class Reservations:
         inside_set = set(inside)
         arrived = sorted((b for b in waiting if b not in inside_set and to_line(b) <= s.admit_margin_m),
                          key=to_line)
-        follower = np.full(len(tasks), -1)
-        for b, lead in enumerate(leader):
-            if lead >= 0:
-                follower[lead] = b
+        follower = _lane_followers(leader)
         count = forced = 0
         for b in inside + arrived:
             if tasks[b].state.id in self._admitted:
@@ -587,6 +581,15 @@ def _travel_time_s(d_m: float, v_mps: float, a_mps2: float, cap_mps: float) -> f
     if d_m <= d1:
         return (-v + math.sqrt(v * v + 2 * a_mps2 * d_m)) / a_mps2
     return t1 + (d_m - d1) / cap
+
+
+def _lane_followers(leader: np.ndarray) -> np.ndarray:
+    """Index of the nearest vehicle behind on the same lane (-1: none), from ``_lane_leaders``."""
+    follower = np.full(len(leader), -1)
+    for b, lead in enumerate(leader):
+        if lead >= 0:
+            follower[lead] = b
+    return follower
 
 
 def _lane_leaders(tasks: list[VehicleTask], u: np.ndarray) -> np.ndarray:
