@@ -14,18 +14,21 @@ next by movement groups instead of by arrival alone.
   them the signal's four: each pair of opposite straights or opposite left turns with the right
   turns that cross neither).
 - ``PhaseScheduler.update`` keeps one phase **active**. Every query it is given, per movement, the
-  number of vehicles not yet admitted within ``demand_range_m`` of their stop line and how long
-  the longest of them has waited. The active phase stays at least ``min_green_s``; it ends when
+  demand (the vehicles within ``demand_range_m`` of their stop line that have not entered their
+  first zone, admitted or not) and how long the longest-waiting vehicle not admitted has waited.
+  The active phase stays at least ``min_green_s``; it ends when
   none of its movements has demand and another has (gap-out), or after ``max_green_s`` when
   another movement has demand (max-out). The next phase is the one with the most demand among
   the phases that serve a movement with demand outside the active one, except that a vehicle
   waiting ``max_wait_s`` or longer gets a phase with its movement next, even before max-out
   (no starvation).
 - The reservations then admit an arriving vehicle only when its movement is in the active phase,
-  unless it can no longer stop comfortably before its stop line (it is admitted anyway: counted
-  in ``Reservations.forced``). Gating only delays admissions and a vehicle not admitted holds at
-  its stop line, outside every zone, so the argument of ``planner_node.reservation`` against
-  gridlock holds unchanged, and with a bounded green every movement with demand is served.
+  unless it can no longer stop before its first zone at the holds' deceleration (it is admitted
+  anyway: counted in ``Reservations.forced``); when a phase ends they withdraw the admissions of
+  the vehicles that can still stop comfortably at their stop line. Gating only delays admissions
+  and a vehicle not admitted holds at its stop line, outside every zone, so the argument of
+  ``planner_node.reservation`` against gridlock holds unchanged, and with a bounded green every
+  movement with demand is served.
 
 Pure core: no ROS, no SUMO; ``compatibility`` needs only the zone table's matrices.
 """
@@ -42,7 +45,7 @@ import numpy as np
 class PhaseSettings:
     min_green_s: float = 4.0       # a phase is kept at least this long
     max_green_s: float = 20.0      # then ended when another movement has demand
-    demand_range_m: float = 60.0   # vehicles not admitted this close to their stop line are demand
+    demand_range_m: float = 60.0   # vehicles this close to their stop line (not yet in a zone) are demand
     max_wait_s: float = 60.0       # a vehicle waiting this long gets a phase with its movement next
 
     def __post_init__(self) -> None:

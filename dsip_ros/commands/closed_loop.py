@@ -106,8 +106,8 @@ def run_closed_loop_verb(args: argparse.Namespace) -> int:
         "planner": {
             "queries": len(reports),
             "fallback_share": (sum(r.fallbacks for r in reports) / planned) if planned else None,
-            "unresolved": sum(len(r.unresolved_ids) for r in reports),
-            "verified_conflicts": sum(r.verified_conflicts for r in reports),
+            "unresolved": summary["unresolved_vehicles"],
+            "verified_conflicts": summary["verified_conflicts_executed"],
             "latency_ms_p50": statistics.median(r.latency_ms for r in reports) if reports else None,
             "phases": summary["phases"],
             "phase_switches": summary["phase_switches"],
