@@ -150,8 +150,14 @@ def make_recorder_node(config: RecorderConfig, writer: BagWriter):
                 self._provisional.discard(name)
                 offers = tuple(qos_yaml.from_rclpy(p.qos_profile) for p in publishers)
                 qos = qos_yaml.adapted(offers, config.subscription_depth)
-                if qos.durability != "transient_local" or self.received[name]:
-                    continue  # volatile is right, or the message already arrived: keep the subscription
+                if qos.durability != "transient_local":
+                    continue  # volatile is right: keep the subscription
+                # messages already queued on the volatile subscription arrived too: take them before
+                # deciding, or destroying it drops them (the first message of a latched topic was
+                # lost now and then, when this timer ran between its delivery and its callback)
+                self._take_queued(name)
+                if self.received[name]:
+                    continue  # the messages already arrive: keep the subscription
                 self.destroy_subscription(self._raw_subs.pop(name))
                 self._raw_subs[name] = self.create_subscription(
                     message_class(self._types[name]), name, partial(self._on_message, name),
@@ -212,15 +218,20 @@ def make_recorder_node(config: RecorderConfig, writer: BagWriter):
             self._record(topic, data, info)
             # take what else is already queued on this topic in the same wake-up: under load this
             # saves the executor a wait-set round trip per message (as rclpy's executor takes it)
-            sub = self._raw_subs.get(topic)
-            if sub is not None:
-                with sub.handle:
-                    for _ in range(DRAIN_BATCH):
-                        taken = sub.handle.take_message(sub.msg_type, True)
-                        if taken is None:
-                            break
-                        self._record(topic, taken[0], taken[1])
+            self._take_queued(topic)
             self.write_cpu_s += time.process_time() - start
+
+        def _take_queued(self, topic: str) -> None:
+            """Record up to ``DRAIN_BATCH`` messages already queued on the topic's subscription."""
+            sub = self._raw_subs.get(topic)
+            if sub is None:
+                return
+            with sub.handle:
+                for _ in range(DRAIN_BATCH):
+                    taken = sub.handle.take_message(sub.msg_type, True)
+                    if taken is None:
+                        break
+                    self._record(topic, taken[0], taken[1])
 
         def _record(self, topic: str, data: bytes, info: dict) -> None:
             if not writer.has_topic(topic):  # subscribed before a publisher existed: offers known now
