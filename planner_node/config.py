@@ -62,7 +62,8 @@ class PlannerConfig:
     phase_max_wait_s: float = 60.0     # phases: a vehicle waiting this long is served next
     box_rule: bool = True              # without reservations: no waiting inside the junction (fallback.py)
     box_free_speed_mps: float = 3.0    # box rule: ending the horizon inside slower than this is waiting
-    slow_obstacle_mps: float = 2.0     # uncommitted vehicles this slow are obstacles in the walk (< 0: off)
+    protect_uncommitted: bool = True   # every uncommitted vehicle's hardest stop is an obstacle in the walk
+    slow_obstacle_mps: float = 2.0     # protect_uncommitted=false: only those this slow (sessions 3-5)
     promotions_per_vehicle: float = 0.5  # fallback promotions per planned vehicle and query (at least 12)
     # path confirmation
     map_margin_m: float = 5.0

@@ -3,12 +3,14 @@
 ``resolve(...)`` walks the vehicles in priority order (``priority_order``: index 0 goes first) and
 commits one trajectory per vehicle so that each committed trajectory is conflict-free against
 everything committed before it, against fixed obstacles (vehicles that could not be planned,
-predicted at constant velocity) and against the slow vehicles not committed yet (their hardest
-stop: they cannot get out of the way). A vehicle keeps its diffusion sample when that sample is
-valid, clear and not against the box rule; otherwise it yields along its path: first with the
-car-following profile of ``planner_node.yielding`` behind what it runs into (``SOURCE_FOLLOW``),
-else with the gentlest clear speed profile from ``profiles`` (``SOURCE_YIELD``: keep going, slow
-down, stop; stopping profiles end at rest inside the horizon). When even the hardest stop is not
+predicted at constant velocity) and against the vehicles not committed yet, each represented by
+its hardest stop (whatever is committed must leave every later vehicle that way out; with
+``slow_obstacle_mps`` only the slow ones, which cannot get out of the way). A vehicle keeps its
+diffusion sample when that sample is valid, clear and not against the box rule; otherwise it
+yields along its path: first with the car-following profile of ``planner_node.yielding`` behind
+what it runs into (``SOURCE_FOLLOW``), else with the gentlest clear speed profile from
+``profiles`` (``SOURCE_YIELD``: keep going, slow down, stop; stopping profiles end at rest inside
+the horizon). When even the hardest stop is not
 clear (something will hit the vehicle from behind or it already stands in another's way), the
 vehicle is promoted in front of the vehicles it conflicts with and the walk resumes from there, so
 those vehicles yield to it; after ``max_promotions`` the hardest stop is kept and the pair is
@@ -20,6 +22,7 @@ By construction the committed set is pairwise conflict-free except for reported 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -66,7 +69,7 @@ BOX_FREE_SPEED_MPS = 3.0    # ending the horizon inside the junction slower than
 START_STEPS = 10            # start assist: progress compared over the first second
 START_GAIN_M = 0.3
 HOLD_TOLERANCE_M = 0.05     # a sample may end this far past its hold line (rounding of the projection)
-SLOW_MPS = 2.0              # a vehicle this slow is an obstacle (its hardest stop) before it commits
+SLOW_MPS = 2.0              # slow_obstacle_mps of sessions 3-5: only vehicles this slow were obstacles
 
 
 def speed_profiles(v0_mps: float, v_limit_mps: float, n_points: int, dt_s: float,
@@ -99,6 +102,20 @@ def speed_profiles(v0_mps: float, v_limit_mps: float, n_points: int, dt_s: float
     s = np.concatenate([np.zeros((len(accels), 1)), np.cumsum((v[:, :-1] + v[:, 1:]) * 0.5 * dt_s, axis=1)],
                        axis=1)
     return s, np.asarray(stops)
+
+
+def hardest_stop_arcs(v0_mps: np.ndarray, n_points: int, dt_s: float,
+                      profiles: FallbackProfiles) -> np.ndarray:
+    """(n, T) arc lengths of each vehicle's hardest stop: the last profile of ``speed_profiles``
+    (the hardest deceleration of the ladder, or harder to come to rest one step before the horizon
+    ends), for many vehicles at once."""
+    v0 = np.maximum(np.asarray(v0_mps, dtype=float), 0.0)[:, None]
+    t_total = (n_points - 1) * dt_s
+    d = (*profiles.stop_decels_mps2, *profiles.emergency_decels_mps2)[-1]
+    decel = np.maximum(d, v0 / (t_total - dt_s)) if t_total > dt_s else np.full_like(v0, d)
+    v = np.maximum(v0 - decel * (np.arange(n_points) * dt_s)[None, :], 0.0)
+    return np.concatenate([np.zeros((len(v), 1)), np.cumsum((v[:, :-1] + v[:, 1:]) * 0.5 * dt_s, axis=1)],
+                          axis=1)
 
 
 def points_along(path_xy: np.ndarray, s_m: np.ndarray) -> np.ndarray:
@@ -138,7 +155,7 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
             max_total_promotions: int = 12, ref_paths: list[np.ndarray] | None = None,
             follow: yielding.FollowLimits | None = None, follow_iters: int = 3,
             entry_m: np.ndarray | None = None, exit_m: np.ndarray | None = None,
-            slow_obstacle_mps: float = SLOW_MPS,
+            slow_obstacle_mps: float = math.inf,
             box_free_speed_mps: float = BOX_FREE_SPEED_MPS,
             hold_m: np.ndarray | None = None, assist: np.ndarray | None = None) -> Resolution:
     """See the module docstring. With ``follow`` and ``ref_paths`` (each vehicle's reference path),
@@ -156,6 +173,14 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
     ``hold_m`` (arc length along each reference path to a line the vehicle must not pass in this
     query, ``inf`` = none; ``planner_node.reservation``): a sample that ends past its line is not
     taken, and the follow profile keeps the line as a ceiling.
+
+    ``slow_obstacle_mps``: the uncommitted vehicles at or below this speed are obstacles (their
+    hardest stop) for every vehicle walked before them; ``inf`` (the default): all of them. A
+    leader's sample that brakes harder than the vehicle right behind it can follow is then not
+    taken, instead of leaving the follower unresolved: with only the slow vehicles (``SLOW_MPS``,
+    sessions 3-5) a follower 1.8 m behind at 6.8 m/s whose leader's sample braked at 4.5 m/s^2 was
+    promoted in front of it, committed its own sample, the leader then had nothing clear, and the
+    two swapped until the promotions ran out (8-lane MaxD, guidance only, session 6).
 
     ``assist`` (n,) bool: such a vehicle whose clear sample gets it less far in the first second
     than the car-following profile would (by ``START_GAIN_M``) takes the profile instead (counted
@@ -300,14 +325,14 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
     if holds is not None:
         for v in np.nonzero(candidate_ok & np.isfinite(holds))[0]:
             sample_blocks_box[v] |= past_hold(v, candidates[v], *path_frame(v))
-    # slow vehicles not committed yet cannot get out of the way: their hardest stop along their path
-    # (nearly where they stand) is an obstacle for everything committed before them, so that no
-    # earlier commitment drives into a vehicle that can do nothing about it (found as unresolved
-    # conflicts and gridlock in the junction otherwise)
+    # the vehicles not committed yet (or the slow ones only): their hardest stop along their path is
+    # an obstacle for everything committed before them, so that no earlier commitment drives into,
+    # or brakes in front of, a vehicle that can do nothing about it (found as unresolved conflicts
+    # and gridlock in the junction otherwise)
     slow = np.nonzero(np.asarray(v0_mps, dtype=float) <= slow_obstacle_mps)[0]
     soft = None
     if slow.size:
-        hard_s = np.stack([speed_profiles(v0_mps[u], v_limit_mps[u], t, dt_s, profiles)[0][-1] for u in slow])
+        hard_s = hardest_stop_arcs(np.asarray(v0_mps, dtype=float)[slow], t, dt_s, profiles)
         soft_xy = np.stack([points_along(paths[u], hard_s[i]) for i, u in enumerate(slow)])
         soft_xy += start_xy[slow][:, None] - soft_xy[:, :1]
         soft = body_disks(soft_xy, trajectory_headings(soft_xy, heading0_rad[slow], length_m[slow]),

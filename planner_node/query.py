@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -425,7 +426,8 @@ class Planner:
                          follow=self._follow,
                          entry_m=np.array([task.along_m for task in tasks]) if box else None,
                          exit_m=np.array([task.exit_m for task in tasks]) if box else None,
-                         slow_obstacle_mps=cfg.slow_obstacle_mps, box_free_speed_mps=cfg.box_free_speed_mps,
+                         slow_obstacle_mps=math.inf if cfg.protect_uncommitted else cfg.slow_obstacle_mps,
+                         box_free_speed_mps=cfg.box_free_speed_mps,
                          hold_m=None if view is None else view.hold_m,
                          assist=self._assist(tasks, view))
         verified = fb.verify(res.xy, heading0, length, width, footprint, obstacles=obstacles)

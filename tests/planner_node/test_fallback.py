@@ -3,6 +3,7 @@ import pytest
 
 from planner_node.conflicts import FootprintModel, body_disks, detect_conflicts, trajectory_headings
 from planner_node.fallback import (
+    SLOW_MPS,
     SOURCE_FOLLOW,
     SOURCE_SAMPLE,
     SOURCE_YIELD,
@@ -42,11 +43,11 @@ def test_points_along_holds_geometry():
     assert np.allclose(pts, [[0, 0], [5, 0], [10, 5], [10, 15]])
 
 
-def _resolve(cands, ok, paths, v0, heading0, order, obstacles=None):
+def _resolve(cands, ok, paths, v0, heading0, order, obstacles=None, **kw):
     n = len(cands)
     return resolve(np.asarray(cands, float), np.asarray(ok), paths, np.asarray(v0, float), np.full(n, 13.89),
                    np.asarray(heading0, float), np.full(n, 5.0), np.full(n, 1.8), np.asarray(order),
-                   FootprintModel(), DT, FallbackProfiles(), obstacles=obstacles)
+                   FootprintModel(), DT, FallbackProfiles(), obstacles=obstacles, **kw)
 
 
 def test_lower_priority_vehicle_yields_and_the_set_verifies():
@@ -87,13 +88,48 @@ def test_stuck_vehicle_is_promoted_and_the_other_yields():
     assert res.promotions == 0
     assert res.source[0] == SOURCE_YIELD
     assert verify(res.xy, np.zeros(2), np.full(2, 5.0), np.full(2, 1.8), FootprintModel()) == 0
-    # a slow (3 m/s) vehicle ahead is no obstacle before it commits; the mover's sample runs into it,
-    # so it cannot avoid the mover by any profile and is promoted in front of it
+    # with only the slow vehicles as obstacles (sessions 3-5), a 3 m/s vehicle ahead is none before it
+    # commits; the mover's sample runs into it, so it cannot avoid the mover by any profile and is
+    # promoted in front of it
     slow = _line(10, 0, 3, 0)
-    res = _resolve([mover, slow], [True, True], paths, [10, 3], [0, 0], [0, 1])
+    res = _resolve([mover, slow], [True, True], paths, [10, 3], [0, 0], [0, 1], slow_obstacle_mps=SLOW_MPS)
     assert res.promotions >= 1
     assert res.source[0] == SOURCE_YIELD
     assert verify(res.xy, np.zeros(2), np.full(2, 5.0), np.full(2, 1.8), FootprintModel()) == 0
+    # by default every uncommitted vehicle is one: the mover yields to it without a promotion
+    res = _resolve([mover, slow], [True, True], paths, [10, 3], [0, 0], [0, 1])
+    assert res.promotions == 0
+    assert res.source.tolist() == [SOURCE_YIELD, SOURCE_SAMPLE]
+    assert verify(res.xy, np.zeros(2), np.full(2, 5.0), np.full(2, 1.8), FootprintModel()) == 0
+
+
+def _braking(x0, v0, decel, t_brake_s):
+    """Positions along +x: brake at ``decel`` for ``t_brake_s``, then hold that speed."""
+    v = np.maximum(v0 - decel * np.minimum(TT, t_brake_s), 0.0)
+    s = np.concatenate([[0.0], np.cumsum((v[:-1] + v[1:]) * 0.5 * DT)])
+    return np.stack([x0 + s, np.zeros(T)], axis=1)
+
+
+def test_a_leader_does_not_brake_harder_than_the_vehicle_behind_can_follow():
+    # session 6 (8-lane MaxD, guidance only): a follower 1.8 m behind at 6.8 m/s, its leader's
+    # sample braking hard (here 6 m/s^2 for 0.8 s). Walked first, the leader took its sample; not
+    # even the follower's hardest stop was clear of it, the two were promoted in front of each
+    # other in turn, and the follower was executed unresolved
+    leader = _braking(6.8, 5.9, 6.0, 0.8)           # front 6.8 m ahead: a gap of 1.8 m
+    follower = _line(0.0, 0, 6.8, 0)
+    paths = [np.array([[6.8, 0.0], [300.0, 0.0]]), np.array([[0.0, 0.0], [300.0, 0.0]])]
+    args = ([leader, follower], [True, True], paths, [5.9, 6.8], [0, 0], [0, 1])
+    old = _resolve(*args, slow_obstacle_mps=SLOW_MPS)
+    assert old.unresolved[1]
+    assert verify(old.xy, np.zeros(2), np.full(2, 5.0), np.full(2, 1.8), FootprintModel()) == 1
+    # the follower's hardest stop is an obstacle for the leader: its braking sample is not taken,
+    # it keeps going, and the follower can stop behind it
+    res = _resolve(*args)
+    assert not res.unresolved.any()
+    assert res.source[0] != SOURCE_SAMPLE
+    assert verify(res.xy, np.zeros(2), np.full(2, 5.0), np.full(2, 1.8), FootprintModel()) == 0
+    v_lead = np.hypot(*np.diff(res.xy[0], axis=0).T) / DT
+    assert v_lead.min() >= 0.95 * 5.9 - 1e-6        # it does not brake (slows at most to its ladder's floor)
 
 
 def _resolve_one(cand, v0, **kw):

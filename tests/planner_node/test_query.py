@@ -244,3 +244,20 @@ def test_with_phases_only_one_of_two_crossing_movements_is_admitted_and_planner_
     stats.add(dataclasses.replace(r, phase=r.phase + 1))
     d = stats.to_json_dict(p.config)
     assert d["phases"] is True and d["phase_switches"] == 1 and d["reservation_revoked_admissions"] == 2
+
+
+@pytest.mark.parametrize(("protect", "expected"), [(True, math.inf), (False, 2.0)])
+def test_protect_uncommitted_sets_which_vehicles_the_walk_protects(monkeypatch, protect, expected):
+    from planner_node import fallback
+
+    seen = []
+    original = fallback.resolve
+
+    def recording(*args, **kwargs):
+        seen.append(kwargs["slow_obstacle_mps"])
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(fallback, "resolve", recording)
+    p = _planner(use_cbs=False, reservation=False, protect_uncommitted=protect, slow_obstacle_mps=2.0)
+    p.plan(snapshot(west("a", -30.0), south("b", -32.0)))
+    assert seen == [expected]
