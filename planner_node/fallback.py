@@ -354,6 +354,17 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
                                       (soft_glo[cand], soft_ghi[cand]))[0]
         return cand[hit]
 
+    def soft_clear_rows(bodies: Bodies, boxes, v: int) -> np.ndarray:
+        """(rows,) bool: which rows of ``bodies`` run into no uncommitted vehicle (``soft_hits``
+        of every row, in one batch)."""
+        glo, ghi = boxes[0].min(axis=(0, 1)), boxes[1].max(axis=(0, 1))
+        cand = np.nonzero(~done[slow] & (slow != v) & (soft_glo <= ghi).all(axis=1)
+                          & (soft_ghi >= glo).all(axis=1))[0]
+        if cand.size == 0:
+            return np.ones(bodies.n, dtype=bool)
+        return ~conflicts_against_boxes(bodies, boxes, soft.take(cand), (soft_lo[cand], soft_hi[cand]), model,
+                                        (soft_glo[cand], soft_ghi[cand])).any(axis=1)
+
     is_sample = np.zeros(n_obs + n, dtype=bool)     # committed row holds its vehicle's own candidate
     pos = 0
     promotions = 0
@@ -416,10 +427,10 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
                 if within.size:
                     clear = within          # the hold line too, when some clear profile keeps it
             if clear.size > 1 and soft is not None:
-                soft_clear = [c for c in clear if soft_hits(
-                    pb.take(c), (pb_boxes[0][c:c + 1], pb_boxes[1][c:c + 1]), v).size == 0]
-                if soft_clear:
-                    clear = np.asarray(soft_clear)
+                keep = soft_clear_rows(pb.take(clear), (pb_boxes[0][clear], pb_boxes[1][clear]), v)
+                soft_clear = clear[keep]
+                if soft_clear.size:
+                    clear = soft_clear
             if clear.size:
                 c = clear[0]
                 chosen_xy = prof[c]
