@@ -10,11 +10,10 @@ diffusion sample when that sample is valid, clear and not against the box rule; 
 yields along its path: first with the car-following profile of ``planner_node.yielding`` behind
 what it runs into (``SOURCE_FOLLOW``), else with the gentlest clear speed profile from
 ``profiles`` (``SOURCE_YIELD``: keep going, slow down, stop; stopping profiles end at rest inside
-the horizon). When even the hardest stop is not
-clear (something will hit the vehicle from behind or it already stands in another's way), the
-vehicle is promoted in front of the vehicles it conflicts with and the walk resumes from there, so
-those vehicles yield to it; after ``max_promotions`` the hardest stop is kept and the pair is
-reported unresolved.
+the horizon). When even the hardest stop is not clear (something will hit the vehicle from behind
+or it already stands in another's way), the vehicle is promoted in front of the vehicles it
+conflicts with and the walk resumes from there, so those vehicles yield to it; after
+``max_promotions`` the hardest stop is kept and the pair is reported unresolved.
 
 By construction the committed set is pairwise conflict-free except for reported unresolved pairs;
 ``verify`` re-checks the whole set with ``detect_conflicts`` independently of the walk.
@@ -329,24 +328,25 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
     # an obstacle for everything committed before them, so that no earlier commitment drives into,
     # or brakes in front of, a vehicle that can do nothing about it (found as unresolved conflicts
     # and gridlock in the junction otherwise)
-    slow = np.nonzero(np.asarray(v0_mps, dtype=float) <= slow_obstacle_mps)[0]
+    protected = np.nonzero(np.asarray(v0_mps, dtype=float) <= slow_obstacle_mps)[0]
     soft = None
-    if slow.size:
-        hard_s = hardest_stop_arcs(np.asarray(v0_mps, dtype=float)[slow], t, dt_s, profiles)
-        soft_xy = np.stack([points_along(paths[u], hard_s[i]) for i, u in enumerate(slow)])
-        soft_xy += start_xy[slow][:, None] - soft_xy[:, :1]
-        soft = body_disks(soft_xy, trajectory_headings(soft_xy, heading0_rad[slow], length_m[slow]),
-                          length_m[slow], width_m[slow], d)
+    if protected.size:
+        hard_s = hardest_stop_arcs(np.asarray(v0_mps, dtype=float)[protected], t, dt_s, profiles)
+        soft_xy = np.stack([points_along(paths[u], hard_s[i]) for i, u in enumerate(protected)])
+        soft_xy += start_xy[protected][:, None] - soft_xy[:, :1]
+        soft = body_disks(soft_xy, trajectory_headings(soft_xy, heading0_rad[protected],
+                                                       length_m[protected]),
+                          length_m[protected], width_m[protected], d)
         soft_lo, soft_hi = chunk_boxes(soft, model)
         soft_glo, soft_ghi = soft_lo.min(axis=1), soft_hi.max(axis=1)
     done = np.zeros(n, dtype=bool)
 
     def soft_hits(body: Bodies, boxes, v: int) -> np.ndarray:
-        """Indices into ``slow`` of uncommitted slow vehicles that ``body`` (one row) runs into."""
+        """Indices into ``protected`` of the uncommitted vehicles that ``body`` (one row) runs into."""
         if soft is None:
             return np.zeros(0, dtype=int)
         glo, ghi = boxes[0][0].min(axis=0), boxes[1][0].max(axis=0)
-        cand = np.nonzero(~done[slow] & (slow != v) & (soft_glo <= ghi).all(axis=1)
+        cand = np.nonzero(~done[protected] & (protected != v) & (soft_glo <= ghi).all(axis=1)
                           & (soft_ghi >= glo).all(axis=1))[0]
         if cand.size == 0:
             return cand
@@ -358,7 +358,7 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
         """(rows,) bool: which rows of ``bodies`` run into no uncommitted vehicle (``soft_hits``
         of every row, in one batch)."""
         glo, ghi = boxes[0].min(axis=(0, 1)), boxes[1].max(axis=(0, 1))
-        cand = np.nonzero(~done[slow] & (slow != v) & (soft_glo <= ghi).all(axis=1)
+        cand = np.nonzero(~done[protected] & (protected != v) & (soft_glo <= ghi).all(axis=1)
                           & (soft_ghi >= glo).all(axis=1))[0]
         if cand.size == 0:
             return np.ones(bodies.n, dtype=bool)
