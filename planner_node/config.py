@@ -56,6 +56,7 @@ class PlannerConfig:
     reservation: bool = True           # conflict-zone reservations, first come first served (reservation.py)
     enter_clear: bool = False          # reservations: enter the junction only once every zone ahead is clear
     phases: bool = True                # reservations: admit compatible movements together (phases.py)
+    hold_splice: bool = False          # reservations: free goals far from a hold line, stop tail spliced on
     phase_min_green_s: float = 4.0     # phases: a phase is kept at least this long ...
     phase_max_green_s: float = 20.0    # ... and ended after this when another movement has demand
     phase_demand_range_m: float = 60.0  # phases: vehicles this close to their stop line are demand

@@ -41,6 +41,8 @@ class PlannerStats:
         self.revoked_admissions = 0
         self.phase_switches = 0
         self._phase = -1
+        self.free_goal_holds = 0
+        self.free_goal_samples = 0
         self.trajectories = 0
         self.queries = 0
         self.failed_queries = 0
@@ -59,6 +61,8 @@ class PlannerStats:
         self.latencies_ms.append(report.latency_ms)
         self.fallbacks += report.fallbacks
         self.follow_fallbacks += report.follow_fallbacks
+        self.free_goal_holds += report.free_goal_holds
+        self.free_goal_samples += report.free_goal_samples
         self.admissions += report.admissions
         self.forced_admissions += report.forced_admissions
         self.revoked_admissions += report.revoked_admissions
@@ -89,6 +93,8 @@ class PlannerStats:
             "reservation_forced_admissions": self.forced_admissions,
             "reservation_revoked_admissions": self.revoked_admissions,
             "phase_switches": self.phase_switches,
+            "hold_free_goals": self.free_goal_holds,
+            "hold_free_goal_samples": self.free_goal_samples,
             "planner_latency_ms": latency_percentiles(self.latencies_ms),
             # where a query's time goes: median ms of each stage (confirm, root_sample, cbs, fallback_verify)
             "planner_stage_ms_p50": {name: float(np.median(v)) for name, v in sorted(self.stage_ms.items())},
@@ -105,6 +111,7 @@ class PlannerStats:
             "use_cbs": config.use_cbs,
             "reservation": config.reservation,
             "phases": config.phases and config.reservation,
+            "hold_splice": config.hold_splice and config.reservation,
         }
 
     def write(self, out_dir: str, config: PlannerConfig) -> None:

@@ -25,6 +25,7 @@ import numpy as np
 from dsip_ros import types as t
 from planner_node import cbs as cbs_mod
 from planner_node import fallback as fb
+from planner_node import holds
 from planner_node.config import PlannerConfig
 from planner_node.confirmation import Exclusion, MapIndex, VehicleTask, confirm, project
 from planner_node.conflicts import Bodies, body_disks, detect_conflicts, trajectory_headings
@@ -60,6 +61,8 @@ class QueryReport:
     verified_conflicts: int
     unresolved_ids: tuple[str, ...] = field(default_factory=tuple)
     follow_fallbacks: int = 0       # of the fallbacks: car-following profiles (the rest: the stop ladder)
+    free_goal_holds: int = 0        # hold_splice: held vehicles that kept their free goal ...
+    free_goal_samples: int = 0      # ... and of them, those executing their (spliced) sample
     admitted: int = 0               # vehicles holding a junction reservation (planner_node.reservation)
     admissions: int = 0             # of them, admitted by this query
     holding: int = 0                # vehicles told to hold at a line (not admitted, or an earlier one's zone)
@@ -125,12 +128,15 @@ PAST_JUNCTION_KEY = -2.0e6   # priority keys: vehicles past the junction, then t
 ADMITTED_KEY = -1.0e6
 
 
-def apply_reservations(tasks: list[VehicleTask], view: ReservationView) -> list[VehicleTask]:
+def apply_reservations(tasks: list[VehicleTask], view: ReservationView,
+                       capped: np.ndarray | None = None) -> list[VehicleTask]:
     """Priority keys from the admission order and horizon goals capped at each vehicle's hold line.
 
     Vehicles with no junction ahead (past it) first, the furthest along first; then the admitted
     vehicles in order of admission; then the others by their own key (first come first served).
-    A hold line caps the horizon goal (the sample is drawn towards stopping there).
+    A hold line caps the horizon goal (the sample is drawn towards stopping there); with
+    ``capped`` (n,) bool only for the vehicles marked (``planner_node.holds``: the others keep
+    their free goal and get a stopping tail spliced onto their sample).
     """
     out = []
     for b, task in enumerate(tasks):
@@ -142,7 +148,7 @@ def apply_reservations(tasks: list[VehicleTask], view: ReservationView) -> list[
             key = task.priority_key_m
         goal = task.goal_xy_m
         hold = view.hold_m[b]
-        if np.isfinite(hold):
+        if np.isfinite(hold) and (capped is None or capped[b]):
             path = task.path_xy_m
             travel = int(np.argmin(((path - goal) ** 2).sum(axis=1)))
             cap = int(np.floor(hold))
@@ -210,6 +216,7 @@ class Planner:
         self._footprint = config.footprint()
         self._profiles = config.fallback_profiles()
         self._follow = config.follow_limits() if config.follow_fallback else None
+        self._splice = holds.SpliceSettings()
         self._last_positions: tuple[int, dict[str, tuple[float, float]]] | None = None
         self._reservations: Reservations | None = None
 
@@ -354,7 +361,12 @@ class Planner:
         view = None
         if self._reservations is not None:
             view = self._reservations.update(tasks, now_s=snapshot.time_s)
-            tasks = apply_reservations(tasks, view)
+            capped = None
+            if cfg.hold_splice:
+                capped = holds.cap_needed(view.hold_m, [task.state.speed_mps for task in tasks],
+                                          self._splice)
+                free_hold = np.where(capped, np.inf, view.hold_m)
+            tasks = apply_reservations(tasks, view, capped=capped)
         tasks = follow_leaders(tasks)
         box = cfg.box_rule and view is None
         n = len(tasks)
@@ -376,9 +388,21 @@ class Planner:
         priority = np.array([task.priority_key_m for task in tasks])
         warm, warm_ok = self._warm(tasks, snapshot.time_s)
         rows = np.arange(n)
+        splicing = view is not None and cfg.hold_splice and bool(np.isfinite(free_hold).any())
+
+        def spliced(xy: np.ndarray, sel: np.ndarray) -> np.ndarray:
+            """Samples of rows ``sel`` with a stopping tail where a free goal took them past their line."""
+            if not splicing:
+                return xy
+            h = free_hold[sel]
+            if not np.isfinite(h).any():
+                return xy
+            return holds.splice_stops(xy, [tasks[int(b)].path_xy_m for b in sel], h, cfg.time_step_s,
+                                      self._splice)[0]
+
         t0 = self.clock()
-        root = self._sample(self._batch(tasks, rows, [np.zeros((0, 5))] * n, warm, warm_ok,
-                                        cfg.seed + snapshot.step))
+        root = spliced(self._sample(self._batch(tasks, rows, [np.zeros((0, 5))] * n, warm, warm_ok,
+                                                cfg.seed + snapshot.step)), rows)
         stages.append(("root_sample", (self.clock() - t0) * 1e3))
         footprint = self._footprint
 
@@ -392,8 +416,8 @@ class Planner:
             return xy - np.stack([np.cos(h), np.sin(h)], axis=-1) * (length / 2)[:, None, None]
 
         def sample(sel: np.ndarray, disks: list[np.ndarray], warm_rows: np.ndarray, it: int) -> np.ndarray:
-            return self._sample(self._batch(tasks, sel, disks, warm_rows, np.ones(len(sel), bool),
-                                            cfg.seed + snapshot.step * 1000 + it))
+            return spliced(self._sample(self._batch(tasks, sel, disks, warm_rows, np.ones(len(sel), bool),
+                                                    cfg.seed + snapshot.step * 1000 + it)), np.asarray(sel))
 
         half_diag = np.hypot(length / 2, width / 2)
         rho = half_diag[None, :] + footprint.gap_m + width[:, None] / 2
@@ -434,7 +458,8 @@ class Planner:
         stages.append(("fallback_verify", (self.clock() - t0) * 1e3))
         return self._outcome(snapshot, plan_id, tasks, res.xy, res.source, excluded, found,
                              max(0, found - verified), expanded, calls, budget_exceeded, verified,
-                             res.unresolved, stages, t_start, view)
+                             res.unresolved, stages, t_start, view,
+                             free_goal=np.isfinite(free_hold) if splicing else None)
 
     def _assist(self, tasks: list[VehicleTask], view: ReservationView | None) -> np.ndarray | None:
         """Vehicles whose sample yields to the car-following profile when that gets off faster:
@@ -466,7 +491,7 @@ class Planner:
                  source: np.ndarray, excluded: list[Exclusion], found: int, resolved: int, expanded: int,
                  calls: int, budget_exceeded: bool, verified: int, unresolved: np.ndarray,
                  stages: list[tuple[str, float]], t_start: float,
-                 view: ReservationView | None = None) -> QueryOutcome:
+                 view: ReservationView | None = None, free_goal: np.ndarray | None = None) -> QueryOutcome:
         cfg = self.config
         trajs = []
         prev: dict[str, tuple[float, np.ndarray]] = {}
@@ -503,6 +528,9 @@ class Planner:
             budget_exceeded=budget_exceeded, verified_conflicts=verified,
             unresolved_ids=tuple(task.state.id for b, task in enumerate(tasks) if unresolved[b]),
             follow_fallbacks=follow_count,
+            free_goal_holds=0 if free_goal is None else int(np.count_nonzero(free_goal)),
+            free_goal_samples=0 if free_goal is None else int(np.count_nonzero(
+                free_goal & (np.asarray(source) == fb.SOURCE_SAMPLE))),
             admitted=0 if view is None else view.admitted,
             admissions=0 if view is None else view.admitted_now,
             holding=0 if view is None else view.holding,

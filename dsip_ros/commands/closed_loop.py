@@ -113,6 +113,8 @@ def run_closed_loop_verb(args: argparse.Namespace) -> int:
             "phase_switches": summary["phase_switches"],
             "forced_admissions": summary["reservation_forced_admissions"],
             "revoked_admissions": summary["reservation_revoked_admissions"],
+            "hold_free_goals": summary["hold_free_goals"],
+            "hold_free_goal_samples": summary["hold_free_goal_samples"],
         },
         "wall_s": round(result.wall_s, 1),
     }

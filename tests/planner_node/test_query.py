@@ -261,3 +261,20 @@ def test_protect_uncommitted_sets_which_vehicles_the_walk_protects(monkeypatch, 
     p = _planner(use_cbs=False, reservation=False, protect_uncommitted=protect, slow_obstacle_mps=2.0)
     p.plan(snapshot(west("a", -30.0), south("b", -32.0)))
     assert seen == [expected]
+
+
+def test_with_hold_splice_a_far_held_vehicle_executes_its_sample_and_stays_before_its_line():
+    # first come, first served: b is admitted, a holds; a is 60 m out at 10 m/s, far from braking
+    snap = snapshot(west("a", -60.0), south("b", -32.0))
+    capped = _planner(use_cbs=False, phases=False)
+    out = capped.plan(snap)
+    hold_x = -5.0 + capped._reservations.table.zone_in[1, 0] - 0.5
+    a = next(tr for tr in out.plan.trajectories if tr.vehicle_id == "a")
+    assert a.source == t.SOURCE_FALLBACK        # the double ignores the line: its sample is not taken
+    p = _planner(use_cbs=False, phases=False, hold_splice=True)
+    out = p.plan(snap)
+    assert out.report.holding == 1 and out.report.fallbacks == 0
+    a = next(tr for tr in out.plan.trajectories if tr.vehicle_id == "a")
+    assert a.source == t.SOURCE_DIFFUSION
+    assert a.points_xy_m[:, 0].max() <= hold_x + 0.05
+    assert _verify(out.plan) == 0
