@@ -14,6 +14,7 @@ from planner_node.cbs import CbsSettings
 from planner_node.confirmation import ConfirmationSettings
 from planner_node.conflicts import FootprintModel
 from planner_node.fallback import FallbackProfiles
+from planner_node.holds import SpliceSettings
 from planner_node.phases import PhaseSettings
 from planner_node.reservation import ReservationSettings
 from planner_node.yielding import FollowLimits
@@ -57,6 +58,7 @@ class PlannerConfig:
     enter_clear: bool = False          # reservations: enter the junction only once every zone ahead is clear
     phases: bool = True                # reservations: admit compatible movements together (phases.py)
     hold_splice: bool = False          # reservations: free goals far from a hold line, stop tail spliced on
+    hold_splice_slow_mps: float = 2.0  # hold_splice: vehicles slower than this keep the capped goal
     phase_min_green_s: float = 4.0     # phases: a phase is kept at least this long ...
     phase_max_green_s: float = 20.0    # ... and ended after this when another movement has demand
     phase_demand_range_m: float = 60.0  # phases: vehicles this close to their stop line are demand
@@ -104,6 +106,7 @@ class PlannerConfig:
             raise ValueError(
                 f"promotions_per_vehicle must be finite and >= 0, got {self.promotions_per_vehicle}")
         # the sub-settings validate themselves
+        self.splice_settings()
         self.follow_limits()
         self.footprint()
         self.cbs()
@@ -115,6 +118,9 @@ class PlannerConfig:
     @property
     def horizon_s(self) -> float:
         return (self.horizon_points - 1) * self.time_step_s
+
+    def splice_settings(self) -> SpliceSettings:
+        return SpliceSettings(slow_mps=self.hold_splice_slow_mps)
 
     def footprint(self) -> FootprintModel:
         return FootprintModel(clearance_m=self.clearance_m, margin_m=self.safety_margin_m,

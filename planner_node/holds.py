@@ -14,6 +14,7 @@ because the splice begins at least ``min_keep_steps`` in. Pure numpy, no ROS.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -28,12 +29,15 @@ class SpliceSettings:
     lead_s: float = 1.0            # ... within this time at the current speed
     margin_m: float = 5.0
     min_keep_steps: int = 8        # the sample's own motion kept at least this long (two queries)
+    slow_mps: float = 2.0          # slower vehicles (starting from a queue) keep the capped goal
 
     def __post_init__(self) -> None:
         if not (0 < self.decel_mps2 <= 4.5):
             raise ValueError(f"hold splice deceleration must be in (0, 4.5] m/s^2, got {self.decel_mps2}")
         if self.lead_s < 0 or self.margin_m < 0 or self.min_keep_steps < 1:
             raise ValueError("hold splice lead_s and margin_m must be >= 0 and min_keep_steps >= 1")
+        if not (self.slow_mps >= 0 and math.isfinite(self.slow_mps)):
+            raise ValueError(f"hold splice slow_mps must be finite and >= 0, got {self.slow_mps}")
 
 
 def cap_needed(hold_m: np.ndarray, speed_mps: np.ndarray, settings: SpliceSettings) -> np.ndarray:
@@ -42,7 +46,7 @@ def cap_needed(hold_m: np.ndarray, speed_mps: np.ndarray, settings: SpliceSettin
     v = np.maximum(np.asarray(speed_mps, dtype=float), 0.0)
     reach = v * v / (2 * settings.decel_mps2) + v * settings.lead_s + settings.margin_m
     hold = np.asarray(hold_m, dtype=float)
-    return np.isfinite(hold) & (hold <= reach)
+    return np.isfinite(hold) & ((hold <= reach) | (v < settings.slow_mps))
 
 
 def splice_stops(xy: np.ndarray, paths: list[np.ndarray], hold_m: np.ndarray, dt_s: float,

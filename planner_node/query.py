@@ -216,7 +216,7 @@ class Planner:
         self._footprint = config.footprint()
         self._profiles = config.fallback_profiles()
         self._follow = config.follow_limits() if config.follow_fallback else None
-        self._splice = holds.SpliceSettings()
+        self._splice = config.splice_settings()
         self._last_positions: tuple[int, dict[str, tuple[float, float]]] | None = None
         self._reservations: Reservations | None = None
 

@@ -44,14 +44,23 @@ def test_a_sample_too_close_to_brake_comfortably_is_left_for_the_walk_to_reject(
     assert out[0, -1, 0] > 20.0
 
 
-def test_only_vehicles_near_their_braking_point_get_a_capped_goal():
-    # reach at 13 m/s: 13^2 / (2 * 2) + 13 * 1 + 5 = 60.25 m
-    got = cap_needed(np.array([60.0, 61.0, np.inf, 3.0]), np.array([13.0, 13.0, 13.0, 0.0]), SpliceSettings())
-    assert got.tolist() == [True, False, False, True]
+def test_only_vehicles_near_their_braking_point_or_starting_get_a_capped_goal():
+    # reach at 13 m/s: 13^2 / (2 * 2) + 13 * 1 + 5 = 60.25 m; below 2 m/s (a queue starting) always
+    got = cap_needed(np.array([60.0, 61.0, np.inf, 30.0, 30.0]), np.array([13.0, 13.0, 13.0, 1.0, 3.0]),
+                     SpliceSettings())
+    assert got.tolist() == [True, False, False, True, False]
 
 
 @pytest.mark.parametrize("kw", [{"decel_mps2": 0.0}, {"decel_mps2": 6.0}, {"lead_s": -1.0},
-                                {"min_keep_steps": 0}])
+                                {"min_keep_steps": 0}, {"slow_mps": -1.0}])
 def test_bad_splice_settings_are_refused(kw):
     with pytest.raises(ValueError, match="hold splice"):
         SpliceSettings(**kw)
+
+
+def test_the_planner_setting_reaches_the_splice_and_is_validated():
+    from planner_node.config import PlannerConfig
+
+    assert PlannerConfig(hold_splice_slow_mps=0.0).splice_settings().slow_mps == 0.0
+    with pytest.raises(ValueError, match="slow_mps"):
+        PlannerConfig(hold_splice_slow_mps=float("nan"))
