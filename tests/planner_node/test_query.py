@@ -278,3 +278,10 @@ def test_with_hold_splice_a_far_held_vehicle_executes_its_sample_and_stays_befor
     assert a.source == t.SOURCE_DIFFUSION
     assert a.points_xy_m[:, 0].max() <= hold_x + 0.05
     assert _verify(out.plan) == 0
+    assert out.report.free_goal_holds == 1 and out.report.free_goal_samples == 1
+    from planner_node.node import PlannerStats
+
+    stats = PlannerStats()
+    stats.add(out.report)
+    d = stats.to_json_dict(p.config)
+    assert d["hold_splice"] is True and d["hold_free_goals"] == 1 and d["hold_free_goal_samples"] == 1
