@@ -359,6 +359,7 @@ class Planner:
         confirmed = confirm(snapshot, self.index, cfg.confirmation())
         tasks, excluded = confirmed.tasks, confirmed.excluded
         view = None
+        free_hold = None        # hold_splice: the hold lines of the vehicles that keep their free goal
         if self._reservations is not None:
             view = self._reservations.update(tasks, now_s=snapshot.time_s)
             capped = None
@@ -388,7 +389,7 @@ class Planner:
         priority = np.array([task.priority_key_m for task in tasks])
         warm, warm_ok = self._warm(tasks, snapshot.time_s)
         rows = np.arange(n)
-        splicing = view is not None and cfg.hold_splice and bool(np.isfinite(free_hold).any())
+        splicing = free_hold is not None and bool(np.isfinite(free_hold).any())
 
         def spliced(xy: np.ndarray, sel: np.ndarray) -> np.ndarray:
             """Samples of rows ``sel`` with a stopping tail where a free goal took them past their line."""
@@ -459,7 +460,7 @@ class Planner:
         return self._outcome(snapshot, plan_id, tasks, res.xy, res.source, excluded, found,
                              max(0, found - verified), expanded, calls, budget_exceeded, verified,
                              res.unresolved, stages, t_start, view,
-                             free_goal=np.isfinite(free_hold) if splicing else None)
+                             free_goal=None if free_hold is None else np.isfinite(free_hold))
 
     def _assist(self, tasks: list[VehicleTask], view: ReservationView | None) -> np.ndarray | None:
         """Vehicles whose sample yields to the car-following profile when that gets off faster:
