@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import pkgutil
+import signal
 import sys
 
 from dsip_ros import __version__, commands
@@ -42,9 +43,19 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _reset_interrupt_signals() -> None:
+    """Ctrl-C and SIGTERM must reach the command whatever its parent left behind: a parent
+    process may pass on SIGINT ignored or blocked (both are inherited across exec), and a ``dsip
+    run`` that never sees its SIGINT cannot stop its children."""
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    _reset_interrupt_signals()
     try:
         return int(args.func(args) or 0)
     except CliError as exc:
