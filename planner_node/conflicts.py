@@ -21,15 +21,19 @@ is only a conflict at a later step where its gap shrinks further (by more than `
 
 Broad phase: the horizon is cut into chunks of ``chunk_steps`` steps, each vehicle gets one
 axis-aligned box per chunk (all its disks over the chunk); whole-horizon boxes prune pairs first,
-and only pairs whose boxes overlap in the same chunk reach the narrow phase. Everything is numpy.
+and only pairs whose boxes overlap in the same chunk reach the narrow phase. The loops over pairs
+and steps are compiled (``planner_node.kernels``, numba): a pair stops at its first conflicting
+step, a step at the first stage that clears it. ``rect_gap`` and ``sat_gap`` stay in numpy, for
+callers with many rectangles at once (and as the tests' reference for the kernels).
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from planner_node import kernels
 
 
 @dataclass(frozen=True)
@@ -93,20 +97,7 @@ def trajectory_headings(xy: np.ndarray, start_heading_rad: np.ndarray, length_m:
         return heading
     if length_m is not None:
         length = np.broadcast_to(np.asarray(length_m, dtype=float) * TRAIL_FRACTION, (n,))
-        if n <= 4:      # the fallback's one-vehicle calls: plain floats beat numpy's per-call overhead
-            for i in range(n):
-                heading[i] = _tractrix_row(xy[i], float(h0[i]), float(length[i]))
-            return heading
-        x, y = xy[..., 0], xy[..., 1]
-        rx, ry = x[:, 0] - length * np.cos(h0), y[:, 0] - length * np.sin(h0)
-        prev = h0.copy()
-        for k in range(1, t):
-            dx, dy = x[:, k] - rx, y[:, k] - ry
-            hk = np.where(dx * dx + dy * dy > 1e-18, np.arctan2(dy, dx), prev)
-            rx, ry = x[:, k] - length * np.cos(hk), y[:, k] - length * np.sin(hk)
-            heading[:, k] = hk
-            prev = hk
-        return heading
+        return kernels.tractrix(kernels.f64(xy), kernels.f64(h0), kernels.f64(length))
     d = np.diff(xy, axis=1)
     moving = np.hypot(d[..., 0], d[..., 1]) > min_move_m
     seg = np.arctan2(d[..., 1], d[..., 0])
@@ -116,20 +107,6 @@ def trajectory_headings(xy: np.ndarray, start_heading_rad: np.ndarray, length_m:
     filled = np.take_along_axis(seg, np.maximum(idx, 0), axis=1)
     heading[:, 1:] = np.where(idx >= 0, filled, h0[:, None])
     return heading
-
-
-def _tractrix_row(xy: np.ndarray, h0: float, length: float) -> list[float]:
-    pts = xy.tolist()
-    rx, ry = pts[0][0] - length * math.cos(h0), pts[0][1] - length * math.sin(h0)
-    out = [h0]
-    h = h0
-    for px, py in pts[1:]:
-        dx, dy = px - rx, py - ry
-        if dx * dx + dy * dy > 1e-18:
-            h = math.atan2(dy, dx)
-        rx, ry = px - length * math.cos(h), py - length * math.sin(h)
-        out.append(h)
-    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -164,17 +141,14 @@ class Bodies:
 
 def body_disks(xy: np.ndarray, heading_rad: np.ndarray, length_m: np.ndarray, width_m: np.ndarray,
                disks_per_vehicle: int = 3) -> Bodies:
-    xy = np.asarray(xy, dtype=float)
-    length = np.asarray(length_m, dtype=float)
-    width = np.asarray(width_m, dtype=float)
-    d = disks_per_vehicle
-    offsets = (np.arange(d) + 0.5)[None, :] * (length[:, None] / d)             # (n, D) behind the front
-    u = np.stack([np.cos(heading_rad), np.sin(heading_rad)], axis=-1)           # (n, T, 2)
-    centers = xy[:, :, None, :] - u[:, :, None, :] * offsets[:, None, :, None]
-    radius = np.hypot(length / (2 * d), width / 2)
-    nrm = np.stack([-u[..., 1], u[..., 0]], axis=-1) * (width / 2)[:, None, None]
-    rear = xy - u * length[:, None, None]
-    corners = np.stack([xy + nrm, xy - nrm, rear - nrm, rear + nrm], axis=2)   # (n, T, 4, 2)
+    """Disk cover and rectangle of every body: ``disks_per_vehicle`` disks on the axis at
+    (k + 1/2) L / D behind the front bumper, corners front-left, front-right, rear-right, rear-left
+    (for a heading pointing along +x: left is +y)."""
+    f = kernels.f64
+    n = np.shape(xy)[0]
+    centers, radius, corners = kernels.body_disks(
+        f(xy), f(heading_rad), f(np.broadcast_to(np.asarray(length_m, dtype=float), (n,))),
+        f(np.broadcast_to(np.asarray(width_m, dtype=float), (n,))), int(disks_per_vehicle))
     return Bodies(centers=centers, radius=radius, corners=corners)
 
 
@@ -243,61 +217,9 @@ def _empty() -> Conflicts:
 
 
 def _chunk_boxes(bodies: Bodies, chunk: int, pad: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
-    n, t = bodies.centers.shape[:2]
-    n_chunks = -(-t // chunk)
-    padded = np.concatenate(
-        [bodies.centers, np.repeat(bodies.centers[:, -1:], n_chunks * chunk - t, axis=1)], axis=1
-    )
-    c = padded.reshape(n, n_chunks, chunk * padded.shape[2], 2)
-    lo = c.min(axis=2) - pad[:, None, None]
-    hi = c.max(axis=2) + pad[:, None, None]
-    return lo, hi, n_chunks
-
-
-def _box_overlap(a_lo: np.ndarray, a_hi: np.ndarray, b_lo: np.ndarray, b_hi: np.ndarray) -> np.ndarray:
-    """(n, m, ...) overlap of boxes a (n, ..., 2) and b (m, ..., 2), one comparison per axis and side."""
-    out = a_lo[:, None, ..., 0] <= b_hi[None, :, ..., 0]
-    out &= b_lo[None, :, ..., 0] <= a_hi[:, None, ..., 0]
-    out &= a_lo[:, None, ..., 1] <= b_hi[None, :, ..., 1]
-    out &= b_lo[None, :, ..., 1] <= a_hi[:, None, ..., 1]
-    return out
-
-
-def _narrow(bodies_a: Bodies, bodies_b: Bodies, ia: np.ndarray, ib: np.ndarray, steps: np.ndarray,
-            gap_m: float):
-    """Gap for pairs (ia[m] of a, ib[m] of b) at steps (m, s).
-
-    Returns (gap (m, s), closest disk pair index (m, s), disk centres of a and b (m, s, D, 2)).
-    The gap is exact wherever the disk lower bound is below ``gap_m``, the lower bound elsewhere.
-    """
-    ca = bodies_a.centers[ia[:, None], steps]            # (m, s, D, 2)
-    cb = bodies_b.centers[ib[:, None], steps]
-    dx = ca[:, :, :, None, 0] - cb[:, :, None, :, 0]     # (m, s, D, D)
-    dy = ca[:, :, :, None, 1] - cb[:, :, None, :, 1]
-    flat = np.sqrt(dx * dx + dy * dy).reshape(ca.shape[0], ca.shape[1], -1)
-    arg = flat.argmin(-1)
-    radii = (bodies_a.radius[ia] + bodies_b.radius[ib])[:, None]
-    lower = np.take_along_axis(flat, arg[..., None], -1)[..., 0] - radii
-    gap = lower.copy()
-    need = np.nonzero(lower < gap_m)
-    if need[0].size:
-        ra = bodies_a.corners[ia[need[0]], steps[need]]
-        rb = bodies_b.corners[ib[need[0]], steps[need]]
-        sat = sat_gap(ra, rb)                       # tighter lower bound, cheap
-        gap[need] = np.maximum(lower[need], sat)
-        exact = sat < gap_m
-        if exact.any():
-            gap[need[0][exact], need[1][exact]] = rect_gap(ra[exact], rb[exact], sat[exact])
-    return gap, arg, ca, cb
-
-
-def _narrow_with_start(bodies_a: Bodies, bodies_b: Bodies, ia: np.ndarray, ib: np.ndarray, steps: np.ndarray,
-                       gap_m: float):
-    """``_narrow`` at ``steps`` and at step 0 (the current states) in one pass:
-    (gap (m, s), gap at step 0 (m, 1), disk pair index, disk centres of a and b)."""
-    both = np.concatenate([np.zeros((steps.shape[0], 1), dtype=steps.dtype), steps], axis=1)
-    gap, arg, ca, cb = _narrow(bodies_a, bodies_b, ia, ib, both, gap_m)
-    return gap[:, 1:], gap[:, :1], arg[:, 1:], ca[:, 1:], cb[:, 1:]
+    lo, hi = kernels.chunk_boxes(kernels.f64(bodies.centers), kernels.f64(np.broadcast_to(pad, (bodies.n,))),
+                                 int(chunk))
+    return lo, hi, lo.shape[1]
 
 
 def detect_conflicts(bodies: Bodies, model: FootprintModel, pair_mask: np.ndarray | None = None) -> Conflicts:
@@ -308,48 +230,20 @@ def detect_conflicts(bodies: Bodies, model: FootprintModel, pair_mask: np.ndarra
     n, t, d = bodies.centers.shape[:3]
     if n < 2 or t < 2:
         return _empty()
-    r = bodies.radius
-    gap = model.gap_m
-    lo, hi, _ = _chunk_boxes(bodies, model.chunk_steps, r + gap / 2)
-    # whole-horizon boxes first (n x n), then per-chunk boxes for the surviving pairs only
-    g_lo, g_hi = lo.min(axis=1), hi.max(axis=1)
-    overall = _box_overlap(g_lo, g_hi, g_lo, g_hi)
-    overall &= np.triu(np.ones((n, n), dtype=bool), k=1)
-    if pair_mask is not None:
-        overall &= np.asarray(pair_mask, dtype=bool)
-    pi, pj = np.nonzero(overall)
-    per_chunk = (
-        (lo[pi, :, 0] <= hi[pj, :, 0]) & (lo[pj, :, 0] <= hi[pi, :, 0])
-        & (lo[pi, :, 1] <= hi[pj, :, 1]) & (lo[pj, :, 1] <= hi[pi, :, 1])
-    )
-    rows, cc = np.nonzero(per_chunk)
-    ci, cj = pi[rows], pj[rows]
+    lo, hi = chunk_boxes(bodies, model)
+    f = kernels.f64
+    mask = np.ones((1, 1), dtype=bool) if pair_mask is None else np.ascontiguousarray(pair_mask, dtype=bool)
+    if pair_mask is not None and mask.shape != (n, n):
+        raise ValueError(f"pair_mask has shape {mask.shape}, expected ({n}, {n})")
+    ci, cj, step, dist, arg = kernels.detect_pairs(
+        f(bodies.centers), f(bodies.radius), f(bodies.corners), lo, hi, mask, pair_mask is not None,
+        int(model.chunk_steps), float(model.gap_m), float(model.clearance_m), float(model.tolerance_m))
     if ci.size == 0:
         return _empty()
-    steps = np.minimum(cc[:, None] * model.chunk_steps + np.arange(model.chunk_steps)[None, :], t - 1)
-    dist, d0, arg, ca, cb = _narrow_with_start(bodies, bodies, ci, cj, steps, gap)
-    bad = model.is_conflict(dist, d0, steps)
-    rows = np.nonzero(bad.any(axis=1))[0]
-    if rows.size == 0:
-        return _empty()
-    first = bad[rows].argmax(axis=1)
-    cand_step = steps[rows, first]
-    cand_i, cand_j = ci[rows], cj[rows]
-    # one entry per pair: the earliest step over all its chunks
-    order = np.lexsort((cand_step, cand_j, cand_i))
-    keys = cand_i[order] * n + cand_j[order]
-    keep = order[np.concatenate([[True], keys[1:] != keys[:-1]])]
-    a = arg[rows[keep], first[keep]]
-    m_rows = rows[keep]
-    fk = first[keep]
-    center_i = ca[m_rows, fk, a // d]
-    center_j = cb[m_rows, fk, a % d]
-    out_order = np.lexsort((cand_j[keep], cand_i[keep], cand_step[keep]))
-    sel = keep[out_order]
-    return Conflicts(
-        i=cand_i[sel], j=cand_j[sel], step=cand_step[sel], distance_m=dist[m_rows, fk][out_order],
-        center_i=center_i[out_order], center_j=center_j[out_order],
-    )
+    order = np.lexsort((cj, ci, step))
+    ci, cj, step, dist, arg = ci[order], cj[order], step[order], dist[order], arg[order]
+    return Conflicts(i=ci, j=cj, step=step, distance_m=dist, center_i=bodies.centers[ci, step, arg // d],
+                     center_j=bodies.centers[cj, step, arg % d])
 
 
 def conflicts_against(cand: Bodies, others: Bodies, model: FootprintModel) -> np.ndarray:
@@ -373,32 +267,20 @@ def conflicts_against_boxes(cand: Bodies, cand_boxes: tuple[np.ndarray, np.ndarr
                             other_boxes: tuple[np.ndarray, np.ndarray], model: FootprintModel,
                             other_whole: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """``conflicts_against`` with precomputed ``chunk_boxes`` of both sides (and, optionally, the
-    others' whole-horizon boxes: their chunk boxes' min / max over the chunks)."""
-    m, t = cand.centers.shape[:2]
-    c = others.n
-    out = np.zeros((m, c), dtype=bool)
+    others' whole-horizon boxes: their chunk boxes' min / max over the chunks). The walk calls
+    this a few thousand times per query with a handful of rows each: the compiled
+    ``kernels.against`` does the same broad and narrow phases pair by pair, stopping at a pair's
+    first conflicting step."""
+    m, c = cand.n, others.n
     if m == 0 or c == 0:
-        return out
-    gap = model.gap_m
+        return np.zeros((m, c), dtype=bool)
     (a_lo, a_hi), (b_lo, b_hi) = cand_boxes, other_boxes
     b_glo, b_ghi = (b_lo.min(1), b_hi.max(1)) if other_whole is None else other_whole
-    ov = _box_overlap(a_lo.min(1), a_hi.max(1), b_glo, b_ghi)
-    pa, pb = np.nonzero(ov)
-    if pa.size == 0:
-        return out
-    per_chunk = (
-        (a_lo[pa, :, 0] <= b_hi[pb, :, 0]) & (b_lo[pb, :, 0] <= a_hi[pa, :, 0])
-        & (a_lo[pa, :, 1] <= b_hi[pb, :, 1]) & (b_lo[pb, :, 1] <= a_hi[pa, :, 1])
-    )
-    rows, cc = np.nonzero(per_chunk)
-    if rows.size == 0:
-        return out
-    ia, ib = pa[rows], pb[rows]
-    steps = np.minimum(cc[:, None] * model.chunk_steps + np.arange(model.chunk_steps)[None, :], t - 1)
-    dist, d0, _, _, _ = _narrow_with_start(cand, others, ia, ib, steps, gap)
-    bad = model.is_conflict(dist, d0, steps).any(axis=1)
-    out[ia[bad], ib[bad]] = True
-    return out
+    f = kernels.f64
+    return kernels.against(f(cand.centers), f(cand.radius), f(cand.corners), f(a_lo), f(a_hi),
+                           f(others.centers), f(others.radius), f(others.corners), f(b_lo), f(b_hi),
+                           f(b_glo), f(b_ghi), int(model.chunk_steps), float(model.gap_m),
+                           float(model.clearance_m), float(model.tolerance_m))
 
 
 def first_conflict_against(cand: Bodies, others: Bodies, model: FootprintModel) -> np.ndarray:

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner_node import yielding
+from planner_node import kernels, yielding
 from planner_node.conflicts import (
     Bodies,
     FootprintModel,
@@ -119,21 +119,8 @@ def hardest_stop_arcs(v0_mps: np.ndarray, n_points: int, dt_s: float,
 
 def points_along(path_xy: np.ndarray, s_m: np.ndarray) -> np.ndarray:
     """Positions at arc lengths s (any shape) along a polyline; held at the end (never extrapolated back)."""
-    path = np.asarray(path_xy, dtype=float)
-    seg = np.hypot(*np.diff(path, axis=0).T)
-    keep = np.concatenate([[True], seg > 1e-6])
-    path = path[keep]
-    if len(path) < 2:
-        return np.broadcast_to(path[0], (*np.shape(s_m), 2)).copy()
-    cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(path, axis=0).T))])
     s = np.asarray(s_m, dtype=float)
-    flat = s.reshape(-1)
-    idx = np.clip(np.searchsorted(cum, flat, side="right") - 1, 0, len(path) - 2)
-    u = (flat - cum[idx]) / (cum[idx + 1] - cum[idx])
-    last = len(path) - 2
-    u = np.where(idx == last, u, np.clip(u, 0.0, 1.0))   # straight extrapolation only past the end
-    u = np.maximum(u, 0.0)
-    pts = path[idx] + u[:, None] * (path[idx + 1] - path[idx])
+    pts = kernels.points_along(kernels.f64(path_xy), kernels.f64(s.reshape(-1)))
     return pts.reshape((*s.shape, 2))
 
 

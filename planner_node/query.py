@@ -25,7 +25,7 @@ import numpy as np
 from dsip_ros import types as t
 from planner_node import cbs as cbs_mod
 from planner_node import fallback as fb
-from planner_node import holds
+from planner_node import holds, kernels
 from planner_node.config import PlannerConfig
 from planner_node.confirmation import Exclusion, MapIndex, VehicleTask, confirm, project
 from planner_node.conflicts import Bodies, body_disks, detect_conflicts, trajectory_headings
@@ -219,6 +219,7 @@ class Planner:
         self._splice = config.splice_settings()
         self._last_positions: tuple[int, dict[str, tuple[float, float]]] | None = None
         self._reservations: Reservations | None = None
+        kernels.warm_up()       # compile (or load) the walk's kernels now, not in the first query
 
     def note_positions(self, step: int, positions: dict[str, tuple[float, float]]) -> None:
         """Positions of every vehicle at ``step`` (call it for EVERY states message).
@@ -343,9 +344,8 @@ class Planner:
                      <= cfg.max_accel_mps2).all(axis=1)
         accel_ok = step_ok & window_ok
         # near its reference path: distance of every point to the nearest path point
-        paths = np.stack([task.path_xy_m for task in tasks])                                # (n, P, 2)
-        d2 = ((safe[:, :, None, :] - paths[:, None, :, :]) ** 2).sum(-1).min(-1)             # (n, T)
-        lane_ok = (np.sqrt(d2) <= cfg.max_lane_deviation_m).all(axis=1)
+        paths = kernels.f64(np.stack([task.path_xy_m for task in tasks]))                  # (n, P, 2)
+        lane_ok = (kernels.nearest_vertex_distance(safe, paths) <= cfg.max_lane_deviation_m).all(axis=1)
         return finite & inside & speed_ok & accel_ok & lane_ok
 
     # --- the query ----------------------------------------------------------------------------

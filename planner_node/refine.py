@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from planner_node import kernels
+
 
 def _cum(paths: np.ndarray) -> np.ndarray:
     seg = np.hypot(*np.diff(paths, axis=1).transpose(2, 0, 1))          # (n, P-1)
@@ -30,18 +32,7 @@ def _cum(paths: np.ndarray) -> np.ndarray:
 
 def project_arc_length(paths: np.ndarray, xy: np.ndarray) -> np.ndarray:
     """(n, T) arc length of the closest point of each path (n, P, 2) to each waypoint (n, T, 2)."""
-    a = paths[:, None, :-1, :]                                           # (n, 1, P-1, 2)
-    d = np.diff(paths, axis=1)[:, None]                                  # (n, 1, P-1, 2)
-    rel = xy[:, :, None, :] - a                                          # (n, T, P-1, 2)
-    l2 = np.maximum(d[..., 0] ** 2 + d[..., 1] ** 2, 1e-12)
-    u = np.clip((rel[..., 0] * d[..., 0] + rel[..., 1] * d[..., 1]) / l2, 0.0, 1.0)
-    ex = rel[..., 0] - u * d[..., 0]
-    ey = rel[..., 1] - u * d[..., 1]
-    k = np.argmin(ex * ex + ey * ey, axis=2)                             # (n, T)
-    cum = _cum(paths)
-    uk = np.take_along_axis(u, k[..., None], axis=2)[..., 0]
-    seg_len = np.take_along_axis(np.diff(cum, axis=1), k, axis=1)
-    return np.take_along_axis(cum, k, axis=1) + uk * seg_len
+    return kernels.project_arc_length(kernels.f64(paths), kernels.f64(xy))
 
 
 def points_at(paths: np.ndarray, s: np.ndarray) -> np.ndarray:

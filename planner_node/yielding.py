@@ -1,4 +1,4 @@
-"""Yielding along the path: the fallback's car-following profile (pure numpy, no ROS).
+"""Yielding along the path: the fallback's car-following profile (numpy and numba, no ROS).
 
 A vehicle whose diffusion sample conflicts with trajectories already committed (by vehicles of
 higher priority) keeps its path and changes only its speed: ``follow_profile`` returns the fastest
@@ -22,6 +22,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from planner_node import kernels
 
 
 @dataclass(frozen=True)
@@ -55,27 +57,9 @@ def project(path_xy: np.ndarray, cum: np.ndarray,
     """Arc length, lateral distance and path tangent (unit) of the nearest path point of each point
     (nearest vertex first, then the better of its two segments: exact for paths sampled densely
     compared with their curvature, as the planner's 1 m reference paths are)."""
-    flat = pts.reshape(-1, 2)
-    m, p = flat.shape[0], path_xy.shape[0]
     shape = pts.shape[:-1]
-    sq = (path_xy * path_xy).sum(-1)
-    d2v = sq[None, :] - 2.0 * flat @ path_xy.T                        # (m, P) up to |x|^2
-    kv = d2v.argmin(axis=1)
-    best_s = np.zeros(m)
-    best_d2 = np.full(m, np.inf)
-    best_tan = np.zeros((m, 2))
-    for seg in (np.clip(kv - 1, 0, p - 2), np.clip(kv, 0, p - 2)):
-        a, b = path_xy[seg], path_xy[seg + 1]
-        d = b - a
-        l2 = np.maximum((d * d).sum(-1), 1e-12)
-        u = np.clip(((flat - a) * d).sum(-1) / l2, 0.0, 1.0)
-        e = flat - a - u[:, None] * d
-        d2 = (e * e).sum(-1)
-        better = d2 < best_d2
-        best_d2 = np.where(better, d2, best_d2)
-        best_s = np.where(better, cum[seg] + u * np.sqrt(l2), best_s)
-        best_tan = np.where(better[:, None], d / np.sqrt(l2)[:, None], best_tan)
-    return best_s.reshape(shape), np.sqrt(best_d2).reshape(shape), best_tan.reshape((*shape, 2))
+    s, lat, tan = kernels.project(kernels.f64(path_xy), kernels.f64(cum), kernels.f64(pts.reshape(-1, 2)))
+    return s.reshape(shape), lat.reshape(shape), tan.reshape((*shape, 2))
 
 
 def blocker_ceilings(path_xy: np.ndarray, s_start_m: float, corners: np.ndarray, headings_rad: np.ndarray,
@@ -134,37 +118,12 @@ def follow_profile(v0_mps: float, v_limit_mps: float, v_wish_mps: np.ndarray | N
                    envelope: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """(T,) arc length travelled from the start, the fastest progress that respects the ceiling
     (and the curve-speed ``envelope`` over arc length, when given)."""
-    t_n = len(ceiling_m)
-    a, b, b_max = limits.accel_mps2, limits.decel_mps2, limits.max_decel_mps2
     v = max(float(v0_mps), 0.0)
-    v_lim = max(float(v_limit_mps), v)
-    if envelope is not None:       # plain floats: s only grows, so one pointer walks the envelope
-        env_s, env_v = envelope[0].tolist(), envelope[1].tolist()
-        last = len(env_s) - 1
-    j = 0
-    s = 0.0
-    out = np.empty(t_n)
-    out[0] = 0.0
-    bd = b * dt_s / 2
-    for k in range(t_n - 1):
-        # b dt^2 / 8: the discrete stop's last partial step travels more than the continuous one
-        g = float(ceiling_m[k + 1]) - s - v * dt_s / 2 - b * dt_s * dt_s / 8
-        v_safe = (-bd + math.sqrt(bd * bd + 2 * b * g)) if g > 0 else 0.0
-        v_n = min(v + a * dt_s, v_lim, v_safe)
-        if envelope is not None:
-            x = s + v * dt_s
-            while j < last and env_s[j + 1] <= x:
-                j += 1
-            if j >= last or x <= env_s[j]:
-                cap = env_v[min(j, last)]
-            else:
-                u = (x - env_s[j]) / (env_s[j + 1] - env_s[j])
-                cap = env_v[j] + u * (env_v[j + 1] - env_v[j])
-            v_n = min(v_n, max(cap, v - b * dt_s))
-        if v_wish_mps is not None:
-            v_n = min(v_n, float(v_wish_mps[k + 1]))
-        v_n = max(v_n, v - b_max * dt_s, 0.0)
-        s += (v + v_n) * dt_s / 2
-        v = v_n
-        out[k + 1] = s
-    return out
+    env_s, env_v = (np.zeros(1), np.zeros(1)) if envelope is None else envelope
+    wish = np.zeros(1) if v_wish_mps is None else kernels.f64(v_wish_mps)
+    # s only grows, so one pointer walks the envelope (compiled: the walk calls this thousands of times)
+    return kernels.follow_profile(v, max(float(v_limit_mps), v), wish, v_wish_mps is not None,
+                                  kernels.f64(ceiling_m), float(dt_s),
+                                  float(limits.accel_mps2), float(limits.decel_mps2),
+                                  float(limits.max_decel_mps2), kernels.f64(env_s), kernels.f64(env_v),
+                                  envelope is not None)

@@ -1,0 +1,510 @@
+"""Compiled inner loops of the fallback walk (numba, no ROS).
+
+The walk (``planner_node.fallback.resolve``) checks one vehicle's few candidate trajectories at a
+time against the rows committed before it, a few hundred small checks per query. Written with
+numpy, each check is dozens of array operations on tiny arrays, and their per-call overhead, not
+arithmetic, was most of the query's time (8-lane MaxD: about 7 ms per walked vehicle). These
+kernels do the same arithmetic in loops compiled by numba, with early exits: a pair stops at its
+first conflicting step, a step stops at the first stage (disk bound, separating axes, exact
+rectangle gap) that clears it.
+
+Each kernel does what the numpy function named in its docstring does, with the same formulas in
+the same order, so decisions agree with the numpy code (``tests/planner_node/test_kernels.py``
+checks them against ``conflicts.detect_conflicts`` and the numpy paths). Compiled code is cached
+on disk next to this module (``cache=True``); the first call in a fresh checkout compiles (a few
+seconds), and ``warm_up()`` lets a node pay that before its first timed query.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+def f64(a) -> np.ndarray:
+    """``a`` as a writable C-contiguous float64 array, the one array type the kernels are compiled
+    for (a read-only or strided array would compile another specialisation mid-query); no copy
+    when it is one already."""
+    out = np.ascontiguousarray(a, dtype=np.float64)
+    return out if out.flags.writeable else out.copy()
+
+
+@njit(cache=True)
+def _sat_gap(ca, cb):
+    """``conflicts.sat_gap`` of two rectangles (4, 2) each."""
+    best = -np.inf
+    for ax in range(4):
+        if ax == 0:
+            ex, ey = ca[1, 0] - ca[0, 0], ca[1, 1] - ca[0, 1]
+        elif ax == 1:
+            ex, ey = ca[3, 0] - ca[0, 0], ca[3, 1] - ca[0, 1]
+        elif ax == 2:
+            ex, ey = cb[1, 0] - cb[0, 0], cb[1, 1] - cb[0, 1]
+        else:
+            ex, ey = cb[3, 0] - cb[0, 0], cb[3, 1] - cb[0, 1]
+        nrm = max(math.sqrt(ex * ex + ey * ey), 1e-12)
+        ex = ex / nrm
+        ey = ey / nrm
+        a_min = np.inf
+        a_max = -np.inf
+        b_min = np.inf
+        b_max = -np.inf
+        for c in range(4):
+            pa = ca[c, 0] * ex + ca[c, 1] * ey
+            pb = cb[c, 0] * ex + cb[c, 1] * ey
+            a_min = min(a_min, pa)
+            a_max = max(a_max, pa)
+            b_min = min(b_min, pb)
+            b_max = max(b_max, pb)
+        best = max(best, max(b_min - a_max, a_min - b_max))
+    return best
+
+
+@njit(cache=True)
+def _point_segment(px, py, ax, ay, bx, by):
+    abx, aby = bx - ax, by - ay
+    apx, apy = px - ax, py - ay
+    u = (apx * abx + apy * aby) / max(abx * abx + aby * aby, 1e-12)
+    u = min(max(u, 0.0), 1.0)
+    dx = apx - u * abx
+    dy = apy - u * aby
+    return math.sqrt(dx * dx + dy * dy)
+
+
+@njit(cache=True)
+def _rect_gap(ca, cb, sat):
+    """``conflicts.rect_gap``: exact gap of two rectangles, 0 when they overlap (``sat`` <= 0)."""
+    if not sat > 0:
+        return 0.0
+    dist = np.inf
+    for e in range(4):
+        f = (e + 1) % 4
+        for c in range(4):
+            dist = min(dist, _point_segment(ca[c, 0], ca[c, 1], cb[e, 0], cb[e, 1], cb[f, 0], cb[f, 1]))
+            dist = min(dist, _point_segment(cb[c, 0], cb[c, 1], ca[e, 0], ca[e, 1], ca[f, 0], ca[f, 1]))
+    return dist
+
+
+@njit(cache=True)
+def _pair_gap(a_cen, a_cor, i, b_cen, b_cor, j, s, radii, gap_m):
+    """Gap of one pair at one step: the exact rectangle gap where the disk bound (closest disk
+    centres minus both radii) and then the separating-axes bound are below ``gap_m``, else the
+    larger of those bounds."""
+    d = a_cen.shape[2]
+    e = b_cen.shape[2]
+    near = np.inf
+    for p in range(d):
+        for q in range(e):
+            dx = a_cen[i, s, p, 0] - b_cen[j, s, q, 0]
+            dy = a_cen[i, s, p, 1] - b_cen[j, s, q, 1]
+            near = min(near, math.sqrt(dx * dx + dy * dy))
+    lower = near - radii
+    if not lower < gap_m:
+        return lower
+    sat = _sat_gap(a_cor[i, s], b_cor[j, s])
+    if not sat < gap_m:
+        return max(lower, sat)
+    return _rect_gap(a_cor[i, s], b_cor[j, s], sat)
+
+
+@njit(cache=True)
+def against(a_cen, a_rad, a_cor, a_lo, a_hi, b_cen, b_rad, b_cor, b_lo, b_hi, b_glo, b_ghi,
+            chunk, gap_m, clearance_m, tolerance_m):
+    """``conflicts.conflicts_against_boxes``: (m, c) bool, row a of the candidates conflicts with
+    row b of the others at some step >= 1 (``FootprintModel.is_conflict``)."""
+    m, t = a_cen.shape[0], a_cen.shape[1]
+    c = b_cen.shape[0]
+    n_chunks = a_lo.shape[1]
+    out = np.zeros((m, c), dtype=np.bool_)
+    for i in range(m):
+        lo0, lo1, hi0, hi1 = np.inf, np.inf, -np.inf, -np.inf
+        for cc in range(n_chunks):
+            lo0 = min(lo0, a_lo[i, cc, 0])
+            lo1 = min(lo1, a_lo[i, cc, 1])
+            hi0 = max(hi0, a_hi[i, cc, 0])
+            hi1 = max(hi1, a_hi[i, cc, 1])
+        for j in range(c):
+            if not (lo0 <= b_ghi[j, 0] and b_glo[j, 0] <= hi0 and lo1 <= b_ghi[j, 1] and b_glo[j, 1] <= hi1):
+                continue
+            radii = a_rad[i] + b_rad[j]
+            d0 = np.nan
+            hit = False
+            for cc in range(n_chunks):
+                if not (a_lo[i, cc, 0] <= b_hi[j, cc, 0] and b_lo[j, cc, 0] <= a_hi[i, cc, 0]
+                        and a_lo[i, cc, 1] <= b_hi[j, cc, 1] and b_lo[j, cc, 1] <= a_hi[i, cc, 1]):
+                    continue
+                for k in range(chunk):
+                    s = min(cc * chunk + k, t - 1)
+                    if s < 1:
+                        continue
+                    g = _pair_gap(a_cen, a_cor, i, b_cen, b_cor, j, s, radii, gap_m)
+                    if not g < gap_m:
+                        continue
+                    if np.isnan(d0):
+                        d0 = _pair_gap(a_cen, a_cor, i, b_cen, b_cor, j, 0, radii, gap_m)
+                    if g < d0 - tolerance_m or (g < clearance_m and g < d0 - 1e-3):
+                        hit = True
+                        break
+                if hit:
+                    break
+            out[i, j] = hit
+    return out
+
+
+@njit(cache=True)
+def tractrix(xy, h0, trail):
+    """``conflicts.trajectory_headings`` with a length: (n, T) headings, the body pointing from
+    the trailing point (``trail`` behind the front) to the front at every step."""
+    n, t = xy.shape[0], xy.shape[1]
+    out = np.empty((n, t))
+    for i in range(n):
+        h = h0[i]
+        out[i, 0] = h
+        rx = xy[i, 0, 0] - trail[i] * math.cos(h)
+        ry = xy[i, 0, 1] - trail[i] * math.sin(h)
+        for k in range(1, t):
+            dx = xy[i, k, 0] - rx
+            dy = xy[i, k, 1] - ry
+            if dx * dx + dy * dy > 1e-18:
+                h = math.atan2(dy, dx)
+            rx = xy[i, k, 0] - trail[i] * math.cos(h)
+            ry = xy[i, k, 1] - trail[i] * math.sin(h)
+            out[i, k] = h
+    return out
+
+
+@njit(cache=True)
+def follow_profile(v0, v_lim, v_wish, has_wish, ceiling, dt, a, b, b_max, env_s, env_v, has_env):
+    """``yielding.follow_profile``: (T,) arc length travelled, Gipps' safe speed against the
+    ceiling within the acceleration, the limit and the curve envelope."""
+    t_n = ceiling.shape[0]
+    out = np.empty(t_n)
+    out[0] = 0.0
+    last = env_s.shape[0] - 1
+    j = 0
+    s = 0.0
+    v = v0
+    bd = b * dt / 2
+    for k in range(t_n - 1):
+        g = ceiling[k + 1] - s - v * dt / 2 - b * dt * dt / 8
+        v_safe = (-bd + math.sqrt(bd * bd + 2 * b * g)) if g > 0 else 0.0
+        v_n = min(v + a * dt, v_lim, v_safe)
+        if has_env:
+            x = s + v * dt
+            while j < last and env_s[j + 1] <= x:
+                j += 1
+            if j >= last or x <= env_s[j]:
+                cap = env_v[min(j, last)]
+            else:
+                u = (x - env_s[j]) / (env_s[j + 1] - env_s[j])
+                cap = env_v[j] + u * (env_v[j + 1] - env_v[j])
+            v_n = min(v_n, max(cap, v - b * dt))
+        if has_wish:
+            v_n = min(v_n, v_wish[k + 1])
+        v_n = max(v_n, v - b_max * dt, 0.0)
+        s += (v + v_n) * dt / 2
+        v = v_n
+        out[k + 1] = s
+    return out
+
+
+@njit(cache=True)
+def body_disks(xy, heading, length, width, d):
+    """``conflicts.body_disks``: disk centres (n, T, D, 2), radii (n,) and rectangle corners
+    (n, T, 4, 2) of bodies whose front bumper is at ``xy`` (n, T, 2)."""
+    n, t = xy.shape[0], xy.shape[1]
+    centers = np.empty((n, t, d, 2))
+    corners = np.empty((n, t, 4, 2))
+    radius = np.empty(n)
+    for i in range(n):
+        ln = length[i]
+        hw = width[i] / 2
+        radius[i] = math.hypot(ln / (2 * d), hw)
+        for k in range(t):
+            ux = math.cos(heading[i, k])
+            uy = math.sin(heading[i, k])
+            x = xy[i, k, 0]
+            y = xy[i, k, 1]
+            for p in range(d):
+                off = (p + 0.5) * (ln / d)
+                centers[i, k, p, 0] = x - ux * off
+                centers[i, k, p, 1] = y - uy * off
+            nx = -uy * hw
+            ny = ux * hw
+            rx = x - ux * ln
+            ry = y - uy * ln
+            corners[i, k, 0, 0] = x + nx
+            corners[i, k, 0, 1] = y + ny
+            corners[i, k, 1, 0] = x - nx
+            corners[i, k, 1, 1] = y - ny
+            corners[i, k, 2, 0] = rx - nx
+            corners[i, k, 2, 1] = ry - ny
+            corners[i, k, 3, 0] = rx + nx
+            corners[i, k, 3, 1] = ry + ny
+    return centers, radius, corners
+
+
+@njit(cache=True)
+def chunk_boxes(centers, pad, chunk):
+    """``conflicts._chunk_boxes``: per chunk of ``chunk`` steps, the axis-aligned box (lo, hi:
+    (n, n_chunks, 2)) of all disk centres, grown by ``pad`` (n,); the last chunk repeats the last step."""
+    n, t, d = centers.shape[0], centers.shape[1], centers.shape[2]
+    n_chunks = -(-t // chunk)
+    lo = np.empty((n, n_chunks, 2))
+    hi = np.empty((n, n_chunks, 2))
+    for i in range(n):
+        for c in range(n_chunks):
+            lx, ly, hx, hy = np.inf, np.inf, -np.inf, -np.inf
+            for k in range(c * chunk, min((c + 1) * chunk, t)):
+                for p in range(d):
+                    x = centers[i, k, p, 0]
+                    y = centers[i, k, p, 1]
+                    lx = min(lx, x)
+                    hx = max(hx, x)
+                    ly = min(ly, y)
+                    hy = max(hy, y)
+            lo[i, c, 0] = lx - pad[i]
+            lo[i, c, 1] = ly - pad[i]
+            hi[i, c, 0] = hx + pad[i]
+            hi[i, c, 1] = hy + pad[i]
+    return lo, hi
+
+
+@njit(cache=True)
+def points_along(path, s):
+    """``fallback.points_along`` for a flat (M,) array of arc lengths: (M, 2) positions, held at
+    the start, extrapolated straight only past the end; zero-length segments are skipped."""
+    p_n = path.shape[0]
+    keep = np.empty(p_n, dtype=np.int64)
+    kept = 1
+    keep[0] = 0
+    for v in range(1, p_n):
+        if math.hypot(path[v, 0] - path[v - 1, 0], path[v, 1] - path[v - 1, 1]) > 1e-6:
+            keep[kept] = v
+            kept += 1
+    out = np.empty((s.shape[0], 2))
+    if kept < 2:
+        for m in range(s.shape[0]):
+            out[m, 0] = path[0, 0]
+            out[m, 1] = path[0, 1]
+        return out
+    cum = np.empty(kept)
+    cum[0] = 0.0
+    for v in range(1, kept):
+        a, b = keep[v - 1], keep[v]
+        cum[v] = cum[v - 1] + math.hypot(path[b, 0] - path[a, 0], path[b, 1] - path[a, 1])
+    last = kept - 2
+    for m in range(s.shape[0]):
+        idx = np.searchsorted(cum, s[m], side="right") - 1
+        idx = min(max(idx, 0), last)
+        u = (s[m] - cum[idx]) / (cum[idx + 1] - cum[idx])
+        if idx != last:
+            u = min(max(u, 0.0), 1.0)
+        u = max(u, 0.0)
+        a, b = keep[idx], keep[idx + 1]
+        out[m, 0] = path[a, 0] + u * (path[b, 0] - path[a, 0])
+        out[m, 1] = path[a, 1] + u * (path[b, 1] - path[a, 1])
+    return out
+
+
+@njit(cache=True)
+def project(path, cum, pts):
+    """``yielding.project`` for a flat (M, 2) array of points: arc length (M,), lateral distance
+    (M,) and unit tangent (M, 2) of the nearest path point (nearest vertex, then the better of its
+    two segments)."""
+    m_n, p_n = pts.shape[0], path.shape[0]
+    s_out = np.empty(m_n)
+    d_out = np.empty(m_n)
+    tan = np.empty((m_n, 2))
+    sq = np.empty(p_n)
+    for v in range(p_n):
+        sq[v] = path[v, 0] * path[v, 0] + path[v, 1] * path[v, 1]
+    for m in range(m_n):
+        x, y = pts[m, 0], pts[m, 1]
+        kv = 0
+        best_v = np.inf
+        for v in range(p_n):
+            d2v = sq[v] - 2.0 * (x * path[v, 0] + y * path[v, 1])
+            if d2v < best_v:
+                best_v = d2v
+                kv = v
+        best_s, best_d2, tx, ty = 0.0, np.inf, 0.0, 0.0
+        for seg in (min(max(kv - 1, 0), p_n - 2), min(max(kv, 0), p_n - 2)):
+            ax, ay = path[seg, 0], path[seg, 1]
+            dx, dy = path[seg + 1, 0] - ax, path[seg + 1, 1] - ay
+            l2 = max(dx * dx + dy * dy, 1e-12)
+            u = ((x - ax) * dx + (y - ay) * dy) / l2
+            u = min(max(u, 0.0), 1.0)
+            ex, ey = x - ax - u * dx, y - ay - u * dy
+            d2 = ex * ex + ey * ey
+            if d2 < best_d2:
+                best_d2 = d2
+                ln = math.sqrt(l2)
+                best_s = cum[seg] + u * ln
+                tx, ty = dx / ln, dy / ln
+        s_out[m] = best_s
+        d_out[m] = math.sqrt(best_d2)
+        tan[m, 0] = tx
+        tan[m, 1] = ty
+    return s_out, d_out, tan
+
+
+@njit(cache=True)
+def nearest_vertex_distance(xy, paths):
+    """(n, T) distance of each point of ``xy`` (n, T, 2) to the nearest vertex of its own path
+    (``paths`` (n, P, 2)): the planner's lane-deviation check."""
+    n, t, p_n = xy.shape[0], xy.shape[1], paths.shape[1]
+    out = np.empty((n, t))
+    for i in range(n):
+        for k in range(t):
+            best = np.inf
+            for v in range(p_n):
+                dx = xy[i, k, 0] - paths[i, v, 0]
+                dy = xy[i, k, 1] - paths[i, v, 1]
+                best = min(best, dx * dx + dy * dy)
+            out[i, k] = math.sqrt(best)
+    return out
+
+
+@njit(cache=True)
+def project_arc_length(paths, xy):
+    """``refine.project_arc_length``: (n, T) arc length of the nearest point of each path (n, P, 2)
+    to each waypoint (n, T, 2), over all segments (the first of equally near ones)."""
+    n, t, p_n = xy.shape[0], xy.shape[1], paths.shape[1]
+    cum = np.empty(p_n)
+    out = np.empty((n, t))
+    for i in range(n):
+        cum[0] = 0.0
+        for v in range(1, p_n):
+            cum[v] = cum[v - 1] + math.hypot(paths[i, v, 0] - paths[i, v - 1, 0],
+                                             paths[i, v, 1] - paths[i, v - 1, 1])
+        for k in range(t):
+            x, y = xy[i, k, 0], xy[i, k, 1]
+            best, best_s = np.inf, 0.0
+            for v in range(p_n - 1):
+                ax, ay = paths[i, v, 0], paths[i, v, 1]
+                dx, dy = paths[i, v + 1, 0] - ax, paths[i, v + 1, 1] - ay
+                l2 = max(dx * dx + dy * dy, 1e-12)
+                u = ((x - ax) * dx + (y - ay) * dy) / l2
+                u = min(max(u, 0.0), 1.0)
+                ex, ey = x - ax - u * dx, y - ay - u * dy
+                d2 = ex * ex + ey * ey
+                if d2 < best:
+                    best = d2
+                    best_s = cum[v] + u * (cum[v + 1] - cum[v])
+            out[i, k] = best_s
+    return out
+
+
+@njit(cache=True)
+def _closest_disks(a_cen, i, b_cen, j, s):
+    """Index (p * D + q) of the closest disk centres of rows i and j at step s (the first of equals)."""
+    d = a_cen.shape[2]
+    e = b_cen.shape[2]
+    near = np.inf
+    arg = 0
+    for p in range(d):
+        for q in range(e):
+            dx = a_cen[i, s, p, 0] - b_cen[j, s, q, 0]
+            dy = a_cen[i, s, p, 1] - b_cen[j, s, q, 1]
+            dist = math.sqrt(dx * dx + dy * dy)
+            if dist < near:
+                near = dist
+                arg = p * e + q
+    return arg
+
+
+@njit(cache=True)
+def detect_pairs(cen, rad, cor, lo, hi, mask, has_mask, chunk, gap_m, clearance_m, tolerance_m):
+    """``conflicts.detect_conflicts`` over all pairs i < j (those ``mask`` allows): for each
+    conflicting pair its first conflicting step, the gap there and the closest disk pair, as
+    arrays (i, j, step, gap, disk index p * D + q), in pair order."""
+    n, t = cen.shape[0], cen.shape[1]
+    n_chunks = lo.shape[1]
+    glo = np.empty((n, 2))
+    ghi = np.empty((n, 2))
+    for i in range(n):
+        for ax in range(2):
+            glo[i, ax] = np.inf
+            ghi[i, ax] = -np.inf
+            for cc in range(n_chunks):
+                glo[i, ax] = min(glo[i, ax], lo[i, cc, ax])
+                ghi[i, ax] = max(ghi[i, ax], hi[i, cc, ax])
+    cap = 64
+    out_i = np.empty(cap, dtype=np.int64)
+    out_j = np.empty(cap, dtype=np.int64)
+    out_s = np.empty(cap, dtype=np.int64)
+    out_g = np.empty(cap)
+    out_a = np.empty(cap, dtype=np.int64)
+    m = 0
+    for i in range(n):
+        for j in range(i + 1, n):
+            if has_mask and not mask[i, j]:
+                continue
+            if not (glo[i, 0] <= ghi[j, 0] and glo[j, 0] <= ghi[i, 0]
+                    and glo[i, 1] <= ghi[j, 1] and glo[j, 1] <= ghi[i, 1]):
+                continue
+            radii = rad[i] + rad[j]
+            d0 = np.nan
+            first = -1
+            first_g = 0.0
+            for cc in range(n_chunks):
+                if not (lo[i, cc, 0] <= hi[j, cc, 0] and lo[j, cc, 0] <= hi[i, cc, 0]
+                        and lo[i, cc, 1] <= hi[j, cc, 1] and lo[j, cc, 1] <= hi[i, cc, 1]):
+                    continue
+                for k in range(chunk):
+                    s = min(cc * chunk + k, t - 1)
+                    if s < 1:
+                        continue
+                    g = _pair_gap(cen, cor, i, cen, cor, j, s, radii, gap_m)
+                    if not g < gap_m:
+                        continue
+                    if np.isnan(d0):
+                        d0 = _pair_gap(cen, cor, i, cen, cor, j, 0, radii, gap_m)
+                    if g < d0 - tolerance_m or (g < clearance_m and g < d0 - 1e-3):
+                        first = s
+                        first_g = g
+                        break
+                if first >= 0:
+                    break
+            if first < 0:
+                continue
+            if m == cap:
+                cap *= 2
+                out_i = np.concatenate((out_i, np.empty(cap - m, dtype=np.int64)))
+                out_j = np.concatenate((out_j, np.empty(cap - m, dtype=np.int64)))
+                out_s = np.concatenate((out_s, np.empty(cap - m, dtype=np.int64)))
+                out_g = np.concatenate((out_g, np.empty(cap - m)))
+                out_a = np.concatenate((out_a, np.empty(cap - m, dtype=np.int64)))
+            out_i[m] = i
+            out_j[m] = j
+            out_s[m] = first
+            out_g[m] = first_g
+            out_a[m] = _closest_disks(cen, i, cen, j, first)
+            m += 1
+    return out_i[:m], out_j[:m], out_s[:m], out_g[:m], out_a[:m]
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) every kernel, so the first planning query does not pay it."""
+    t, d = 3, 2
+    cen = np.zeros((1, t, d, 2))
+    cor = np.zeros((1, t, 4, 2))
+    box = np.zeros((1, 1, 2))
+    whole = np.zeros((1, 2))
+    rad = np.ones(1)
+    against(cen, rad, cor, box, box, cen, rad, cor, box, box, whole, whole, 3, 1.6, 1.5, 0.02)
+    detect_pairs(cen, rad, cor, box, box, np.ones((1, 1), dtype=np.bool_), False, 3, 1.6, 1.5, 0.02)
+    tractrix(np.zeros((1, t, 2)), np.zeros(1), np.ones(1))
+    follow_profile(0.0, 1.0, np.zeros(t), False, np.full(t, np.inf), 0.1, 2.6, 4.5, 6.0,
+                   np.zeros(2), np.ones(2), False)
+    xy = np.zeros((1, t, 2))
+    centers, _, _ = body_disks(xy, np.zeros((1, t)), np.ones(1), np.ones(1), d)
+    chunk_boxes(centers, np.ones(1), 2)
+    path = np.array([[0.0, 0.0], [1.0, 0.0]])
+    points_along(path, np.zeros(t))
+    project(path, np.array([0.0, 1.0]), np.zeros((t, 2)))
+    nearest_vertex_distance(xy, path[None])
+    project_arc_length(path[None], xy)

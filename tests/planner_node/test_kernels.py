@@ -1,0 +1,180 @@
+"""The compiled kernels against plain references: brute force over all pairs and steps with the
+numpy rectangle gap, and straightforward Python or numpy versions of the path helpers."""
+
+import math
+
+import numpy as np
+import pytest
+
+from planner_node import kernels
+from planner_node.conflicts import (
+    FootprintModel,
+    body_disks,
+    conflicts_against,
+    detect_conflicts,
+    rect_gap,
+    trajectory_headings,
+)
+from planner_node.fallback import points_along
+from planner_node.refine import project_arc_length
+from planner_node.yielding import FollowLimits, arc_lengths, follow_profile, project
+
+T = 64
+TT = np.arange(T) * 0.1
+
+
+def _traffic(seed: int, n: int, spread_m: float):
+    """Straight-line vehicles in a small square: many near misses, some pairs already close at h = 0."""
+    rng = np.random.default_rng(seed)
+    start = rng.uniform(-spread_m, spread_m, (n, 2))
+    hd = rng.uniform(-np.pi, np.pi, n)
+    v = rng.uniform(0, 13, n)
+    unit = np.stack([np.cos(hd), np.sin(hd)], -1)[:, None]
+    xy = start[:, None] + (v[:, None, None] * TT[None, :, None]) * unit
+    length, width = rng.uniform(4.0, 6.0, n), rng.uniform(1.6, 2.0, n)
+    return body_disks(xy, trajectory_headings(xy, hd, length), length, width)
+
+
+def _brute(a, b, model: FootprintModel) -> tuple[np.ndarray, np.ndarray]:
+    """(conflict matrix, first conflicting step or -1) from the exact gap at every step."""
+    mat = np.zeros((a.n, b.n), dtype=bool)
+    first = np.full((a.n, b.n), -1)
+    for i in range(a.n):
+        for j in range(b.n):
+            d = rect_gap(a.corners[i], b.corners[j])
+            closer = (d < d[0] - model.tolerance_m) | ((d < model.clearance_m) & (d < d[0] - 1e-3))
+            bad = (d < model.gap_m) & closer
+            bad[0] = False
+            if bad.any():
+                mat[i, j] = True
+                first[i, j] = int(np.argmax(bad))
+    return mat, first
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_conflicts_against_matches_brute_force_exactly(seed):
+    model = FootprintModel()
+    a, b = _traffic(seed, 25, 30.0), _traffic(seed + 100, 30, 30.0)
+    want, _ = _brute(a, b, model)
+    got = conflicts_against(a, b, model)
+    assert want.sum() > 5 and (~want).sum() > 5        # the scene has both kinds
+    np.testing.assert_array_equal(got, want)
+
+
+def test_detect_conflicts_reports_the_first_step_its_gap_and_the_closest_disks():
+    model = FootprintModel()
+    bodies = _traffic(7, 40, 35.0)
+    found = detect_conflicts(bodies, model)
+    _, first = _brute(bodies, bodies, model)
+    want = {(i, j, int(first[i, j])) for i, j in zip(*np.nonzero(first >= 0), strict=True) if i < j}
+    assert found.count == len(want) > 0
+    assert set(zip(found.i.tolist(), found.j.tolist(), found.step.tolist(), strict=True)) == want
+    assert np.all(np.diff(found.step) >= 0)            # sorted by step
+    for k in range(found.count):
+        i, j, s = found.i[k], found.j[k], found.step[k]
+        exact = float(rect_gap(bodies.corners[i, s], bodies.corners[j, s]))
+        assert found.distance_m[k] == pytest.approx(exact, abs=1e-9)
+        d = np.hypot(*(bodies.centers[i, s][:, None] - bodies.centers[j, s][None]).transpose(2, 0, 1))
+        assert np.hypot(*(found.center_i[k] - found.center_j[k])) == pytest.approx(d.min())
+
+
+def test_detect_conflicts_honours_the_pair_mask_and_rejects_a_wrong_shape():
+    model = FootprintModel()
+    bodies = _traffic(7, 40, 35.0)
+    everything = detect_conflicts(bodies, model)
+    mask = np.ones((40, 40), dtype=bool)
+    mask[everything.i[0], everything.j[0]] = False
+    masked = detect_conflicts(bodies, model, pair_mask=mask)
+    assert masked.count == everything.count - 1
+    with pytest.raises(ValueError, match="pair_mask has shape"):
+        detect_conflicts(bodies, model, pair_mask=np.ones((3, 3), dtype=bool))
+
+
+def _tractrix_reference(xy, h0, trail):
+    out = [h0]
+    rx, ry = xy[0, 0] - trail * math.cos(h0), xy[0, 1] - trail * math.sin(h0)
+    h = h0
+    for px, py in xy[1:]:
+        if (px - rx) ** 2 + (py - ry) ** 2 > 1e-18:
+            h = math.atan2(py - ry, px - rx)
+        rx, ry = px - trail * math.cos(h), py - trail * math.sin(h)
+        out.append(h)
+    return np.array(out)
+
+
+def test_tractrix_matches_the_python_reference_and_takes_read_only_inputs():
+    rng = np.random.default_rng(0)
+    xy = np.cumsum(rng.normal(0.0, 0.5, (5, T, 2)), axis=1)
+    xy[2, 10:20] = xy[2, 10]                           # standing still keeps the heading
+    h0 = rng.uniform(-3, 3, 5)
+    length = rng.uniform(4, 6, 5)
+    xy.flags.writeable = False
+    got = trajectory_headings(xy, h0, length)
+    for i in range(5):
+        np.testing.assert_allclose(got[i], _tractrix_reference(xy[i], h0[i], 0.6 * length[i]), atol=1e-12)
+
+
+def _follow_reference(v0, v_lim, ceiling, dt, lim: FollowLimits, env_s, env_v):
+    a, b, b_max = lim.accel_mps2, lim.decel_mps2, lim.max_decel_mps2
+    v, s, out = v0, 0.0, [0.0]
+    for k in range(len(ceiling) - 1):
+        g = ceiling[k + 1] - s - v * dt / 2 - b * dt * dt / 8
+        v_safe = -b * dt / 2 + math.sqrt((b * dt / 2) ** 2 + 2 * b * g) if g > 0 else 0.0
+        cap = float(np.interp(s + v * dt, env_s, env_v))
+        v_n = max(min(v + a * dt, v_lim, v_safe, max(cap, v - b * dt)), v - b_max * dt, 0.0)
+        s += (v + v_n) * dt / 2
+        v = v_n
+        out.append(s)
+    return np.array(out)
+
+
+def test_follow_profile_matches_the_python_reference():
+    lim = FollowLimits()
+    ceiling = np.full(T, 40.0)                         # a standing blocker 40 m ahead
+    env_s = np.linspace(-2.0, 120.0, 123)
+    env_v = np.where((env_s > 50) & (env_s < 70), 6.0, 30.0)
+    got = follow_profile(8.0, 13.9, None, ceiling, 0.1, lim, (env_s, env_v))
+    np.testing.assert_allclose(got, _follow_reference(8.0, 13.9, ceiling, 0.1, lim, env_s, env_v), atol=1e-9)
+    assert got[-1] <= 40.0 and np.all(np.diff(got) >= 0)
+
+
+def test_points_along_and_projections_match_numpy_references():
+    theta = np.linspace(0, np.pi / 2, 60)
+    path = np.stack([30 * np.cos(theta), 30 * np.sin(theta)], axis=1)
+    cum = arc_lengths(path)
+    s = np.array([[-1.0, 0.0, 5.5], [20.0, cum[-1], cum[-1] + 3.0]])
+    got = points_along(path, s)
+    # a repeated vertex changes nothing
+    np.testing.assert_allclose(points_along(np.insert(path, 10, path[10], axis=0), s), got, atol=1e-12)
+    assert got.shape == (2, 3, 2)
+    ref = np.stack([np.interp(np.clip(s, 0, cum[-1]), cum, path[:, k]) for k in range(2)], axis=-1)
+    np.testing.assert_allclose(got[s <= cum[-1]], ref[s <= cum[-1]], atol=1e-9)
+    d_end = path[-1] - path[-2]
+    np.testing.assert_allclose(got[1, 2], path[-1] + 3.0 * d_end / np.hypot(*d_end), atol=1e-9)   # straight
+    pts = path[5:50:7] + np.array([0.8, -0.3])
+    s_got, lat, tan = project(path, cum, pts)
+    seg_a, seg_d = path[:-1], np.diff(path, axis=0)
+    for p, sg, la, tg in zip(pts, s_got, lat, tan, strict=True):
+        u = np.clip(((p - seg_a) * seg_d).sum(-1) / np.maximum((seg_d ** 2).sum(-1), 1e-12), 0, 1)
+        e = np.hypot(*(p - seg_a - u[:, None] * seg_d).T)
+        k = int(np.argmin(e))
+        assert la == pytest.approx(e[k], abs=1e-9)
+        assert sg == pytest.approx(cum[k] + u[k] * np.hypot(*seg_d[k]), abs=1e-9)
+        assert np.hypot(*tg) == pytest.approx(1.0)
+    np.testing.assert_allclose(project_arc_length(path[None], pts[None])[0], s_got, atol=1e-9)
+
+
+def test_nearest_vertex_distance_is_the_brute_force_minimum():
+    rng = np.random.default_rng(3)
+    paths = rng.uniform(0, 50, (3, 40, 2))
+    xy = rng.uniform(0, 50, (3, 10, 2))
+    want = np.sqrt(((xy[:, :, None] - paths[:, None]) ** 2).sum(-1).min(-1))
+    np.testing.assert_allclose(kernels.nearest_vertex_distance(xy, paths), want, atol=1e-12)
+
+
+def test_f64_gives_writable_contiguous_float64_without_copying_one():
+    a = np.zeros((3, 4))
+    assert kernels.f64(a) is a
+    ro = np.broadcast_to(np.arange(3), (2, 3))
+    out = kernels.f64(ro[:, ::2])
+    assert out.dtype == np.float64 and out.flags.c_contiguous and out.flags.writeable
