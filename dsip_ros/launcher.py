@@ -2,18 +2,23 @@
 
 Every node runs as its own OS process in its own process group (``start_new_session``), so that
 stopping a child also stops anything it started and a Ctrl-C in the terminal reaches only the
-launcher, which then stops the children in order. Each child's merged stdout/stderr is read by a
-thread into a bounded buffer (for "last output lines" in errors), a log file, and an optional line
-callback (progress). No rclpy here.
+launcher, which then stops the children in order. On Linux each child also gets SIGTERM when the
+launcher dies, however it dies (``prctl(PR_SET_PDEATHSIG)``): a SIGKILLed launcher's children
+left running joined a later run on the same ROS domain (session 6). The signal follows the
+thread that started the child, so children are started from the main thread only. Each child's
+merged stdout/stderr is read by a thread into a bounded buffer (for "last output lines" in
+errors), a log file, and an optional line callback (progress). No rclpy here.
 """
 
 from __future__ import annotations
 
 import collections
 import contextlib
+import ctypes
 import os
 import signal
 import subprocess
+import sys
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -61,6 +66,26 @@ class ChildSpec:
             raise ValueError(f"child {self.name!r} has an empty command line")
 
 
+PR_SET_PDEATHSIG = 1      # linux/prctl.h
+
+
+def die_with_parent(sig: int = signal.SIGTERM) -> Callable[[], None] | None:
+    """A ``preexec_fn`` that makes the child receive ``sig`` when this process dies (Linux; None
+    elsewhere). If this process is already gone when the child sets it up, the child signals
+    itself. Call it in the thread that starts the child, and keep that thread alive."""
+    if not sys.platform.startswith("linux"):
+        return None
+    libc = ctypes.CDLL(None, use_errno=True)      # looked up before the fork, not in the child
+    prctl = libc.prctl
+    parent = os.getpid()
+
+    def set_up() -> None:
+        if prctl(PR_SET_PDEATHSIG, int(sig), 0, 0, 0) == 0 and os.getppid() != parent:
+            os.kill(os.getpid(), sig)
+
+    return set_up
+
+
 class Child:
     """A started child process and the reader thread of its output."""
 
@@ -75,7 +100,7 @@ class Child:
             self.proc = subprocess.Popen(
                 list(spec.argv), env=dict(env), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                 stdin=subprocess.DEVNULL, text=True, bufsize=1, start_new_session=True,
-                cwd=str(cwd) if cwd else None,
+                cwd=str(cwd) if cwd else None, preexec_fn=die_with_parent(),
             )
         except OSError as exc:
             if self._log is not None:

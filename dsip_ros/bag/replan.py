@@ -17,6 +17,8 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
+from dsip_ros.launcher import die_with_parent
+
 
 class ReplanError(RuntimeError):
     """A process of the re-planning setup failed to start or died."""
@@ -47,7 +49,7 @@ class Child:
         try:
             self.proc = subprocess.Popen(
                 list(argv), env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                start_new_session=True,
+                start_new_session=True, preexec_fn=die_with_parent(),
             )
         except OSError as exc:
             raise ReplanError(f"cannot start the {name} ({argv[0]}): {exc}") from exc

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -150,3 +151,43 @@ def test_run_arguments_become_a_validated_config(tmp_path: Path) -> None:
         run_cmd.config_from_args(p.parse_args(["--duration", "-5", "--controller", "fixed-time"]))
     with pytest.raises(CliError, match="executor_hosts"):
         run_cmd.config_from_args(p.parse_args(["--executor-hosts", "0", "--controller", "fixed-time"]))
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux only")
+def test_children_of_a_sigkilled_launcher_get_sigterm(tmp_path: Path) -> None:
+    # a launcher (Supervisor in its own process) starts a child, then is SIGKILLed: no stop()
+    # runs, yet the child must end (session 6: an orphaned executor host joined a later run)
+    launcher = (
+        "import os, sys, time\n"
+        "from dsip_ros.launcher import ChildSpec, Supervisor\n"
+        "sup = Supervisor(dict(os.environ))\n"
+        "c = sup.start(ChildSpec('sleeper', (sys.executable, '-c', "
+        "'import time; print(\"UP\", flush=True); time.sleep(120)'), ready_marker='UP'))\n"
+        "sup.wait_ready([c], timeout_s=20)\n"
+        "print('CHILD', c.pid, flush=True)\n"
+        "time.sleep(120)\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", launcher], stdout=subprocess.PIPE, text=True,
+                            cwd=str(Path(__file__).resolve().parents[2]))
+    try:
+        line = proc.stdout.readline()
+        assert line.startswith("CHILD"), line
+        child = int(line.split()[1])
+        assert _alive(child)
+        proc.kill()
+        proc.wait(timeout=10)
+        deadline = time.monotonic() + 10
+        while _alive(child) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not _alive(child), "the child outlived its SIGKILLed launcher"
+    finally:
+        proc.kill()
+        proc.wait(timeout=10)
+
+
+def _alive(pid: int) -> bool:
+    stat = Path(f"/proc/{pid}/stat")
+    try:
+        return stat.read_text().split(")")[-1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
