@@ -110,46 +110,64 @@ def _pair_gap(a_cen, a_cor, i, b_cen, b_cor, j, s, radii, gap_m):
 
 
 @njit(cache=True)
+def _first_conflict(a_cen, a_rad, a_cor, a_lo, a_hi, i, b_cen, b_rad, b_cor, b_lo, b_hi, j,
+                    chunk, gap_m, clearance_m, tolerance_m):
+    """First step >= 1 at which rows i of a and j of b conflict (``FootprintModel.is_conflict``:
+    closer than ``gap_m`` and closer than at step 0), and the gap there; (-1, 0.0) when none.
+    Only chunks whose boxes overlap are looked at; the last chunk repeats the last step."""
+    t = a_cen.shape[1]
+    radii = a_rad[i] + b_rad[j]
+    d0 = np.nan
+    for cc in range(a_lo.shape[1]):
+        if not (a_lo[i, cc, 0] <= b_hi[j, cc, 0] and b_lo[j, cc, 0] <= a_hi[i, cc, 0]
+                and a_lo[i, cc, 1] <= b_hi[j, cc, 1] and b_lo[j, cc, 1] <= a_hi[i, cc, 1]):
+            continue
+        for k in range(chunk):
+            s = min(cc * chunk + k, t - 1)
+            if s < 1:
+                continue
+            g = _pair_gap(a_cen, a_cor, i, b_cen, b_cor, j, s, radii, gap_m)
+            if not g < gap_m:
+                continue
+            if np.isnan(d0):
+                d0 = _pair_gap(a_cen, a_cor, i, b_cen, b_cor, j, 0, radii, gap_m)
+            if g < d0 - tolerance_m or (g < clearance_m and g < d0 - 1e-3):
+                return s, g
+    return -1, 0.0
+
+
+@njit(cache=True)
+def _whole_boxes(lo, hi):
+    """(n, 2) lo and hi of each row's boxes over all chunks."""
+    n = lo.shape[0]
+    glo = np.empty((n, 2))
+    ghi = np.empty((n, 2))
+    for i in range(n):
+        for ax in range(2):
+            glo[i, ax] = np.inf
+            ghi[i, ax] = -np.inf
+            for cc in range(lo.shape[1]):
+                glo[i, ax] = min(glo[i, ax], lo[i, cc, ax])
+                ghi[i, ax] = max(ghi[i, ax], hi[i, cc, ax])
+    return glo, ghi
+
+
+@njit(cache=True)
 def against(a_cen, a_rad, a_cor, a_lo, a_hi, b_cen, b_rad, b_cor, b_lo, b_hi, b_glo, b_ghi,
             chunk, gap_m, clearance_m, tolerance_m):
     """``conflicts.conflicts_against_boxes``: (m, c) bool, row a of the candidates conflicts with
-    row b of the others at some step >= 1 (``FootprintModel.is_conflict``)."""
-    m, t = a_cen.shape[0], a_cen.shape[1]
-    c = b_cen.shape[0]
-    n_chunks = a_lo.shape[1]
+    row b of the others at some step >= 1."""
+    m, c = a_cen.shape[0], b_cen.shape[0]
     out = np.zeros((m, c), dtype=np.bool_)
+    a_glo, a_ghi = _whole_boxes(a_lo, a_hi)
     for i in range(m):
-        lo0, lo1, hi0, hi1 = np.inf, np.inf, -np.inf, -np.inf
-        for cc in range(n_chunks):
-            lo0 = min(lo0, a_lo[i, cc, 0])
-            lo1 = min(lo1, a_lo[i, cc, 1])
-            hi0 = max(hi0, a_hi[i, cc, 0])
-            hi1 = max(hi1, a_hi[i, cc, 1])
         for j in range(c):
-            if not (lo0 <= b_ghi[j, 0] and b_glo[j, 0] <= hi0 and lo1 <= b_ghi[j, 1] and b_glo[j, 1] <= hi1):
+            if not (a_glo[i, 0] <= b_ghi[j, 0] and b_glo[j, 0] <= a_ghi[i, 0]
+                    and a_glo[i, 1] <= b_ghi[j, 1] and b_glo[j, 1] <= a_ghi[i, 1]):
                 continue
-            radii = a_rad[i] + b_rad[j]
-            d0 = np.nan
-            hit = False
-            for cc in range(n_chunks):
-                if not (a_lo[i, cc, 0] <= b_hi[j, cc, 0] and b_lo[j, cc, 0] <= a_hi[i, cc, 0]
-                        and a_lo[i, cc, 1] <= b_hi[j, cc, 1] and b_lo[j, cc, 1] <= a_hi[i, cc, 1]):
-                    continue
-                for k in range(chunk):
-                    s = min(cc * chunk + k, t - 1)
-                    if s < 1:
-                        continue
-                    g = _pair_gap(a_cen, a_cor, i, b_cen, b_cor, j, s, radii, gap_m)
-                    if not g < gap_m:
-                        continue
-                    if np.isnan(d0):
-                        d0 = _pair_gap(a_cen, a_cor, i, b_cen, b_cor, j, 0, radii, gap_m)
-                    if g < d0 - tolerance_m or (g < clearance_m and g < d0 - 1e-3):
-                        hit = True
-                        break
-                if hit:
-                    break
-            out[i, j] = hit
+            step, _ = _first_conflict(a_cen, a_rad, a_cor, a_lo, a_hi, i, b_cen, b_rad, b_cor, b_lo, b_hi, j,
+                                      chunk, gap_m, clearance_m, tolerance_m)
+            out[i, j] = step >= 0
     return out
 
 
@@ -421,17 +439,8 @@ def detect_pairs(cen, rad, cor, lo, hi, mask, has_mask, chunk, gap_m, clearance_
     """``conflicts.detect_conflicts`` over all pairs i < j (those ``mask`` allows): for each
     conflicting pair its first conflicting step, the gap there and the closest disk pair, as
     arrays (i, j, step, gap, disk index p * D + q), in pair order."""
-    n, t = cen.shape[0], cen.shape[1]
-    n_chunks = lo.shape[1]
-    glo = np.empty((n, 2))
-    ghi = np.empty((n, 2))
-    for i in range(n):
-        for ax in range(2):
-            glo[i, ax] = np.inf
-            ghi[i, ax] = -np.inf
-            for cc in range(n_chunks):
-                glo[i, ax] = min(glo[i, ax], lo[i, cc, ax])
-                ghi[i, ax] = max(ghi[i, ax], hi[i, cc, ax])
+    n = cen.shape[0]
+    glo, ghi = _whole_boxes(lo, hi)
     cap = 64
     out_i = np.empty(cap, dtype=np.int64)
     out_j = np.empty(cap, dtype=np.int64)
@@ -446,29 +455,8 @@ def detect_pairs(cen, rad, cor, lo, hi, mask, has_mask, chunk, gap_m, clearance_
             if not (glo[i, 0] <= ghi[j, 0] and glo[j, 0] <= ghi[i, 0]
                     and glo[i, 1] <= ghi[j, 1] and glo[j, 1] <= ghi[i, 1]):
                 continue
-            radii = rad[i] + rad[j]
-            d0 = np.nan
-            first = -1
-            first_g = 0.0
-            for cc in range(n_chunks):
-                if not (lo[i, cc, 0] <= hi[j, cc, 0] and lo[j, cc, 0] <= hi[i, cc, 0]
-                        and lo[i, cc, 1] <= hi[j, cc, 1] and lo[j, cc, 1] <= hi[i, cc, 1]):
-                    continue
-                for k in range(chunk):
-                    s = min(cc * chunk + k, t - 1)
-                    if s < 1:
-                        continue
-                    g = _pair_gap(cen, cor, i, cen, cor, j, s, radii, gap_m)
-                    if not g < gap_m:
-                        continue
-                    if np.isnan(d0):
-                        d0 = _pair_gap(cen, cor, i, cen, cor, j, 0, radii, gap_m)
-                    if g < d0 - tolerance_m or (g < clearance_m and g < d0 - 1e-3):
-                        first = s
-                        first_g = g
-                        break
-                if first >= 0:
-                    break
+            first, first_g = _first_conflict(cen, rad, cor, lo, hi, i, cen, rad, cor, lo, hi, j,
+                                             chunk, gap_m, clearance_m, tolerance_m)
             if first < 0:
                 continue
             if m == cap:
