@@ -328,6 +328,17 @@ def points_along(path, s):
 
 
 @njit(cache=True)
+def _on_segment(x, y, ax, ay, bx, by):
+    """Nearest point of segment a-b to (x, y): its parameter u in [0, 1], the squared distance,
+    and the squared length (at least 1e-12)."""
+    dx, dy = bx - ax, by - ay
+    l2 = max(dx * dx + dy * dy, 1e-12)
+    u = min(max(((x - ax) * dx + (y - ay) * dy) / l2, 0.0), 1.0)
+    ex, ey = x - ax - u * dx, y - ay - u * dy
+    return u, ex * ex + ey * ey, l2
+
+
+@njit(cache=True)
 def project(path, cum, pts):
     """``yielding.project`` for a flat (M, 2) array of points: arc length (M,), lateral distance
     (M,) and unit tangent (M, 2) of the nearest path point (nearest vertex, then the better of its
@@ -350,14 +361,9 @@ def project(path, cum, pts):
                 kv = v
         best_s, best_d2, tx, ty = 0.0, np.inf, 0.0, 0.0
         for seg in (min(max(kv - 1, 0), p_n - 2), min(max(kv, 0), p_n - 2)):
-            ax, ay = path[seg, 0], path[seg, 1]
-            dx, dy = path[seg + 1, 0] - ax, path[seg + 1, 1] - ay
-            l2 = max(dx * dx + dy * dy, 1e-12)
-            u = ((x - ax) * dx + (y - ay) * dy) / l2
-            u = min(max(u, 0.0), 1.0)
-            ex, ey = x - ax - u * dx, y - ay - u * dy
-            d2 = ex * ex + ey * ey
+            u, d2, l2 = _on_segment(x, y, path[seg, 0], path[seg, 1], path[seg + 1, 0], path[seg + 1, 1])
             if d2 < best_d2:
+                dx, dy = path[seg + 1, 0] - path[seg, 0], path[seg + 1, 1] - path[seg, 1]
                 best_d2 = d2
                 ln = math.sqrt(l2)
                 best_s = cum[seg] + u * ln
@@ -401,14 +407,9 @@ def project_arc_length(paths, xy):
         for k in range(t):
             x, y = xy[i, k, 0], xy[i, k, 1]
             best, best_s = np.inf, 0.0
+            path = paths[i]
             for v in range(p_n - 1):
-                ax, ay = paths[i, v, 0], paths[i, v, 1]
-                dx, dy = paths[i, v + 1, 0] - ax, paths[i, v + 1, 1] - ay
-                l2 = max(dx * dx + dy * dy, 1e-12)
-                u = ((x - ax) * dx + (y - ay) * dy) / l2
-                u = min(max(u, 0.0), 1.0)
-                ex, ey = x - ax - u * dx, y - ay - u * dy
-                d2 = ex * ex + ey * ey
+                u, d2, _ = _on_segment(x, y, path[v, 0], path[v, 1], path[v + 1, 0], path[v + 1, 1])
                 if d2 < best:
                     best = d2
                     best_s = cum[v] + u * (cum[v + 1] - cum[v])
