@@ -28,6 +28,7 @@ import numpy as np
 
 from planner_node import kernels, yielding
 from planner_node.conflicts import (
+    TRAIL_FRACTION,
     Bodies,
     FootprintModel,
     body_disks,
@@ -218,10 +219,18 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
             yielding.project(path, cum, start_xy[v][None])[0][0])
         return path, cum, s0
 
+    f = kernels.f64
+    heads0, trails = f(heading0_rad), f(np.asarray(length_m, dtype=float) * TRAIL_FRACTION)
+    lengths, widths = f(length_m), f(width_m)
+
     def one_body(xy: np.ndarray, v: int) -> tuple[Bodies, tuple[np.ndarray, np.ndarray]]:
-        b = body_disks(xy[None], trajectory_headings(xy[None], heading0_rad[v:v + 1], length_m[v:v + 1]),
-                       length_m[v:v + 1], width_m[v:v + 1], d)
-        return b, chunk_boxes(b, model)
+        """``body_disks`` and ``chunk_boxes`` of one trajectory, straight through the kernels
+        (the walk builds a few thousand of these per query)."""
+        row = f(xy[None])
+        heads = kernels.tractrix(row, heads0[v:v + 1], trails[v:v + 1])
+        centers, radius, corners = kernels.body_disks(row, heads, lengths[v:v + 1], widths[v:v + 1], d)
+        return Bodies(centers, radius, corners), kernels.chunk_boxes(centers, radius + model.gap_m / 2,
+                                                                     model.chunk_steps)
 
     def try_follow(v: int, k: int, committed: Bodies, committed_boxes) -> tuple | None:
         path, cum, s0 = path_frame(v)
@@ -235,7 +244,7 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
             rows_seen.append(np.full((1, t), holds[v]))
             ceiling = yielding.effective_ceiling(np.concatenate(rows_seen))
         stop_line = None
-        soft_seen: list[int] = []
+        soft_seen = np.zeros(0 if soft is None else soft.n, dtype=bool)
         for _ in range(follow_iters + 2):
             s_rel = yielding.follow_profile(v0_mps[v], v_limit_mps[v], None, ceiling, dt_s, follow, env)
             xy = points_along(path, s0 + s_rel)
@@ -254,11 +263,11 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
             if not hit.any() and s_hit.size == 0:
                 return xy, body, (boxes[0][0], boxes[1][0])
             new = hit & ~blockers
-            s_new = np.setdiff1d(s_hit, soft_seen)
+            s_new = s_hit[~soft_seen[s_hit]]
             if not new.any() and s_new.size == 0:
                 return None                     # the same blockers again: following cannot help
             blockers |= new
-            soft_seen.extend(s_new.tolist())
+            soft_seen[s_new] = True
             rows = np.nonzero(new)[0]
             corners = np.concatenate([committed.corners[rows], soft.corners[s_new] if s_new.size else
                                       np.zeros((0, *committed.corners.shape[1:]))])   # (K, T, 4, 2)

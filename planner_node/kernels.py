@@ -476,6 +476,28 @@ def detect_pairs(cen, rad, cor, lo, hi, mask, has_mask, chunk, gap_m, clearance_
     return out_i[:m], out_j[:m], out_s[:m], out_g[:m], out_a[:m]
 
 
+@njit(cache=True)
+def blocker_ceilings(coarse, cum, s_start, corners, heads, speeds, reach, aligned_cos, gap, buffer, decel):
+    """``yielding.blocker_ceilings`` on the coarse path: (K, T) ceiling of each blocker at each
+    step, the nearest of its corners within ``reach`` of the path and not behind the start, minus
+    the gap and the buffer, plus a leader's stopping distance; inf where none."""
+    k_n, t = corners.shape[0], corners.shape[1]
+    out = np.empty((k_n, t))
+    s_c, lat_c, tan_c = project(coarse, cum, corners.reshape(k_n * t * 4, 2))
+    for b in range(k_n):
+        for k in range(t):
+            base = (b * t + k) * 4
+            best, arg = np.inf, 0
+            for c in range(4):
+                sc = s_c[base + c] if lat_c[base + c] <= reach and s_c[base + c] >= s_start - 0.5 else np.inf
+                if sc < best:
+                    best, arg = sc, c
+            cos = tan_c[base + arg, 0] * math.cos(heads[b, k]) + tan_c[base + arg, 1] * math.sin(heads[b, k])
+            along = max(speeds[b, k], 0.0) * cos if cos >= aligned_cos else 0.0
+            out[b, k] = best - s_start - gap - buffer + along * along / (2 * decel)
+    return out
+
+
 def warm_up() -> None:
     """Compile (or load from the cache) every kernel, so the first planning query does not pay it."""
     t, d = 3, 2
@@ -497,3 +519,5 @@ def warm_up() -> None:
     project(path, np.array([0.0, 1.0]), np.zeros((t, 2)))
     nearest_vertex_distance(xy, path[None])
     project_arc_length(path[None], xy)
+    per_step = np.zeros((1, t))
+    blocker_ceilings(path, np.array([0.0, 1.0]), 0.0, cor, per_step, per_step, 1.0, 0.7, 1.6, 0.5, 4.5)

@@ -74,16 +74,11 @@ def blocker_ceilings(path_xy: np.ndarray, s_start_m: float, corners: np.ndarray,
     ``aligned_cos``) adds its stopping distance at ``decel_mps2`` (Gipps).
     """
     coarse = path_xy[::2] if len(path_xy) > 4 else path_xy             # 2 m vertices for the search
-    cum = arc_lengths(coarse)
-    s, lat, tangent = project(coarse, cum, corners)                   # (K, T, 4)
-    relevant = (lat <= half_width_m + gap_m) & (s >= s_start_m - 0.5)
-    masked = np.where(relevant, s, np.inf)
-    k_near = masked.argmin(axis=2)                                     # (K, T)
-    s_min = np.take_along_axis(masked, k_near[..., None], axis=2)[..., 0]
-    tan = np.take_along_axis(tangent, k_near[..., None, None], axis=2)[:, :, 0]
-    cos = tan[..., 0] * np.cos(headings_rad) + tan[..., 1] * np.sin(headings_rad)
-    along = np.where(cos >= limits.aligned_cos, np.maximum(speeds_mps, 0.0) * cos, 0.0)
-    return s_min - s_start_m - gap_m - limits.buffer_m + along ** 2 / (2 * limits.decel_mps2)
+    f = kernels.f64
+    return kernels.blocker_ceilings(f(coarse), f(arc_lengths(coarse)), float(s_start_m), f(corners),
+                                    f(headings_rad), f(speeds_mps), float(half_width_m + gap_m),
+                                    float(limits.aligned_cos), float(gap_m), float(limits.buffer_m),
+                                    float(limits.decel_mps2))
 
 
 def effective_ceiling(ceilings: np.ndarray) -> np.ndarray:

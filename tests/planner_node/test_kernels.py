@@ -17,7 +17,7 @@ from planner_node.conflicts import (
 )
 from planner_node.fallback import points_along
 from planner_node.refine import project_arc_length
-from planner_node.yielding import FollowLimits, arc_lengths, follow_profile, project
+from planner_node.yielding import FollowLimits, arc_lengths, blocker_ceilings, follow_profile, project
 
 T = 64
 TT = np.arange(T) * 0.1
@@ -178,3 +178,26 @@ def test_f64_gives_writable_contiguous_float64_without_copying_one():
     ro = np.broadcast_to(np.arange(3), (2, 3))
     out = kernels.f64(ro[:, ::2])
     assert out.dtype == np.float64 and out.flags.c_contiguous and out.flags.writeable
+
+
+def test_blocker_ceilings_match_the_numpy_reference():
+    lim = FollowLimits()
+    theta = np.linspace(0, np.pi / 2, 80)
+    path = np.stack([40 * np.cos(theta), 40 * np.sin(theta)], axis=1)
+    rng = np.random.default_rng(5)
+    fronts = path[rng.integers(10, 70, (3, T))] + rng.normal(0, 1.5, (3, T, 2))
+    heads = rng.uniform(-np.pi, np.pi, (3, T))
+    bodies = body_disks(fronts, heads, np.full(3, 5.0), np.full(3, 1.8))
+    speeds = rng.uniform(-1, 12, (3, T))
+    got = blocker_ceilings(path, 3.0, bodies.corners, heads, speeds, 0.9, 1.6, lim)
+    coarse = path[::2]
+    s, lat, tan = project(coarse, arc_lengths(coarse), bodies.corners)
+    masked = np.where((lat <= 0.9 + 1.6) & (s >= 3.0 - 0.5), s, np.inf)
+    k = masked.argmin(axis=2)
+    s_min = np.take_along_axis(masked, k[..., None], axis=2)[..., 0]
+    t_k = np.take_along_axis(tan, k[..., None, None], axis=2)[:, :, 0]
+    cos = t_k[..., 0] * np.cos(heads) + t_k[..., 1] * np.sin(heads)
+    along = np.where(cos >= lim.aligned_cos, np.maximum(speeds, 0.0) * cos, 0.0)
+    want = s_min - 3.0 - 1.6 - lim.buffer_m + along ** 2 / (2 * lim.decel_mps2)
+    assert np.isfinite(want).sum() > 20 and np.isinf(want).sum() > 0
+    np.testing.assert_allclose(got, want, atol=1e-9)
