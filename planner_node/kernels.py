@@ -498,6 +498,16 @@ def blocker_ceilings(coarse, cum, s_start, corners, heads, speeds, reach, aligne
     return out
 
 
+@njit(cache=True)
+def brake_ahead(cap, cum, decel):
+    """Backward pass of ``yielding.curve_speed_envelope``: each vertex's speed is at most what
+    braking at ``decel`` over the arc length to the next vertex allows from there."""
+    env = cap.copy()
+    for i in range(env.shape[0] - 2, -1, -1):
+        env[i] = min(env[i], math.sqrt(env[i + 1] ** 2 + 2 * decel * (cum[i + 1] - cum[i])))
+    return env
+
+
 def warm_up() -> None:
     """Compile (or load from the cache) every kernel, so the first planning query does not pay it."""
     t, d = 3, 2
@@ -519,5 +529,6 @@ def warm_up() -> None:
     project(path, np.array([0.0, 1.0]), np.zeros((t, 2)))
     nearest_vertex_distance(xy, path[None])
     project_arc_length(path[None], xy)
+    brake_ahead(np.ones(2), np.array([0.0, 1.0]), 2.0)
     per_step = np.zeros((1, t))
     blocker_ceilings(path, np.array([0.0, 1.0]), 0.0, cor, per_step, per_step, 1.0, 0.7, 1.6, 0.5, 4.5)

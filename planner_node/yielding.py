@@ -102,10 +102,8 @@ def curve_speed_envelope(path_xy: np.ndarray, s_start_m: float,
         kappa[1:-1] = np.convolve(k, np.ones(3) / 3, mode="same")
     cap = np.sqrt(limits.lateral_accel_mps2 / np.maximum(kappa, 1e-9))
     # backward pass: the cap ahead bounds the speed here
-    env = cap.copy()
-    for i in range(len(env) - 2, -1, -1):
-        env[i] = min(env[i], math.sqrt(env[i + 1] ** 2 + 2 * limits.curve_decel_mps2 * (cum[i + 1] - cum[i])))
-    return cum - s_start_m, env
+    return cum - s_start_m, kernels.brake_ahead(kernels.f64(cap), kernels.f64(cum),
+                                                float(limits.curve_decel_mps2))
 
 
 def follow_profile(v0_mps: float, v_limit_mps: float, v_wish_mps: np.ndarray | None, ceiling_m: np.ndarray,
