@@ -265,22 +265,27 @@ def chunk_boxes(bodies: Bodies, model: FootprintModel) -> tuple[np.ndarray, np.n
 
 def conflicts_against_boxes(cand: Bodies, cand_boxes: tuple[np.ndarray, np.ndarray], others: Bodies,
                             other_boxes: tuple[np.ndarray, np.ndarray], model: FootprintModel,
-                            other_whole: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+                            other_whole: tuple[np.ndarray, np.ndarray] | None = None,
+                            rows: np.ndarray | None = None) -> np.ndarray:
     """``conflicts_against`` with precomputed ``chunk_boxes`` of both sides (and, optionally, the
     others' whole-horizon boxes: their chunk boxes' min / max over the chunks). The walk calls
     this a few thousand times per query with a handful of rows each: the compiled
     ``kernels.against`` does the same broad and narrow phases pair by pair, stopping at a pair's
-    first conflicting step."""
-    m, c = cand.n, others.n
+    first conflicting step. ``rows`` (indices into ``others``): check only those, without copying
+    them out; the result then has one column per entry of ``rows``."""
+    sel = np.arange(others.n) if rows is None else np.asarray(rows, dtype=np.int64)
+    m, c = cand.n, sel.shape[0]
     if m == 0 or c == 0:
         return np.zeros((m, c), dtype=bool)
+    if sel.min() < 0 or sel.max() >= others.n:
+        raise ValueError(f"rows must index the {others.n} others, got {sel.min()}..{sel.max()}")
     (a_lo, a_hi), (b_lo, b_hi) = cand_boxes, other_boxes
     b_glo, b_ghi = (b_lo.min(1), b_hi.max(1)) if other_whole is None else other_whole
     f = kernels.f64
     return kernels.against(f(cand.centers), f(cand.radius), f(cand.corners), f(a_lo), f(a_hi),
                            f(others.centers), f(others.radius), f(others.corners), f(b_lo), f(b_hi),
-                           f(b_glo), f(b_ghi), int(model.chunk_steps), float(model.gap_m),
-                           float(model.clearance_m), float(model.tolerance_m))
+                           f(b_glo), f(b_ghi), np.ascontiguousarray(sel), int(model.chunk_steps),
+                           float(model.gap_m), float(model.clearance_m), float(model.tolerance_m))
 
 
 def first_conflict_against(cand: Bodies, others: Bodies, model: FootprintModel) -> np.ndarray:

@@ -341,25 +341,21 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
         """Indices into ``protected`` of the uncommitted vehicles that ``body`` (one row) runs into."""
         if soft is None:
             return np.zeros(0, dtype=int)
-        glo, ghi = boxes[0][0].min(axis=0), boxes[1][0].max(axis=0)
-        cand = np.nonzero(~done[protected] & (protected != v) & (soft_glo <= ghi).all(axis=1)
-                          & (soft_ghi >= glo).all(axis=1))[0]
+        cand = np.nonzero(~done[protected] & (protected != v))[0]
         if cand.size == 0:
             return cand
-        hit = conflicts_against_boxes(body, boxes, soft.take(cand), (soft_lo[cand], soft_hi[cand]), model,
-                                      (soft_glo[cand], soft_ghi[cand]))[0]
+        hit = conflicts_against_boxes(body, boxes, soft, (soft_lo, soft_hi), model, (soft_glo, soft_ghi),
+                                      rows=cand)[0]
         return cand[hit]
 
     def soft_clear_rows(bodies: Bodies, boxes, v: int) -> np.ndarray:
         """(rows,) bool: which rows of ``bodies`` run into no uncommitted vehicle (``soft_hits``
         of every row, in one batch)."""
-        glo, ghi = boxes[0].min(axis=(0, 1)), boxes[1].max(axis=(0, 1))
-        cand = np.nonzero(~done[protected] & (protected != v) & (soft_glo <= ghi).all(axis=1)
-                          & (soft_ghi >= glo).all(axis=1))[0]
+        cand = np.nonzero(~done[protected] & (protected != v))[0]
         if cand.size == 0:
             return np.ones(bodies.n, dtype=bool)
-        return ~conflicts_against_boxes(bodies, boxes, soft.take(cand), (soft_lo[cand], soft_hi[cand]), model,
-                                        (soft_glo[cand], soft_ghi[cand])).any(axis=1)
+        return ~conflicts_against_boxes(bodies, boxes, soft, (soft_lo, soft_hi), model, (soft_glo, soft_ghi),
+                                        rows=cand).any(axis=1)
 
     is_sample = np.zeros(n_obs + n, dtype=bool)     # committed row holds its vehicle's own candidate
     pos = 0
@@ -379,16 +375,9 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
             yield_rows = rows[~is_sample[n_obs:k]]
             clear = not pair[v, owner[sample_rows]].any()
             if clear and yield_rows.size:
-                # only yielded rows whose whole-horizon box meets v's can matter
-                glo, ghi = cand_lo[v].min(axis=0), cand_hi[v].max(axis=0)
-                near = ((store_glo[yield_rows] <= ghi).all(axis=1)
-                        & (store_ghi[yield_rows] >= glo).all(axis=1))
-                yield_rows = yield_rows[near]
-            if clear and yield_rows.size:
                 clear = not conflicts_against_boxes(
-                    single, (cand_lo[v:v + 1], cand_hi[v:v + 1]), store.take(yield_rows),
-                    (store_lo[yield_rows], store_hi[yield_rows]), model,
-                    (store_glo[yield_rows], store_ghi[yield_rows])).any()
+                    single, (cand_lo[v:v + 1], cand_hi[v:v + 1]), committed, committed_boxes, model,
+                    (store_glo[:k], store_ghi[:k]), rows=yield_rows).any()
             if clear and soft is not None:
                 clear = soft_hits(single, (cand_lo[v:v + 1], cand_hi[v:v + 1]), v).size == 0
             if clear:

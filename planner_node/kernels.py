@@ -153,21 +153,22 @@ def _whole_boxes(lo, hi):
 
 
 @njit(cache=True)
-def against(a_cen, a_rad, a_cor, a_lo, a_hi, b_cen, b_rad, b_cor, b_lo, b_hi, b_glo, b_ghi,
+def against(a_cen, a_rad, a_cor, a_lo, a_hi, b_cen, b_rad, b_cor, b_lo, b_hi, b_glo, b_ghi, b_rows,
             chunk, gap_m, clearance_m, tolerance_m):
-    """``conflicts.conflicts_against_boxes``: (m, c) bool, row a of the candidates conflicts with
-    row b of the others at some step >= 1."""
-    m, c = a_cen.shape[0], b_cen.shape[0]
+    """``conflicts.conflicts_against_boxes``: (m, len(b_rows)) bool, row a of the candidates
+    conflicts with row ``b_rows[jj]`` of the others at some step >= 1."""
+    m, c = a_cen.shape[0], b_rows.shape[0]
     out = np.zeros((m, c), dtype=np.bool_)
     a_glo, a_ghi = _whole_boxes(a_lo, a_hi)
     for i in range(m):
-        for j in range(c):
+        for jj in range(c):
+            j = b_rows[jj]
             if not (a_glo[i, 0] <= b_ghi[j, 0] and b_glo[j, 0] <= a_ghi[i, 0]
                     and a_glo[i, 1] <= b_ghi[j, 1] and b_glo[j, 1] <= a_ghi[i, 1]):
                 continue
             step, _ = _first_conflict(a_cen, a_rad, a_cor, a_lo, a_hi, i, b_cen, b_rad, b_cor, b_lo, b_hi, j,
                                       chunk, gap_m, clearance_m, tolerance_m)
-            out[i, j] = step >= 0
+            out[i, jj] = step >= 0
     return out
 
 
@@ -516,7 +517,8 @@ def warm_up() -> None:
     box = np.zeros((1, 1, 2))
     whole = np.zeros((1, 2))
     rad = np.ones(1)
-    against(cen, rad, cor, box, box, cen, rad, cor, box, box, whole, whole, 3, 1.6, 1.5, 0.02)
+    against(cen, rad, cor, box, box, cen, rad, cor, box, box, whole, whole, np.zeros(1, dtype=np.int64),
+            3, 1.6, 1.5, 0.02)
     detect_pairs(cen, rad, cor, box, box, np.ones((1, 1), dtype=np.bool_), False, 3, 1.6, 1.5, 0.02)
     tractrix(np.zeros((1, t, 2)), np.zeros(1), np.ones(1))
     follow_profile(0.0, 1.0, np.zeros(t), False, np.full(t, np.inf), 0.1, 2.6, 4.5, 6.0,

@@ -201,3 +201,18 @@ def test_blocker_ceilings_match_the_numpy_reference():
     want = s_min - 3.0 - 1.6 - lim.buffer_m + along ** 2 / (2 * lim.decel_mps2)
     assert np.isfinite(want).sum() > 20 and np.isinf(want).sum() > 0
     np.testing.assert_allclose(got, want, atol=1e-9)
+
+
+def test_conflicts_against_boxes_on_selected_rows_is_the_same_columns():
+    from planner_node.conflicts import chunk_boxes, conflicts_against_boxes
+
+    model = FootprintModel()
+    a, b = _traffic(4, 10, 30.0), _traffic(104, 30, 30.0)
+    a_boxes, b_boxes = chunk_boxes(a, model), chunk_boxes(b, model)
+    full = conflicts_against_boxes(a, a_boxes, b, b_boxes, model)
+    rows = np.array([29, 3, 3, 17, 0])
+    got = conflicts_against_boxes(a, a_boxes, b, b_boxes, model, rows=rows)
+    assert full.any()
+    np.testing.assert_array_equal(got, full[:, rows])
+    with pytest.raises(ValueError, match="rows must index the 30 others"):
+        conflicts_against_boxes(a, a_boxes, b, b_boxes, model, rows=np.array([30]))
