@@ -30,6 +30,7 @@ HIDDEN_PREFIX = "/_"
 DRAIN_QUIET_S = 0.3
 DRAIN_MAX_S = 10.0
 DRAIN_BATCH = 64
+RETIRE_S = 2.0        # a replaced volatile subscription is kept this long next to its transient-local one
 
 
 @dataclass(frozen=True)
@@ -129,6 +130,11 @@ def make_recorder_node(config: RecorderConfig, writer: BagWriter):
             # topics subscribed (volatile) before any publisher existed: upgraded to the publishers'
             # durability once they appear, so a latched (transient-local) map is not missed
             self._provisional: set[str] = set()
+            # the volatile subscriptions replaced by transient-local ones, kept (with their deadline)
+            # until the new one has delivered the publisher's history: messages in flight to the old
+            # one would be lost otherwise; while both exist, messages are recorded once
+            self._retiring: dict[str, tuple[object, float]] = {}
+            self._seen: dict[str, set[tuple[int, int]]] = {}
             # timers on the steady clock: with use_sim_time they must run before /clock exists
             steady = Clock(clock_type=ClockType.STEADY_TIME)
             self.create_timer(config.discovery_period_s, self.discover, clock=steady)
@@ -158,14 +164,36 @@ def make_recorder_node(config: RecorderConfig, writer: BagWriter):
                 self._take_queued(name)
                 if self.received[name]:
                     continue  # the messages already arrive: keep the subscription
-                self.destroy_subscription(self._raw_subs.pop(name))
+                # the old subscription stays until the new one has taken over: a message could be
+                # in flight to it now (a latched topic lost its first messages when the publisher's
+                # history was shorter than what it had already sent)
+                self._retiring[name] = (self._raw_subs.pop(name), time.monotonic() + RETIRE_S)
+                self._seen[name] = set()
                 self._raw_subs[name] = self.create_subscription(
                     message_class(self._types[name]), name, partial(self._on_message, name),
                     qos_yaml.to_rclpy(qos), raw=True,
                 )
                 self.get_logger().info(f"re-subscribed {name} as transient-local (its publisher latches)")
 
+        def retire_replaced(self, final: bool = False) -> None:
+            """Destroy the replaced subscriptions whose time is up (all of them when ``final``),
+            recording what is still queued on them first."""
+            now = time.monotonic()
+            for name, (sub, deadline) in list(self._retiring.items()):
+                if not final and now < deadline:
+                    continue
+                with sub.handle:
+                    for _ in range(DRAIN_BATCH):
+                        taken = sub.handle.take_message(sub.msg_type, True)
+                        if taken is None:
+                            break
+                        self._record(name, taken[0], taken[1])
+                self.destroy_subscription(sub)
+                del self._retiring[name]
+                self._seen.pop(name, None)
+
         def _discover(self) -> None:
+            self.retire_replaced()
             self._upgrade_provisional()
             for name, types in self.get_topic_names_and_types():
                 if name in self._raw_subs or name in self.skipped or not config.wants(name):
@@ -234,6 +262,14 @@ def make_recorder_node(config: RecorderConfig, writer: BagWriter):
                     self._record(topic, taken[0], taken[1])
 
         def _record(self, topic: str, data: bytes, info: dict) -> None:
+            seen = self._seen.get(topic)
+            if seen is not None:       # two subscriptions overlap: each message once
+                key = (int(info.get("source_timestamp") or 0),
+                       int(info.get("publication_sequence_number") or 0))
+                if key[0] and key[1]:
+                    if key in seen:
+                        return
+                    seen.add(key)
             if not writer.has_topic(topic):  # subscribed before a publisher existed: offers known now
                 self._add_topic(topic, self._types[topic], self.get_publishers_info_by_topic(topic))
             if config.use_sim_time:
@@ -301,6 +337,10 @@ def main(args: list[str] | None = None) -> int:
         pass
     finally:
         if node is not None:
+            try:
+                node.retire_replaced(final=True)      # what is still queued on a replaced subscription
+            except Exception as exc:  # never lose the bag over this
+                print(f"dsip-recorder: could not drain a replaced subscription: {exc}", file=sys.stderr)
             try:
                 node.register_silent_topics()
             except Exception as exc:  # never lose the bag over this
