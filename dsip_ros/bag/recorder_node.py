@@ -182,12 +182,7 @@ def make_recorder_node(config: RecorderConfig, writer: BagWriter):
             for name, (sub, deadline) in list(self._retiring.items()):
                 if not final and now < deadline:
                     continue
-                with sub.handle:
-                    for _ in range(DRAIN_BATCH):
-                        taken = sub.handle.take_message(sub.msg_type, True)
-                        if taken is None:
-                            break
-                        self._record(name, taken[0], taken[1])
+                self._take_queued(name, sub)
                 self.destroy_subscription(sub)
                 del self._retiring[name]
                 self._seen.pop(name, None)
@@ -249,9 +244,10 @@ def make_recorder_node(config: RecorderConfig, writer: BagWriter):
             self._take_queued(topic)
             self.write_cpu_s += time.process_time() - start
 
-        def _take_queued(self, topic: str) -> None:
-            """Record up to ``DRAIN_BATCH`` messages already queued on the topic's subscription."""
-            sub = self._raw_subs.get(topic)
+        def _take_queued(self, topic: str, sub=None) -> None:
+            """Record up to ``DRAIN_BATCH`` messages already queued on the topic's subscription (or
+            on ``sub``, a replaced one)."""
+            sub = self._raw_subs.get(topic) if sub is None else sub
             if sub is None:
                 return
             with sub.handle:
