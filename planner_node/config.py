@@ -31,6 +31,7 @@ class PlannerConfig:
     # coordination
     use_cbs: bool = True
     cbs_budget_s: float = 0.25
+    query_deadline_s: float = 0.35     # CBS stops early enough for the walk to end by then (0: off)
     cbs_deterministic: bool = False    # True: no wall-clock budget, only cbs_max_expansions (reproducible)
     cbs_max_expansions: int = 16
     cbs_window_steps: int = 3
@@ -98,6 +99,9 @@ class PlannerConfig:
                 "need 0 < fallback_max_decel_mps2 <= fallback_emergency_decel_mps2 <= 9 m/s^2, got "
                 f"{self.fallback_max_decel_mps2} and {self.fallback_emergency_decel_mps2}"
             )
+        if not (math.isfinite(self.query_deadline_s) and self.query_deadline_s >= 0):
+            raise ValueError(f"query_deadline_s must be >= 0 (0 turns the deadline off), got "
+                             f"{self.query_deadline_s!r}")
         if self.low_level not in LOW_LEVEL_KINDS:
             raise ValueError(f"low_level must be one of {LOW_LEVEL_KINDS}, got {self.low_level!r}")
         if self.denoise_steps < 1 or self.warm_start_steps < 0 or self.torch_threads < 1:

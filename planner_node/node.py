@@ -50,6 +50,7 @@ class PlannerStats:
         self.conflicts_resolved = 0
         self.unresolved = 0
         self.budget_exceeded = 0
+        self.deadline_cuts = 0
         self.verified_conflicts = 0
         self.excluded = Counter()
         self.vehicles_planned: list[int] = []
@@ -74,6 +75,7 @@ class PlannerStats:
         self.conflicts_resolved += report.conflicts_resolved
         self.unresolved += len(report.unresolved_ids)
         self.budget_exceeded += int(report.budget_exceeded)
+        self.deadline_cuts += int(report.deadline_cut)
         self.verified_conflicts += report.verified_conflicts
         self.vehicles_planned.append(report.vehicles_planned)
         for e in report.excluded:
@@ -104,6 +106,9 @@ class PlannerStats:
             "unresolved_vehicles": self.unresolved,
             "verified_conflicts_executed": self.verified_conflicts,
             "budget_exceeded_queries": self.budget_exceeded,
+            # queries whose CBS search query_deadline_s ended early, to leave the walk its time
+            "deadline_cut_queries": self.deadline_cuts,
+            "query_deadline_s": config.query_deadline_s,
             "excluded_by_reason": dict(self.excluded),
             "bad_messages": self.bad_messages,
             "vehicles_planned_mean": float(np.mean(self.vehicles_planned)) if self.vehicles_planned else 0.0,
@@ -159,7 +164,7 @@ def make_node(low_level=None):
             self.get_logger().info(
                 f"planner ready: low_level={self.config.low_level} use_cbs={self.config.use_cbs} "
                 f"horizon={self.config.horizon_points}x{self.config.time_step_s}s "
-                f"budget={self.config.cbs_budget_s}s"
+                f"budget={self.config.cbs_budget_s}s deadline={self.config.query_deadline_s}s"
             )
 
         def on_map(self, msg) -> None:

@@ -13,6 +13,7 @@ vehicle could not be protected even by its hardest stop, which is reported as un
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import itertools
 import math
@@ -37,6 +38,8 @@ from planner_node.reservation import Reservations, ReservationView, ZoneTable
 REFERENCE_POINTS = 64          # reference path points passed to the low-level planner
 REFERENCE_SPACING_M = 2.0
 WARM_GOAL_JUMP_M = 5.0         # no warm start when the previous sample ends this far from the new goal
+TAIL_HISTORY = 5               # query_deadline_s: the walk's time per vehicle over the last 5 queries ...
+TAIL_S_PER_VEHICLE = 1.0e-3    # ... and before the first (8-lane MaxD on the 2-core box: about 0.6 ms)
 
 
 class PlannerError(RuntimeError):
@@ -70,6 +73,8 @@ class QueryReport:
     forced_admissions: int = 0      # admitted outside the active phase (they could not stop)
     revoked_admissions: int = 0     # admissions withdrawn because their phase ended
     stage_ms: tuple[tuple[str, float], ...] = field(default_factory=tuple)
+    cbs_budget_ms: float = math.inf  # what the CBS search was given (inf: no wall-clock budget, or no CBS)
+    deadline_cut: bool = False       # query_deadline_s shortened it (PlannerConfig)
 
     @property
     def fallbacks(self) -> int:
@@ -200,6 +205,23 @@ def follow_leaders(tasks: list[VehicleTask]) -> list[VehicleTask]:
     return out
 
 
+def cbs_time_left_s(cbs_budget_s: float, query_deadline_s: float, elapsed_s: float, n_vehicles: int,
+                    tail_s_per_vehicle: tuple[float, ...]) -> tuple[float, bool]:
+    """Seconds the CBS search may still take in a query ``elapsed_s`` old with ``n_vehicles``, and
+    whether the deadline shortened it. The search ends ``cbs_budget_s`` after the query's start, or
+    earlier where the walk and verification that follow it would otherwise end after
+    ``query_deadline_s`` (0: no deadline): their time per vehicle is taken as the largest of
+    ``tail_s_per_vehicle`` (the last queries'), or ``TAIL_S_PER_VEHICLE`` before the first. The
+    walk itself is never cut short: what it commits is what makes the plan safe, so a query can
+    still end after the deadline when its walk takes longer than the estimate."""
+    left = cbs_budget_s - elapsed_s
+    if query_deadline_s <= 0:
+        return left, False
+    rate = max(tail_s_per_vehicle) if tail_s_per_vehicle else TAIL_S_PER_VEHICLE
+    by_deadline = query_deadline_s - elapsed_s - rate * n_vehicles
+    return min(left, by_deadline), by_deadline < left
+
+
 class Planner:
     """Stateful planning across queries; ``plan(snapshot)`` is one query."""
 
@@ -219,6 +241,7 @@ class Planner:
         self._splice = config.splice_settings()
         self._last_positions: tuple[int, dict[str, tuple[float, float]]] | None = None
         self._reservations: Reservations | None = None
+        self._tail_s_per_vehicle: collections.deque[float] = collections.deque(maxlen=TAIL_HISTORY)
         kernels.warm_up()       # compile (or load) the walk's kernels now, not in the first query
 
     def note_positions(self, step: int, positions: dict[str, tuple[float, float]]) -> None:
@@ -423,20 +446,23 @@ class Planner:
         half_diag = np.hypot(length / 2, width / 2)
         rho = half_diag[None, :] + footprint.gap_m + width[:, None] / 2
         t0 = self.clock()
-        if cfg.use_cbs:
+        cbs_budget_s, cut = math.inf, False
+        if cfg.use_cbs and not cfg.cbs_deterministic:     # the budget counts from the start of the query
+            cbs_budget_s, cut = self._cbs_budget_s(self.clock() - t_start, n)
+        if cfg.use_cbs and cbs_budget_s > 0:
             settings = cfg.cbs()
-            if not cfg.cbs_deterministic:     # the budget counts from the start of the query
-                settings = dataclasses.replace(settings, budget_s=max(1e-3, cfg.cbs_budget_s
-                                                                      - (self.clock() - t_start)))
+            if math.isfinite(cbs_budget_s):
+                settings = dataclasses.replace(settings, budget_s=cbs_budget_s)
             result = cbs_mod.search(root, priority, sample, detect, centers, rho, settings, clock=self.clock)
             best_xy = result.best.xy
             found, expanded, calls = result.root_conflicts, result.expansions, 1 + result.low_level_calls
             budget_exceeded = result.budget_exceeded
-        else:
+        else:       # no CBS, or no time left for it: the root samples go to the walk as they are
             best_xy = root
-            found, expanded, calls, budget_exceeded = detect(root).count, 0, 1, False
+            found, expanded, calls = detect(root).count, 0, 1
+            budget_exceeded = cfg.use_cbs and found > 0
         stages.append(("cbs", (self.clock() - t0) * 1e3))
-        t0 = self.clock()
+        t0 = t_tail = self.clock()
         ok = self._valid(best_xy, tasks, self.index)
         paths = []
         for b, task in enumerate(tasks):
@@ -457,10 +483,18 @@ class Planner:
                          assist=self._assist(tasks, view))
         verified = fb.verify(res.xy, heading0, length, width, footprint, obstacles=obstacles)
         stages.append(("fallback_verify", (self.clock() - t0) * 1e3))
-        return self._outcome(snapshot, plan_id, tasks, res.xy, res.source, excluded, found,
-                             max(0, found - verified), expanded, calls, budget_exceeded, verified,
-                             res.unresolved, stages, t_start, view,
-                             free_goal=None if free_hold is None else np.isfinite(free_hold))
+        outcome = self._outcome(snapshot, plan_id, tasks, res.xy, res.source, excluded, found,
+                                max(0, found - verified), expanded, calls, budget_exceeded, verified,
+                                res.unresolved, stages, t_start, view,
+                                free_goal=None if free_hold is None else np.isfinite(free_hold),
+                                cbs_budget_s=cbs_budget_s, deadline_cut=cut)
+        self._tail_s_per_vehicle.append((self.clock() - t_tail) / n)
+        return outcome
+
+    def _cbs_budget_s(self, elapsed_s: float, n: int) -> tuple[float, bool]:
+        cfg = self.config
+        return cbs_time_left_s(cfg.cbs_budget_s, cfg.query_deadline_s, elapsed_s, n,
+                               tuple(self._tail_s_per_vehicle))
 
     def _assist(self, tasks: list[VehicleTask], view: ReservationView | None) -> np.ndarray | None:
         """Vehicles whose sample yields to the car-following profile when that gets off faster:
@@ -492,7 +526,8 @@ class Planner:
                  source: np.ndarray, excluded: list[Exclusion], found: int, resolved: int, expanded: int,
                  calls: int, budget_exceeded: bool, verified: int, unresolved: np.ndarray,
                  stages: list[tuple[str, float]], t_start: float,
-                 view: ReservationView | None = None, free_goal: np.ndarray | None = None) -> QueryOutcome:
+                 view: ReservationView | None = None, free_goal: np.ndarray | None = None,
+                 cbs_budget_s: float = math.inf, deadline_cut: bool = False) -> QueryOutcome:
         cfg = self.config
         trajs = []
         prev: dict[str, tuple[float, np.ndarray]] = {}
@@ -539,6 +574,8 @@ class Planner:
             forced_admissions=0 if view is None else view.forced_now,
             revoked_admissions=0 if view is None else view.revoked_now,
             stage_ms=tuple(stages),
+            cbs_budget_ms=cbs_budget_s * 1e3,
+            deadline_cut=deadline_cut,
         )
         plan = t.Plan(plan_id=plan_id, step=snapshot.step, time_s=snapshot.time_s, trajectories=tuple(trajs))
         return QueryOutcome(plan=plan, report=report)

@@ -31,6 +31,8 @@ def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--low-level", choices=("diffusion", "guidance_only"), default="diffusion")
     p.add_argument("--no-cbs", action="store_true", help="independent sampling + fallback only")
     p.add_argument("--budget", type=float, default=None, metavar="S", help="CBS budget (default: config)")
+    p.add_argument("--deadline", type=float, default=None, metavar="S",
+                   help="query_deadline_s: CBS leaves the walk time to end by then (0: off; default: config)")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     p.add_argument("--checkpoint", default="", metavar="PT",
                    help="prior checkpoint (default: the shipped one)")
@@ -57,7 +59,7 @@ def bench_setting(layout: int, density: str, *, warmup_s: float, queries: int, s
         planner.set_map(session.intersection_map())
     finally:
         session.close()
-    latencies, active, fallbacks, conflicts = [], [], 0, 0
+    latencies, active, fallbacks, conflicts, cuts = [], [], 0, 0, 0
     stages: dict[str, list[float]] = {}
     for snap in snaps:
         out = planner.plan(snap)
@@ -67,13 +69,14 @@ def bench_setting(layout: int, density: str, *, warmup_s: float, queries: int, s
         active.append(out.report.vehicles_active)
         fallbacks += out.report.fallbacks
         conflicts += out.report.conflicts_found
+        cuts += int(out.report.deadline_cut)
     return {
         "layout": layout, "density": density, "queries": len(snaps),
         "active_vehicles_mean": round(sum(active) / len(active), 1) if active else 0.0,
         "active_vehicles_max": max(active) if active else 0,
         "latency_ms": latency_percentiles(latencies, ndigits=2),
         "stage_ms_p50": {name: round(statistics.median(v), 2) for name, v in sorted(stages.items())},
-        "fallbacks": fallbacks, "root_conflicts": conflicts,
+        "fallbacks": fallbacks, "root_conflicts": conflicts, "deadline_cuts": cuts,
     }
 
 
@@ -89,6 +92,8 @@ def run_bench(args: argparse.Namespace) -> int:
                "checkpoint": args.checkpoint}
     if args.budget is not None:
         changes["cbs_budget_s"] = args.budget
+    if args.deadline is not None:
+        changes["query_deadline_s"] = args.deadline
     try:
         cfg = PlannerConfig(**changes)
         low_level = build_low_level(cfg)
@@ -109,7 +114,8 @@ def run_bench(args: argparse.Namespace) -> int:
                       f"p99 {lat['p99']:.1f} max {lat['max']:.1f}, fallbacks {r['fallbacks']}",
                       file=sys.stderr, flush=True)
     out = {"results": results, "config": {"low_level": cfg.low_level, "use_cbs": cfg.use_cbs,
-                                           "cbs_budget_s": cfg.cbs_budget_s, "threads": args.threads,
+                                           "cbs_budget_s": cfg.cbs_budget_s,
+                                           "query_deadline_s": cfg.query_deadline_s, "threads": args.threads,
                                            "warmup_s": args.warmup, "queries": args.queries,
                                            "seed": args.seed, "cpus": os.cpu_count(),
                                            "checkpoint": args.checkpoint or "shipped"}}

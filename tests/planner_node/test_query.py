@@ -285,3 +285,41 @@ def test_with_hold_splice_a_far_held_vehicle_executes_its_sample_and_stays_befor
     stats.add(out.report)
     d = stats.to_json_dict(p.config)
     assert d["hold_splice"] is True and d["hold_free_goals"] == 1 and d["hold_free_goal_samples"] == 1
+
+
+def test_cbs_time_left_leaves_the_walk_its_time_before_the_deadline():
+    from planner_node.query import TAIL_S_PER_VEHICLE, cbs_time_left_s
+
+    # no deadline: the budget counts from the query's start
+    assert cbs_time_left_s(0.25, 0.0, 0.1, 300, (0.001,)) == (pytest.approx(0.15), False)
+    # a light query: the walk fits after the full budget, nothing is cut
+    left, cut = cbs_time_left_s(0.25, 0.35, 0.1, 100, (0.0002, 0.0004))
+    assert left == pytest.approx(0.15) and not cut
+    # 300 vehicles at 0.6 ms each (the largest of the history counts): CBS must end at 0.17 s
+    left, cut = cbs_time_left_s(0.25, 0.35, 0.1, 300, (0.0005, 0.0006, 0.0004))
+    assert left == pytest.approx(0.35 - 0.1 - 0.18) and cut
+    # before any history the default rate is assumed; past the deadline nothing is left
+    left, cut = cbs_time_left_s(0.25, 0.35, 0.1, 300, ())
+    assert left == pytest.approx(0.25 - 300 * TAIL_S_PER_VEHICLE) and left < 0 and cut
+
+
+def test_a_deadline_cut_is_reported_and_the_plan_is_still_verified():
+    states = snapshot(west("a", -30.0), south("b", -32.0), step=8)
+    # a deadline no query can meet: CBS gets no time, the walk makes the plan safe, the cut is counted
+    p = _planner(cbs_budget_s=5.0, reservation=False, query_deadline_s=1e-6)
+    out = p.plan(states)
+    r = out.report
+    assert r.deadline_cut and r.cbs_budget_ms < 0 and r.cbs_nodes_expanded == 0
+    assert r.conflicts_found == 1 and r.verified_conflicts == 0 and r.fallbacks == 1
+    assert _verify(out.plan) == 0
+    # without a deadline the same query is solved by CBS, with the budget it was given reported
+    p = _planner(cbs_budget_s=5.0, reservation=False, query_deadline_s=0.0)
+    r = p.plan(states).report
+    assert not r.deadline_cut and 0 < r.cbs_budget_ms <= 5000.0
+    assert r.conflicts_resolved == 1 and r.fallbacks == 0
+
+
+def test_query_deadline_must_be_a_finite_non_negative_number():
+    for bad in (-0.1, math.inf, math.nan):
+        with pytest.raises(ValueError, match="query_deadline_s"):
+            PlannerConfig(query_deadline_s=bad)
