@@ -282,9 +282,21 @@ def conflicts_against_boxes(cand: Bodies, cand_boxes: tuple[np.ndarray, np.ndarr
     (a_lo, a_hi), (b_lo, b_hi) = cand_boxes, other_boxes
     b_glo, b_ghi = (b_lo.min(1), b_hi.max(1)) if other_whole is None else other_whole
     f = kernels.f64
-    return kernels.against(f(cand.centers), f(cand.radius), f(cand.corners), f(a_lo), f(a_hi),
-                           f(others.centers), f(others.radius), f(others.corners), f(b_lo), f(b_hi),
-                           f(b_glo), f(b_ghi), np.ascontiguousarray(sel), int(model.chunk_steps),
+    return against_rows(Bodies(f(cand.centers), f(cand.radius), f(cand.corners)), (f(a_lo), f(a_hi)),
+                        Bodies(f(others.centers), f(others.radius), f(others.corners)), (f(b_lo), f(b_hi)),
+                        model, (f(b_glo), f(b_ghi)), np.ascontiguousarray(sel))
+
+
+def against_rows(cand: Bodies, cand_boxes: tuple[np.ndarray, np.ndarray], others: Bodies,
+                 other_boxes: tuple[np.ndarray, np.ndarray], model: FootprintModel,
+                 other_whole: tuple[np.ndarray, np.ndarray], rows: np.ndarray) -> np.ndarray:
+    """``conflicts_against_boxes`` without its checks and conversions, for callers whose arrays
+    are C-contiguous float64 already and whose ``rows`` (int64) are known to index ``others``:
+    the walk makes a few thousand such calls per query, and the checks were a sixth of their
+    time. (Another array type still gives the right answer; numba then compiles a variant.)"""
+    return kernels.against(cand.centers, cand.radius, cand.corners, cand_boxes[0], cand_boxes[1],
+                           others.centers, others.radius, others.corners, other_boxes[0], other_boxes[1],
+                           other_whole[0], other_whole[1], rows, int(model.chunk_steps),
                            float(model.gap_m), float(model.clearance_m), float(model.tolerance_m))
 
 

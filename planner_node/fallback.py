@@ -31,10 +31,10 @@ from planner_node.conflicts import (
     TRAIL_FRACTION,
     Bodies,
     FootprintModel,
+    against_rows,
     body_disks,
     chunk_boxes,
     conflicts_against,
-    conflicts_against_boxes,
     detect_conflicts,
     trajectory_headings,
 )
@@ -212,6 +212,17 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
             got = envelopes[v] = yielding.curve_speed_envelope(path, s0, follow)
         return got
 
+    coarse_frames: dict[int, tuple] = {}
+
+    def coarse_frame(v: int) -> tuple[np.ndarray, np.ndarray]:
+        """Vehicle v's reference path at 2 m (``yielding.blocker_ceilings``' search) and its arc lengths."""
+        got = coarse_frames.get(v)
+        if got is None:
+            path = path_frame(v)[0]
+            coarse = f(path[::2] if len(path) > 4 else path)
+            got = coarse_frames[v] = (coarse, f(yielding.arc_lengths(coarse)))
+        return got
+
     def _path_frame(v: int) -> tuple[np.ndarray, np.ndarray, float]:
         path = np.asarray(ref_paths[v], dtype=float)
         cum = yielding.arc_lengths(path)
@@ -237,12 +248,14 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
         # a car-following policy of its own (not the rejected sample's speeds, which may wait for
         # nothing): accelerate to the limit, slow for curves, stay behind the blockers
         env = envelope(v)
-        ceiling = np.full(t, np.inf)
-        blockers = np.zeros(k, dtype=bool)
-        rows_seen: list[np.ndarray] = [np.full((1, t), np.inf)]
+        coarse, coarse_cum = coarse_frame(v)
+        # the smallest ceiling per step of everything seen so far (the hold line, the stop line,
+        # the blockers), and the effective ceiling of it (the future bounds the present)
+        floor = np.full(t, np.inf)
         if holds is not None and np.isfinite(holds[v]):
-            rows_seen.append(np.full((1, t), holds[v]))
-            ceiling = yielding.effective_ceiling(np.concatenate(rows_seen))
+            floor[:] = holds[v]
+        ceiling = floor.copy()
+        blockers = np.zeros(k, dtype=bool)
         stop_line = None
         soft_seen = np.zeros(0 if soft is None else soft.n, dtype=bool)
         for _ in range(follow_iters + 2):
@@ -252,13 +265,13 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
             if stop_line is None and blocks_box(v, xy, path, cum, s0, s_rel[-1]):
                 line = entry_m[v] - STOP_LINE_M
                 if max(v0_mps[v], 0.0) ** 2 / (2 * follow.decel_mps2) <= line:
-                    stop_line = np.full((1, t), line)
-                    rows_seen.append(stop_line)
-                    ceiling = yielding.effective_ceiling(np.concatenate(rows_seen))
+                    stop_line = line
+                    np.minimum(floor, line, out=floor)
+                    ceiling = yielding.effective_ceiling(floor[None])
                     continue
             body, boxes = one_body(xy, v)
-            hit = conflicts_against_boxes(body, boxes, committed, committed_boxes, model,
-                                          (store_glo[:k], store_ghi[:k]))[0]
+            hit = against_rows(body, boxes, committed, committed_boxes, model,
+                               (store_glo[:k], store_ghi[:k]), every[:k])[0]
             s_hit = soft_hits(body, boxes, v)
             if not hit.any() and s_hit.size == 0:
                 return xy, body, (boxes[0][0], boxes[1][0])
@@ -268,17 +281,12 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
                 return None                     # the same blockers again: following cannot help
             blockers |= new
             soft_seen[s_new] = True
-            rows = np.nonzero(new)[0]
-            corners = np.concatenate([committed.corners[rows], soft.corners[s_new] if s_new.size else
-                                      np.zeros((0, *committed.corners.shape[1:]))])   # (K, T, 4, 2)
-            front = 0.5 * (corners[:, :, 0] + corners[:, :, 1])
-            axis = corners[:, :, 0] - corners[:, :, 3]
-            heads = np.arctan2(axis[..., 1], axis[..., 0])
-            speeds = np.hypot(*np.diff(front, axis=1).transpose(2, 0, 1)) / dt_s
-            speeds = np.concatenate([speeds[:, :1], speeds], axis=1)
-            rows_seen.append(yielding.blocker_ceilings(path, s0, corners, heads, speeds, width_m[v] / 2,
-                                                       model.gap_m, follow))
-            ceiling = yielding.effective_ceiling(np.concatenate(rows_seen))
+            # the new blockers' ceilings (yielding.blocker_ceilings), folded into floor, compiled
+            ceiling = kernels.add_blockers(
+                coarse, coarse_cum, s0, committed.corners, np.nonzero(new)[0],
+                committed.corners if soft is None else soft.corners, s_new, dt_s,
+                float(width_m[v] / 2 + model.gap_m), follow.aligned_cos, model.gap_m, follow.buffer_m,
+                follow.decel_mps2, floor)
         return None
 
     cand_heads = trajectory_headings(candidates, heading0_rad, length_m)
@@ -298,6 +306,8 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
         store.radius[:n_obs] = obstacles.radius
         store.corners[:n_obs] = obstacles.corners
     owner = np.full(n_obs + n, -1)            # vehicle index of each committed row (-1 = obstacle)
+    every = np.arange(n_obs + n, dtype=np.int64)   # row indices; the walk's checks go straight to the
+    #                                                kernel (conflicts.against_rows): its arrays are float64
     xy_out = np.array(candidates, dtype=float)
     source = np.full(n, SOURCE_SAMPLE)
     unresolved = np.zeros(n, dtype=bool)
@@ -344,8 +354,7 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
         cand = np.nonzero(~done[protected] & (protected != v))[0]
         if cand.size == 0:
             return cand
-        hit = conflicts_against_boxes(body, boxes, soft, (soft_lo, soft_hi), model, (soft_glo, soft_ghi),
-                                      rows=cand)[0]
+        hit = against_rows(body, boxes, soft, (soft_lo, soft_hi), model, (soft_glo, soft_ghi), cand)[0]
         return cand[hit]
 
     def soft_clear_rows(bodies: Bodies, boxes, v: int) -> np.ndarray:
@@ -354,8 +363,8 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
         cand = np.nonzero(~done[protected] & (protected != v))[0]
         if cand.size == 0:
             return np.ones(bodies.n, dtype=bool)
-        return ~conflicts_against_boxes(bodies, boxes, soft, (soft_lo, soft_hi), model, (soft_glo, soft_ghi),
-                                        rows=cand).any(axis=1)
+        return ~against_rows(bodies, boxes, soft, (soft_lo, soft_hi), model, (soft_glo, soft_ghi),
+                             cand).any(axis=1)
 
     is_sample = np.zeros(n_obs + n, dtype=bool)     # committed row holds its vehicle's own candidate
     pos = 0
@@ -375,9 +384,9 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
             yield_rows = rows[~is_sample[n_obs:k]]
             clear = not pair[v, owner[sample_rows]].any()
             if clear and yield_rows.size:
-                clear = not conflicts_against_boxes(
+                clear = not against_rows(
                     single, (cand_lo[v:v + 1], cand_hi[v:v + 1]), committed, committed_boxes, model,
-                    (store_glo[:k], store_ghi[:k]), rows=yield_rows).any()
+                    (store_glo[:k], store_ghi[:k]), yield_rows).any()
             if clear and soft is not None:
                 clear = soft_hits(single, (cand_lo[v:v + 1], cand_hi[v:v + 1]), v).size == 0
             if clear:
@@ -404,8 +413,8 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
                                                       np.full(len(prof), length_m[v])),
                             np.full(len(prof), length_m[v]), np.full(len(prof), width_m[v]), d)
             pb_boxes = chunk_boxes(pb, model)
-            hit_mat = conflicts_against_boxes(pb, pb_boxes, committed, committed_boxes, model,
-                                              (store_glo[:k], store_ghi[:k]))
+            hit_mat = against_rows(pb, pb_boxes, committed, committed_boxes, model,
+                                   (store_glo[:k], store_ghi[:k]), every[:k])
             clear = np.nonzero(~hit_mat.any(axis=1))[0]
             if clear.size > 1 and holds is not None and np.isfinite(holds[v]):
                 within = clear[s[clear, -1] <= holds[v] + HOLD_TOLERANCE_M]

@@ -343,39 +343,49 @@ def _on_segment(x, y, ax, ay, bx, by):
 
 
 @njit(cache=True)
+def _squared_norms(path):
+    sq = np.empty(path.shape[0])
+    for v in range(path.shape[0]):
+        sq[v] = path[v, 0] * path[v, 0] + path[v, 1] * path[v, 1]
+    return sq
+
+
+@njit(cache=True)
+def _project_one(path, cum, sq, x, y):
+    """``project`` of one point (``sq``: the vertices' squared norms): arc length, lateral
+    distance and unit tangent (tx, ty)."""
+    p_n = path.shape[0]
+    kv = 0
+    best_v = np.inf
+    for v in range(p_n):
+        d2v = sq[v] - 2.0 * (x * path[v, 0] + y * path[v, 1])
+        if d2v < best_v:
+            best_v = d2v
+            kv = v
+    best_s, best_d2, tx, ty = 0.0, np.inf, 0.0, 0.0
+    for seg in (min(max(kv - 1, 0), p_n - 2), min(max(kv, 0), p_n - 2)):
+        u, d2, l2 = _on_segment(x, y, path[seg, 0], path[seg, 1], path[seg + 1, 0], path[seg + 1, 1])
+        if d2 < best_d2:
+            dx, dy = path[seg + 1, 0] - path[seg, 0], path[seg + 1, 1] - path[seg, 1]
+            best_d2 = d2
+            ln = math.sqrt(l2)
+            best_s = cum[seg] + u * ln
+            tx, ty = dx / ln, dy / ln
+    return best_s, math.sqrt(best_d2), tx, ty
+
+
+@njit(cache=True)
 def project(path, cum, pts):
     """``yielding.project`` for a flat (M, 2) array of points: arc length (M,), lateral distance
     (M,) and unit tangent (M, 2) of the nearest path point (nearest vertex, then the better of its
     two segments)."""
-    m_n, p_n = pts.shape[0], path.shape[0]
+    m_n = pts.shape[0]
     s_out = np.empty(m_n)
     d_out = np.empty(m_n)
     tan = np.empty((m_n, 2))
-    sq = np.empty(p_n)
-    for v in range(p_n):
-        sq[v] = path[v, 0] * path[v, 0] + path[v, 1] * path[v, 1]
+    sq = _squared_norms(path)
     for m in range(m_n):
-        x, y = pts[m, 0], pts[m, 1]
-        kv = 0
-        best_v = np.inf
-        for v in range(p_n):
-            d2v = sq[v] - 2.0 * (x * path[v, 0] + y * path[v, 1])
-            if d2v < best_v:
-                best_v = d2v
-                kv = v
-        best_s, best_d2, tx, ty = 0.0, np.inf, 0.0, 0.0
-        for seg in (min(max(kv - 1, 0), p_n - 2), min(max(kv, 0), p_n - 2)):
-            u, d2, l2 = _on_segment(x, y, path[seg, 0], path[seg, 1], path[seg + 1, 0], path[seg + 1, 1])
-            if d2 < best_d2:
-                dx, dy = path[seg + 1, 0] - path[seg, 0], path[seg + 1, 1] - path[seg, 1]
-                best_d2 = d2
-                ln = math.sqrt(l2)
-                best_s = cum[seg] + u * ln
-                tx, ty = dx / ln, dy / ln
-        s_out[m] = best_s
-        d_out[m] = math.sqrt(best_d2)
-        tan[m, 0] = tx
-        tan[m, 1] = ty
+        s_out[m], d_out[m], tan[m, 0], tan[m, 1] = _project_one(path, cum, sq, pts[m, 0], pts[m, 1])
     return s_out, d_out, tan
 
 
@@ -487,18 +497,74 @@ def blocker_ceilings(coarse, cum, s_start, corners, heads, speeds, reach, aligne
     the gap and the buffer, plus a leader's stopping distance; inf where none."""
     k_n, t = corners.shape[0], corners.shape[1]
     out = np.empty((k_n, t))
-    s_c, lat_c, tan_c = project(coarse, cum, corners.reshape(k_n * t * 4, 2))
+    sq = _squared_norms(coarse)
+    # a corner farther than ``reach`` from the path's bounding box is farther than that from every
+    # segment, so its lateral distance is above ``reach`` too: it is skipped without projecting it
+    # (1e-6 m of slack keeps rounding on the side of projecting)
+    lo_x, lo_y, hi_x, hi_y = np.inf, np.inf, -np.inf, -np.inf
+    for v in range(coarse.shape[0]):
+        lo_x, hi_x = min(lo_x, coarse[v, 0]), max(hi_x, coarse[v, 0])
+        lo_y, hi_y = min(lo_y, coarse[v, 1]), max(hi_y, coarse[v, 1])
+    far = reach + 1e-6
     for b in range(k_n):
         for k in range(t):
-            base = (b * t + k) * 4
-            best, arg = np.inf, 0
+            best, btx, bty = np.inf, 0.0, 0.0
             for c in range(4):
-                sc = s_c[base + c] if lat_c[base + c] <= reach and s_c[base + c] >= s_start - 0.5 else np.inf
-                if sc < best:
-                    best, arg = sc, c
-            cos = tan_c[base + arg, 0] * math.cos(heads[b, k]) + tan_c[base + arg, 1] * math.sin(heads[b, k])
+                x, y = corners[b, k, c, 0], corners[b, k, c, 1]
+                ox = max(lo_x - x, x - hi_x, 0.0)
+                oy = max(lo_y - y, y - hi_y, 0.0)
+                if ox * ox + oy * oy > far * far:
+                    continue
+                sc, lat, tx, ty = _project_one(coarse, cum, sq, x, y)
+                if lat <= reach and sc >= s_start - 0.5 and sc < best:
+                    best, btx, bty = sc, tx, ty
+            if best == np.inf:
+                out[b, k] = np.inf
+                continue
+            cos = btx * math.cos(heads[b, k]) + bty * math.sin(heads[b, k])
             along = max(speeds[b, k], 0.0) * cos if cos >= aligned_cos else 0.0
             out[b, k] = best - s_start - gap - buffer + along * along / (2 * decel)
+    return out
+
+
+@njit(cache=True)
+def add_blockers(coarse, cum, s_start, corners_a, rows_a, corners_b, rows_b, dt, reach, aligned_cos,
+                 gap, buffer, decel, floor):
+    """The walk's car-following step (``fallback.resolve``'s ``try_follow``): the blockers' headings
+    and speeds from their committed corners (rows ``rows_a`` of ``corners_a``, then ``rows_b`` of
+    ``corners_b``), their ``blocker_ceilings``, folded into ``floor`` (T,), the smallest ceiling per
+    step so far (updated in place); returns ``yielding.effective_ceiling`` of it."""
+    t = floor.shape[0]
+    k_n = rows_a.shape[0] + rows_b.shape[0]
+    corners = np.empty((k_n, t, 4, 2))
+    for b in range(k_n):
+        if b < rows_a.shape[0]:
+            corners[b] = corners_a[rows_a[b]]
+        else:
+            corners[b] = corners_b[rows_b[b - rows_a.shape[0]]]
+    heads = np.empty((k_n, t))
+    speeds = np.empty((k_n, t))
+    for b in range(k_n):
+        px, py = 0.0, 0.0
+        for k in range(t):
+            fx = 0.5 * (corners[b, k, 0, 0] + corners[b, k, 1, 0])
+            fy = 0.5 * (corners[b, k, 0, 1] + corners[b, k, 1, 1])
+            heads[b, k] = math.atan2(corners[b, k, 0, 1] - corners[b, k, 3, 1],
+                                     corners[b, k, 0, 0] - corners[b, k, 3, 0])
+            if k > 0:
+                speeds[b, k] = math.hypot(fx - px, fy - py) / dt
+            px, py = fx, fy
+        speeds[b, 0] = speeds[b, 1] if t > 1 else 0.0
+    ceil = blocker_ceilings(coarse, cum, s_start, corners, heads, speeds, reach, aligned_cos, gap,
+                            buffer, decel)
+    for b in range(k_n):
+        for k in range(t):
+            floor[k] = min(floor[k], ceil[b, k])
+    out = np.empty(t)
+    run = np.inf
+    for k in range(t - 1, -1, -1):
+        run = min(run, floor[k])
+        out[k] = run
     return out
 
 
@@ -537,3 +603,6 @@ def warm_up() -> None:
     brake_ahead(np.ones(2), np.array([0.0, 1.0]), 2.0)
     per_step = np.zeros((1, t))
     blocker_ceilings(path, np.array([0.0, 1.0]), 0.0, cor, per_step, per_step, 1.0, 0.7, 1.6, 0.5, 4.5)
+    rows = np.zeros(1, dtype=np.int64)
+    add_blockers(path, np.array([0.0, 1.0]), 0.0, cor, rows, cor, rows[:0], 0.1, 1.0, 0.7, 1.6, 0.5, 4.5,
+                 np.full(t, np.inf))

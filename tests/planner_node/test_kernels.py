@@ -186,6 +186,7 @@ def test_blocker_ceilings_match_the_numpy_reference():
     path = np.stack([40 * np.cos(theta), 40 * np.sin(theta)], axis=1)
     rng = np.random.default_rng(5)
     fronts = path[rng.integers(10, 70, (3, T))] + rng.normal(0, 1.5, (3, T, 2))
+    fronts[1, ::3] += 60.0       # far from the path (and its bounding box) at every third step
     heads = rng.uniform(-np.pi, np.pi, (3, T))
     bodies = body_disks(fronts, heads, np.full(3, 5.0), np.full(3, 1.8))
     speeds = rng.uniform(-1, 12, (3, T))
@@ -216,3 +217,35 @@ def test_conflicts_against_boxes_on_selected_rows_is_the_same_columns():
     np.testing.assert_array_equal(got, full[:, rows])
     with pytest.raises(ValueError, match="rows must index the 30 others"):
         conflicts_against_boxes(a, a_boxes, b, b_boxes, model, rows=np.array([30]))
+
+
+def test_add_blockers_folds_the_blockers_ceilings_into_the_floor_like_numpy():
+    from planner_node.yielding import effective_ceiling
+
+    lim = FollowLimits()
+    theta = np.linspace(0, np.pi / 2, 80)
+    path = np.stack([40 * np.cos(theta), 40 * np.sin(theta)], axis=1)
+    rng = np.random.default_rng(8)
+    fronts = path[np.sort(rng.integers(10, 70, (5, T)), axis=1)] + rng.normal(0, 0.3, (5, T, 2))
+    heads = rng.uniform(-np.pi, np.pi, (5, T))
+    bodies = body_disks(fronts, heads, np.full(5, 5.0), np.full(5, 1.8))
+    rows_a, rows_b = np.array([3, 0]), np.array([4])
+    floor = np.full(T, np.inf)
+    floor[40:] = 30.0                          # a stop line from step 40 on
+    want_floor = floor.copy()
+    corners = bodies.corners[np.concatenate([rows_a, rows_b])]
+    front = 0.5 * (corners[:, :, 0] + corners[:, :, 1])
+    axis = corners[:, :, 0] - corners[:, :, 3]
+    b_heads = np.arctan2(axis[..., 1], axis[..., 0])
+    speeds = np.hypot(*np.diff(front, axis=1).transpose(2, 0, 1)) / 0.1
+    speeds = np.concatenate([speeds[:, :1], speeds], axis=1)
+    ceil = blocker_ceilings(path, 3.0, corners, b_heads, speeds, 0.9, 1.6, lim)
+    want_floor = np.minimum(want_floor, ceil.min(axis=0))
+    coarse = kernels.f64(path[::2])
+    got = kernels.add_blockers(coarse, kernels.f64(arc_lengths(coarse)), 3.0, bodies.corners, rows_a,
+                               bodies.corners, rows_b, 0.1, 0.9 + 1.6, lim.aligned_cos, 1.6, lim.buffer_m,
+                               lim.decel_mps2, floor)
+    assert np.isfinite(ceil).sum() > 50
+    np.testing.assert_allclose(floor, want_floor, atol=1e-9)       # updated in place
+    np.testing.assert_allclose(got, effective_ceiling(want_floor[None]), atol=1e-9)
+    assert np.all(np.diff(got) >= 0)           # the future bounds the present: non-decreasing
