@@ -23,12 +23,12 @@ first, then first come first served at the entry), used by the CBS split and the
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from dsip_ros.types import IntersectionMap, LaneShape, StateSnapshot, VehicleState
+from planner_node import kernels
 
 EXCLUDE_NON_FINITE = "non_finite_state"
 EXCLUDE_UNKNOWN_LANE = "unknown_lane"
@@ -102,14 +102,13 @@ def _cum(path: np.ndarray) -> np.ndarray:
 
 
 def project(path: np.ndarray, xy: np.ndarray) -> tuple[float, float]:
-    """(arc length of the closest point, distance to it) of one point onto a polyline."""
-    a, d = path[:-1], np.diff(path, axis=0)
-    l2 = np.maximum((d * d).sum(1), 1e-12)
-    u = np.clip(((xy - a) * d).sum(1) / l2, 0.0, 1.0)
-    foot = a + u[:, None] * d
-    dist = np.hypot(*(xy - foot).T)
-    k = int(np.argmin(dist))
-    return float(_cum(path)[k] + u[k] * math.sqrt(l2[k])), float(dist[k])
+    """(arc length of the closest point, distance to it) of one point onto a polyline of at
+    least 2 points, over every segment (the first of equally near ones; compiled: a query makes
+    about a thousand of these at 8-lane MaxD)."""
+    if len(path) < 2:
+        raise ValueError(f"a polyline to project onto needs at least 2 points, got {len(path)}")
+    x, y = np.asarray(xy, dtype=float).reshape(2)
+    return kernels.project_polyline(kernels.f64(path), float(x), float(y))
 
 
 def at_arc_length(path: np.ndarray, cum: np.ndarray, s: np.ndarray) -> np.ndarray:

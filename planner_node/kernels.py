@@ -390,6 +390,25 @@ def project(path, cum, pts):
 
 
 @njit(cache=True)
+def project_polyline(path, x, y):
+    """``confirmation.project``: (arc length of the closest point, distance to it) of the point
+    (x, y) over every segment of ``path`` (P >= 2; the first of equally near segments)."""
+    best_d, best_k, best_u, best_l2 = np.inf, 0, 0.0, 1.0
+    for k in range(path.shape[0] - 1):
+        ax, ay = path[k, 0], path[k, 1]
+        dx, dy = path[k + 1, 0] - ax, path[k + 1, 1] - ay
+        l2 = max(dx * dx + dy * dy, 1e-12)
+        u = min(max(((x - ax) * dx + (y - ay) * dy) / l2, 0.0), 1.0)
+        dist = math.hypot(x - (ax + u * dx), y - (ay + u * dy))
+        if dist < best_d:
+            best_d, best_k, best_u, best_l2 = dist, k, u, l2
+    s = 0.0
+    for k in range(best_k):
+        s += math.hypot(path[k + 1, 0] - path[k, 0], path[k + 1, 1] - path[k, 1])
+    return s + best_u * math.sqrt(best_l2), best_d
+
+
+@njit(cache=True)
 def nearest_vertex_distance(xy, paths):
     """(n, T) distance of each point of ``xy`` (n, T, 2) to the nearest vertex of its own path
     (``paths`` (n, P, 2)): the planner's lane-deviation check."""
@@ -599,6 +618,7 @@ def warm_up() -> None:
     points_along(path, np.zeros(t))
     project(path, np.array([0.0, 1.0]), np.zeros((t, 2)))
     nearest_vertex_distance(xy, path[None])
+    project_polyline(path, 0.5, 0.5)
     project_arc_length(path[None], xy)
     brake_ahead(np.ones(2), np.array([0.0, 1.0]), 2.0)
     per_step = np.zeros((1, t))

@@ -249,3 +249,26 @@ def test_add_blockers_folds_the_blockers_ceilings_into_the_floor_like_numpy():
     np.testing.assert_allclose(floor, want_floor, atol=1e-9)       # updated in place
     np.testing.assert_allclose(got, effective_ceiling(want_floor[None]), atol=1e-9)
     assert np.all(np.diff(got) >= 0)           # the future bounds the present: non-decreasing
+
+
+def test_project_polyline_is_the_numpy_projection_over_every_segment():
+    from planner_node.confirmation import project as confirm_project
+
+    def reference(path, xy):
+        a, d = path[:-1], np.diff(path, axis=0)
+        l2 = np.maximum((d * d).sum(1), 1e-12)
+        u = np.clip(((xy - a) * d).sum(1) / l2, 0.0, 1.0)
+        dist = np.hypot(*(xy - (a + u[:, None] * d)).T)
+        k = int(np.argmin(dist))
+        cum = np.concatenate([[0.0], np.cumsum(np.hypot(*d.T))])
+        return float(cum[k] + u[k] * math.sqrt(l2[k])), float(dist[k])
+
+    rng = np.random.default_rng(11)
+    for trial in range(300):
+        path = np.cumsum(rng.normal(size=(int(rng.integers(2, 60)), 2)), axis=0)
+        if trial % 5 == 0 and len(path) > 6:
+            path[3:5] = path[3]                  # a zero-length segment
+        xy = rng.normal(size=2) * 5
+        assert confirm_project(path, xy) == reference(path, xy)
+    with pytest.raises(ValueError, match="at least 2 points"):
+        confirm_project(np.zeros((1, 2)), np.zeros(2))
