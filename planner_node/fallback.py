@@ -243,6 +243,36 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
         return Bodies(centers, radius, corners), kernels.chunk_boxes(centers, radius + model.gap_m / 2,
                                                                      model.chunk_steps)
 
+    # Promotions walk vehicles again, and a vehicle walked again mostly meets the same ceilings
+    # and always has the same ladder: what depends only on the vehicle (and the ceiling) is kept.
+    followed: dict[tuple[int, bytes], list] = {}
+    ladders: dict[int, tuple] = {}
+
+    def follow_candidate(v: int, ceiling: np.ndarray, env) -> list:
+        """[s_rel, xy, (body, boxes) or None]: v's car-following profile under ``ceiling``."""
+        key = (v, ceiling.tobytes())
+        got = followed.get(key)
+        if got is None:
+            path, _, s0 = path_frame(v)
+            s_rel = yielding.follow_profile(v0_mps[v], v_limit_mps[v], None, ceiling, dt_s, follow, env)
+            xy = points_along(path, s0 + s_rel)
+            xy += start_xy[v] - xy[0]
+            got = followed[key] = [s_rel, xy, None]
+        return got
+
+    def ladder(v: int) -> tuple:
+        """(arc lengths, points, bodies, boxes) of v's stop-ladder profiles along ``paths[v]``."""
+        got = ladders.get(v)
+        if got is None:
+            s, _ = speed_profiles(v0_mps[v], v_limit_mps[v], t, dt_s, profiles)
+            prof = points_along(paths[v], s)
+            prof += (start_xy[v] - prof[:, :1])            # start exactly at the current position
+            pb = body_disks(prof, trajectory_headings(prof, np.full(len(prof), heading0_rad[v]),
+                                                      np.full(len(prof), length_m[v])),
+                            np.full(len(prof), length_m[v]), np.full(len(prof), width_m[v]), d)
+            got = ladders[v] = (s, prof, pb, chunk_boxes(pb, model))
+        return got
+
     def try_follow(v: int, k: int, committed: Bodies, committed_boxes) -> tuple | None:
         path, cum, s0 = path_frame(v)
         # a car-following policy of its own (not the rejected sample's speeds, which may wait for
@@ -259,9 +289,8 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
         stop_line = None
         soft_seen = np.zeros(0 if soft is None else soft.n, dtype=bool)
         for _ in range(follow_iters + 2):
-            s_rel = yielding.follow_profile(v0_mps[v], v_limit_mps[v], None, ceiling, dt_s, follow, env)
-            xy = points_along(path, s0 + s_rel)
-            xy += start_xy[v] - xy[0]
+            got = follow_candidate(v, ceiling, env)
+            s_rel, xy = got[0], got[1]
             if stop_line is None and blocks_box(v, xy, path, cum, s0, s_rel[-1]):
                 line = entry_m[v] - STOP_LINE_M
                 if max(v0_mps[v], 0.0) ** 2 / (2 * follow.decel_mps2) <= line:
@@ -269,7 +298,9 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
                     np.minimum(floor, line, out=floor)
                     ceiling = yielding.effective_ceiling(floor[None])
                     continue
-            body, boxes = one_body(xy, v)
+            if got[2] is None:
+                got[2] = one_body(xy, v)
+            body, boxes = got[2]
             hit = against_rows(body, boxes, committed, committed_boxes, model,
                                (store_glo[:k], store_ghi[:k]), every[:k])[0]
             s_hit = soft_hits(body, boxes, v)
@@ -405,14 +436,7 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
                 chosen_xy, chosen_bodies, chosen_boxes = got
                 src = SOURCE_FOLLOW
         if chosen_xy is None:
-            path = paths[v]
-            s, _ = speed_profiles(v0_mps[v], v_limit_mps[v], t, dt_s, profiles)
-            prof = points_along(path, s)
-            prof += (start_xy[v] - prof[:, :1])            # start exactly at the current position
-            pb = body_disks(prof, trajectory_headings(prof, np.full(len(prof), heading0_rad[v]),
-                                                      np.full(len(prof), length_m[v])),
-                            np.full(len(prof), length_m[v]), np.full(len(prof), width_m[v]), d)
-            pb_boxes = chunk_boxes(pb, model)
+            s, prof, pb, pb_boxes = ladder(v)
             hit_mat = against_rows(pb, pb_boxes, committed, committed_boxes, model,
                                    (store_glo[:k], store_ghi[:k]), every[:k])
             clear = np.nonzero(~hit_mat.any(axis=1))[0]
