@@ -337,8 +337,9 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
         store.radius[:n_obs] = obstacles.radius
         store.corners[:n_obs] = obstacles.corners
     owner = np.full(n_obs + n, -1)            # vehicle index of each committed row (-1 = obstacle)
-    every = np.arange(n_obs + n, dtype=np.int64)   # row indices; the walk's checks go straight to the
-    #                                                kernel (conflicts.against_rows): its arrays are float64
+    # every committed row's index: the walk's checks go straight to the kernel
+    # (conflicts.against_rows), which wants int64 rows and float64 arrays, as these are
+    every = np.arange(n_obs + n, dtype=np.int64)
     xy_out = np.array(candidates, dtype=float)
     source = np.full(n, SOURCE_SAMPLE)
     unresolved = np.zeros(n, dtype=bool)

@@ -10,8 +10,10 @@ rectangle gap) that clears it.
 
 Each kernel does what the numpy code it replaced did (named in its docstring), with the same
 formulas in the same order, so the plans are the same (on 12 recorded walks: the same choices,
-positions within 2e-14 m); ``tests/planner_node/test_kernels.py`` checks them against brute force
-over all pairs and steps with the numpy ``conflicts.rect_gap`` and against plain references.
+positions within 2e-14 m: libm's ``atan2``, used here, and numpy's vectorised ``arctan2`` differ
+in the last bit for a few per cent of arguments); ``tests/planner_node/test_kernels.py`` checks
+them against brute force over all pairs and steps with the numpy ``conflicts.rect_gap`` and
+against plain references.
 Compiled code is cached on disk next to this module (``cache=True``); the first call in a fresh
 checkout compiles (a few seconds), and ``warm_up()`` lets a node pay that before its first timed
 query.
