@@ -67,6 +67,7 @@ class PlannerConfig:
     box_rule: bool = True              # without reservations: no waiting inside the junction (fallback.py)
     box_free_speed_mps: float = 3.0    # box rule: ending the horizon inside slower than this is waiting
     protect_uncommitted: bool = True   # every uncommitted vehicle's hardest stop is an obstacle in the walk
+    leader_stop_check: bool = True     # a follower's plan leaves it able to stop behind its leader next query
     slow_obstacle_mps: float = 2.0     # protect_uncommitted=false: only those this slow (sessions 3-5)
     promotions_per_vehicle: float = 0.5  # fallback promotions per planned vehicle and query (at least 12)
     # path confirmation

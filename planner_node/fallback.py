@@ -15,6 +15,10 @@ or it already stands in another's way), the vehicle is promoted in front of the 
 conflicts with and the walk resumes from there, so those vehicles yield to it; after
 ``max_promotions`` the hardest stop is kept and the pair is reported unresolved.
 
+Across queries, a follower whose leader (the vehicle ahead on its lane) has committed keeps a
+candidate only where it can still stop behind the leader after what is executed before the next
+query (``leader``; see ``resolve``).
+
 By construction the committed set is pairwise conflict-free except for reported unresolved pairs;
 ``verify`` re-checks the whole set with ``detect_conflicts`` independently of the walk.
 """
@@ -144,7 +148,8 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
             entry_m: np.ndarray | None = None, exit_m: np.ndarray | None = None,
             slow_obstacle_mps: float = math.inf,
             box_free_speed_mps: float = BOX_FREE_SPEED_MPS,
-            hold_m: np.ndarray | None = None, assist: np.ndarray | None = None) -> Resolution:
+            hold_m: np.ndarray | None = None, assist: np.ndarray | None = None,
+            leader: np.ndarray | None = None, replan_steps: int = 4) -> Resolution:
     """See the module docstring. With ``follow`` and ``ref_paths`` (each vehicle's reference path),
     a vehicle whose sample is not clear first tries the car-following profile along its reference
     path behind the committed trajectories it runs into (``SOURCE_FOLLOW``, up to ``follow_iters``
@@ -174,7 +179,15 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
     as a fallback). The prior's samples from rest start slowly and accelerate later; re-planned
     every 0.4 s, only their slow start is ever executed, and a vehicle whose road was free stood
     for seconds; through the junction its samples crawled at 3-4 m/s while the vehicles that
-    hold for it waited (session 3)."""
+    hold for it waited (session 3).
+
+    ``leader`` (n,) int: the vehicle ahead of each vehicle on its lane (-1: none). A vehicle whose
+    leader has committed keeps a candidate only where, after ``replan_steps`` (what is executed
+    before the next query), its hardest stop from there still clears the leader's hardest stop
+    from the leader's committed state there (``keeps_leader``); the ladder prefers such profiles
+    and takes another only when none is. Without it a follower's clear sample could bring it, in
+    those steps, so close behind a slower leader that no plan of the next query could protect it
+    (session 8: an unresolved follower and a 1.39 m gap, 8-lane MaxD guidance only)."""
     n, t = candidates.shape[:2]
     d = model.disks_per_vehicle
     box = entry_m is not None and exit_m is not None and ref_paths is not None
@@ -271,6 +284,52 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
                                                       np.full(len(prof), length_m[v])),
                             np.full(len(prof), length_m[v]), np.full(len(prof), width_m[v]), d)
             got = ladders[v] = (s, prof, pb, chunk_boxes(pb, model))
+        return got
+
+    kk_re = min(max(int(replan_steps), 1), t - 2)
+    lead_of = None if leader is None or ref_paths is None else np.asarray(leader, dtype=int)
+    lead_hard: dict[int, tuple] = {}       # committed leader -> its hardest-stop continuation
+    own_hard: dict[tuple[int, int, bytes], bool] = {}
+    commits = np.zeros(n, dtype=int)      # how often each vehicle has committed (promotions re-walk)
+
+    def continuation(v: int, xy: np.ndarray) -> tuple[Bodies, tuple[np.ndarray, np.ndarray]]:
+        """Bodies and boxes of rows ``xy`` (m, T, 2) of vehicle v followed up to ``kk_re`` steps,
+        then braking along v's reference path with the hardest stop of the ladder."""
+        m = xy.shape[0]
+        out = np.array(xy, dtype=float)
+        v_re = np.hypot(*(xy[:, kk_re] - xy[:, kk_re - 1]).T) / dt_s
+        arcs = hardest_stop_arcs(v_re, t - kk_re, dt_s, profiles)
+        path, cum, _ = path_frame(v)
+        s_re = yielding.project(path, cum, xy[:, kk_re])[0]
+        for r in range(m):
+            pts = points_along(path, s_re[r] + arcs[r])
+            out[r, kk_re:] = pts + (xy[r, kk_re] - pts[0])
+        heads = trajectory_headings(out, np.full(m, heading0_rad[v]), np.full(m, length_m[v]))
+        bodies = body_disks(out, heads, np.full(m, length_m[v]), np.full(m, width_m[v]), d)
+        return bodies, chunk_boxes(bodies, model)
+
+    def keeps_leader(v: int, xy: np.ndarray) -> np.ndarray:
+        """(m,) bool: which rows of ``xy`` leave v, at the next query, able to stop behind its
+        committed leader braking as hard as it can (all True without a committed leader)."""
+        u = -1 if lead_of is None else int(lead_of[v])
+        if u < 0 or not done[u]:
+            return np.ones(xy.shape[0], dtype=bool)
+        got = lead_hard.get(u)
+        if got is None:
+            body, boxes = continuation(u, xy_out[u][None])
+            got = lead_hard[u] = (body, boxes, (boxes[0].min(axis=1), boxes[1].max(axis=1)))
+        mine, mine_boxes = continuation(v, xy)
+        return ~against_rows(mine, mine_boxes, got[0], got[1], model, got[2],
+                             np.zeros(1, dtype=np.int64))[:, 0]
+
+    def keeps_leader_one(v: int, xy: np.ndarray) -> bool:
+        u = -1 if lead_of is None else int(lead_of[v])
+        if u < 0 or not done[u]:
+            return True
+        key = (v, int(commits[u]), xy.tobytes())
+        got = own_hard.get(key)
+        if got is None:
+            got = own_hard[key] = bool(keeps_leader(v, xy[None])[0])
         return got
 
     def try_follow(v: int, k: int, committed: Bodies, committed_boxes) -> tuple | None:
@@ -422,20 +481,26 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
             if clear and soft is not None:
                 clear = soft_hits(single, (cand_lo[v:v + 1], cand_hi[v:v + 1]), v).size == 0
             if clear:
+                clear = keeps_leader_one(v, candidates[v])
+            if clear:
                 chosen_xy, chosen_bodies, src = candidates[v], single, SOURCE_SAMPLE
                 chosen_boxes = (cand_lo[v], cand_hi[v])
                 if assist is not None and assist[v] and follow is not None and ref_paths is not None:
                     got = try_follow(v, k, committed, committed_boxes)
                     kk = min(START_STEPS, t - 1)
-                    if got is not None and (np.hypot(*(got[0][kk] - got[0][0]))
-                                            > np.hypot(*(chosen_xy[kk] - chosen_xy[0])) + START_GAIN_M):
+                    faster = got is not None and (np.hypot(*(got[0][kk] - got[0][0]))
+                                                  > np.hypot(*(chosen_xy[kk] - chosen_xy[0])) + START_GAIN_M)
+                    if faster and keeps_leader_one(v, got[0]):
                         chosen_xy, chosen_bodies, chosen_boxes = got
                         src = SOURCE_FOLLOW
+        followed_anyway = None      # a clear car-following profile that does not keep the leader
         if chosen_xy is None and follow is not None and ref_paths is not None:
             got = try_follow(v, k, committed, committed_boxes)
-            if got is not None:
+            if got is not None and keeps_leader_one(v, got[0]):
                 chosen_xy, chosen_bodies, chosen_boxes = got
                 src = SOURCE_FOLLOW
+            elif got is not None:
+                followed_anyway = got
         if chosen_xy is None:
             s, prof, pb, pb_boxes = ladder(v)
             hit_mat = against_rows(pb, pb_boxes, committed, committed_boxes, model,
@@ -451,11 +516,20 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
                 if soft_clear.size:
                     clear = soft_clear
             if clear.size:
+                keep = keeps_leader(v, prof[clear])
+                if keep.any():
+                    clear = clear[keep]
+                elif followed_anyway is not None:
+                    clear = clear[:0]       # no profile keeps the leader: car-following, as before
+            if clear.size:
                 c = clear[0]
                 chosen_xy = prof[c]
                 chosen_bodies = pb.take(c)
                 chosen_boxes = (pb_boxes[0][c], pb_boxes[1][c])
                 src = SOURCE_YIELD
+            elif followed_anyway is not None:
+                chosen_xy, chosen_bodies, chosen_boxes = followed_anyway
+                src = SOURCE_FOLLOW
             else:
                 hard = len(prof) - 1
                 blockers = owner[:k][hit_mat[hard]]
@@ -483,6 +557,8 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
         store_glo[k], store_ghi[k] = chosen_boxes[0].min(axis=0), chosen_boxes[1].max(axis=0)
         owner[k] = v
         done[v] = True
+        lead_hard.pop(v, None)      # its continuation as a leader is that of this commitment
+        commits[v] += 1
         is_sample[k] = src == SOURCE_SAMPLE
         pos += 1
     return Resolution(xy=xy_out, source=source, unresolved=unresolved, promotions=promotions,

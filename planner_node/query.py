@@ -205,6 +205,20 @@ def follow_leaders(tasks: list[VehicleTask]) -> list[VehicleTask]:
     return out
 
 
+def lane_leaders(tasks: list[VehicleTask]) -> np.ndarray:
+    """(n,) index of the vehicle ahead of each vehicle on its lane (the next one closer to, or
+    further past, the junction entry, as in ``follow_leaders``), -1 for the first on a lane."""
+    out = np.full(len(tasks), -1, dtype=int)
+    by_lane: dict[str, list[int]] = {}
+    for b, task in enumerate(tasks):
+        by_lane.setdefault(task.state.lane_id, []).append(b)
+    for rows in by_lane.values():
+        rows.sort(key=lambda b: tasks[b].along_m)
+        for ahead, b in itertools.pairwise(rows):
+            out[b] = ahead
+    return out
+
+
 def cbs_time_left_s(cbs_budget_s: float, query_deadline_s: float, elapsed_s: float, n_vehicles: int,
                     tail_s_per_vehicle: tuple[float, ...]) -> tuple[float, bool]:
     """Seconds the CBS search may still take in a query ``elapsed_s`` old with ``n_vehicles``, and
@@ -480,7 +494,9 @@ class Planner:
                          slow_obstacle_mps=math.inf if cfg.protect_uncommitted else cfg.slow_obstacle_mps,
                          box_free_speed_mps=cfg.box_free_speed_mps,
                          hold_m=None if view is None else view.hold_m,
-                         assist=self._assist(tasks, view))
+                         assist=self._assist(tasks, view),
+                         leader=lane_leaders(tasks) if cfg.leader_stop_check else None,
+                         replan_steps=cfg.plan_every_steps)
         verified = fb.verify(res.xy, heading0, length, width, footprint, obstacles=obstacles)
         stages.append(("fallback_verify", (self.clock() - t0) * 1e3))
         outcome = self._outcome(snapshot, plan_id, tasks, res.xy, res.source, excluded, found,

@@ -194,3 +194,40 @@ def test_only_vehicles_left_in_a_conflict_are_reported_unresolved():
         in_conflict = set(found.i.tolist()) | set(found.j.tolist())
         assert set(np.nonzero(res.unresolved)[0].tolist()) <= in_conflict, f"crowd {seed}"
     assert promoted >= 10, "the crowds must exercise promotions for this test to mean anything"
+
+
+def _profile(x0, speeds):
+    """(T, 2) points along the x axis from x0 with the per-step speeds ``speeds`` (T - 1,)."""
+    return np.stack([x0 + np.concatenate([[0.0], np.cumsum(speeds) * DT]), np.zeros(T)], axis=1)
+
+
+def test_a_follower_sample_that_would_leave_it_unable_to_stop_behind_its_leader_is_not_taken():
+    """Session 8's unresolved follower: both samples are clear of each other over the whole
+    horizon (at least 1.9 m), but the follower's, faster for the 0.4 s executed before the next
+    query, ends 2.4 m behind the slower leader: from there its hardest stop comes within 1.6 m of
+    the leader's hardest stop, so no plan of the next query could protect it."""
+    tau = TT[1:]
+    v_lead = np.clip(4.0 + 2.0 * (tau - 0.4), 4.0, 10.0)                 # slow now, faster later
+    v_fol = np.where(tau < 0.4, 6.0, np.maximum(6.0 - 2.0 * (tau - 0.4), v_lead))
+    lead, fol = _profile(20.0, v_lead), _profile(11.8, v_fol)
+    heading0 = np.zeros(2)
+    assert verify(np.stack([lead, fol]), heading0, np.full(2, 5.0), np.full(2, 1.8), FootprintModel()) == 0
+    path = np.stack([np.arange(-50.0, 250.0), np.zeros(300)], axis=1)
+    kw = dict(ref_paths=[path, path], follow=FollowLimits())
+    plain = _resolve([lead, fol], [True, True], [path, path], [4.0, 6.0], heading0, [0, 1], **kw)
+    assert plain.source.tolist() == [SOURCE_SAMPLE, SOURCE_SAMPLE]
+    checked = _resolve([lead, fol], [True, True], [path, path], [4.0, 6.0], heading0, [0, 1],
+                       leader=np.array([-1, 0]), **kw)
+    assert checked.source[0] == SOURCE_SAMPLE and checked.source[1] != SOURCE_SAMPLE
+    assert not checked.unresolved.any()
+    assert verify(checked.xy, heading0, np.full(2, 5.0), np.full(2, 1.8), FootprintModel()) == 0
+    # what the follower executes before the next query leaves it able to stop behind the leader
+    # braking at 8 m/s^2 (1-D, bumper to bumper, with a few cm for the discrete stop)
+    x_f, x_l = checked.xy[1, 4, 0], checked.xy[0, 4, 0]
+    v_f = (checked.xy[1, 4, 0] - checked.xy[1, 3, 0]) / DT
+    v_l = (checked.xy[0, 4, 0] - checked.xy[0, 3, 0]) / DT
+    assert (x_l - 5.0 + v_l ** 2 / 16) - (x_f + v_f ** 2 / 16) >= 1.6 - 0.1
+    # and without a committed leader (the leader index points at nobody) nothing changes
+    alone = _resolve([lead, fol], [True, True], [path, path], [4.0, 6.0], heading0, [0, 1],
+                     leader=np.array([-1, -1]), **kw)
+    np.testing.assert_array_equal(alone.xy, plain.xy)
