@@ -308,6 +308,8 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
         bodies = body_disks(out, heads, np.full(m, length_m[v]), np.full(m, width_m[v]), d)
         return bodies, chunk_boxes(bodies, model)
 
+    own_cont: dict[tuple[int, bytes], tuple] = {}
+
     def keeps_leader(v: int, xy: np.ndarray) -> np.ndarray:
         """(m,) bool: which rows of ``xy`` leave v, at the next query, able to stop behind its
         committed leader braking as hard as it can (all True without a committed leader)."""
@@ -318,8 +320,11 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
         if got is None:
             body, boxes = continuation(u, xy_out[u][None])
             got = lead_hard[u] = (body, boxes, (boxes[0].min(axis=1), boxes[1].max(axis=1)))
-        mine, mine_boxes = continuation(v, xy)
-        return ~against_rows(mine, mine_boxes, got[0], got[1], model, got[2],
+        key = (v, xy.tobytes())         # v's own continuations do not depend on the leader
+        mine = own_cont.get(key)
+        if mine is None:
+            mine = own_cont[key] = continuation(v, xy)
+        return ~against_rows(mine[0], mine[1], got[0], got[1], model, got[2],
                              np.zeros(1, dtype=np.int64))[:, 0]
 
     def keeps_leader_one(v: int, xy: np.ndarray) -> bool:
@@ -516,7 +521,7 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
                 if soft_clear.size:
                     clear = soft_clear
             if clear.size:
-                keep = keeps_leader(v, prof[clear])
+                keep = keeps_leader(v, prof)[clear]     # all rows: the same key every visit
                 if keep.any():
                     clear = clear[keep]
                 elif followed_anyway is not None:
