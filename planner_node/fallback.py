@@ -287,6 +287,10 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
         return got
 
     kk_re = min(max(int(replan_steps), 1), t - 2)
+    # the ladder's last rows (speed_profiles' order): its emergency stops
+    n_ladder = (len(profiles.keep_going_accel_mps2) + len(profiles.slow_fractions)
+                + len(profiles.stop_decels_mps2) + len(profiles.emergency_decels_mps2))
+    emergency_rows = np.arange(n_ladder) >= n_ladder - len(profiles.emergency_decels_mps2)
     lead_of = None if leader is None or ref_paths is None else np.asarray(leader, dtype=int)
     lead_hard: dict[int, tuple] = {}       # committed leader -> its hardest-stop continuation
     own_hard: dict[tuple[int, int, bytes], bool] = {}
@@ -521,7 +525,10 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
                 if soft_clear.size:
                     clear = soft_clear
             if clear.size:
-                keep = keeps_leader(v, prof)[clear]     # all rows: the same key every visit
+                # all rows at once (the same key every visit); never an emergency stop for it: a
+                # vehicle braked at 8 m/s^2 in the junction at 13 m/s for this and drove on at 10
+                # m/s one query later (session 8, 4-lane MinD; read as 9 m/s^2 by the metric)
+                keep = (keeps_leader(v, prof) & ~emergency_rows)[clear]
                 if keep.any():
                     clear = clear[keep]
                 elif followed_anyway is not None:
