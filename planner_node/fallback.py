@@ -293,8 +293,6 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
     emergency_rows = np.arange(n_ladder) >= n_ladder - len(profiles.emergency_decels_mps2)
     lead_of = None if leader is None or ref_paths is None else np.asarray(leader, dtype=int)
     lead_hard: dict[int, tuple] = {}       # committed leader -> its hardest-stop continuation
-    own_hard: dict[tuple[int, int, bytes], bool] = {}
-    commits = np.zeros(n, dtype=int)      # how often each vehicle has committed (promotions re-walk)
 
     def continuation(v: int, xy: np.ndarray) -> tuple[Bodies, tuple[np.ndarray, np.ndarray]]:
         """Bodies and boxes of rows ``xy`` (m, T, 2) of vehicle v followed up to ``kk_re`` steps,
@@ -332,14 +330,7 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
                              np.zeros(1, dtype=np.int64))[:, 0]
 
     def keeps_leader_one(v: int, xy: np.ndarray) -> bool:
-        u = -1 if lead_of is None else int(lead_of[v])
-        if u < 0 or not done[u]:
-            return True
-        key = (v, int(commits[u]), xy.tobytes())
-        got = own_hard.get(key)
-        if got is None:
-            got = own_hard[key] = bool(keeps_leader(v, xy[None])[0])
-        return got
+        return bool(keeps_leader(v, xy[None])[0])
 
     def try_follow(v: int, k: int, committed: Bodies, committed_boxes) -> tuple | None:
         path, cum, s0 = path_frame(v)
@@ -570,7 +561,6 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
         owner[k] = v
         done[v] = True
         lead_hard.pop(v, None)      # its continuation as a leader is that of this commitment
-        commits[v] += 1
         is_sample[k] = src == SOURCE_SAMPLE
         pos += 1
     return Resolution(xy=xy_out, source=source, unresolved=unresolved, promotions=promotions,
