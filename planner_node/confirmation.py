@@ -23,6 +23,7 @@ first, then first come first served at the entry), used by the CBS split and the
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -233,6 +234,21 @@ class Confirmation:
     tasks: list[VehicleTask]
     excluded: list[Exclusion]
     released: list[VehicleState]
+
+
+def lane_leaders(tasks: list[VehicleTask]) -> np.ndarray:
+    """(n,) index of the vehicle ahead of each vehicle on its lane (the next one closer to, or
+    further past, the junction entry, as in ``planner_node.query.follow_leaders``), -1 for the
+    first on a lane. The reservations and the walk's ``leader_stop_check`` both use it."""
+    out = np.full(len(tasks), -1, dtype=int)
+    by_lane: dict[str, list[int]] = {}
+    for b, task in enumerate(tasks):
+        by_lane.setdefault(task.state.lane_id, []).append(b)
+    for rows in by_lane.values():
+        rows.sort(key=lambda b: tasks[b].along_m)
+        for ahead, b in itertools.pairwise(rows):
+            out[b] = ahead
+    return out
 
 
 def confirm(snapshot: StateSnapshot, index: MapIndex, settings: ConfirmationSettings) -> Confirmation:

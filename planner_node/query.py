@@ -28,7 +28,7 @@ from planner_node import cbs as cbs_mod
 from planner_node import fallback as fb
 from planner_node import holds, kernels
 from planner_node.config import PlannerConfig
-from planner_node.confirmation import Exclusion, MapIndex, VehicleTask, confirm, project
+from planner_node.confirmation import Exclusion, MapIndex, VehicleTask, confirm, lane_leaders, project
 from planner_node.conflicts import Bodies, body_disks, detect_conflicts, trajectory_headings
 from planner_node.lowlevel import LowLevelError, LowLevelPlanner, PlanningBatch, pad_disks
 from planner_node.phases import PhaseScheduler, compatibility, maximal_phases
@@ -202,20 +202,6 @@ def follow_leaders(tasks: list[VehicleTask]) -> list[VehicleTask]:
                     goal = path[min(len(path) - 1, round(travel))].copy()
                     out[b] = dataclasses.replace(task, goal_xy_m=goal)
             travel_prev = travel
-    return out
-
-
-def lane_leaders(tasks: list[VehicleTask]) -> np.ndarray:
-    """(n,) index of the vehicle ahead of each vehicle on its lane (the next one closer to, or
-    further past, the junction entry, as in ``follow_leaders``), -1 for the first on a lane."""
-    out = np.full(len(tasks), -1, dtype=int)
-    by_lane: dict[str, list[int]] = {}
-    for b, task in enumerate(tasks):
-        by_lane.setdefault(task.state.lane_id, []).append(b)
-    for rows in by_lane.values():
-        rows.sort(key=lambda b: tasks[b].along_m)
-        for ahead, b in itertools.pairwise(rows):
-            out[b] = ahead
     return out
 
 

@@ -52,7 +52,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner_node.confirmation import MapIndex, VehicleTask, at_arc_length, project
+from planner_node.confirmation import MapIndex, VehicleTask, at_arc_length, lane_leaders, project
 from planner_node.conflicts import rect_gap, trajectory_headings
 from planner_node.phases import PhaseScheduler
 
@@ -331,7 +331,7 @@ class Reservations:
             held = self._admitted.get(vid)
             if held is not None and held[1] != movement[b]:
                 self._admitted[vid] = (held[0], int(movement[b]))   # chain changed (lane change)
-        leader = _lane_leaders(tasks, u)
+        leader = lane_leaders(tasks)
         allowed = None
         revoked_now = 0
         if self.phases is not None:
@@ -584,22 +584,9 @@ def _travel_time_s(d_m: float, v_mps: float, a_mps2: float, cap_mps: float) -> f
 
 
 def _lane_followers(leader: np.ndarray) -> np.ndarray:
-    """Index of the nearest vehicle behind on the same lane (-1: none), from ``_lane_leaders``."""
+    """Index of the nearest vehicle behind on the same lane (-1: none), from ``lane_leaders``."""
     follower = np.full(len(leader), -1)
     for b, lead in enumerate(leader):
         if lead >= 0:
             follower[lead] = b
     return follower
-
-
-def _lane_leaders(tasks: list[VehicleTask], u: np.ndarray) -> np.ndarray:
-    """Index of the nearest vehicle ahead on the same lane (-1: none)."""
-    lead = np.full(len(tasks), -1)
-    by_lane: dict[str, list[int]] = {}
-    for b, task in enumerate(tasks):
-        by_lane.setdefault(task.state.lane_id, []).append(b)
-    for rows in by_lane.values():
-        rows.sort(key=lambda b: tasks[b].along_m)        # smaller arc length to the entry = ahead
-        for k in range(1, len(rows)):
-            lead[rows[k]] = rows[k - 1]
-    return lead
