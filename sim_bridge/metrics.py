@@ -1,7 +1,7 @@
 """Run metrics, the same code for every controller, computed only from StateSnapshots.
 
-Because the input is only ``StateSnapshot`` (plus the departed/arrived ids and the number of
-vehicles waiting to enter), the metrics of a run can be recomputed later from a recorded bag.
+Because the input is only ``StateSnapshot`` (plus the departed/arrived ids and the ids, or the
+number, of the vehicles waiting to enter), the metrics of a run can be recomputed later from a recorded bag.
 
 Definitions (docs/scenarios-and-metrics.md has the reasoning):
 - time loss (SUMO's definition): each step a vehicle is in the network it accumulates
@@ -10,6 +10,10 @@ Definitions (docs/scenarios-and-metrics.md has the reasoning):
   (time waiting to be inserted) is NOT part of it, as in SUMO's tripinfo.
 - depart delay: insertion time - planned depart time. A vehicle in the snapshot of step k was
   inserted at time ``(k - 1) * dt`` (SUMO inserts at the start of the step).
+- total delay: over every vehicle whose planned departure has passed (departed or still waiting
+  to enter), its depart delay (so far, for a waiting one) plus its time loss (so far); under
+  saturation this compares controllers fairly where time loss alone does not (a controller that
+  holds fewer vehicles inside the network moves their waiting from time loss to depart delay).
 - potential collisions: vehicle footprints are oriented rectangles (SUMO position = front bumper
   centre, heading, length, width); a pair whose rectangles are closer than ``gap_threshold_m``
   (1.5 m) is a violation, counted once per contiguous episode of that pair. Every pair counts
@@ -224,6 +228,7 @@ class RunMetrics:
     mean_time_loss_arrived_s: float    # arrived vehicles only (SUMO tripinfo without unfinished)
     mean_depart_delay_s: float         # departed vehicles
     mean_depart_delay_incl_waiting_s: float   # plus the vehicles still waiting (delay so far)
+    mean_total_delay_s: float          # depart delay + time loss, every vehicle due by now (see below)
     mean_speed_mps: float              # over all vehicle-steps (time average of eq. 4, weighted)
     throughput_veh_per_h: float
     gap_violations: int
@@ -292,6 +297,7 @@ class MetricsCollector:
         self._active = 0
         self._waiting = 0
         self._pending_ids: tuple[str, ...] = ()
+        self._pending_known = True
         self._time_s = 0.0
         self._close_pairs: set[tuple[str, str]] = set()
         self.gap_violations = 0
@@ -363,9 +369,11 @@ class MetricsCollector:
         if isinstance(pending, int):
             self._waiting = pending
             self._pending_ids = ()          # a bare count: the waiting vehicles' delays are unknown
+            self._pending_known = pending == 0
         else:
             self._pending_ids = tuple(pending)
             self._waiting = len(self._pending_ids)
+            self._pending_known = True
         if sumo_warnings is not None:
             self.add_sumo_warnings(sumo_warnings.emergency_braking, sumo_warnings.collisions)
 
@@ -475,6 +483,18 @@ class MetricsCollector:
         arrived = self._arrived_flag[:n]
         m = self.metadata
         simulated = self._time_s
+        waiting_delays = [max(0.0, simulated - self.planned[p])
+                          for p in self._pending_ids if p in self.planned]
+        depart_delays = np.asarray(self._depart_delay + waiting_delays)
+        # Delays of the vehicles still waiting are known only when the caller passed their ids; with
+        # a bare nonzero count (or no planned departures, as from a bag) both figures are NaN, never
+        # silently the departed vehicles' figure.
+        known = self._pending_known and bool(self.planned)
+        # Total delay: every vehicle whose planned departure has passed, departed or still waiting,
+        # with its depart delay plus its time loss so far (0 for a waiting one). Time loss alone
+        # rewards a controller that keeps vehicles out of the network; this figure does not.
+        due = len(self._depart_delay) + len(waiting_delays)
+        total = (float(loss.sum()) + float(depart_delays.sum())) / due if known and due else math.nan
         return RunMetrics(
             controller=m.controller, layout=m.layout, density=m.density, seed=m.seed,
             duration_s=m.duration_s, simulated_s=simulated,
@@ -482,8 +502,8 @@ class MetricsCollector:
             vehicles_active_at_end=self._active, vehicles_waiting_to_enter=self._waiting,
             mean_time_loss_s=_nanmean(loss), mean_time_loss_arrived_s=_nanmean(loss[arrived]),
             mean_depart_delay_s=_nanmean(np.asarray(self._depart_delay)),
-            mean_depart_delay_incl_waiting_s=_nanmean(np.asarray(self._depart_delay + [
-                max(0.0, simulated - self.planned[p]) for p in self._pending_ids if p in self.planned])),
+            mean_depart_delay_incl_waiting_s=_nanmean(depart_delays) if known else math.nan,
+            mean_total_delay_s=total,
             mean_speed_mps=self._speed_sum / self._speed_count if self._speed_count else math.nan,
             throughput_veh_per_h=self._arrived * 3600.0 / simulated if simulated > 0 else math.nan,
             gap_violations=self.gap_violations,

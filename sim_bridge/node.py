@@ -185,7 +185,7 @@ def build_bridge_node(sumo=None):
                     self._apply(outcome)
                 result = self.session.step()
                 snap = result.snapshot
-                self.metrics.update(snap, result.departed_ids, result.arrived_ids, result.pending,
+                self.metrics.update(snap, result.departed_ids, result.arrived_ids, result.pending_ids,
                                     result.sumo_warnings)
                 self.tracker.begin(
                     snap.step + 1, (v.id for v in snap.vehicles),

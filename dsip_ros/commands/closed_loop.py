@@ -18,6 +18,7 @@ import statistics
 from dsip_ros.commands.experiments import DENSITIES, LAYOUTS
 
 METRIC_KEYS = ("vehicles_departed", "vehicles_arrived", "mean_time_loss_s", "mean_depart_delay_s",
+               "mean_total_delay_s",
                "mean_speed_mps", "throughput_veh_per_h", "gap_violations", "min_gap_m",
                "abrupt_decelerations")
 

@@ -93,6 +93,7 @@ def plan_rows(args: argparse.Namespace) -> list[tuple[int, str, int, Variant]]:
 COLUMNS = (
     ("layout", "layout"), ("density", "density"), ("controller", "controller"), ("seed", "seed"),
     ("mean time loss s", "mean_time_loss_s"), ("mean depart delay s", "mean_depart_delay_s"),
+    ("mean total delay s", "mean_total_delay_s"),
     ("mean speed m/s", "mean_speed_mps"), ("throughput veh/h", "throughput_veh_per_h"),
     ("gap violations", "gap_violations"), ("abrupt decel.", "abrupt_decelerations"),
     ("planner p50/p99 ms", "planner_latency"), ("fallbacks", "fallbacks"),
@@ -103,7 +104,7 @@ def table_row(layout: int, density: str, seed: int, variant: Variant, metrics: d
     planner = metrics.get("planner") or {}
     lat = planner.get("planner_latency_ms") or metrics.get("planner_latency_ms")
     row = {"layout": layout, "density": density, "controller": variant.name, "seed": seed}
-    for _, key in COLUMNS[4:10]:
+    for _, key in COLUMNS[4:11]:
         row[key] = metrics.get(key)
     row["planner_latency"] = f"{lat['p50']:.0f}/{lat['p99']:.0f}" if lat else "-"
     dsip = variant.controller == "dsip"

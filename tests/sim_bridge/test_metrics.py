@@ -160,10 +160,30 @@ def test_depart_delay_throughput_waiting_and_speeds():
     mc.planned["b2"] = 1.4
     waiting = mc.result()
     assert waiting.mean_depart_delay_incl_waiting_s == pytest.approx((3.0 + 2.1 + (3.4 - 1.4)) / 3)
+    loss_a, loss_b = mc.time_loss_of("a"), mc.time_loss_of("b")
+    assert loss_a > 0 and loss_b > 0
+    assert waiting.mean_total_delay_s == pytest.approx((3.0 + loss_a + 2.1 + loss_b + (3.4 - 1.4)) / 3)
     assert r.mean_speed_mps == pytest.approx((4 + 6 + 2 + 2) / 4)
     assert r.throughput_veh_per_h == pytest.approx(1 * 3600 / 3.3)
     assert r.vehicles_active_at_end == 1
     assert r.mean_time_loss_arrived_s == pytest.approx(DT * (1 - 6.0 / 13.89))
+
+
+def test_waiting_delays_are_nan_when_only_a_count_of_waiting_vehicles_is_known():
+    mc = collector(planned_departures_s={"a": 0.0})
+    mc.update(snap(31, veh("a", 0, 0, speed=4.0)), departed_ids=["a"], pending=2)
+    r = mc.result()
+    assert r.vehicles_waiting_to_enter == 2
+    assert r.mean_depart_delay_s == pytest.approx(3.0)
+    assert math.isnan(r.mean_depart_delay_incl_waiting_s) and math.isnan(r.mean_total_delay_s)
+    mc.update(snap(32, veh("a", 0, 0, speed=4.0)), pending=0)                  # nobody waits: known again
+    assert mc.result().mean_total_delay_s == pytest.approx(3.0 + mc.time_loss_of("a"))
+
+
+def test_total_delay_is_nan_without_planned_departures():
+    mc = collector()
+    mc.update(snap(31, veh("a", 0, 0, speed=4.0)), departed_ids=["a"], pending=[])
+    assert math.isnan(mc.result().mean_total_delay_s)
 
 
 def test_abrupt_decelerations_count_episodes_of_the_executed_motion():
@@ -232,6 +252,7 @@ def test_json_has_the_issue_fields_and_nulls_for_nan():
     d = collector().result().with_wall_time(2.0).to_json_dict()
     for key in ("controller", "layout", "density", "seed", "duration_s", "vehicles_departed",
                 "vehicles_arrived", "vehicles_waiting_to_enter", "mean_time_loss_s", "mean_depart_delay_s",
+                "mean_depart_delay_incl_waiting_s", "mean_total_delay_s",
                 "mean_speed_mps", "throughput_veh_per_h", "gap_violations", "min_gap_m",
                 "abrupt_decelerations", "wall_time_s", "real_time_factor"):
         assert key in d

@@ -143,22 +143,31 @@ def test_time_loss_and_depart_delay_match_tripinfo(make_scenario, tmp_path):
         mc = MetricsCollector.for_session(s)
         for _ in range(1500):
             r = s.step()
-            mc.update(r.snapshot, r.departed_ids, r.arrived_ids, r.pending, r.sumo_warnings)
+            mc.update(r.snapshot, r.departed_ids, r.arrived_ids, r.pending_ids, r.sumo_warnings)
+        still_waiting = s.pending_departures()
     finally:
         s.close()
     root = ET.parse(tmp_path / "tripinfo.xml").getroot()
     compared = 0
     delays = []
+    totals = []                                                 # departDelay + timeLoss, waiting ones too
     for ti in root.iter("tripinfo"):
         vid = ti.get("id")
         if float(ti.get("depart", "-1")) < 0:
             continue                                            # never inserted
         assert mc.time_loss_of(vid) == pytest.approx(float(ti.get("timeLoss")), abs=0.05), vid
         delays.append(float(ti.get("departDelay")))
+        totals.append(float(ti.get("departDelay")) + float(ti.get("timeLoss")))
         compared += 1
     assert compared > 100
     result = mc.result()
     assert result.mean_depart_delay_s == pytest.approx(sum(delays) / len(delays), abs=1e-6)
+    # the vehicles still waiting to enter are not in tripinfo: their delay so far is now - planned
+    planned = files.planned_departures()
+    waiting = [result.simulated_s - planned[v] for v in still_waiting]
+    assert len(waiting) > 50                                    # 4-lane MedD saturates: the case that matters
+    expected = (sum(totals) + sum(waiting)) / (len(totals) + len(waiting))
+    assert result.mean_total_delay_s == pytest.approx(expected, abs=0.05)
 
 
 @pytest.mark.slow
