@@ -52,6 +52,7 @@ SUMMARY_FIELDS = (
     ("waiting to enter", "vehicles_waiting_to_enter", "{}"),
     ("mean time loss", "mean_time_loss_s", "{:.2f} s"),
     ("mean depart delay", "mean_depart_delay_s", "{:.2f} s"),
+    ("mean total delay", "mean_total_delay_s", "{:.2f} s"),
     ("mean speed", "mean_speed_mps", "{:.2f} m/s"),
     ("throughput", "throughput_veh_per_h", "{:.0f} veh/h"),
     ("gap violations (<1.5 m)", "gap_violations", "{}"),
