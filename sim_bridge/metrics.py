@@ -47,6 +47,7 @@ from dsip_ros.types import IntersectionMap, StateSnapshot
 GAP_THRESHOLD_M = 1.5
 ABRUPT_DECEL_MPS2 = 9.0
 TIMESERIES_PERIOD_S = 10.0
+MAX_EVENTS = 100           # abrupt-deceleration episodes listed by vehicle and time in the result
 # a reported speed this far from displacement / dt marks a vehicle as placed (its displacement is its
 # speed from then on). SUMO-driven cars reach ~0.34 m/s at lane transitions (lane lengths differ from
 # their shape lengths; 4- and 8-lane MedD) and then count as placed too, which is harmless: their
@@ -238,6 +239,9 @@ class RunMetrics:
     max_decel_mps2: float              # largest executed deceleration seen (nan before two steps)
     sumo_emergency_braking_warnings: int
     sumo_collisions: int
+    # the first MAX_EVENTS abrupt-deceleration episodes: (vehicle id, time s, deceleration m/s^2),
+    # so a count above 0 can be traced to a vehicle and a moment (SUMO's log, a recorded bag)
+    abrupt_deceleration_events: tuple[tuple[str, float, float], ...] = ()
     wall_time_s: float = math.nan      # filled by the caller
     real_time_factor: float = math.nan
 
@@ -304,6 +308,7 @@ class MetricsCollector:
         self.gap_violations_in_junction = 0
         self.min_gap_m = math.inf
         self.abrupt_decelerations = 0
+        self.abrupt_events: list[tuple[str, float, float]] = []
         self.max_decel_mps2 = -math.inf
         self.sumo_emergency_braking = 0
         self.sumo_collisions = 0
@@ -421,7 +426,10 @@ class MetricsCollector:
             self._prev_moved[slots] = moved_mps
             # ">= threshold" up to float noise: SUMO brakes at exactly emergencyDecel and warns for it
             abrupt_now = np.nan_to_num(decel, nan=0.0) >= self.abrupt_decel_mps2 - 1e-6
-            self.abrupt_decelerations += int((abrupt_now & ~self._abrupt[slots]).sum())
+            starts = abrupt_now & ~self._abrupt[slots]
+            self.abrupt_decelerations += int(starts.sum())
+            for k in np.flatnonzero(starts)[:max(0, MAX_EVENTS - len(self.abrupt_events))].tolist():
+                self.abrupt_events.append((ids[k], round(snapshot.time_s, 6), round(float(decel[k]), 3)))
             if np.isfinite(decel).any():
                 self.max_decel_mps2 = max(self.max_decel_mps2, float(np.nanmax(decel)))
             self._abrupt[slots] = abrupt_now
@@ -510,6 +518,7 @@ class MetricsCollector:
             gap_violations_in_junction=self.gap_violations_in_junction,
             min_gap_m=self.min_gap_m if math.isfinite(self.min_gap_m) else math.nan,
             abrupt_decelerations=self.abrupt_decelerations,
+            abrupt_deceleration_events=tuple(self.abrupt_events),
             max_decel_mps2=self.max_decel_mps2 if math.isfinite(self.max_decel_mps2) else math.nan,
             sumo_emergency_braking_warnings=self.sumo_emergency_braking,
             sumo_collisions=self.sumo_collisions,

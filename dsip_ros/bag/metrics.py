@@ -5,8 +5,9 @@ What the bag provides: every ``VehicleStateArray`` (-> ``StateSnapshot`` via
 uses the same v_allowed as the live run) and the run's custom data (controller, layout, density,
 seed, duration_s). Departures and arrivals are the ids that appear in / vanish from consecutive
 snapshots (teleports are off, so a vanished vehicle arrived).
-Not in a bag: planned departure times (so ``mean_depart_delay_s`` is NaN), vehicles still waiting
-to enter (0) and SUMO's own warning counts (0).
+Not in a bag: planned departure times (so ``mean_depart_delay_s``, its incl.-waiting form and
+``mean_total_delay_s`` are NaN), vehicles still waiting to enter (0) and SUMO's own warning
+counts (0).
 """
 
 from __future__ import annotations

@@ -195,6 +195,24 @@ def test_abrupt_decelerations_count_episodes_of_the_executed_motion():
     r = mc.result()
     assert r.abrupt_decelerations == 2       # 10->8.9->7.8 is one episode, 7.7->6.0 another
     assert r.max_decel_mps2 == pytest.approx(17.0)
+    # each episode is listed once, at its first step, with the vehicle and its deceleration
+    assert [(e[0], e[1]) for e in r.abrupt_deceleration_events] == [("a", pytest.approx(0.2)),
+                                                                     ("a", pytest.approx(0.5))]
+    assert [e[2] for e in r.abrupt_deceleration_events] == [pytest.approx(11.0), pytest.approx(17.0)]
+    assert r.to_json_dict()["abrupt_deceleration_events"][1][0] == "a"
+
+
+def test_abrupt_deceleration_events_are_capped_but_all_episodes_counted(monkeypatch):
+    import sim_bridge.metrics as metrics_module
+
+    monkeypatch.setattr(metrics_module, "MAX_EVENTS", 1)
+    mc = collector()
+    x = 0.0
+    for k, v in enumerate([10.0, 8.9, 8.9, 7.0], start=1):
+        x += v * DT
+        mc.update(snap(k, veh("a", x, 0, speed=v)))
+    r = mc.result()
+    assert r.abrupt_decelerations == 2 and len(r.abrupt_deceleration_events) == 1
 
 
 def test_displacement_noise_of_sumo_positions_is_not_a_deceleration():
