@@ -150,7 +150,7 @@ def test_time_loss_and_depart_delay_match_tripinfo(make_scenario, tmp_path):
     root = ET.parse(tmp_path / "tripinfo.xml").getroot()
     compared = 0
     delays = []
-    totals = []                                                 # departDelay + timeLoss, waiting ones too
+    totals = []                                                 # departDelay + timeLoss per inserted vehicle
     for ti in root.iter("tripinfo"):
         vid = ti.get("id")
         if float(ti.get("depart", "-1")) < 0:
