@@ -13,7 +13,11 @@ lane chain that reaches the route's last edge. A vehicle failing any check is EX
 Vehicles more than ``release_after_m`` (25 m) into the LAST edge of their route are not planned:
 they are released to SUMO, which drives them out of the network (a planned trajectory would have
 to end at the map boundary, where the vehicle would never leave its route), and kept as
-constant-velocity obstacles for the vehicles behind them (``released``).
+constant-velocity obstacles for the vehicles behind them (``released``; braking ones, closer to
+the vehicle ahead than ``BRAKE_PREDICTION_HEADWAY_S`` wants, predicted braking to a stop). A
+vehicle that SUMO's car-following would have to brake harder than ``release_max_brake_mps2``
+right after the release (``planner_node.handover``) is planned further instead (``held``), and
+released anyway once ``release_by_m`` into the edge (``close_releases``, counted).
 
 Output per planned vehicle: a ``VehicleTask`` with the reference path ahead (starting at its
 position), the horizon goal (where it would be accelerating to the speed limit along the path,
@@ -24,12 +28,14 @@ first, then first come first served at the entry), used by the CBS split and the
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from dsip_ros.types import IntersectionMap, LaneShape, StateSnapshot, VehicleState
 from planner_node import kernels
+from planner_node.handover import RELEASE_MAX_BRAKE_MPS2, SUMO_MIN_GAP_M, ExitGap, handover_brake_mps2
 
 EXCLUDE_NON_FINITE = "non_finite_state"
 EXCLUDE_UNKNOWN_LANE = "unknown_lane"
@@ -38,6 +44,10 @@ EXCLUDE_OFF_LANE = "off_lane"
 EXCLUDE_BAD_ROUTE = "bad_route"
 EXCLUDE_NO_PATH = "no_path_to_destination"
 EXCLUDE_DUPLICATE = "duplicate_id"
+
+# a released vehicle closer to the vehicle ahead than minGap + this x its speed is predicted braking
+# to a stop (conservative: wider than SUMO's tau of released vehicles, planner_node.handover)
+BRAKE_PREDICTION_HEADWAY_S = 0.3
 
 PRIORITY_DECEL_MPS2 = 3.0
 INSIDE_PRIORITY_OFFSET_M = 1.0e4
@@ -63,6 +73,8 @@ class ConfirmationSettings:
     accel_mps2: float = 1.5          # horizon goals: the prior's training accel (progress_goal)
     horizon_s: float = 6.3
     release_after_m: float = 25.0    # distance into the last edge after which SUMO drives a vehicle
+    release_by_m: float = 60.0       # ... at the latest, even where SUMO would brake it hard (counted)
+    release_max_brake_mps2: float = RELEASE_MAX_BRAKE_MPS2   # braking a release may hand SUMO
 
     def __post_init__(self) -> None:
         for name in ("path_spacing_m", "path_reach_m", "horizon_s"):
@@ -70,6 +82,12 @@ class ConfirmationSettings:
                 raise ValueError(f"ConfirmationSettings.{name} must be > 0, got {getattr(self, name)}")
         if self.map_margin_m < 0 or self.lane_tolerance_m < 0 or self.accel_mps2 < 0:
             raise ValueError("margins, tolerances and acceleration must be >= 0")
+        if not 0 <= self.release_after_m <= self.release_by_m:
+            raise ValueError(f"ConfirmationSettings needs 0 <= release_after_m <= release_by_m, got "
+                             f"{self.release_after_m} and {self.release_by_m}")
+        if not self.release_max_brake_mps2 >= 0:
+            raise ValueError(f"ConfirmationSettings.release_max_brake_mps2 must be >= 0, got "
+                             f"{self.release_max_brake_mps2}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -234,6 +252,45 @@ class Confirmation:
     tasks: list[VehicleTask]
     excluded: list[Exclusion]
     released: list[VehicleState]
+    released_braking: frozenset[str] = frozenset()  # of the released: predicted braking to a stop
+    held: tuple[str, ...] = ()            # past release_after_m, planned on: SUMO would brake them hard
+    close_releases: tuple[str, ...] = ()  # released at release_by_m although SUMO will brake them hard
+
+
+def exit_gaps(vehicles: tuple[VehicleState, ...], index: MapIndex) -> dict[str, ExitGap]:
+    """Every vehicle on the last edge of its route, off the junction: how far into its lane it is,
+    the gap to the vehicle ahead on that lane and that vehicle's speed (first of duplicate ids)."""
+    exiting: set[str] = set()
+    lanes: set[str] = set()
+    for v in vehicles:
+        lane = index.lanes.get(v.lane_id)
+        if (lane is None or v.lane_id.startswith(":") or not v.route_edges
+                or lane.edge_id != v.route_edges[-1]):
+            continue
+        exiting.add(v.id)
+        lanes.add(v.lane_id)
+    by_lane: dict[str, list[tuple[float, VehicleState]]] = {}
+    seen: set[str] = set()
+    for v in vehicles:
+        if v.lane_id not in lanes or v.id in seen or not (math.isfinite(v.x_m) and math.isfinite(v.y_m)):
+            continue
+        seen.add(v.id)
+        center = index.centerlines[v.lane_id]
+        if len(center) >= 2:
+            by_lane.setdefault(v.lane_id, []).append((project(center, np.array([v.x_m, v.y_m]))[0], v))
+    out: dict[str, ExitGap] = {}
+    for rows in by_lane.values():
+        rows.sort(key=lambda r: r[0])
+        for k, (s, v) in enumerate(rows):
+            if v.id not in exiting:
+                continue
+            if k + 1 < len(rows):
+                s_front, front = rows[k + 1]
+                speed = front.speed_mps if math.isfinite(front.speed_mps) else 0.0
+                out[v.id] = ExitGap(s, s_front - front.length_m - s, max(speed, 0.0))
+            else:
+                out[v.id] = ExitGap(s, math.inf, math.inf)
+    return out
 
 
 def lane_leaders(tasks: list[VehicleTask]) -> np.ndarray:
@@ -251,10 +308,17 @@ def lane_leaders(tasks: list[VehicleTask]) -> np.ndarray:
     return out
 
 
-def confirm(snapshot: StateSnapshot, index: MapIndex, settings: ConfirmationSettings) -> Confirmation:
+def confirm(snapshot: StateSnapshot, index: MapIndex, settings: ConfirmationSettings,
+            released_before: frozenset[str] = frozenset()) -> Confirmation:
+    """See the module docstring. ``released_before``: ids released by an earlier query, which stay
+    released (SUMO keeps them; a release is never taken back)."""
     tasks: list[VehicleTask] = []
     excluded: list[Exclusion] = []
     released: list[VehicleState] = []
+    braking: set[str] = set()
+    held: list[str] = []
+    close: list[str] = []
+    gaps = exit_gaps(snapshot.vehicles, index)
     seen: set[str] = set()
     min_x, min_y, max_x, max_y = index.bounds
     m = settings.map_margin_m
@@ -286,9 +350,20 @@ def confirm(snapshot: StateSnapshot, index: MapIndex, settings: ConfirmationSett
         # released only once straight on its exit lane (the constant-velocity prediction holds)
         on_last = (not st.lane_id.startswith(":") and lane.edge_id == st.route_edges[-1]
                    and len(st.route_edges) > 1)
-        if on_last and (len(center) < 2 or project(center, xy)[0] >= settings.release_after_m):
-            released.append(st)
-            continue
+        gap = gaps.get(st.id) if on_last else None
+        if on_last and (gap is None or gap.into_lane_m >= settings.release_after_m):
+            brake = (0.0 if gap is None or st.id in released_before
+                     else handover_brake_mps2(gap, st.speed_mps, snapshot.step_length_s))
+            hard = brake > settings.release_max_brake_mps2
+            if not hard or gap.into_lane_m >= settings.release_by_m:
+                released.append(st)
+                if hard:
+                    close.append(st.id)
+                if gap is not None and gap.gap_m < (SUMO_MIN_GAP_M + BRAKE_PREDICTION_HEADWAY_S
+                                                    * max(st.speed_mps, 0.0)):
+                    braking.add(st.id)
+                continue
+            held.append(st.id)
         chain = index.chain_for(st.lane_id, tuple(st.route_edges), st.route_index)
         if chain is None:
             excluded.append(Exclusion(st.id, EXCLUDE_NO_PATH, st))
@@ -320,4 +395,5 @@ def confirm(snapshot: StateSnapshot, index: MapIndex, settings: ConfirmationSett
             exit_m=float(chain.exit_s - s0),
             lanes=chain.lanes,
         ))
-    return Confirmation(tasks=tasks, excluded=excluded, released=released)
+    return Confirmation(tasks=tasks, excluded=excluded, released=released,
+                        released_braking=frozenset(braking), held=tuple(held), close_releases=tuple(close))

@@ -51,6 +51,8 @@ class PlannerStats:
         self.unresolved = 0
         self.budget_exceeded = 0
         self.deadline_cuts = 0
+        self.release_holds = 0
+        self.close_releases = 0
         self.verified_conflicts = 0
         self.excluded = Counter()
         self.vehicles_planned: list[int] = []
@@ -76,6 +78,8 @@ class PlannerStats:
         self.unresolved += len(report.unresolved_ids)
         self.budget_exceeded += int(report.budget_exceeded)
         self.deadline_cuts += int(report.deadline_cut)
+        self.release_holds += report.release_holds
+        self.close_releases += report.close_releases
         self.verified_conflicts += report.verified_conflicts
         self.vehicles_planned.append(report.vehicles_planned)
         for e in report.excluded:
@@ -109,6 +113,10 @@ class PlannerStats:
             # queries whose CBS search query_deadline_s ended early, to leave the walk its time
             "deadline_cut_queries": self.deadline_cuts,
             "query_deadline_s": config.query_deadline_s,
+            # the handover to SUMO (planner_node.handover): vehicle-queries planned on past the release
+            # point because SUMO would have braked them hard, and releases made anyway at the last point
+            "release_holds": self.release_holds,
+            "close_releases": self.close_releases,
             "excluded_by_reason": dict(self.excluded),
             "bad_messages": self.bad_messages,
             "vehicles_planned_mean": float(np.mean(self.vehicles_planned)) if self.vehicles_planned else 0.0,

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import collections
 import dataclasses
-import itertools
 import math
 import time
 from collections.abc import Callable
@@ -28,8 +27,9 @@ from planner_node import cbs as cbs_mod
 from planner_node import fallback as fb
 from planner_node import holds, kernels
 from planner_node.config import PlannerConfig
-from planner_node.confirmation import Exclusion, MapIndex, VehicleTask, confirm, lane_leaders, project
+from planner_node.confirmation import Confirmation, Exclusion, MapIndex, VehicleTask, confirm, lane_leaders
 from planner_node.conflicts import Bodies, body_disks, detect_conflicts, trajectory_headings
+from planner_node.handover import SUMO_DECEL_MPS2
 from planner_node.lowlevel import LowLevelError, LowLevelPlanner, PlanningBatch, pad_disks
 from planner_node.phases import PhaseScheduler, compatibility, maximal_phases
 from planner_node.refine import refine
@@ -75,6 +75,8 @@ class QueryReport:
     stage_ms: tuple[tuple[str, float], ...] = field(default_factory=tuple)
     cbs_budget_ms: float = math.inf  # what the CBS search was given (inf: no wall-clock budget, or no CBS)
     deadline_cut: bool = False       # query_deadline_s shortened it (PlannerConfig)
+    release_holds: int = 0          # vehicles planned on past the release point: SUMO would brake them hard
+    close_releases: int = 0         # vehicles released at the last point although SUMO will brake them hard
 
     @property
     def fallbacks(self) -> int:
@@ -96,37 +98,6 @@ def _cv_prediction(state: t.VehicleState, n_points: int, dt_s: float, decel_mps2
         tt = np.minimum(tt, v / decel_mps2)
     k = v * tt - 0.5 * decel_mps2 * tt * tt
     return np.stack([state.x_m + k * np.cos(h), state.y_m + k * np.sin(h)], axis=-1)
-
-
-SUMO_DECEL_MPS2 = 4.5        # SUMO's passenger deceleration (Krauss brakes a released vehicle at most this)
-SUMO_MIN_GAP_M = 1.5         # minGap and tau of released vehicles (sim_bridge.session): the gap SUMO's
-SUMO_TAU_S = 0.3             # car-following wants behind the vehicle ahead
-
-
-def sumo_will_brake(released: list[t.VehicleState], vehicles: tuple[t.VehicleState, ...],
-                    index: MapIndex) -> frozenset[str]:
-    """Released vehicles closer to the vehicle ahead on their lane than SUMO's car-following wants
-    (minGap + tau v): SUMO will brake them, so they are predicted braking, not at constant speed.
-    Session 3: platoons leaving the junction at 13 m/s with 2-3 m gaps were released to SUMO,
-    which braked them; the planned vehicle behind, predicting constant speed, could not stop."""
-    if not released:
-        return frozenset()
-    by_lane: dict[str, list[tuple[float, t.VehicleState]]] = {}
-    for v in vehicles:
-        center = index.centerlines.get(v.lane_id)
-        if center is None or len(center) < 2 or not (np.isfinite(v.x_m) and np.isfinite(v.y_m)):
-            continue
-        by_lane.setdefault(v.lane_id, []).append((project(center, np.array([v.x_m, v.y_m]))[0], v))
-    ids = {v.id for v in released}
-    out = set()
-    for rows in by_lane.values():
-        rows.sort(key=lambda r: r[0])
-        for (s_back, back), (s_front, front) in itertools.pairwise(rows):
-            if back.id in ids:
-                gap = s_front - front.length_m - s_back
-                if gap < SUMO_MIN_GAP_M + SUMO_TAU_S * max(back.speed_mps, 0.0):
-                    out.add(back.id)
-    return frozenset(out)
 
 
 PAST_JUNCTION_KEY = -2.0e6   # priority keys: vehicles past the junction, then the admitted, then the rest
@@ -233,6 +204,7 @@ class Planner:
         self.index: MapIndex | None = None
         self._prev: dict[str, tuple[float, np.ndarray]] = {}    # id -> (start time, (T, 2) points)
         self._next_plan_id = 1
+        self._released: frozenset[str] = frozenset()     # vehicles released to SUMO by earlier queries
         self.fallbacks_total = 0
         self.queries = 0
         self._footprint = config.footprint()
@@ -379,7 +351,9 @@ class Planner:
         t_start = self.clock()
         stages: list[tuple[str, float]] = []
         snapshot = self._displacement_speeds(snapshot)
-        confirmed = confirm(snapshot, self.index, cfg.confirmation())
+        confirmed = confirm(snapshot, self.index, cfg.confirmation(), released_before=self._released)
+        # a release is never taken back; ids no longer in the states drop out
+        self._released = frozenset(s.id for s in confirmed.released)
         tasks, excluded = confirmed.tasks, confirmed.excluded
         view = None
         free_hold = None        # hold_splice: the hold lines of the vehicles that keep their free goal
@@ -395,9 +369,8 @@ class Planner:
         box = cfg.box_rule and view is None
         n = len(tasks)
         n_pts = cfg.horizon_points
-        braking = sumo_will_brake(confirmed.released, snapshot.vehicles, self.index)
         obstacles = self._obstacles([e.state for e in excluded if e.state is not None] + confirmed.released,
-                                    braking=braking)
+                                    braking=confirmed.released_braking)
         stages.append(("confirm", (self.clock() - t_start) * 1e3))
         plan_id = self._next_plan_id
         self._next_plan_id += 1
@@ -405,7 +378,8 @@ class Planner:
         if n == 0:
             self._prev = {}
             return self._outcome(snapshot, plan_id, [], np.zeros((0, n_pts, 2)), np.zeros(0, int),
-                                 excluded, 0, 0, 0, 0, False, 0, np.zeros(0, bool), stages, t_start)
+                                 excluded, 0, 0, 0, 0, False, 0, np.zeros(0, bool), stages, t_start,
+                                 handover=confirmed)
         heading0 = np.array([task.state.heading_rad for task in tasks])
         length = np.array([task.state.length_m for task in tasks])
         width = np.array([task.state.width_m for task in tasks])
@@ -489,7 +463,7 @@ class Planner:
                                 max(0, found - verified), expanded, calls, budget_exceeded, verified,
                                 res.unresolved, stages, t_start, view,
                                 free_goal=None if free_hold is None else np.isfinite(free_hold),
-                                cbs_budget_s=cbs_budget_s, deadline_cut=cut)
+                                cbs_budget_s=cbs_budget_s, deadline_cut=cut, handover=confirmed)
         self._tail_s_per_vehicle.append((self.clock() - t_tail) / n)
         return outcome
 
@@ -529,7 +503,8 @@ class Planner:
                  calls: int, budget_exceeded: bool, verified: int, unresolved: np.ndarray,
                  stages: list[tuple[str, float]], t_start: float,
                  view: ReservationView | None = None, free_goal: np.ndarray | None = None,
-                 cbs_budget_s: float = math.inf, deadline_cut: bool = False) -> QueryOutcome:
+                 cbs_budget_s: float = math.inf, deadline_cut: bool = False,
+                 handover: Confirmation | None = None) -> QueryOutcome:
         cfg = self.config
         trajs = []
         prev: dict[str, tuple[float, np.ndarray]] = {}
@@ -578,6 +553,8 @@ class Planner:
             stage_ms=tuple(stages),
             cbs_budget_ms=cbs_budget_s * 1e3,
             deadline_cut=deadline_cut,
+            release_holds=0 if handover is None else len(handover.held),
+            close_releases=0 if handover is None else len(handover.close_releases),
         )
         plan = t.Plan(plan_id=plan_id, step=snapshot.step, time_s=snapshot.time_s, trajectories=tuple(trajs))
         return QueryOutcome(plan=plan, report=report)

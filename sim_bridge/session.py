@@ -44,7 +44,9 @@ _ACTIVE_SESSION: SumoSession | None = None
 
 DEFAULT_LANE_CHANGE_MODE = 0b011001010101   # SUMO's default (1621)
 MANAGED_LANE_CHANGE_MODE = 0
-RELEASED_TAU_S = 0.3                          # car-following of released (planner-driven before) vehicles
+# car-following of released (planner-driven before) vehicles; planner_node.handover plans with the same
+# two numbers (SUMO_TAU_S, SUMO_MIN_GAP_M), so that it releases a vehicle only where they do not brake it hard
+RELEASED_TAU_S = 0.1                          # = the step length: SUMO's shortest collision-free headway
 RELEASED_MIN_GAP_M = 1.5                      # the planner's clearance
 KEEP_ROUTE_EXACT = 3
 MATCH_THRESHOLD_M = 10.0
@@ -320,7 +322,8 @@ class SumoSession:
                     # a released vehicle is still a connected automated vehicle: SUMO's car-following
                     # keeps the short headway it was planned with (with the vType's tau = 1 s and
                     # minGap = 2.5 m, Krauss emergency-braked platoons leaving the junction at
-                    # 13 m/s with 2-3 m gaps on release, session 3)
+                    # 13 m/s with 2-3 m gaps on release, session 3; with tau = 0.3 s still below
+                    # 2.5 m at 13 m/s, which the plans' gaps can be)
                     sumo.vehicle.setTau(vid, RELEASED_TAU_S)
                     sumo.vehicle.setMinGap(vid, RELEASED_MIN_GAP_M)
                     # SUMO's own speed of a vehicle placed by moveToXY lags the placements (it never

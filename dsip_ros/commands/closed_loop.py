@@ -19,7 +19,7 @@ from dsip_ros.commands.experiments import DENSITIES, LAYOUTS
 
 METRIC_KEYS = ("vehicles_departed", "vehicles_arrived", "mean_time_loss_s", "mean_depart_delay_s",
                "mean_total_delay_s",
-               "mean_speed_mps", "throughput_veh_per_h", "gap_violations", "min_gap_m",
+               "mean_speed_mps", "throughput_veh_per_h", "gap_violations", "min_gap_m", "max_decel_mps2",
                "abrupt_decelerations")
 
 
@@ -116,6 +116,8 @@ def run_closed_loop_verb(args: argparse.Namespace) -> int:
             "revoked_admissions": summary["reservation_revoked_admissions"],
             "hold_free_goals": summary["hold_free_goals"],
             "hold_free_goal_samples": summary["hold_free_goal_samples"],
+            "release_holds": summary["release_holds"],
+            "close_releases": summary["close_releases"],
         },
         "wall_s": round(result.wall_s, 1),
     }

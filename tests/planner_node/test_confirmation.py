@@ -75,3 +75,49 @@ def test_vehicle_inside_the_junction_and_on_exit_lane():
     assert priority_key(-1.0, 0.0) < priority_key(30.0, 13.89) < priority_key(1.0, 0.0)
     # on its route's last edge: released to SUMO (drives it out), an obstacle for the others
     assert [s.id for s in released] == ["x"]
+
+
+def _on_exit(vid: str, x: float, speed: float = 13.0):
+    return dataclasses.replace(west(vid, x, speed), lane_id="e_0", route_index=1)
+
+
+def test_a_vehicle_sumo_would_brake_hard_is_planned_on_past_the_release_point():
+    # e_0 starts at x = 5; "close" is 43 m into it, 1.6 m (bumper to bumper) behind "lead", both at
+    # 13 m/s: Krauss (tau 0.1 s, minGap 1.5 m) would brake it at about 4 m/s^2 right away
+    lead, close = _on_exit("lead", 53.0), _on_exit("close", 46.4)
+    ok = _on_exit("ok", 35.0)           # 6.4 m behind "close": released as before
+    c = confirm(snapshot(lead, close, ok), MapIndex(crossing_map()), ConfirmationSettings())
+    assert [s.id for s in c.released] == ["lead", "ok"]
+    assert [task.state.id for task in c.tasks] == ["close"]
+    assert c.held == ("close",) and c.close_releases == ()
+    assert c.released_braking == frozenset()     # 6.4 m >= 1.5 + 0.3 x 13 (the prediction's headway)
+    # closing on a slower leader with a gap that would do at the same speed: held as well
+    slow, fast = _on_exit("slow", 53.0, 6.0), _on_exit("fast", 42.0, 13.0)
+    c = confirm(snapshot(slow, fast), MapIndex(crossing_map()), ConfirmationSettings())
+    assert c.held == ("fast",) and [s.id for s in c.released] == ["slow"]
+
+
+def test_at_release_by_m_it_is_released_anyway_counted_and_predicted_braking():
+    lead, close = _on_exit("lead", 75.0), _on_exit("close", 68.4)   # 63.4 m in, past release_by_m = 60
+    c = confirm(snapshot(lead, close), MapIndex(crossing_map()), ConfirmationSettings())
+    assert [s.id for s in c.released] == ["lead", "close"] and c.tasks == []
+    assert c.close_releases == ("close",) and c.held == ()
+    assert c.released_braking == frozenset({"close"})
+    # release_by_m = release_after_m: the old rule, every vehicle released at 25 m
+    c = confirm(snapshot(_on_exit("lead", 53.0), _on_exit("close", 46.4)), MapIndex(crossing_map()),
+                ConfirmationSettings(release_by_m=25.0))
+    assert c.held == () and c.close_releases == ("close",)
+
+
+def test_release_settings_are_validated():
+    with pytest.raises(ValueError, match="release_after_m <= release_by_m"):
+        ConfirmationSettings(release_after_m=30.0, release_by_m=20.0)
+    with pytest.raises(ValueError, match="release_max_brake_mps2"):
+        ConfirmationSettings(release_max_brake_mps2=-1.0)
+
+
+def test_a_release_is_never_taken_back():
+    lead, close = _on_exit("lead", 53.0), _on_exit("close", 46.4)   # would be held (see above)
+    c = confirm(snapshot(lead, close), MapIndex(crossing_map()), ConfirmationSettings(),
+                released_before=frozenset({"close"}))
+    assert [s.id for s in c.released] == ["lead", "close"] and c.held == () and c.close_releases == ()

@@ -188,22 +188,25 @@ def test_with_reservations_the_later_vehicle_stops_before_its_zone_and_the_repor
 
 
 def test_released_vehicles_too_close_for_sumo_are_predicted_braking():
-    from planner_node.confirmation import MapIndex
-    from planner_node.query import SUMO_DECEL_MPS2, _cv_prediction, sumo_will_brake
+    from planner_node.confirmation import ConfirmationSettings, MapIndex, confirm
+    from planner_node.handover import SUMO_DECEL_MPS2
+    from planner_node.query import _cv_prediction
 
     def on_exit(vid, x, speed):
         return dataclasses.replace(west(vid, x, speed), lane_id="e_0", route_index=1)
 
     index = MapIndex(crossing_map())
-    # "close" is 2 m behind "lead" (bumper to bumper) at 13 m/s: SUMO wants 1.5 + 0.3 * 13 = 5.4 m
-    close, lead, far = on_exit("close", 50.0, 13.0), on_exit("lead", 57.0, 13.0), on_exit("far", 90.0, 13.0)
-    assert sumo_will_brake([close, lead, far], (close, lead, far), index) == frozenset({"close"})
-    assert sumo_will_brake([], (close, lead), index) == frozenset()
+    # "close" is 2 m behind "lead" (bumper to bumper) at 13 m/s, released (62 m into its lane, past
+    # release_by_m): the prediction wants 1.5 + 0.3 * 13 = 5.4 m
+    close, lead, far = on_exit("close", 67.0, 13.0), on_exit("lead", 74.0, 13.0), on_exit("far", 90.0, 13.0)
+    c = confirm(snapshot(close, lead, far), index, ConfirmationSettings())
+    assert {s.id for s in c.released} == {"close", "lead", "far"}
+    assert c.released_braking == frozenset({"close"})
     pts = _cv_prediction(close, 64, 0.1, SUMO_DECEL_MPS2)
-    travel = pts[:, 0] - 50.0
+    travel = pts[:, 0] - 67.0
     assert travel[-1] == pytest.approx(13.0 ** 2 / (2 * SUMO_DECEL_MPS2), abs=1e-6)   # stops, holds
     assert np.all(np.diff(travel) >= -1e-12)
-    assert _cv_prediction(close, 64, 0.1)[-1, 0] == pytest.approx(50.0 + 13.0 * 6.3)
+    assert _cv_prediction(close, 64, 0.1)[-1, 0] == pytest.approx(67.0 + 13.0 * 6.3)
 
 
 def test_warm_start_is_dropped_when_the_goal_moved():
@@ -323,3 +326,27 @@ def test_query_deadline_must_be_a_finite_non_negative_number():
     for bad in (-0.1, math.inf, math.nan):
         with pytest.raises(ValueError, match="query_deadline_s"):
             PlannerConfig(query_deadline_s=bad)
+
+
+def test_a_vehicle_held_back_from_release_is_planned_and_counted():
+    from planner_node.config import PlannerConfig
+    from planner_node.node import PlannerStats
+
+    def on_exit(vid, x, speed=13.0):
+        return dataclasses.replace(west(vid, x, speed), lane_id="e_0", route_index=1)
+
+    p = _planner(reservation=False)
+    # "close" 43 m into its exit lane, 1.6 m behind "lead": SUMO would brake it at about 4 m/s^2
+    out = p.plan(snapshot(on_exit("lead", 53.0), on_exit("close", 46.4), west("a", -40.0)))
+    assert out.report.release_holds == 1 and out.report.close_releases == 0
+    assert {tr.vehicle_id for tr in out.plan.trajectories} == {"close", "a"}     # "lead" is SUMO's
+    far = p.plan(snapshot(on_exit("lead", 75.0), on_exit("close", 68.4), step=4))
+    assert far.report.release_holds == 0 and far.report.close_releases == 1
+    # released once, released for good (a fresh planner would hold it again: 1.6 m at 43 m in)
+    again = p.plan(snapshot(on_exit("lead", 53.0), on_exit("close", 46.4), step=8))
+    assert again.report.release_holds == 0 and again.plan.trajectories == ()
+    stats = PlannerStats()
+    stats.add(out.report)
+    stats.add(far.report)
+    summary = stats.to_json_dict(PlannerConfig())
+    assert summary["release_holds"] == 1 and summary["close_releases"] == 1
