@@ -48,6 +48,7 @@ EXCLUDE_DUPLICATE = "duplicate_id"
 # a released vehicle closer to the vehicle ahead than minGap + this x its speed is predicted braking
 # to a stop (conservative: wider than SUMO's tau of released vehicles, planner_node.handover)
 BRAKE_PREDICTION_HEADWAY_S = 0.3
+DEFAULT_STEP_S = 0.1          # SUMO's step length here (sim_bridge.scenario), for a snapshot without one
 
 PRIORITY_DECEL_MPS2 = 3.0
 INSIDE_PRIORITY_OFFSET_M = 1.0e4
@@ -319,6 +320,10 @@ def confirm(snapshot: StateSnapshot, index: MapIndex, settings: ConfirmationSett
     held: list[str] = []
     close: list[str] = []
     gaps = exit_gaps(snapshot.vehicles, index)
+    # the braking SUMO would need is per step: a states message without a usable step length (a
+    # bad message) is read with SUMO's 0.1 s, so that it cannot stop planning for everybody
+    step_s = (snapshot.step_length_s if math.isfinite(snapshot.step_length_s) and snapshot.step_length_s > 0
+              else DEFAULT_STEP_S)
     seen: set[str] = set()
     min_x, min_y, max_x, max_y = index.bounds
     m = settings.map_margin_m
@@ -353,7 +358,7 @@ def confirm(snapshot: StateSnapshot, index: MapIndex, settings: ConfirmationSett
         gap = gaps.get(st.id) if on_last else None
         if on_last and (gap is None or gap.into_lane_m >= settings.release_after_m):
             brake = (0.0 if gap is None or st.id in released_before
-                     else handover_brake_mps2(gap, st.speed_mps, snapshot.step_length_s))
+                     else handover_brake_mps2(gap, st.speed_mps, step_s))
             hard = brake > settings.release_max_brake_mps2
             if not hard or gap.into_lane_m >= settings.release_by_m:
                 released.append(st)

@@ -121,3 +121,11 @@ def test_a_release_is_never_taken_back():
     c = confirm(snapshot(lead, close), MapIndex(crossing_map()), ConfirmationSettings(),
                 released_before=frozenset({"close"}))
     assert [s.id for s in c.released] == ["lead", "close"] and c.held == () and c.close_releases == ()
+
+
+@pytest.mark.parametrize("step_length_s", [0.0, -0.1, math.nan])
+def test_a_snapshot_without_a_usable_step_length_is_still_confirmed(step_length_s):
+    snap = dataclasses.replace(snapshot(_on_exit("lead", 53.0), _on_exit("close", 46.4), west("a", -40.0)),
+                               step_length_s=step_length_s)
+    c = confirm(snap, MapIndex(crossing_map()), ConfirmationSettings())
+    assert c.held == ("close",) and [task.state.id for task in c.tasks] == ["close", "a"]
