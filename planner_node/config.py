@@ -55,6 +55,9 @@ class PlannerConfig:
     follow_buffer_m: float = 0.5       # spacing kept behind a blocker on top of the footprint gap
     follow_max_decel_mps2: float = 6.0  # per-step braking floor of the car-following profile
     start_assist_mps: float = 2.0      # slower (or admitted): a sample slower than following yields (<0: off)
+    # start assist also on movements that cross no other (right turns on their own lane), which no
+    # reservation ever admits (False: as in sessions 3-11)
+    assist_free_movements: bool = True
     reservation: bool = True           # conflict-zone reservations, first come first served (reservation.py)
     enter_clear: bool = False          # reservations: enter the junction only once every zone ahead is clear
     phases: bool = True                # reservations: admit compatible movements together (phases.py)

@@ -125,6 +125,8 @@ class PlannerStats:
             "reservation": config.reservation,
             "phases": config.phases and config.reservation,
             "hold_splice": config.hold_splice and config.reservation,
+            "assist_free_movements": (config.assist_free_movements and config.reservation
+                                      and config.start_assist_mps >= 0),
         }
 
     def write(self, out_dir: str, config: PlannerConfig) -> None:

@@ -474,14 +474,20 @@ class Planner:
 
     def _assist(self, tasks: list[VehicleTask], view: ReservationView | None) -> np.ndarray | None:
         """Vehicles whose sample yields to the car-following profile when that gets off faster:
-        the slow ones (``start_assist_mps``) and every vehicle holding a reservation (others wait
-        for it)."""
+        the slow ones (``start_assist_mps``), every vehicle holding a reservation (others wait for
+        it) and, with ``assist_free_movements``, every vehicle on a movement that crosses no other
+        (a right turn on its own lane), which no reservation ever admits. Those had only the
+        prior's samples, which accelerate gently (0.3-0.6 m/s^2 on a free lane): at 6 and 8 lanes
+        the right turns crawled through the turn at about 2.5 m/s and passed one vehicle per
+        3.5 s, against the signal's free right turn (session 12, docs/planner.md)."""
         cfg = self.config
         if cfg.start_assist_mps < 0:
             return None
-        mask = np.array([task.state.speed_mps < cfg.start_assist_mps for task in tasks])
+        mask = np.array([task.state.speed_mps < cfg.start_assist_mps for task in tasks], dtype=bool)
         if view is not None:
             mask |= view.rank >= 0
+            if cfg.assist_free_movements and self._reservations is not None:
+                mask |= self._reservations.table.crosses_nothing(view.movement)
         return mask
 
     def _obstacles(self, candidates: list[t.VehicleState],

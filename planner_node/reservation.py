@@ -238,6 +238,16 @@ class ZoneTable:
         self.cruise_mps = np.array([_cruise_mps(index, m) for m in self.movements])
         self.clear_u_m = np.maximum(self.zone_out.max(axis=1), exits) if n else np.zeros(0)
 
+    def crosses_nothing(self, movement: np.ndarray) -> np.ndarray:
+        """(n,) bool: each vehicle's movement (``ReservationView.movement``; -1: none) crosses no
+        other: it has no conflict zone and its stop line is at infinity, so no reservation ever
+        holds or admits a vehicle on it (a right turn on its own lane)."""
+        movement = np.asarray(movement, dtype=int)
+        out = np.zeros(movement.shape, dtype=bool)
+        on = movement >= 0
+        out[on] = ~np.isfinite(self.stop_u_m[movement[on]])
+        return out
+
     def movement_for(self, lanes: tuple[str, ...]) -> int | None:
         """The movement a vehicle's lane chain (from its current lane on) runs through, if any."""
         if len(lanes) < 2:

@@ -69,6 +69,23 @@ def crossing_map() -> t.IntersectionMap:
                              conflict_area_xy_m=((-5, -5), (5, -5), (5, 5), (-5, 5)))
 
 
+def apart_map() -> t.IntersectionMap:
+    """Two opposite straights 10 m apart through one junction box: neither movement crosses the
+    other (no conflict zone, so no reservation ever holds a vehicle on them)."""
+    lanes = (
+        lane("w_0", "w", [(-100, -5), (-5, -5)], [":c_0_0"]),
+        lane(":c_0_0", ":c_0", [(-5, -5), (5, -5)], ["e_0"]),
+        lane("e_0", "e", [(5, -5), (100, -5)]),
+        lane("x_0", "x", [(100, 5), (5, 5)], [":c_1_0"]),
+        lane(":c_1_0", ":c_1", [(5, 5), (-5, 5)], ["y_0"]),
+        lane("y_0", "y", [(-5, 5), (-100, 5)]),
+    )
+    edges = (("w", ("w_0",)), (":c_0", (":c_0_0",)), ("e", ("e_0",)), ("x", ("x_0",)), (":c_1", (":c_1_0",)),
+             ("y", ("y_0",)))
+    return t.IntersectionMap(network_id="apart", lanes=lanes, edges=edges, bounds_m=(-100, -100, 100, 100),
+                             conflict_area_xy_m=((-5, -10), (5, -10), (5, 10), (-5, 10)))
+
+
 def west(vid: str, x: float, speed: float = 10.0) -> t.VehicleState:
     return t.VehicleState(id=vid, x_m=x, y_m=-1.6, heading_rad=0.0, speed_mps=speed, accel_mps2=0.0,
                           lane_id="w_0", route_edges=("w", "e"), route_index=0)

@@ -9,7 +9,14 @@ from planner_node.config import PlannerConfig
 from planner_node.conflicts import FootprintModel
 from planner_node.fallback import verify
 from planner_node.query import Planner, PlannerError
-from tests.planner_node.planner_doubles import SpeedScaleDouble, crossing_map, snapshot, south, west
+from tests.planner_node.planner_doubles import (
+    SpeedScaleDouble,
+    apart_map,
+    crossing_map,
+    snapshot,
+    south,
+    west,
+)
 
 
 def _planner(**cfg):
@@ -350,3 +357,32 @@ def test_a_vehicle_held_back_from_release_is_planned_and_counted():
     stats.add(far.report)
     summary = stats.to_json_dict(PlannerConfig())
     assert summary["release_holds"] == 1 and summary["close_releases"] == 1
+
+
+@pytest.mark.parametrize(("assist_free_movements", "expected"),
+                         [(True, t.SOURCE_FALLBACK), (False, t.SOURCE_DIFFUSION)])
+def test_on_a_movement_that_crosses_nothing_the_faster_start_replaces_a_crawling_sample(
+        assist_free_movements, expected):
+    # the low level accelerates at 0.3 m/s^2 only (the prior's samples on a free lane); the
+    # car-following profile gets off at 2.6 m/s^2, 1.15 m further in the first second. No
+    # reservation admits the vehicle (its movement crosses nothing) and it is faster than 2 m/s,
+    # so before assist_free_movements it executed the crawling sample
+    cfg = PlannerConfig(use_cbs=False, assist_free_movements=assist_free_movements)
+    p = Planner(cfg, SpeedScaleDouble(accels=(0.3,)))
+    p.set_map(apart_map())
+    state = t.VehicleState(id="a", x_m=-12.0, y_m=-5.0, heading_rad=0.0, speed_mps=5.0, accel_mps2=0.0,
+                           lane_id="w_0", route_edges=("w", "e"), route_index=0)
+    out = p.plan(snapshot(state))
+    (tr,) = out.plan.trajectories
+    assert tr.source == expected
+    assert out.report.fallbacks == (1 if expected == t.SOURCE_FALLBACK else 0)
+    gone_1s_m = float(np.hypot(*(tr.points_xy_m[10] - tr.points_xy_m[0])))
+    if assist_free_movements:
+        assert gone_1s_m > 5.0 + 0.5 * 2.0        # off at more than 2 m/s^2
+    else:
+        assert gone_1s_m < 5.0 + 0.5 * 0.5        # the sample's 0.3 m/s^2
+    from planner_node.node import PlannerStats
+
+    stats = PlannerStats()
+    stats.add(out.report)
+    assert stats.to_json_dict(p.config)["assist_free_movements"] is assist_free_movements

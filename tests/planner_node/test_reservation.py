@@ -5,7 +5,7 @@ import pytest
 
 from planner_node.confirmation import ConfirmationSettings, MapIndex, confirm
 from planner_node.reservation import Reservations, ReservationSettings, ZoneTable
-from tests.planner_node.planner_doubles import crossing_map, snapshot, south, west
+from tests.planner_node.planner_doubles import apart_map, crossing_map, snapshot, south, west
 
 
 @pytest.fixture
@@ -161,3 +161,13 @@ def test_enter_clear_holds_an_admitted_vehicle_at_its_stop_line_until_every_zone
         assert view.hold_m[a] == pytest.approx(table.stop_u_m[we] - a_u, abs=0.05)
     else:
         assert view.hold_m[a] == pytest.approx(zone_line - a_u, abs=0.05)
+
+
+def test_crosses_nothing_marks_the_movements_without_a_conflict_zone(index):
+    table = ZoneTable(index, ReservationSettings())
+    # both movements of the crossing map cross each other; -1 (past the junction) is no movement
+    assert table.crosses_nothing(np.array([-1, 0, 1])).tolist() == [False, False, False]
+    # two opposite straights 10 m apart cross nothing: neither has a stop line
+    free = ZoneTable(MapIndex(apart_map()), ReservationSettings())
+    assert len(free.movements) == 2 and np.isinf(free.stop_u_m).all()
+    assert free.crosses_nothing(np.array([0, 1, -1])).tolist() == [True, True, False]
