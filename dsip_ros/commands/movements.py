@@ -38,6 +38,8 @@ def run_movements(args: argparse.Namespace) -> int:
         except TripinfoError as exc:
             raise CliError(str(exc)) from exc
     labels = [Path(r).name if Path(r).is_dir() else str(r) for r in args.runs]
+    if len(set(labels)) < len(labels):
+        labels = [str(r) for r in args.runs]        # two runs of the same name: show the paths
     if args.json:
         print(json.dumps({"runs": [
             {"run": run, "movements": [asdict(m) for m in s.movements],

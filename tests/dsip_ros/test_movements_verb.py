@@ -41,3 +41,11 @@ def test_a_run_without_a_tripinfo_file_is_a_clear_error(tmp_path, capsys):
     (tmp_path / "empty-run").mkdir()
     assert cli.main(["movements", str(tmp_path / "empty-run")]) != 0
     assert "sumo/tripinfo.xml" in capsys.readouterr().err
+
+
+def test_two_runs_of_the_same_name_are_told_apart_by_their_paths(tmp_path, capsys):
+    a = _run(tmp_path / "s11", "L8-MedD-dsip", TRIPS)
+    b = _run(tmp_path / "s12", "L8-MedD-dsip", TRIPS)
+    assert cli.main(["movements", str(a), str(b)]) == 0
+    head = capsys.readouterr().out.splitlines()[0]
+    assert f"{a} arrived" in head and f"{b} arrived" in head
