@@ -33,6 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dsip_ros.config import STEP_LENGTH_S
 from dsip_ros.types import IntersectionMap, LaneShape, StateSnapshot, VehicleState
 from planner_node import kernels
 from planner_node.handover import RELEASE_MAX_BRAKE_MPS2, SUMO_MIN_GAP_M, ExitGap, handover_brake_mps2
@@ -48,7 +49,6 @@ EXCLUDE_DUPLICATE = "duplicate_id"
 # a released vehicle closer to the vehicle ahead than minGap + this x its speed is predicted braking
 # to a stop (conservative: wider than SUMO's tau of released vehicles, planner_node.handover)
 BRAKE_PREDICTION_HEADWAY_S = 0.3
-DEFAULT_STEP_S = 0.1          # SUMO's step length here (sim_bridge.scenario), for a snapshot without one
 
 PRIORITY_DECEL_MPS2 = 3.0
 INSIDE_PRIORITY_OFFSET_M = 1.0e4
@@ -323,7 +323,7 @@ def confirm(snapshot: StateSnapshot, index: MapIndex, settings: ConfirmationSett
     # the braking SUMO would need is per step: a states message without a usable step length (a
     # bad message) is read with SUMO's 0.1 s, so that it cannot stop planning for everybody
     step_s = (snapshot.step_length_s if math.isfinite(snapshot.step_length_s) and snapshot.step_length_s > 0
-              else DEFAULT_STEP_S)
+              else STEP_LENGTH_S)
     seen: set[str] = set()
     min_x, min_y, max_x, max_y = index.bounds
     m = settings.map_margin_m
