@@ -113,6 +113,24 @@ def table_row(layout: int, density: str, seed: int, variant: Variant, metrics: d
     return row
 
 
+def row_revision(row_dir: Path) -> str | None:
+    """The commit a row ran from (``run_config.json``'s ``source_revision``); ``None`` for rows
+    that predate it or whose config cannot be read (the table still shows their figures)."""
+    try:
+        return json.loads((row_dir / "run_config.json").read_text()).get("source_revision")
+    except (OSError, ValueError, AttributeError):
+        return None
+
+
+def revisions_line(rows: list[dict]) -> str:
+    """One line naming the commits the rows came from, with how many rows each."""
+    counts: dict[str, int] = {}
+    for r in rows:
+        key = r.get("source_revision") or "not recorded"
+        counts[key] = counts.get(key, 0) + 1
+    return "Rows from: " + ", ".join(f"{k} ({n})" for k, n in counts.items())
+
+
 def markdown(rows: list[dict]) -> str:
     def fmt(v) -> str:
         if isinstance(v, float):
@@ -162,13 +180,15 @@ def run(args: argparse.Namespace) -> int:
             print(f"running {out.name} ({args.duration:.0f} s simulated)", file=sys.stderr, flush=True)
             launch(cfg, planner_argv=planner_argv)
         metrics = json.loads(metrics_file.read_text())
-        results.append(table_row(layout, density, seed, variant, metrics))
+        row = table_row(layout, density, seed, variant, metrics)
+        row["source_revision"] = row_revision(out)
+        results.append(row)
         (out_root / "results.json").write_text(json.dumps(results, indent=2) + "\n")
     table = markdown(results)
     if not_run:
         table += "\n\nNot run: " + ", ".join(not_run)
     (out_root / "table.md").write_text(
-        f"Command: dsip experiments {' '.join(sys.argv[2:])}\n\n{table}\n"
+        f"Command: dsip experiments {' '.join(sys.argv[2:])}\n\n{table}\n\n{revisions_line(results)}\n"
     )
     print(table)
     return 0

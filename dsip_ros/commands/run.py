@@ -198,7 +198,10 @@ def launch(cfg: RunConfig, *, planner_argv: tuple[str, ...] | None = None) -> Ru
     _RSS_SAMPLES.clear()
     for stale in ("metrics.json", "timeseries.csv", "planner.json"):   # never report a previous run
         (cfg.out_dir / stale).unlink(missing_ok=True)
-    (cfg.out_dir / "run_config.json").write_text(json.dumps(cfg.to_json_dict(), indent=2) + "\n")
+    from dsip_ros.provenance import source_revision
+
+    run_config = {**cfg.to_json_dict(), "source_revision": source_revision()}
+    (cfg.out_dir / "run_config.json").write_text(json.dumps(run_config, indent=2) + "\n")
     show = cfg.progress and sys.stderr.isatty()
     last_print = [0.0]
 

@@ -38,3 +38,24 @@ def test_table_only_uses_existing_rows_and_names_the_missing(tmp_path: Path, cap
     assert "Not run: L4-MedD-s0-fixed-time-60s" in out
     assert not (tmp_path / "L4-MedD-s0-fixed-time-60s").exists(), "--table-only must not start a run"
     assert "Not run" in (tmp_path / "table.md").read_text()
+
+
+def test_table_names_the_commit_of_each_row(tmp_path: Path) -> None:
+    """results.json carries each row's ``source_revision`` from its run_config.json (None for a
+    row without one, or with one that cannot be read), and table.md counts the rows per commit."""
+    for name, config in (("L4-MedD-s0-dsip-60s", {"source_revision": "abc1234"}),
+                         ("L4-MedD-s0-fixed-time-60s", None)):
+        row = tmp_path / name
+        row.mkdir()
+        (row / "metrics.json").write_text(json.dumps(_metrics(12.5)))
+        if config is not None:
+            (row / "run_config.json").write_text(json.dumps(config))
+    args = ["experiments", "--layouts", "4", "--densities", "MedD", "--seeds", "0", "--duration", "60",
+            "--out", str(tmp_path), "--table-only"]
+    assert cli.main(args) == 0
+    results = json.loads((tmp_path / "results.json").read_text())
+    assert [r["source_revision"] for r in results] == ["abc1234", None]
+    assert "Rows from: abc1234 (1), not recorded (1)" in (tmp_path / "table.md").read_text()
+    (tmp_path / "L4-MedD-s0-fixed-time-60s" / "run_config.json").write_text("{not json")
+    assert cli.main(args) == 0
+    assert json.loads((tmp_path / "results.json").read_text())[1]["source_revision"] is None

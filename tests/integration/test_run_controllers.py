@@ -13,6 +13,7 @@ import pytest
 
 from dsip_ros.commands.run import launch
 from dsip_ros.config import RunConfig, ScenarioChoice
+from dsip_ros.provenance import source_revision
 
 pytestmark = pytest.mark.integration
 
@@ -55,6 +56,8 @@ def test_run_per_non_planner_controller(tmp_path: Path, controller: str) -> None
     m = json.loads(proc.stdout)
     assert m == json.loads((out / "metrics.json").read_text())
     check_sane(m, 40.0)
+    # the run names the commit it came from (this checkout's), for tables built from old and new rows
+    assert json.loads((out / "run_config.json").read_text())["source_revision"] == source_revision()
     assert m["controller"] == controller and m["layout"] == 4 and m["density"] == "MedD"
     if controller == "fixed-time":
         assert m["gap_violations"] == 0, "fixed-time signals at MedD must not produce gaps below 1.5 m"
