@@ -45,3 +45,21 @@ def test_building_the_parser_imports_no_heavy_dependency() -> None:
     )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert result.stdout.strip() == ""
+
+
+def test_a_reader_that_stops_early_is_not_a_traceback(tmp_path) -> None:
+    """`dsip movements A B | head`: stdout closed before the table is written gives exit 141
+    (as a shell reports for a C tool) and nothing on stderr, not a BrokenPipeError traceback."""
+    import subprocess
+    import sys
+
+    from tests.sim_bridge.test_tripinfo import TRIPS
+
+    (tmp_path / "run" / "sumo").mkdir(parents=True)
+    (tmp_path / "run" / "sumo" / "tripinfo.xml").write_text(TRIPS)
+    proc = subprocess.Popen([sys.executable, "-m", "dsip_ros.cli", "movements", str(tmp_path / "run")],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc.stdout.close()                      # before the interpreter has even started
+    err = proc.stderr.read()
+    assert proc.wait(timeout=60) == cli.EXIT_BROKEN_PIPE, err
+    assert err == ""
