@@ -294,21 +294,17 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
     lead_of = None if leader is None or ref_paths is None else np.asarray(leader, dtype=int)
     lead_hard: dict[int, tuple] = {}       # committed leader -> its hardest-stop continuation
 
+    d_hard = float((*profiles.stop_decels_mps2, *profiles.emergency_decels_mps2)[-1])
+
     def continuation(v: int, xy: np.ndarray) -> tuple[Bodies, tuple[np.ndarray, np.ndarray]]:
         """Bodies and boxes of rows ``xy`` (m, T, 2) of vehicle v followed up to ``kk_re`` steps,
-        then braking along v's reference path with the hardest stop of the ladder."""
-        m = xy.shape[0]
-        out = np.array(xy, dtype=float)
-        v_re = np.hypot(*(xy[:, kk_re] - xy[:, kk_re - 1]).T) / dt_s
-        arcs = hardest_stop_arcs(v_re, t - kk_re, dt_s, profiles)
+        then braking along v's reference path with the hardest stop of the ladder
+        (``hardest_stop_arcs``), in one compiled call (``kernels.continuation``)."""
         path, cum, _ = path_frame(v)
-        s_re = yielding.project(path, cum, xy[:, kk_re])[0]
-        for r in range(m):
-            pts = points_along(path, s_re[r] + arcs[r])
-            out[r, kk_re:] = pts + (xy[r, kk_re] - pts[0])
-        heads = trajectory_headings(out, np.full(m, heading0_rad[v]), np.full(m, length_m[v]))
-        bodies = body_disks(out, heads, np.full(m, length_m[v]), np.full(m, width_m[v]), d)
-        return bodies, chunk_boxes(bodies, model)
+        centers, radius, corners, lo, hi = kernels.continuation(
+            f(xy), kk_re, f(path), f(cum), d_hard, float(dt_s), float(heads0[v]), float(trails[v]),
+            float(lengths[v]), float(widths[v]), d, float(model.gap_m / 2), int(model.chunk_steps))
+        return Bodies(centers, radius, corners), (lo, hi)
 
     own_cont: dict[tuple[int, bytes], tuple] = {}
 

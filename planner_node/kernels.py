@@ -590,6 +590,44 @@ def add_blockers(coarse, cum, s_start, corners_a, rows_a, corners_b, rows_b, dt,
 
 
 @njit(cache=True)
+def continuation(xy, kk, path, cum, decel_hard, dt, h0, trail, length, width, d, pad, chunk):
+    """``fallback.resolve``'s ``continuation`` of one vehicle, fused: rows ``xy`` (m, T, 2)
+    followed up to step ``kk``, then braking along ``path`` (arc lengths ``cum``) from the speed
+    of step ``kk`` with ``fallback.hardest_stop_arcs`` (``decel_hard``: the ladder's hardest
+    deceleration); their tractrix headings (start heading ``h0``, trailing point ``trail``),
+    ``body_disks`` and ``chunk_boxes`` grown by radius + ``pad``. The same formulas as the numpy
+    functions it replaces, in the same order; returns centres, radii, corners, lo, hi."""
+    m, t = xy.shape[0], xy.shape[1]
+    out = xy.copy()
+    n_pts = t - kk
+    t_total = (n_pts - 1) * dt
+    sq = _squared_norms(path)
+    s_rel = np.empty(n_pts)
+    for r in range(m):
+        v0 = max(math.hypot(xy[r, kk, 0] - xy[r, kk - 1, 0], xy[r, kk, 1] - xy[r, kk - 1, 1]) / dt, 0.0)
+        decel = max(decel_hard, v0 / (t_total - dt)) if t_total > dt else decel_hard
+        s_re = _project_one(path, cum, sq, xy[r, kk, 0], xy[r, kk, 1])[0]
+        s_rel[0] = s_re + 0.0
+        acc = 0.0
+        v_prev = v0
+        for j in range(1, n_pts):
+            v_j = max(v0 - decel * (j * dt), 0.0)
+            acc += (v_prev + v_j) * 0.5 * dt
+            s_rel[j] = s_re + acc
+            v_prev = v_j
+        pts = points_along(path, s_rel)
+        dx, dy = xy[r, kk, 0] - pts[0, 0], xy[r, kk, 1] - pts[0, 1]
+        for j in range(n_pts):
+            out[r, kk + j, 0] = pts[j, 0] + dx
+            out[r, kk + j, 1] = pts[j, 1] + dy
+    h0s = np.full(m, h0)
+    heads = tractrix(out, h0s, np.full(m, trail))
+    centers, radius, corners = body_disks(out, heads, np.full(m, length), np.full(m, width), d)
+    lo, hi = chunk_boxes(centers, radius + pad, chunk)
+    return centers, radius, corners, lo, hi
+
+
+@njit(cache=True)
 def brake_ahead(cap, cum, decel):
     """Backward pass of ``yielding.curve_speed_envelope``: each vertex's speed is at most what
     braking at ``decel`` over the arc length to the next vertex allows from there."""
@@ -623,6 +661,7 @@ def warm_up() -> None:
     project_polyline(path, 0.5, 0.5)
     project_arc_length(path[None], xy)
     brake_ahead(np.ones(2), np.array([0.0, 1.0]), 2.0)
+    continuation(np.zeros((1, 4, 2)), 1, path, np.array([0.0, 1.0]), 8.0, 0.1, 0.0, 3.0, 5.0, 1.8, d, 0.8, 2)
     per_step = np.zeros((1, t))
     blocker_ceilings(path, np.array([0.0, 1.0]), 0.0, cor, per_step, per_step, 1.0, 0.7, 1.6, 0.5, 4.5)
     rows = np.zeros(1, dtype=np.int64)

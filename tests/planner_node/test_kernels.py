@@ -272,3 +272,48 @@ def test_project_polyline_is_the_numpy_projection_over_every_segment():
         assert confirm_project(path, xy) == reference(path, xy)
     with pytest.raises(ValueError, match="at least 2 points"):
         confirm_project(np.zeros((1, 2)), np.zeros(2))
+
+
+def test_continuation_is_the_numpy_follow_then_hardest_stop():
+    """``kernels.continuation`` against the numpy composition it replaced in the walk: project
+    the step-``kk`` point onto the path, brake from its speed with ``hardest_stop_arcs``, place
+    the rest along the path, then headings, bodies and chunk boxes."""
+    from planner_node.conflicts import chunk_boxes
+    from planner_node.fallback import FallbackProfiles, hardest_stop_arcs
+
+    rng = np.random.default_rng(7)
+    theta = np.linspace(0.0, np.pi / 2, 60)
+    path = np.stack([20 * np.sin(theta), 20 * (1 - np.cos(theta))], -1)      # a 31 m quarter circle
+    path = np.concatenate([path, path[-1] + np.arange(1, 30)[:, None] * np.array([0.0, 1.0])])
+    cum = arc_lengths(path)
+    model, profiles, kk, dt = FootprintModel(), FallbackProfiles(), 4, 0.1
+    length, width, h0 = 4.8, 1.8, 0.0
+    v0 = rng.uniform(0.0, 14.0, 6)
+    v0[0] = 0.0                                      # one row standing
+    s = np.cumsum(np.repeat(v0[:, None], T, 1) * dt, axis=1) - v0[:, None] * dt
+    xy = points_along(path, s) + rng.normal(0, 0.05, (6, 1, 2))
+    centers, radius, corners, lo, hi = kernels.continuation(
+        kernels.f64(xy), kk, kernels.f64(path), kernels.f64(cum),
+        float(profiles.emergency_decels_mps2[-1]), dt, h0, length * 0.6, length, width,
+        model.disks_per_vehicle, model.gap_m / 2, model.chunk_steps)
+
+    out = xy.copy()
+    v_re = np.hypot(*(xy[:, kk] - xy[:, kk - 1]).T) / dt
+    arcs = hardest_stop_arcs(v_re, T - kk, dt, profiles)
+    s_re = project(path, cum, xy[:, kk])[0]
+    for r in range(len(xy)):
+        pts = points_along(path, s_re[r] + arcs[r])
+        out[r, kk:] = pts + (xy[r, kk] - pts[0])
+    want = body_disks(out, trajectory_headings(out, np.full(6, h0), np.full(6, length)),
+                      np.full(6, length), np.full(6, width), model.disks_per_vehicle)
+    want_lo, want_hi = chunk_boxes(want, model)
+    for got_a, want_a in ((centers, want.centers), (radius, want.radius), (corners, want.corners),
+                          (lo, want_lo), (hi, want_hi)):
+        np.testing.assert_allclose(got_a, want_a, rtol=0, atol=1e-9)
+    as_given = body_disks(xy, trajectory_headings(xy, np.full(6, h0), np.full(6, length)),
+                          np.full(6, length), np.full(6, width), model.disks_per_vehicle)
+    np.testing.assert_allclose(corners[:, :kk + 1], as_given.corners[:, :kk + 1], atol=1e-12)
+    # the braking part stops: the last two steps' fronts coincide for every row
+    front = corners[:, :, :2].mean(axis=2)
+    assert np.allclose(front[:, -1], front[:, -2], atol=1e-9)
+    assert not np.allclose(front[1:, kk + 1], front[1:, kk])                      # and it moved first
