@@ -108,6 +108,11 @@ def speed_profiles(v0_mps: float, v_limit_mps: float, n_points: int, dt_s: float
     return s, np.asarray(stops)
 
 
+def hardest_decel_mps2(profiles: FallbackProfiles) -> float:
+    """The ladder's hardest deceleration: that of its last profile (``speed_profiles``' order)."""
+    return float((*profiles.stop_decels_mps2, *profiles.emergency_decels_mps2)[-1])
+
+
 def hardest_stop_arcs(v0_mps: np.ndarray, n_points: int, dt_s: float,
                       profiles: FallbackProfiles) -> np.ndarray:
     """(n, T) arc lengths of each vehicle's hardest stop: the last profile of ``speed_profiles``
@@ -115,7 +120,7 @@ def hardest_stop_arcs(v0_mps: np.ndarray, n_points: int, dt_s: float,
     ends), for many vehicles at once."""
     v0 = np.maximum(np.asarray(v0_mps, dtype=float), 0.0)[:, None]
     t_total = (n_points - 1) * dt_s
-    d = (*profiles.stop_decels_mps2, *profiles.emergency_decels_mps2)[-1]
+    d = hardest_decel_mps2(profiles)
     decel = np.maximum(d, v0 / (t_total - dt_s)) if t_total > dt_s else np.full_like(v0, d)
     v = np.maximum(v0 - decel * (np.arange(n_points) * dt_s)[None, :], 0.0)
     return np.concatenate([np.zeros((len(v), 1)), np.cumsum((v[:, :-1] + v[:, 1:]) * 0.5 * dt_s, axis=1)],
@@ -294,7 +299,7 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
     lead_of = None if leader is None or ref_paths is None else np.asarray(leader, dtype=int)
     lead_hard: dict[int, tuple] = {}       # committed leader -> its hardest-stop continuation
 
-    d_hard = float((*profiles.stop_decels_mps2, *profiles.emergency_decels_mps2)[-1])
+    d_hard = hardest_decel_mps2(profiles)
 
     def continuation(v: int, xy: np.ndarray) -> tuple[Bodies, tuple[np.ndarray, np.ndarray]]:
         """Bodies and boxes of rows ``xy`` (m, T, 2) of vehicle v followed up to ``kk_re`` steps,

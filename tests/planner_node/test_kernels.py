@@ -279,7 +279,7 @@ def test_continuation_is_the_numpy_follow_then_hardest_stop():
     the step-``kk`` point onto the path, brake from its speed with ``hardest_stop_arcs``, place
     the rest along the path, then headings, bodies and chunk boxes."""
     from planner_node.conflicts import chunk_boxes
-    from planner_node.fallback import FallbackProfiles, hardest_stop_arcs
+    from planner_node.fallback import FallbackProfiles, hardest_decel_mps2, hardest_stop_arcs
 
     rng = np.random.default_rng(7)
     theta = np.linspace(0.0, np.pi / 2, 60)
@@ -294,7 +294,7 @@ def test_continuation_is_the_numpy_follow_then_hardest_stop():
     xy = points_along(path, s) + rng.normal(0, 0.05, (6, 1, 2))
     centers, radius, corners, lo, hi = kernels.continuation(
         kernels.f64(xy), kk, kernels.f64(path), kernels.f64(cum),
-        float(profiles.emergency_decels_mps2[-1]), dt, h0, length * 0.6, length, width,
+        hardest_decel_mps2(profiles), dt, h0, length * 0.6, length, width,
         model.disks_per_vehicle, model.gap_m / 2, model.chunk_steps)
 
     out = xy.copy()
