@@ -607,7 +607,7 @@ def continuation(xy, kk, path, cum, decel_hard, dt, h0, trail, length, width, d,
         v0 = max(math.hypot(xy[r, kk, 0] - xy[r, kk - 1, 0], xy[r, kk, 1] - xy[r, kk - 1, 1]) / dt, 0.0)
         decel = max(decel_hard, v0 / (t_total - dt)) if t_total > dt else decel_hard
         s_re = _project_one(path, cum, sq, xy[r, kk, 0], xy[r, kk, 1])[0]
-        s_rel[0] = s_re + 0.0
+        s_rel[0] = s_re
         acc = 0.0
         v_prev = v0
         for j in range(1, n_pts):
@@ -620,8 +620,7 @@ def continuation(xy, kk, path, cum, decel_hard, dt, h0, trail, length, width, d,
         for j in range(n_pts):
             out[r, kk + j, 0] = pts[j, 0] + dx
             out[r, kk + j, 1] = pts[j, 1] + dy
-    h0s = np.full(m, h0)
-    heads = tractrix(out, h0s, np.full(m, trail))
+    heads = tractrix(out, np.full(m, h0), np.full(m, trail))
     centers, radius, corners = body_disks(out, heads, np.full(m, length), np.full(m, width), d)
     lo, hi = chunk_boxes(centers, radius + pad, chunk)
     return centers, radius, corners, lo, hi
