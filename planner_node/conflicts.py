@@ -125,6 +125,10 @@ class Bodies:
         idx = np.atleast_1d(np.asarray(idx, dtype=int))
         return Bodies(self.centers[idx], self.radius[idx], self.corners[idx])
 
+    def row(self, i: int) -> Bodies:
+        """Row i as a one-row view (no copy, unlike ``take``)."""
+        return Bodies(self.centers[i:i + 1], self.radius[i:i + 1], self.corners[i:i + 1])
+
     def head(self, k: int) -> Bodies:
         return Bodies(self.centers[:k], self.radius[:k], self.corners[:k])
 

@@ -252,31 +252,8 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
     heads0, trails = f(heading0_rad), f(np.asarray(length_m, dtype=float) * TRAIL_FRACTION)
     lengths, widths = f(length_m), f(width_m)
 
-    def one_body(xy: np.ndarray, v: int) -> tuple[Bodies, tuple[np.ndarray, np.ndarray]]:
-        """``body_disks`` and ``chunk_boxes`` of one trajectory, straight through the kernels
-        (the walk builds a few thousand of these per query)."""
-        row = f(xy[None])
-        heads = kernels.tractrix(row, heads0[v:v + 1], trails[v:v + 1])
-        centers, radius, corners = kernels.body_disks(row, heads, lengths[v:v + 1], widths[v:v + 1], d)
-        return Bodies(centers, radius, corners), kernels.chunk_boxes(centers, radius + model.gap_m / 2,
-                                                                     model.chunk_steps)
-
-    # Promotions walk vehicles again, and a vehicle walked again mostly meets the same ceilings
-    # and always has the same ladder: what depends only on the vehicle (and the ceiling) is kept.
-    followed: dict[tuple[int, bytes], list] = {}
+    # Promotions walk vehicles again, and a vehicle walked again always has the same ladder
     ladders: dict[int, tuple] = {}
-
-    def follow_candidate(v: int, ceiling: np.ndarray, env) -> list:
-        """[s_rel, xy, (body, boxes) or None]: v's car-following profile under ``ceiling``."""
-        key = (v, ceiling.tobytes())
-        got = followed.get(key)
-        if got is None:
-            path, _, s0 = path_frame(v)
-            s_rel = yielding.follow_profile(v0_mps[v], v_limit_mps[v], None, ceiling, dt_s, follow, env)
-            xy = points_along(path, s0 + s_rel)
-            xy += start_xy[v] - xy[0]
-            got = followed[key] = [s_rel, xy, None]
-        return got
 
     def ladder(v: int) -> tuple:
         """(arc lengths, points, bodies, boxes) of v's stop-ladder profiles along ``paths[v]``."""
@@ -333,52 +310,32 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
     def keeps_leader_one(v: int, xy: np.ndarray) -> bool:
         return bool(keeps_leader(v, xy[None])[0])
 
-    def try_follow(v: int, k: int, committed: Bodies, committed_boxes) -> tuple | None:
+    def try_follow(v: int, k: int) -> tuple | None:
+        """v's car-following profile behind the first ``k`` committed rows and the uncommitted
+        hardest stops, as (xy, body, boxes) when one is clear, else None: a car-following policy
+        of its own (not the rejected sample's speeds, which may wait for nothing), accelerating
+        to the limit, slowing for curves, staying behind the blockers it meets (up to
+        ``follow_iters`` rounds of them), stopping at the stop line rather than waiting in the
+        junction (the box rule), keeping the hold line; one compiled call (``kernels.follow_behind``)."""
         path, cum, s0 = path_frame(v)
-        # a car-following policy of its own (not the rejected sample's speeds, which may wait for
-        # nothing): accelerate to the limit, slow for curves, stay behind the blockers
-        env = envelope(v)
+        env_s, env_v = envelope(v)
         coarse, coarse_cum = coarse_frame(v)
-        # the smallest ceiling per step of everything seen so far (the hold line, the stop line,
-        # the blockers), and the effective ceiling of it (the future bounds the present)
-        floor = np.full(t, np.inf)
-        if holds is not None and np.isfinite(holds[v]):
-            floor[:] = holds[v]
-        ceiling = floor.copy()
-        blockers = np.zeros(k, dtype=bool)
-        stop_line = None
-        soft_seen = np.zeros(0 if soft is None else soft.n, dtype=bool)
-        for _ in range(follow_iters + 2):
-            got = follow_candidate(v, ceiling, env)
-            s_rel, xy = got[0], got[1]
-            if stop_line is None and blocks_box(v, xy, path, cum, s0, s_rel[-1]):
-                line = entry_m[v] - STOP_LINE_M
-                if max(v0_mps[v], 0.0) ** 2 / (2 * follow.decel_mps2) <= line:
-                    stop_line = line
-                    np.minimum(floor, line, out=floor)
-                    ceiling = yielding.effective_ceiling(floor[None])
-                    continue
-            if got[2] is None:
-                got[2] = one_body(xy, v)
-            body, boxes = got[2]
-            hit = against_rows(body, boxes, committed, committed_boxes, model,
-                               (store_glo[:k], store_ghi[:k]), every[:k])[0]
-            s_hit = soft_hits(body, boxes, v)
-            if not hit.any() and s_hit.size == 0:
-                return xy, body, (boxes[0][0], boxes[1][0])
-            new = hit & ~blockers
-            s_new = s_hit[~soft_seen[s_hit]]
-            if not new.any() and s_new.size == 0:
-                return None                     # the same blockers again: following cannot help
-            blockers |= new
-            soft_seen[s_new] = True
-            # the new blockers' ceilings (yielding.blocker_ceilings), folded into floor, compiled
-            ceiling = kernels.add_blockers(
-                coarse, coarse_cum, s0, committed.corners, np.nonzero(new)[0],
-                committed.corners if soft is None else soft.corners, s_new, dt_s,
-                float(width_m[v] / 2 + model.gap_m), follow.aligned_cos, model.gap_m, follow.buffer_m,
-                follow.decel_mps2, floor)
-        return None
+        hold = math.inf if holds is None else float(holds[v])
+        s_rows = soft_rows(v)
+        clear, xy, centers, radius, corners, lo, hi = kernels.follow_behind(
+            f(path), f(cum), float(s0), coarse, coarse_cum, f(env_s), f(env_v), float(v0_mps[v]),
+            float(v_limit_mps[v]), hold, float(start_xy[v][0]), float(start_xy[v][1]),
+            box, float(entry_m[v]) if box else 0.0, float(exit_m[v]) if box else 0.0, float(lengths[v]),
+            STOP_LINE_M, float(box_free_speed_mps), float(dt_s), float(follow.accel_mps2),
+            float(follow.decel_mps2), float(follow.max_decel_mps2), float(width_m[v] / 2 + model.gap_m),
+            float(follow.aligned_cos), float(follow.buffer_m), float(heads0[v]), float(trails[v]),
+            float(widths[v]), d, float(model.gap_m / 2), int(model.chunk_steps),
+            store.centers, store.radius, store.corners, store_lo, store_hi, store_glo, store_ghi, int(k),
+            *soft_arrays, s_rows, float(model.gap_m), float(model.clearance_m), float(model.tolerance_m),
+            int(follow_iters) + 2)
+        if not clear:
+            return None
+        return xy, Bodies(centers, radius, corners), (lo[0], hi[0])
 
     cand_heads = trajectory_headings(candidates, heading0_rad, length_m)
     cand_bodies = body_disks(candidates, cand_heads, length_m, width_m, d)
@@ -439,11 +396,26 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
         soft_glo, soft_ghi = soft_lo.min(axis=1), soft_hi.max(axis=1)
     done = np.zeros(n, dtype=bool)
 
+    def soft_rows(v: int) -> np.ndarray:
+        """Indices into ``protected`` of the uncommitted vehicles (but v): what v must not run into."""
+        if soft is None:
+            return np.zeros(0, dtype=np.int64)
+        return np.nonzero(~done[protected] & (protected != v))[0]
+
+    # the uncommitted hardest stops as ``kernels.follow_behind`` takes them (none: empty arrays)
+    if soft is not None:
+        soft_arrays = (soft.centers, soft.radius, soft.corners, soft_lo, soft_hi, soft_glo, soft_ghi)
+    else:
+        no_box = np.zeros((0, *cand_lo.shape[1:]))
+        soft_arrays = (np.zeros((0, *store.centers.shape[1:])), np.zeros(0),
+                       np.zeros((0, *store.corners.shape[1:])), no_box, no_box, np.zeros((0, 2)),
+                       np.zeros((0, 2)))
+
     def soft_hits(body: Bodies, boxes, v: int) -> np.ndarray:
         """Indices into ``protected`` of the uncommitted vehicles that ``body`` (one row) runs into."""
         if soft is None:
             return np.zeros(0, dtype=int)
-        cand = np.nonzero(~done[protected] & (protected != v))[0]
+        cand = soft_rows(v)
         if cand.size == 0:
             return cand
         hit = against_rows(body, boxes, soft, (soft_lo, soft_hi), model, (soft_glo, soft_ghi), cand)[0]
@@ -470,7 +442,7 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
         chosen_bodies = None
         unresolved[v] = False       # walked again after a promotion: only its last choice counts
         if candidate_ok[v] and not vs_obs[v] and not sample_blocks_box[v]:
-            single = cand_bodies.take(v)
+            single = cand_bodies.row(v)
             rows = np.arange(n_obs, k)
             sample_rows = rows[is_sample[n_obs:k]]
             yield_rows = rows[~is_sample[n_obs:k]]
@@ -487,7 +459,7 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
                 chosen_xy, chosen_bodies, src = candidates[v], single, SOURCE_SAMPLE
                 chosen_boxes = (cand_lo[v], cand_hi[v])
                 if assist is not None and assist[v] and follow is not None and ref_paths is not None:
-                    got = try_follow(v, k, committed, committed_boxes)
+                    got = try_follow(v, k)
                     kk = min(START_STEPS, t - 1)
                     faster = got is not None and (np.hypot(*(got[0][kk] - got[0][0]))
                                                   > np.hypot(*(chosen_xy[kk] - chosen_xy[0])) + START_GAIN_M)
@@ -496,7 +468,7 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
                         src = SOURCE_FOLLOW
         followed_anyway = None      # a clear car-following profile that does not keep the leader
         if chosen_xy is None and follow is not None and ref_paths is not None:
-            got = try_follow(v, k, committed, committed_boxes)
+            got = try_follow(v, k)
             if got is not None and keeps_leader_one(v, got[0]):
                 chosen_xy, chosen_bodies, chosen_boxes = got
                 src = SOURCE_FOLLOW
@@ -528,7 +500,7 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
             if clear.size:
                 c = clear[0]
                 chosen_xy = prof[c]
-                chosen_bodies = pb.take(c)
+                chosen_bodies = pb.row(c)
                 chosen_boxes = (pb_boxes[0][c], pb_boxes[1][c])
                 src = SOURCE_YIELD
             elif followed_anyway is not None:
@@ -548,7 +520,7 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
                     pos = first_pos
                     continue
                 chosen_xy = prof[hard]
-                chosen_bodies = pb.take(hard)
+                chosen_bodies = pb.row(hard)
                 chosen_boxes = (pb_boxes[0][hard], pb_boxes[1][hard])
                 src = SOURCE_YIELD
                 unresolved[v] = True

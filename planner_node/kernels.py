@@ -356,14 +356,20 @@ def _squared_norms(path):
 def _project_one(path, cum, sq, x, y):
     """``project`` of one point (``sq``: the vertices' squared norms): arc length, lateral
     distance and unit tangent (tx, ty)."""
-    p_n = path.shape[0]
     kv = 0
     best_v = np.inf
-    for v in range(p_n):
+    for v in range(path.shape[0]):
         d2v = sq[v] - 2.0 * (x * path[v, 0] + y * path[v, 1])
         if d2v < best_v:
             best_v = d2v
             kv = v
+    return _project_at(path, cum, x, y, kv)
+
+
+@njit(cache=True)
+def _project_at(path, cum, x, y, kv):
+    """The segment part of ``_project_one``, from the nearest vertex ``kv``."""
+    p_n = path.shape[0]
     best_s, best_d2, tx, ty = 0.0, np.inf, 0.0, 0.0
     for seg in (min(max(kv - 1, 0), p_n - 2), min(max(kv, 0), p_n - 2)):
         u, d2, l2 = _on_segment(x, y, path[seg, 0], path[seg, 1], path[seg + 1, 0], path[seg + 1, 1])
@@ -374,6 +380,50 @@ def _project_one(path, cum, sq, x, y):
             best_s = cum[seg] + u * ln
             tx, ty = dx / ln, dy / ln
     return best_s, math.sqrt(best_d2), tx, ty
+
+
+GROUP_VERTICES = 8       # vertices per box of ``_vertex_groups``
+
+
+@njit(cache=True)
+def _vertex_groups(path):
+    """(groups, 4) box (lo x, lo y, hi x, hi y) of each run of ``GROUP_VERTICES`` path vertices,
+    and the longest segment of the path."""
+    p_n = path.shape[0]
+    g_n = -(-p_n // GROUP_VERTICES)
+    box = np.empty((g_n, 4))
+    for g in range(g_n):
+        lx, ly, hx, hy = np.inf, np.inf, -np.inf, -np.inf
+        for v in range(g * GROUP_VERTICES, min((g + 1) * GROUP_VERTICES, p_n)):
+            lx, hx = min(lx, path[v, 0]), max(hx, path[v, 0])
+            ly, hy = min(ly, path[v, 1]), max(hy, path[v, 1])
+        box[g, 0], box[g, 1], box[g, 2], box[g, 3] = lx, ly, hx, hy
+    longest = 0.0
+    for v in range(1, p_n):
+        longest = max(longest, math.hypot(path[v, 0] - path[v - 1, 0], path[v, 1] - path[v - 1, 1]))
+    return box, longest
+
+
+@njit(cache=True)
+def _nearest_vertex_within(path, sq, box, x, y, r):
+    """``_project_one``'s nearest vertex, looked for only in the groups of ``_vertex_groups`` whose
+    box is within ``r`` of (x, y); -1 when none is. When the true nearest vertex is within ``r``,
+    the answer is ``_project_one``'s to the bit (every vertex nearer than it is within ``r``
+    too, and the groups are scanned in vertex order, so ties break the same way)."""
+    kv = -1
+    best_v = np.inf
+    p_n = path.shape[0]
+    for g in range(box.shape[0]):
+        ox = max(box[g, 0] - x, x - box[g, 2], 0.0)
+        oy = max(box[g, 1] - y, y - box[g, 3], 0.0)
+        if ox * ox + oy * oy > r * r:
+            continue
+        for v in range(g * GROUP_VERTICES, min((g + 1) * GROUP_VERTICES, p_n)):
+            d2v = sq[v] - 2.0 * (x * path[v, 0] + y * path[v, 1])
+            if d2v < best_v:
+                best_v = d2v
+                kv = v
+    return kv
 
 
 @njit(cache=True)
@@ -519,24 +569,22 @@ def blocker_ceilings(coarse, cum, s_start, corners, heads, speeds, reach, aligne
     k_n, t = corners.shape[0], corners.shape[1]
     out = np.empty((k_n, t))
     sq = _squared_norms(coarse)
-    # a corner farther than ``reach`` from the path's bounding box is farther than that from every
-    # segment, so its lateral distance is above ``reach`` too: it is skipped without projecting it
-    # (1e-6 m of slack keeps rounding on the side of projecting)
-    lo_x, lo_y, hi_x, hi_y = np.inf, np.inf, -np.inf, -np.inf
-    for v in range(coarse.shape[0]):
-        lo_x, hi_x = min(lo_x, coarse[v, 0]), max(hi_x, coarse[v, 0])
-        lo_y, hi_y = min(lo_y, coarse[v, 1]), max(hi_y, coarse[v, 1])
-    far = reach + 1e-6
+    # A corner counts only where its projection's lateral distance is within ``reach``; then its
+    # nearest vertex is within reach + half the longest segment (the nearer end of the segment
+    # it projects on is), so only the vertex groups within that are searched, and a corner with
+    # none is skipped. Where its lateral distance is beyond ``reach`` the result is unused either
+    # way. (1 mm of slack keeps rounding on the side of searching.)
+    box, longest = _vertex_groups(coarse)
+    near = reach + 0.5 * longest + 1e-3
     for b in range(k_n):
         for k in range(t):
             best, btx, bty = np.inf, 0.0, 0.0
             for c in range(4):
                 x, y = corners[b, k, c, 0], corners[b, k, c, 1]
-                ox = max(lo_x - x, x - hi_x, 0.0)
-                oy = max(lo_y - y, y - hi_y, 0.0)
-                if ox * ox + oy * oy > far * far:
+                kv = _nearest_vertex_within(coarse, sq, box, x, y, near)
+                if kv < 0:
                     continue
-                sc, lat, tx, ty = _project_one(coarse, cum, sq, x, y)
+                sc, lat, tx, ty = _project_at(coarse, cum, x, y, kv)
                 if lat <= reach and sc >= s_start - 0.5 and sc < best:
                     best, btx, bty = sc, tx, ty
             if best == np.inf:
@@ -627,6 +675,83 @@ def continuation(xy, kk, path, cum, decel_hard, dt, h0, trail, length, width, d,
 
 
 @njit(cache=True)
+def follow_behind(path, cum, s0, coarse, coarse_cum, env_s, env_v, v0, v_lim, hold, start_x, start_y,
+                  box_on, entry, exit_, length, stop_line, box_free, dt, accel, decel, decel_max,
+                  reach, aligned_cos, buffer, h0, trail, width, d, pad, chunk,
+                  c_cen, c_rad, c_cor, c_lo, c_hi, c_glo, c_ghi, k,
+                  s_cen, s_rad, s_cor, s_lo, s_hi, s_glo, s_ghi, s_rows,
+                  gap, clearance, tolerance, rounds):
+    """``fallback.resolve``'s ``try_follow`` of one vehicle, fused: its car-following profile along
+    ``path`` (``follow_profile`` under the ceiling, curve envelope ``env_s`` / ``env_v``), moved to
+    start at (``start_x``, ``start_y``); with ``box_on``, a profile that would wait inside the
+    junction (entry / exit arc lengths, ``box_free``) stops at the line ``stop_line`` before the
+    entry instead, once, when ``decel`` can stop there; its body (``tractrix``, ``body_disks``,
+    ``chunk_boxes`` grown by radius + ``pad``), checked (``against``) against the first ``k``
+    committed rows ``c_*`` and the uncommitted hardest stops ``s_*`` (rows ``s_rows``); until a
+    profile is clear, the blockers it meets for the first time fold their ceilings into the floor
+    (``add_blockers``; ``hold``: a line never to pass, inf for none), at most ``rounds`` times.
+    The same kernels and formulas as the Python loop it replaces, in the same order. Returns
+    (clear, xy (T, 2), centres, radii, corners, lo, hi of its body: one row)."""
+    t = c_cen.shape[1]
+    floor = np.full(t, np.inf)
+    if np.isfinite(hold):
+        floor[:] = hold
+    ceiling = floor.copy()
+    blockers = np.zeros(k, dtype=np.bool_)
+    soft_seen = np.zeros(s_cen.shape[0], dtype=np.bool_)
+    every = np.arange(k)
+    wish = np.zeros(1)
+    v = max(v0, 0.0)
+    vl = max(v_lim, v)
+    line_set = False
+    xy = np.empty((t, 2))
+    cen = np.empty((1, t, d, 2))
+    rad = np.empty(1)
+    cor = np.empty((1, t, 4, 2))
+    lo = np.empty((1, -(-t // chunk), 2))
+    hi = np.empty_like(lo)
+    for _ in range(rounds):
+        s_rel = follow_profile(v, vl, wish, False, ceiling, dt, accel, decel, decel_max, env_s, env_v, True)
+        pts = points_along(path, s0 + s_rel)
+        dx, dy = start_x - pts[0, 0], start_y - pts[0, 1]
+        for j in range(t):
+            xy[j, 0] = pts[j, 0] + dx
+            xy[j, 1] = pts[j, 1] + dy
+        if not line_set and box_on and entry > stop_line:
+            v_end = math.hypot(xy[t - 1, 0] - xy[t - 2, 0], xy[t - 1, 1] - xy[t - 2, 1]) / dt
+            if entry - stop_line < s_rel[t - 1] < exit_ + length and v_end < box_free:
+                line = entry - stop_line
+                if v * v / (2 * decel) <= line:
+                    line_set = True
+                    run = np.inf
+                    for j in range(t - 1, -1, -1):
+                        floor[j] = min(floor[j], line)
+                        run = min(run, floor[j])
+                        ceiling[j] = run
+                    continue
+        row = xy.reshape((1, t, 2))
+        heads = tractrix(row, np.full(1, h0), np.full(1, trail))
+        cen, rad, cor = body_disks(row, heads, np.full(1, length), np.full(1, width), d)
+        lo, hi = chunk_boxes(cen, rad + pad, chunk)
+        hit = against(cen, rad, cor, lo, hi, c_cen, c_rad, c_cor, c_lo, c_hi, c_glo, c_ghi, every,
+                      chunk, gap, clearance, tolerance)[0]
+        s_hit = against(cen, rad, cor, lo, hi, s_cen, s_rad, s_cor, s_lo, s_hi, s_glo, s_ghi, s_rows,
+                        chunk, gap, clearance, tolerance)[0]
+        if not hit.any() and not s_hit.any():
+            return True, xy, cen, rad, cor, lo, hi
+        new = np.nonzero(hit & ~blockers)[0]
+        s_new = s_rows[s_hit]
+        s_new = s_new[~soft_seen[s_new]]
+        if new.size == 0 and s_new.size == 0:
+            break                       # the same blockers again: following cannot help
+        blockers[new] = True
+        soft_seen[s_new] = True
+        ceiling = add_blockers(coarse, coarse_cum, s0, c_cor, new, s_cor, s_new, dt, reach, aligned_cos,
+                               gap, buffer, decel, floor)
+    return False, xy, cen, rad, cor, lo, hi
+
+
+@njit(cache=True)
 def brake_ahead(cap, cum, decel):
     """Backward pass of ``yielding.curve_speed_envelope``: each vertex's speed is at most what
     braking at ``decel`` over the arc length to the next vertex allows from there."""
@@ -666,3 +791,8 @@ def warm_up() -> None:
     rows = np.zeros(1, dtype=np.int64)
     add_blockers(path, np.array([0.0, 1.0]), 0.0, cor, rows, cor, rows[:0], 0.1, 1.0, 0.7, 1.6, 0.5, 4.5,
                  np.full(t, np.inf))
+    cum = np.array([0.0, 1.0])
+    follow_behind(path, cum, 0.0, path, cum, cum, np.ones(2), 1.0, 2.0, np.inf, 0.0, 0.0, True, 5.0, 9.0,
+                  4.5, 3.0, 3.0, 0.1, 2.6, 4.5, 6.0, 1.7, 0.7, 0.5, 0.0, 3.0, 1.8, d, 0.8, 3,
+                  cen, rad, cor, box, box, whole, whole, 1, cen, rad, cor, box, box, whole, whole, rows,
+                  1.6, 1.5, 0.02, 5)

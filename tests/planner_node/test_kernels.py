@@ -17,7 +17,14 @@ from planner_node.conflicts import (
 )
 from planner_node.fallback import points_along
 from planner_node.refine import project_arc_length
-from planner_node.yielding import FollowLimits, arc_lengths, blocker_ceilings, follow_profile, project
+from planner_node.yielding import (
+    FollowLimits,
+    arc_lengths,
+    blocker_ceilings,
+    curve_speed_envelope,
+    follow_profile,
+    project,
+)
 
 T = 64
 TT = np.arange(T) * 0.1
@@ -180,6 +187,19 @@ def test_f64_gives_writable_contiguous_float64_without_copying_one():
     assert out.dtype == np.float64 and out.flags.c_contiguous and out.flags.writeable
 
 
+def _ceilings_reference(path, s_start, corners, heads, speeds, half_width, gap, lim):
+    """``blocker_ceilings`` in numpy, projecting every corner on every vertex of the coarse path."""
+    coarse = path[::2] if len(path) > 4 else path
+    s, lat, tan = project(coarse, arc_lengths(coarse), corners)
+    masked = np.where((lat <= half_width + gap) & (s >= s_start - 0.5), s, np.inf)
+    k = masked.argmin(axis=2)
+    s_min = np.take_along_axis(masked, k[..., None], axis=2)[..., 0]
+    t_k = np.take_along_axis(tan, k[..., None, None], axis=2)[:, :, 0]
+    cos = t_k[..., 0] * np.cos(heads) + t_k[..., 1] * np.sin(heads)
+    along = np.where(cos >= lim.aligned_cos, np.maximum(speeds, 0.0) * cos, 0.0)
+    return s_min - s_start - gap - lim.buffer_m + along ** 2 / (2 * lim.decel_mps2)
+
+
 def test_blocker_ceilings_match_the_numpy_reference():
     lim = FollowLimits()
     theta = np.linspace(0, np.pi / 2, 80)
@@ -191,15 +211,7 @@ def test_blocker_ceilings_match_the_numpy_reference():
     bodies = body_disks(fronts, heads, np.full(3, 5.0), np.full(3, 1.8))
     speeds = rng.uniform(-1, 12, (3, T))
     got = blocker_ceilings(path, 3.0, bodies.corners, heads, speeds, 0.9, 1.6, lim)
-    coarse = path[::2]
-    s, lat, tan = project(coarse, arc_lengths(coarse), bodies.corners)
-    masked = np.where((lat <= 0.9 + 1.6) & (s >= 3.0 - 0.5), s, np.inf)
-    k = masked.argmin(axis=2)
-    s_min = np.take_along_axis(masked, k[..., None], axis=2)[..., 0]
-    t_k = np.take_along_axis(tan, k[..., None, None], axis=2)[:, :, 0]
-    cos = t_k[..., 0] * np.cos(heads) + t_k[..., 1] * np.sin(heads)
-    along = np.where(cos >= lim.aligned_cos, np.maximum(speeds, 0.0) * cos, 0.0)
-    want = s_min - 3.0 - 1.6 - lim.buffer_m + along ** 2 / (2 * lim.decel_mps2)
+    want = _ceilings_reference(path, 3.0, bodies.corners, heads, speeds, 0.9, 1.6, lim)
     assert np.isfinite(want).sum() > 20 and np.isinf(want).sum() > 0
     np.testing.assert_allclose(got, want, atol=1e-9)
 
@@ -317,3 +329,135 @@ def test_continuation_is_the_numpy_follow_then_hardest_stop():
     front = corners[:, :, :2].mean(axis=2)
     assert np.allclose(front[:, -1], front[:, -2], atol=1e-9)
     assert not np.allclose(front[1:, kk + 1], front[1:, kk])                      # and it moved first
+
+
+def _walk_follow_reference(path, s0, start, v0, v_lim, hold, box, length, width, h0, committed, k, soft,
+                      s_rows, model, lim, dt, rounds):
+    """The walk's car-following loop as numpy-level calls (``try_follow`` before
+    ``kernels.follow_behind`` fused it): (clear, xy, corners)."""
+    from planner_node.conflicts import TRAIL_FRACTION, chunk_boxes, conflicts_against_boxes
+    from planner_node.fallback import BOX_FREE_SPEED_MPS, STOP_LINE_M
+    from planner_node.yielding import effective_ceiling
+
+    env = curve_speed_envelope(path, s0, lim)
+    coarse = path[::2]
+    floor = np.full(T, hold)
+    ceiling = floor.copy()
+    blockers = np.zeros(k, dtype=bool)
+    soft_seen = np.zeros(soft[0].n, dtype=bool)
+    line_set = False
+    for _ in range(rounds):
+        s_rel = follow_profile(v0, v_lim, None, ceiling, dt, lim, env)
+        xy = points_along(path, s0 + s_rel)
+        xy += start - xy[0]
+        if not line_set and box is not None and box[0] > STOP_LINE_M:
+            v_end = np.hypot(*(xy[-1] - xy[-2])) / dt
+            if box[0] - STOP_LINE_M < s_rel[-1] < box[1] + length and v_end < BOX_FREE_SPEED_MPS:
+                line = box[0] - STOP_LINE_M
+                if max(v0, 0.0) ** 2 / (2 * lim.decel_mps2) <= line:
+                    line_set = True
+                    np.minimum(floor, line, out=floor)
+                    ceiling = effective_ceiling(floor[None])
+                    continue
+        body = body_disks(xy[None], trajectory_headings(xy[None], np.array([h0]), np.array([length])),
+                          np.array([length]), np.array([width]), model.disks_per_vehicle)
+        assert np.isclose(TRAIL_FRACTION * length, 0.6 * length)
+        boxes = chunk_boxes(body, model)
+        hit = conflicts_against_boxes(body, boxes, committed[0], committed[1], model,
+                                      rows=np.arange(k))[0]
+        s_hit = s_rows[conflicts_against_boxes(body, boxes, soft[0], soft[1], model, rows=s_rows)[0]]
+        if not hit.any() and s_hit.size == 0:
+            return True, xy, body.corners[0]
+        new = hit & ~blockers
+        s_new = s_hit[~soft_seen[s_hit]]
+        if not new.any() and s_new.size == 0:
+            break
+        blockers |= new
+        soft_seen[s_new] = True
+        ceiling = kernels.add_blockers(coarse, kernels.f64(arc_lengths(coarse)), s0, committed[0].corners,
+                                       np.nonzero(new)[0], soft[0].corners, s_new, dt,
+                                       width / 2 + model.gap_m, lim.aligned_cos, model.gap_m, lim.buffer_m,
+                                       lim.decel_mps2, floor)
+    return False, xy, body.corners[0]
+
+
+@pytest.mark.parametrize("case", ["leader", "crossing", "box", "hold", "blocked"])
+def test_follow_behind_is_the_walks_car_following_loop(case):
+    """``kernels.follow_behind`` against the loop it fused: behind a slow leader, behind a crossing
+    vehicle and a standing one not committed yet, at the stop line instead of in the junction, at
+    a hold line, and blocked for good (a vehicle standing right in front)."""
+    from planner_node.conflicts import chunk_boxes
+
+    model, lim, dt = FootprintModel(), FollowLimits(), 0.1
+    theta = np.linspace(0.0, np.pi / 2, 40)
+    bend = np.stack([60 + 25 * np.sin(theta), 25 * (1 - np.cos(theta))], -1)
+    path = np.concatenate([np.stack([np.arange(0.0, 60.0), np.zeros(60)], -1), bend])
+    length, width, s0, v0 = 4.8, 1.8, 2.0, 8.0
+    start = points_along(path, np.array([s0]))[0]
+
+    def along(s_start, v):
+        return points_along(path, s_start + v * TT)
+
+    rows = [along(20.0, 3.0),                                               # a slow leader
+            np.stack([np.full(T, 45.0), -30.0 + 9.0 * TT], -1),             # crossing at x = 45
+            np.stack([np.full(T, -50.0), np.zeros(T)], -1)]                 # far away, standing
+    if case == "blocked":
+        rows[0] = along(s0 + length + 0.5, 0.0)
+    xy = np.stack(rows)
+    heads = np.array([0.0, np.pi / 2, 0.0])
+    committed_b = body_disks(xy, trajectory_headings(xy, heads, np.full(3, 4.8)), np.full(3, 4.8),
+                             np.full(3, 1.8), model.disks_per_vehicle)
+    soft_xy = along(52.0, 0.0)[None]
+    soft_b = body_disks(soft_xy, trajectory_headings(soft_xy, np.zeros(1), np.full(1, 4.8)),
+                        np.full(1, 4.8), np.full(1, 1.8), model.disks_per_vehicle)
+    c_lo, c_hi = chunk_boxes(committed_b, model)
+    s_lo, s_hi = chunk_boxes(soft_b, model)
+    k = 1 if case in ("leader", "box", "hold", "blocked") else 3
+    hold = 30.0 if case == "hold" else np.inf
+    box = (40.0, 75.0) if case == "box" else None
+    s_rows = np.array([0], dtype=np.int64) if case == "crossing" else np.zeros(0, dtype=np.int64)
+    if case == "box":
+        standing = along(65.0, 0.0)[None]           # in the junction: following it would wait there
+        one = body_disks(standing, trajectory_headings(standing, np.zeros(1), np.full(1, 4.8)),
+                         np.full(1, 4.8), np.full(1, 1.8), model.disks_per_vehicle)
+        committed_b.centers[0], committed_b.corners[0] = one.centers[0], one.corners[0]
+        c_lo, c_hi = chunk_boxes(committed_b, model)
+    want = _walk_follow_reference(path, s0, start, v0, 13.9, hold, box, length, width, 0.0,
+                                  (committed_b, (c_lo, c_hi)), k, (soft_b, (s_lo, s_hi)), s_rows, model,
+                                  lim, dt, 5)
+
+    f = kernels.f64
+    env_s, env_v = curve_speed_envelope(path, s0, lim)
+    coarse = f(path[::2])
+    got = kernels.follow_behind(
+        f(path), f(arc_lengths(path)), s0, coarse, f(arc_lengths(coarse)), f(env_s), f(env_v), v0, 13.9,
+        hold, float(start[0]), float(start[1]), box is not None, box[0] if box else 0.0,
+        box[1] if box else 0.0, length, 3.0, 3.0, dt, lim.accel_mps2, lim.decel_mps2, lim.max_decel_mps2,
+        width / 2 + model.gap_m, lim.aligned_cos, lim.buffer_m, 0.0, 0.6 * length, width,
+        model.disks_per_vehicle, model.gap_m / 2, model.chunk_steps,
+        committed_b.centers, committed_b.radius, committed_b.corners, c_lo, c_hi,
+        c_lo.min(axis=1), c_hi.max(axis=1), k, soft_b.centers, soft_b.radius, soft_b.corners, s_lo, s_hi,
+        s_lo.min(axis=1), s_hi.max(axis=1), s_rows, model.gap_m, model.clearance_m, model.tolerance_m, 5)
+    assert got[0] == want[0] == (case != "blocked")
+    np.testing.assert_array_equal(got[1], want[1])
+    np.testing.assert_array_equal(got[4][0], want[2])
+    progress = np.hypot(*(got[1][-1] - got[1][0]))
+    free = {"leader": 45.0, "crossing": 40.0, "box": 40.0 - 3.0, "hold": 30.0,
+            "blocked": v0 ** 2 / (2 * lim.max_decel_mps2) + v0 * dt}       # braking hard, in vain
+    assert progress < free[case] + 1e-6           # each case is held back by what it is about
+
+
+def test_blocker_ceilings_on_a_path_with_a_long_segment():
+    """Corners beside the middle of a 40 m segment (the case that bounds the vertex search of
+    ``kernels.blocker_ceilings``) against the projection over every vertex."""
+    lim = FollowLimits()
+    path = np.array([[0.0, 0.0], [2.0, 0.0], [4.0, 0.0], [84.0, 0.0], [86.0, 0.0], [88.0, 1.0]])
+    rng = np.random.default_rng(3)
+    fronts = np.stack([rng.uniform(-5, 95, (2, T)), rng.uniform(-9, 9, (2, T))], -1)
+    heads = rng.uniform(-np.pi, np.pi, (2, T))
+    bodies = body_disks(fronts, heads, np.full(2, 5.0), np.full(2, 1.8))
+    speeds = rng.uniform(0, 12, (2, T))
+    got = blocker_ceilings(path, 1.0, bodies.corners, heads, speeds, 0.9, 1.6, lim)
+    want = _ceilings_reference(path, 1.0, bodies.corners, heads, speeds, 0.9, 1.6, lim)
+    assert np.isfinite(want).sum() > 20 and np.isinf(want).sum() > 20
+    np.testing.assert_array_equal(got, want)
