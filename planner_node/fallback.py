@@ -317,13 +317,13 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
         to the limit, slowing for curves, staying behind the blockers it meets (up to
         ``follow_iters`` rounds of them), stopping at the stop line rather than waiting in the
         junction (the box rule), keeping the hold line; one compiled call (``kernels.follow_behind``)."""
-        path, cum, s0 = path_frame(v)
+        path, _, s0 = path_frame(v)
         env_s, env_v = envelope(v)
         coarse, coarse_cum = coarse_frame(v)
         hold = math.inf if holds is None else float(holds[v])
         s_rows = soft_rows(v)
         clear, xy, centers, radius, corners, lo, hi = kernels.follow_behind(
-            f(path), f(cum), float(s0), coarse, coarse_cum, f(env_s), f(env_v), float(v0_mps[v]),
+            f(path), float(s0), coarse, coarse_cum, f(env_s), f(env_v), float(v0_mps[v]),
             float(v_limit_mps[v]), hold, float(start_xy[v][0]), float(start_xy[v][1]),
             box, float(entry_m[v]) if box else 0.0, float(exit_m[v]) if box else 0.0, float(lengths[v]),
             STOP_LINE_M, float(box_free_speed_mps), float(dt_s), float(follow.accel_mps2),

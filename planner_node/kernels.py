@@ -629,9 +629,15 @@ def add_blockers(coarse, cum, s_start, corners_a, rows_a, corners_b, rows_b, dt,
     for b in range(k_n):
         for k in range(t):
             floor[k] = min(floor[k], ceil[b, k])
-    out = np.empty(t)
+    return _effective_ceiling(floor)
+
+
+@njit(cache=True)
+def _effective_ceiling(floor):
+    """``yielding.effective_ceiling`` of one floor (T,): the smallest of it from each step on."""
+    out = np.empty(floor.shape[0])
     run = np.inf
-    for k in range(t - 1, -1, -1):
+    for k in range(floor.shape[0] - 1, -1, -1):
         run = min(run, floor[k])
         out[k] = run
     return out
@@ -675,7 +681,7 @@ def continuation(xy, kk, path, cum, decel_hard, dt, h0, trail, length, width, d,
 
 
 @njit(cache=True)
-def follow_behind(path, cum, s0, coarse, coarse_cum, env_s, env_v, v0, v_lim, hold, start_x, start_y,
+def follow_behind(path, s0, coarse, coarse_cum, env_s, env_v, v0, v_lim, hold, start_x, start_y,
                   box_on, entry, exit_, length, stop_line, box_free, dt, accel, decel, decel_max,
                   reach, aligned_cos, buffer, h0, trail, width, d, pad, chunk,
                   c_cen, c_rad, c_cor, c_lo, c_hi, c_glo, c_ghi, k,
@@ -723,11 +729,9 @@ def follow_behind(path, cum, s0, coarse, coarse_cum, env_s, env_v, v0, v_lim, ho
                 line = entry - stop_line
                 if v * v / (2 * decel) <= line:
                     line_set = True
-                    run = np.inf
-                    for j in range(t - 1, -1, -1):
+                    for j in range(t):
                         floor[j] = min(floor[j], line)
-                        run = min(run, floor[j])
-                        ceiling[j] = run
+                    ceiling = _effective_ceiling(floor)
                     continue
         row = xy.reshape((1, t, 2))
         heads = tractrix(row, np.full(1, h0), np.full(1, trail))
@@ -792,7 +796,7 @@ def warm_up() -> None:
     add_blockers(path, np.array([0.0, 1.0]), 0.0, cor, rows, cor, rows[:0], 0.1, 1.0, 0.7, 1.6, 0.5, 4.5,
                  np.full(t, np.inf))
     cum = np.array([0.0, 1.0])
-    follow_behind(path, cum, 0.0, path, cum, cum, np.ones(2), 1.0, 2.0, np.inf, 0.0, 0.0, True, 5.0, 9.0,
+    follow_behind(path, 0.0, path, cum, cum, np.ones(2), 1.0, 2.0, np.inf, 0.0, 0.0, True, 5.0, 9.0,
                   4.5, 3.0, 3.0, 0.1, 2.6, 4.5, 6.0, 1.7, 0.7, 0.5, 0.0, 3.0, 1.8, d, 0.8, 3,
                   cen, rad, cor, box, box, whole, whole, 1, cen, rad, cor, box, box, whole, whole, rows,
                   1.6, 1.5, 0.02, 5)

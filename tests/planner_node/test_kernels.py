@@ -430,7 +430,7 @@ def test_follow_behind_is_the_walks_car_following_loop(case):
     env_s, env_v = curve_speed_envelope(path, s0, lim)
     coarse = f(path[::2])
     got = kernels.follow_behind(
-        f(path), f(arc_lengths(path)), s0, coarse, f(arc_lengths(coarse)), f(env_s), f(env_v), v0, 13.9,
+        f(path), s0, coarse, f(arc_lengths(coarse)), f(env_s), f(env_v), v0, 13.9,
         hold, float(start[0]), float(start[1]), box is not None, box[0] if box else 0.0,
         box[1] if box else 0.0, length, 3.0, 3.0, dt, lim.accel_mps2, lim.decel_mps2, lim.max_decel_mps2,
         width / 2 + model.gap_m, lim.aligned_cos, lim.buffer_m, 0.0, 0.6 * length, width,
