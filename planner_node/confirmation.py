@@ -132,8 +132,11 @@ def project(path: np.ndarray, xy: np.ndarray) -> tuple[float, float]:
 
 
 def at_arc_length(path: np.ndarray, cum: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """Points at arc lengths s along the path; straight extrapolation past the end."""
+    """Points at arc lengths s along the path; straight extrapolation past the end (compiled for a
+    flat ``s``: ``kernels.at_arc_length``, the same points)."""
     s = np.asarray(s, dtype=float)
+    if s.ndim == 1 and len(path) >= 2:
+        return kernels.at_arc_length(kernels.f64(path), kernels.f64(cum), kernels.f64(s))
     idx = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(path) - 2)
     u = (s - cum[idx]) / np.maximum(cum[idx + 1] - cum[idx], 1e-12)
     return path[idx] + u[..., None] * (path[idx + 1] - path[idx])

@@ -297,6 +297,21 @@ def chunk_boxes(centers, pad, chunk):
 
 
 @njit(cache=True)
+def at_arc_length(path, cum, s):
+    """``confirmation.at_arc_length`` for a flat (M,) array ``s``: (M, 2) points at those arc
+    lengths of a polyline of at least 2 points (cumulative lengths ``cum``), extrapolated straight
+    past either end; the same arithmetic in the same order."""
+    last = path.shape[0] - 2
+    out = np.empty((s.shape[0], 2))
+    for m in range(s.shape[0]):
+        idx = min(max(np.searchsorted(cum, s[m], side="right") - 1, 0), last)
+        u = (s[m] - cum[idx]) / max(cum[idx + 1] - cum[idx], 1e-12)
+        for c in range(2):
+            out[m, c] = path[idx, c] + u * (path[idx + 1, c] - path[idx, c])
+    return out
+
+
+@njit(cache=True)
 def points_along(path, s):
     """``fallback.points_along`` for a flat (M,) array of arc lengths: (M, 2) positions, held at
     the start, extrapolated straight only past the end; zero-length segments are skipped."""
@@ -784,6 +799,7 @@ def warm_up() -> None:
     chunk_boxes(centers, np.ones(1), 2)
     path = np.array([[0.0, 0.0], [1.0, 0.0]])
     points_along(path, np.zeros(t))
+    at_arc_length(path, np.array([0.0, 1.0]), np.zeros(t))
     project(path, np.array([0.0, 1.0]), np.zeros((t, 2)))
     nearest_vertex_distance(xy, path[None])
     project_polyline(path, 0.5, 0.5)

@@ -44,6 +44,7 @@ import numpy as np
 import torch
 
 from dsip_ros.types import DiskConstraint, Trajectory
+from planner_node import guide_kernel
 from planner_node.diffusion import make_scheduler
 from planner_node.guidance import (
     DISK_FIELDS,
@@ -54,6 +55,7 @@ from planner_node.guidance import (
     total_cost,
     track_nearest_vertex,
 )
+from planner_node.guide_kernel import COMPILED_HORIZON_MULTIPLE, guide_step
 from planner_node.prior.checkpoint import Prior
 from planner_node.prior.representation import build_condition
 
@@ -109,6 +111,8 @@ class SamplerConfig:
     speed_limit_mps: float | None = 13.89  # final projection: no step longer than v * dt (None: off)
     seed: int | None = 0             # None: nondeterministic noise
     threads: int | None = None       # torch.set_num_threads when set
+    compiled_guidance: bool = True   # the explicit guidance step compiled (planner_node.guide_kernel,
+    #                                  the same samples); False: torch only (the reference)
 
     def __post_init__(self) -> None:
         if self.scheduler not in ("ddim", "ddpm"):
@@ -390,6 +394,8 @@ class TrajectorySampler:
         self._mean, self._std = prior.normaliser.torch()
         self._start_n = ((torch.zeros(2) - self._mean[0]) / self._std[0])
         self._prox_cache: dict[float, torch.Tensor] = {}
+        if self.config.compiled_guidance:
+            guide_kernel.warm_up()   # compile (or load) the guidance kernel now, not in a query
 
     # encode/decode between metres (start frame) and normalised model space
     def _enc(self, x_m: torch.Tensor) -> torch.Tensor:
@@ -431,6 +437,9 @@ class TrajectorySampler:
             d = terms.disks.clone()
             d[..., 2] = torch.where(d[..., 2] > 0, d[..., 2] + cfg.collision_margin_m, d[..., 2])
             terms = replace(terms, disks=d)
+        if (cfg.compiled_guidance and cfg.lane_mode == "segments" and terms.goal_mask is None
+                and x_m.dtype == torch.float32 and x_m.shape[1] % COMPILED_HORIZON_MULTIPLE == 0):
+            return self._guide_compiled(x_m, terms, explicit, step, iters, op)
         lane_k = None
         for _ in range(iters):
             # the full nearest-point search once, then a local one: a waypoint moves by at most
@@ -446,6 +455,27 @@ class TrajectorySampler:
             if op is not None:
                 x_m = torch.cat([x_m[:, :1], torch.einsum("ij,njc->nic", op, x_m[:, 1:])], dim=1)
         return x_m
+
+    def _guide_compiled(self, x_m: torch.Tensor, terms: GuidanceTerms, explicit: GuidanceWeights,
+                        step: float, iters: int, op: torch.Tensor | None) -> torch.Tensor:
+        """``_guide``'s loop with its explicit step in one compiled call per iteration
+        (``planner_node.guide_kernel``: the same float32 arithmetic, the same samples to the bit)."""
+        f32 = np.float32
+        x = np.array(x_m.numpy(), dtype=f32, order="C")                      # a copy: x_m is kept
+        k = np.ascontiguousarray(nearest_vertex(x_m, terms.lane_xy).numpy(), dtype=np.int64)
+        goal = np.ascontiguousarray(terms.goal_xy.numpy(), dtype=f32)
+        lane = np.ascontiguousarray(terms.lane_xy.numpy(), dtype=f32)
+        use_disks = terms.disks is not None and explicit.collision != 0
+        disks = (np.ascontiguousarray(terms.disks.numpy(), dtype=f32) if use_disks
+                 else np.zeros((x.shape[0], 0, DISK_FIELDS), dtype=f32))
+        args = (f32(explicit.goal), f32(explicit.lane), f32(explicit.collision), f32(step),
+                f32(self.config.max_guide_step_m))
+        for it in range(iters):
+            guide_step(x, goal, lane, k, it > 0, disks, use_disks, *args)
+            if op is not None:
+                t = torch.from_numpy(x)
+                x = torch.cat([t[:, :1], torch.einsum("ij,njc->nic", op, t[:, 1:])], dim=1).numpy()
+        return torch.from_numpy(x)
 
     def _denoise(self, x: torch.Tensor, timesteps: list[int], cond: torch.Tensor, terms: GuidanceTerms,
                  gen: torch.Generator | None) -> torch.Tensor:

@@ -286,6 +286,28 @@ def test_project_polyline_is_the_numpy_projection_over_every_segment():
         confirm_project(np.zeros((1, 2)), np.zeros(2))
 
 
+def test_at_arc_length_is_the_numpy_interpolation_to_the_bit():
+    from planner_node.confirmation import _cum, at_arc_length
+
+    def reference(path, cum, s):
+        idx = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(path) - 2)
+        u = (s - cum[idx]) / np.maximum(cum[idx + 1] - cum[idx], 1e-12)
+        return path[idx] + u[..., None] * (path[idx + 1] - path[idx])
+
+    rng = np.random.default_rng(12)
+    for trial in range(300):
+        path = np.cumsum(rng.normal(size=(int(rng.integers(2, 60)), 2)), axis=0)
+        if trial % 5 == 0 and len(path) > 6:
+            path[3:5] = path[3]                  # a zero-length segment
+        cum = _cum(path)
+        s = np.concatenate([rng.uniform(-5.0, cum[-1] + 5.0, 40), cum[:3], [cum[-1]]])  # both ends, vertices
+        got = at_arc_length(path, cum, s)
+        assert got.tobytes() == reference(path, cum, s).tobytes()
+    grid = np.zeros((2, 3))                      # not flat: the numpy path, the same formula
+    assert at_arc_length(path, cum, grid).shape == (2, 3, 2)
+    assert at_arc_length(path, cum, grid).tobytes() == reference(path, cum, grid).tobytes()
+
+
 def test_continuation_is_the_numpy_follow_then_hardest_stop():
     """``kernels.continuation`` against the numpy composition it replaced in the walk: project
     the step-``kk`` point onto the path, brake from its speed with ``hardest_stop_arcs``, place
