@@ -224,8 +224,12 @@ def _all_valid_fast(queries: Sequence[VehicleQuery], horizon: int) -> bool:
         return False
     if any(p.ndim != 2 or p.shape[1] != 2 or len(p) < 2 for p in paths):
         return False
-    flat = np.concatenate(paths)
-    if not np.isfinite(flat).all() or any(float(np.ptp(p, axis=0).max()) < 1e-6 for p in paths):
+    if len({p.shape for p in paths}) == 1:         # the planner's batches: one stacked pass
+        stacked = np.stack(paths)
+        if not np.isfinite(stacked).all() or (np.ptp(stacked, axis=1).max(axis=1) < 1e-6).any():
+            return False
+    elif (not np.isfinite(np.concatenate(paths)).all()
+          or any(float(np.ptp(p, axis=0).max()) < 1e-6 for p in paths)):
         return False
     if any(w.shape != (horizon, 2) for w in warms) or (warms and not np.isfinite(np.stack(warms)).all()):
         return False

@@ -35,6 +35,9 @@ def sampler(tiny_prior):
     ("speed_mps", math.nan, "speed"),
     ("goal_xy_m", (1.0, math.inf), "goal"),
     ("reference_path_xy_m", np.array([[0.0, 0.0], [math.nan, 1.0]]), "reference path"),
+    ("reference_path_xy_m", np.array([[3.0, 1.0], [3.0, 1.0]]), "zero length"),        # same shapes
+    ("reference_path_xy_m", np.array([[3.0, 1.0], [3.0, 1.0], [3.0, 1.0]]), "zero length"),
+    ("reference_path_xy_m", np.array([[0.0, 0.0], [1.0, 0.0], [math.inf, 0.0]]), "reference path"),
     ("warm_xy_m", np.full((64, 2), math.nan), "warm start"),
 ])
 def test_nan_rejected_naming_vehicle(sampler, field, value, match):
