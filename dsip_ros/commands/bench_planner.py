@@ -5,11 +5,17 @@ vehicle at the unregulated junction) for ``--warmup`` simulated seconds, then th
 planning step (each 0.4 s) of the next ``--queries`` steps are planned one after another by the
 real planner (CBS over the diffusion sampler, warm-started from the previous query's plan, exactly
 the code the node runs). Only the query is timed (wall clock, ``time.perf_counter``), never SUMO.
+
+``plans_sha256`` digests every planned trajectory of a setting (vehicle id, source, points to the
+bit). With ``--deterministic`` (``cbs_deterministic``: the search bounded by expansions, not by the
+clock) the plans depend on the code alone, so two commits whose digests agree plan the same; this
+is how a change meant to be faster only is checked.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import statistics
 import sys
@@ -33,6 +39,8 @@ def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--budget", type=float, default=None, metavar="S", help="CBS budget (default: config)")
     p.add_argument("--deadline", type=float, default=None, metavar="S",
                    help="query_deadline_s: CBS leaves the walk time to end by then (0: off; default: config)")
+    p.add_argument("--deterministic", action="store_true",
+                   help="cbs_deterministic: plans independent of timing (compare plans_sha256 of commits)")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     p.add_argument("--checkpoint", default="", metavar="PT",
                    help="prior checkpoint (default: the shipped one)")
@@ -41,6 +49,8 @@ def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
 
 
 def bench_setting(layout: int, density: str, *, warmup_s: float, queries: int, seed: int, planner) -> dict:
+    import numpy as np
+
     from planner_node.closed_loop import run_closed_loop
     from sim_bridge.scenario import ScenarioSpec, generate_scenario
 
@@ -61,8 +71,12 @@ def bench_setting(layout: int, density: str, *, warmup_s: float, queries: int, s
         session.close()
     latencies, active, fallbacks, conflicts, cuts = [], [], 0, 0, 0
     stages: dict[str, list[float]] = {}
+    digest = hashlib.sha256()
     for snap in snaps:
         out = planner.plan(snap)
+        for tr in out.plan.trajectories:
+            digest.update(f"{tr.vehicle_id}\0{tr.source}\0".encode())
+            digest.update(np.ascontiguousarray(tr.points_xy_m, dtype=np.float64).tobytes())
         latencies.append(out.report.latency_ms)
         for name, ms in out.report.stage_ms:
             stages.setdefault(name, []).append(ms)
@@ -77,6 +91,7 @@ def bench_setting(layout: int, density: str, *, warmup_s: float, queries: int, s
         "latency_ms": latency_percentiles(latencies, ndigits=2),
         "stage_ms_p50": {name: round(statistics.median(v), 2) for name, v in sorted(stages.items())},
         "fallbacks": fallbacks, "root_conflicts": conflicts, "deadline_cuts": cuts,
+        "plans_sha256": digest.hexdigest(),
     }
 
 
@@ -89,7 +104,7 @@ def run_bench(args: argparse.Namespace) -> int:
     from planner_node.query import Planner
 
     changes = {"low_level": args.low_level, "use_cbs": not args.no_cbs, "torch_threads": args.threads,
-               "checkpoint": args.checkpoint}
+               "checkpoint": args.checkpoint, "cbs_deterministic": args.deterministic}
     if args.budget is not None:
         changes["cbs_budget_s"] = args.budget
     if args.deadline is not None:
@@ -116,6 +131,7 @@ def run_bench(args: argparse.Namespace) -> int:
     out = {"results": results, "config": {"low_level": cfg.low_level, "use_cbs": cfg.use_cbs,
                                            "cbs_budget_s": cfg.cbs_budget_s,
                                            "query_deadline_s": cfg.query_deadline_s, "threads": args.threads,
+                                           "cbs_deterministic": cfg.cbs_deterministic,
                                            "warmup_s": args.warmup, "queries": args.queries,
                                            "seed": args.seed, "cpus": os.cpu_count(),
                                            "checkpoint": args.checkpoint or "shipped"}}

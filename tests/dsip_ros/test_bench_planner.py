@@ -18,3 +18,18 @@ def test_bench_setting_times_real_queries_on_generated_traffic_and_reports_their
     assert {"confirm", "root_sample", "cbs", "fallback_verify"} == set(r["stage_ms_p50"])
     # each stage is part of a query: no stage's median can exceed the slowest query
     assert all(0 <= ms <= lat["max"] for ms in r["stage_ms_p50"].values())
+
+
+@pytest.mark.integration
+def test_plans_digest_names_the_plans_not_the_timing():
+    """The same planner on the same traffic gives the same ``plans_sha256``; other plans, another."""
+    def digest(config: PlannerConfig, seed: int = 0) -> str:
+        r = bench_setting(4, "MedD", warmup_s=10.0, queries=3, seed=seed,
+                          planner=Planner(config, SpeedScaleDouble()))
+        assert r["queries"] == 3
+        return r["plans_sha256"]
+
+    base = digest(PlannerConfig(use_cbs=False))
+    assert len(base) == 64
+    assert digest(PlannerConfig(use_cbs=False)) == base
+    assert digest(PlannerConfig(use_cbs=False), seed=1) != base       # other traffic, other plans
