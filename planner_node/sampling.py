@@ -15,7 +15,10 @@ previous plan, see :func:`shift_plan`). The loop, per denoising step m (eqs. 14-
 Guidance runs in the last ``guide_fraction`` of the steps (``guide_iters`` gradient steps each,
 per-waypoint step clipped to ``max_guide_step_m``) and ``final_guide_iters`` more steps on the
 result, with step size ``final_step`` (eta * beta for the last step is tiny). The gradient is taken
-in metres, so every waypoint moves by the same metric step whatever its normalisation.
+in metres, so every waypoint moves by the same metric step whatever its normalisation. The
+explicit part of each guidance iteration (goal, lane and collision gradients, the step clipping)
+runs in one compiled call (``planner_node.guide_kernel``) with torch's float32 arithmetic, so the
+samples are those of the torch code (``compiled_guidance=False``), to the bit.
 
 Warm start: the previous plan shifted to the current time (``VehicleQuery.warm_xy_m``) is encoded,
 re-noised to the ``warm_steps``-th last timestep (eq. 13) and denoised in ``warm_steps`` steps.
