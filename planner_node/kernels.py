@@ -297,6 +297,18 @@ def chunk_boxes(centers, pad, chunk):
 
 
 @njit(cache=True)
+def arc_lengths(path):
+    """``yielding.arc_lengths``: 0 then the running sum of the segment lengths (libm's ``hypot``,
+    as numpy's; ``cumsum`` adds in order), (max(N, 1),) for an (N, 2) path."""
+    n = path.shape[0]
+    out = np.empty(max(n, 1))
+    out[0] = 0.0
+    for i in range(1, n):
+        out[i] = out[i - 1] + math.hypot(path[i, 0] - path[i - 1, 0], path[i, 1] - path[i - 1, 1])
+    return out
+
+
+@njit(cache=True)
 def at_arc_length(path, cum, s):
     """``confirmation.at_arc_length`` for a flat (M,) array ``s``: (M, 2) points at those arc
     lengths of a polyline of at least 2 points (cumulative lengths ``cum``), extrapolated straight
@@ -800,6 +812,7 @@ def warm_up() -> None:
     path = np.array([[0.0, 0.0], [1.0, 0.0]])
     points_along(path, np.zeros(t))
     at_arc_length(path, np.array([0.0, 1.0]), np.zeros(t))
+    arc_lengths(path)
     project(path, np.array([0.0, 1.0]), np.zeros((t, 2)))
     nearest_vertex_distance(xy, path[None])
     project_polyline(path, 0.5, 0.5)

@@ -48,8 +48,12 @@ class FollowLimits:
 
 
 def arc_lengths(path_xy: np.ndarray) -> np.ndarray:
-    seg = np.hypot(*np.diff(path_xy, axis=0).T)
-    return np.concatenate([[0.0], np.cumsum(seg)])
+    """(N,) arc length at each vertex of an (N, 2) polyline, 0 at the first (compiled: the walk
+    asks for a few hundred a query; the same values as ``np.cumsum(np.hypot(...))``)."""
+    path = np.asarray(path_xy)
+    if path.ndim != 2 or path.shape[1] != 2:
+        raise ValueError(f"arc_lengths needs an (N, 2) polyline, got shape {path.shape}")
+    return kernels.arc_lengths(kernels.f64(path))
 
 
 def project(path_xy: np.ndarray, cum: np.ndarray,

@@ -286,6 +286,18 @@ def test_project_polyline_is_the_numpy_projection_over_every_segment():
         confirm_project(np.zeros((1, 2)), np.zeros(2))
 
 
+def test_arc_lengths_are_numpys_cumulative_hypot_to_the_bit():
+    rng = np.random.default_rng(13)
+    for n in [0, 1, 2, 3, 120, 400]:
+        for scale in (1e-3, 1.0, 300.0):
+            path = np.cumsum(rng.normal(size=(n, 2)) * scale, axis=0)
+            want = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(path, axis=0).T))])
+            assert arc_lengths(path).tobytes() == want.tobytes()
+    assert arc_lengths(np.array([[1, 1], [4, 5]])).tolist() == [0.0, 5.0]     # integers: as floats
+    with pytest.raises(ValueError, match=r"\(N, 2\) polyline"):
+        arc_lengths(np.zeros((4, 3)))
+
+
 def test_at_arc_length_is_the_numpy_interpolation_to_the_bit():
     from planner_node.confirmation import _cum, at_arc_length
 
