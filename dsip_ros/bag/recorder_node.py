@@ -111,6 +111,7 @@ def message_class(type_name: str) -> type:
 def make_recorder_node(config: RecorderConfig, writer: BagWriter):
     """Build the recorder node (rclpy must be initialised)."""
     from rclpy.clock import Clock, ClockType
+    from rclpy.event_handler import SubscriptionEventCallbacks
     from rclpy.node import Node
     from rclpy.parameter import Parameter
 
@@ -169,10 +170,7 @@ def make_recorder_node(config: RecorderConfig, writer: BagWriter):
                 # history was shorter than what it had already sent)
                 self._retiring[name] = (self._raw_subs.pop(name), time.monotonic() + RETIRE_S)
                 self._seen[name] = set()
-                self._raw_subs[name] = self.create_subscription(
-                    message_class(self._types[name]), name, partial(self._on_message, name),
-                    qos_yaml.to_rclpy(qos), raw=True,
-                )
+                self._raw_subs[name] = self._subscribe(message_class(self._types[name]), name, qos)
                 self.get_logger().info(f"re-subscribed {name} as transient-local (its publisher latches)")
 
         def retire_replaced(self, final: bool = False) -> None:
@@ -218,10 +216,18 @@ def make_recorder_node(config: RecorderConfig, writer: BagWriter):
                                            durability="volatile")
                     self._provisional.add(name)
                 self._types[name] = type_name
-                self._raw_subs[name] = self.create_subscription(
-                    cls, name, partial(self._on_message, name), qos_yaml.to_rclpy(qos), raw=True,
-                )
+                self._raw_subs[name] = self._subscribe(cls, name, qos)
                 self.get_logger().info(f"recording {name} ({type_name})")
+
+        def _subscribe(self, cls: type, name: str, qos: qos_yaml.QosData):
+            events = SubscriptionEventCallbacks(matched=partial(self._on_matched, name))
+            return self.create_subscription(cls, name, partial(self._on_message, name),
+                                            qos_yaml.to_rclpy(qos), raw=True, event_callbacks=events)
+
+        def _on_matched(self, name: str, status) -> None:
+            """DDS matched (or unmatched) a publisher with our reader: only from now on can its
+            messages arrive (a publisher's matched count says nothing of ours)."""
+            self.get_logger().debug(f"{name}: {status.current_count} publisher(s) matched")
 
         def register_silent_topics(self) -> None:
             """Topics subscribed before any publisher and never written to still go into the bag."""

@@ -178,8 +178,10 @@ def test_topic_known_only_from_a_subscriber_is_recorded_from_its_first_message(s
     node = Node("dsip_test_early")
     try:
         node.create_subscription(String, "/early", lambda msg: None, QOS)
+        # debug: the recorder logs when DDS matches a publisher with its reader
         recorder = spawn([sys.executable, "-m", "dsip_ros.bag.recorder_node", "--output", str(bag),
-                          "--topics", "/early", "/never"])
+                          "--topics", "/early", "/never",
+                          "--ros-args", "--log-level", "dsip_recorder:=debug"])
         out = LineWaiter(recorder)
         assert out.wait_for("RECORDER READY", 30), out.join(1)
         node.create_subscription(String, "/never", lambda msg: None, QOS)
@@ -188,6 +190,11 @@ def test_topic_known_only_from_a_subscriber_is_recorded_from_its_first_message(s
         latched = QoSProfile(depth=7, durability=DurabilityPolicy.TRANSIENT_LOCAL)
         pub = node.create_publisher(String, "/early", latched)
         assert _wait(lambda: pub.get_subscription_count() >= 2, 30, node)
+        # the publisher's matched count is the writer's side only: until the recorder's reader has
+        # matched the writer too, DDS drops what arrives, and the writer's 7-deep history keeps only
+        # the last 7 of 10 for it (1-3 messages lost in about 1 of 10 runs on 2 busy cores); no
+        # subscriber can get those, so the test publishes once the recorder's reader has matched
+        assert out.wait_for("/early: 1 publisher(s) matched", 30), out.join(1)
         for i in range(10):
             pub.publish(String(data=f"early {i}"))
         pub.wait_for_all_acked()
@@ -201,7 +208,7 @@ def test_topic_known_only_from_a_subscriber_is_recorded_from_its_first_message(s
         got = [deserialize_message(m.data, String).data for m in reader.messages(["/early"])]
         stats = reader.metadata.topic("/early")
         silent = reader.metadata.topic("/never")
-    assert got == [f"early {i}" for i in range(10)]
+    assert got == [f"early {i}" for i in range(10)], out.join(1)
     # the publisher's offer (DDS discovery does not carry the depth), learnt at the first message
     assert [q.durability for q in stats.topic.offered_qos] == ["transient_local"]
     assert silent.message_count == 0 and silent.topic.type == "std_msgs/msg/String"
