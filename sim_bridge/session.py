@@ -97,6 +97,11 @@ def sumo_options(files: ScenarioFiles, tripinfo_file: Path, log_file: Path) -> l
 
 
 class SumoSession:
+    """One libsumo simulation: ``start()``, ``step()``, ``apply_command()``, ``close()`` (idempotent).
+
+    SUMO's outputs (tripinfo, message log) go to ``output_dir``; without one, to a temporary
+    directory that ``close()`` removes."""
+
     def __init__(self, files: ScenarioFiles, *, sumo: ModuleType | None = None,
                  extra_args: tuple[str, ...] | list[str] = (), output_dir: Path | None = None) -> None:
         self.files = files
@@ -157,6 +162,9 @@ class SumoSession:
         try:
             self._sumo.start(cmd)
         except Exception as exc:  # libsumo raises its own TraCIException / FatalTraCIError
+            if self._own_tmp is not None:
+                shutil.rmtree(self._own_tmp, ignore_errors=True)
+                self._own_tmp = None
             raise SessionError(f"SUMO failed to start ({' '.join(cmd)}): {exc}") from exc
         _ACTIVE_SESSION = self
         self._started = True
@@ -178,10 +186,7 @@ class SumoSession:
         if self._log_handle is not None:
             self._log_handle.close()
             self._log_handle = None
-
-    def cleanup_files(self) -> None:
-        """Delete the session's temporary output dir (only one it created itself)."""
-        if self._own_tmp is not None and self._closed:
+        if self._own_tmp is not None:   # nobody asked for the files: every run left one behind
             shutil.rmtree(self._own_tmp, ignore_errors=True)
             self._own_tmp = None
 

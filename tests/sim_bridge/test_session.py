@@ -119,12 +119,15 @@ def test_lifecycle_errors(make_scenario):
     with pytest.raises(SessionError, match="start"):
         s.step()
     s.start()
+    own_dir = s.tripinfo_file.parent                            # no output_dir: a temporary one
     try:
         with pytest.raises(SessionError, match="another SumoSession"):
             SumoSession(files).start()
         s.step()
+        assert own_dir.is_dir()
     finally:
         s.close()
+    assert not own_dir.exists()                                 # removed with the session
     s.close()                                                   # idempotent
     with pytest.raises(SessionError):
         s.start()
@@ -275,3 +278,13 @@ def test_release_hands_over_at_the_executed_speed(make_scenario):
         moved_m = math.hypot(after.x_m - state.x_m, after.y_m - state.y_m)
         assert after.speed_mps <= 4.0 + 2.6 * 0.1 + 1e-6
         assert moved_m / 0.1 <= 4.0 + 2.6 * 0.1 + 1e-3
+
+
+def test_a_failed_start_is_a_clear_error_and_leaves_no_files(make_scenario):
+    files = make_scenario(lanes_per_direction=1, density="MinD", duration_s=60.0)
+    s = SumoSession(files, extra_args=("--no-such-option", "1"))
+    with pytest.raises(SessionError, match="SUMO failed to start"):
+        s.start()
+    assert not s.tripinfo_file.parent.exists()
+    with SumoSession(files) as again:                           # libsumo is usable afterwards
+        assert again.step().snapshot.step == 1
