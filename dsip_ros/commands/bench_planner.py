@@ -6,6 +6,11 @@ planning step (each 0.4 s) of the next ``--queries`` steps are planned one after
 real planner (CBS over the diffusion sampler, warm-started from the previous query's plan, exactly
 the code the node runs). Only the query is timed (wall clock, ``time.perf_counter``), never SUMO.
 
+``--bag BAG`` plans recorded traffic instead: the states of a ``dsip run --record`` bag (every
+planning step after ``--warmup`` simulated seconds, ``--queries`` of them) with the bag's map, so the
+load is what a run planned (the 8-lane rows have far more vehicles in the network than the
+SUMO-driven warm-up leaves).
+
 ``plans_sha256`` digests every planned trajectory of a setting (vehicle id, source, points to the
 bit). With ``--deterministic`` (``cbs_deterministic``: the search bounded by expansions, not by the
 clock) the plans depend on the code alone, so two commits whose digests agree plan the same; this
@@ -19,6 +24,7 @@ import hashlib
 import json
 import statistics
 import sys
+from pathlib import Path
 
 from dsip_ros.stats import latency_percentiles
 
@@ -28,10 +34,15 @@ DENSITIES = ("MinD", "LowD", "MedD", "HigD", "MaxD")
 
 def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
     p = bench_subparsers.add_parser("planner", help="planning-query latency vs active vehicles")
-    p.add_argument("--layouts", type=int, nargs="+", default=list(LAYOUTS), choices=LAYOUTS)
-    p.add_argument("--densities", nargs="+", default=list(DENSITIES), choices=DENSITIES)
+    p.add_argument("--layouts", type=int, nargs="+", default=None, choices=LAYOUTS,
+                   help="layouts of generated traffic (default: all)")
+    p.add_argument("--densities", nargs="+", default=None, choices=DENSITIES,
+                   help="densities of generated traffic (default: all)")
+    p.add_argument("--bag", type=Path, default=None, metavar="BAG",
+                   help="plan the vehicle states recorded in this bag (dsip run --record) instead")
     p.add_argument("--warmup", type=float, default=150.0, metavar="S",
-                   help="simulated seconds of SUMO traffic before the first timed query (default 150)")
+                   help="simulated seconds before the first timed query: of SUMO traffic, or of the "
+                        "bag (default 150)")
     p.add_argument("--queries", type=int, default=25, metavar="N", help="timed queries per setting")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--low-level", choices=("diffusion", "guidance_only"), default="diffusion")
@@ -49,7 +60,6 @@ def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
 
 
 def bench_setting(layout: int, density: str, *, warmup_s: float, queries: int, seed: int, planner) -> dict:
-    import numpy as np
 
     from planner_node.closed_loop import run_closed_loop
     from sim_bridge.scenario import ScenarioSpec, generate_scenario
@@ -66,9 +76,19 @@ def bench_setting(layout: int, density: str, *, warmup_s: float, queries: int, s
     session = SumoSession(files)
     try:
         session.start()
-        planner.set_map(session.intersection_map())
+        imap = session.intersection_map()
     finally:
         session.close()
+    return {"layout": layout, "density": density, "source": "generated",
+            **plan_snapshots(planner, imap, snaps)}
+
+
+def plan_snapshots(planner, imap, snaps) -> dict:
+    """Plan ``snaps`` one after another on ``imap`` (the map set first), timing each query: the
+    figures of one result row, but its layout and density."""
+    import numpy as np
+
+    planner.set_map(imap)
     latencies, active, fallbacks, conflicts, cuts = [], [], 0, 0, 0
     stages: dict[str, list[float]] = {}
     digest = hashlib.sha256()
@@ -85,7 +105,7 @@ def bench_setting(layout: int, density: str, *, warmup_s: float, queries: int, s
         conflicts += out.report.conflicts_found
         cuts += int(out.report.deadline_cut)
     return {
-        "layout": layout, "density": density, "queries": len(snaps),
+        "queries": len(snaps),
         "active_vehicles_mean": round(sum(active) / len(active), 1) if active else 0.0,
         "active_vehicles_max": max(active) if active else 0,
         "latency_ms": latency_percentiles(latencies, ndigits=2),
@@ -93,6 +113,61 @@ def bench_setting(layout: int, density: str, *, warmup_s: float, queries: int, s
         "fallbacks": fallbacks, "root_conflicts": conflicts, "deadline_cuts": cuts,
         "plans_sha256": digest.hexdigest(),
     }
+
+
+class BagTrafficError(ValueError):
+    """A bag the benchmark cannot plan: missing, unreadable, or without a map or states."""
+
+
+def bag_traffic(path: Path, *, every: int, warmup_s: float, queries: int):
+    """(map, snapshots, the bag's custom data) of a recorded run: the states of every ``every``-th
+    step from ``warmup_s`` simulated seconds on, ``queries`` of them at most, and the last map.
+    Raises ``BagTrafficError`` naming what is missing or unreadable."""
+    from dsip_msgs.msg import IntersectionMap, VehicleStateArray
+    from rclpy.serialization import deserialize_message
+
+    from dsip_ros import conversions, topics
+    from dsip_ros.bag.errors import BagError
+    from dsip_ros.bag.reader import BagReader
+
+    imap, snaps = None, []
+    try:
+        with BagReader(path) as reader:
+            custom = reader.metadata.custom
+            for m in reader.messages([topics.MAP, topics.VEHICLE_STATES]):
+                cls = IntersectionMap if m.topic == topics.MAP else VehicleStateArray
+                try:
+                    msg = deserialize_message(m.data, cls)
+                    if m.topic == topics.MAP:
+                        imap = conversions.map_from_msg(msg)
+                        continue
+                    if msg.step % every or conversions.time_from_msg(msg.header.stamp) < warmup_s - 1e-9:
+                        continue
+                    snaps.append(conversions.snapshot_from_msg(msg))
+                except Exception as exc:  # rclpy raises bare exceptions for bad CDR
+                    raise BagTrafficError(f"{path}: a {m.topic} message (log time {m.log_time_ns} ns) cannot "
+                                     f"be read as {cls.__name__}: {exc}") from exc
+                if len(snaps) >= queries and imap is not None:
+                    break
+    except BagError as exc:
+        raise BagTrafficError(str(exc)) from exc
+    if imap is None:
+        raise BagTrafficError(f"{path} has no {topics.MAP} message: record the run with `dsip run --record` "
+                         "(the recorder keeps the latched map)")
+    if not snaps:
+        raise BagTrafficError(f"{path} has no {topics.VEHICLE_STATES} message of a planning step after "
+                         f"{warmup_s:g} s: lower --warmup or record a longer run")
+    return imap, snaps, custom
+
+
+def bench_bag(path: Path, *, warmup_s: float, queries: int, planner) -> dict:
+    """One result row planned on a bag's recorded states (``bag_traffic``)."""
+    imap, snaps, custom = bag_traffic(path, every=planner.config.plan_every_steps, warmup_s=warmup_s,
+                                      queries=queries)
+    layout = custom.get("layout")
+    return {"layout": int(layout) if layout and layout.isdigit() else None,
+            "density": custom.get("density"), "source": f"bag:{path}",
+            **plan_snapshots(planner, imap, snaps)}
 
 
 def run_bench(args: argparse.Namespace) -> int:
@@ -103,6 +178,14 @@ def run_bench(args: argparse.Namespace) -> int:
     from planner_node.node import build_low_level
     from planner_node.query import Planner
 
+    if args.bag is not None and (args.layouts or args.densities):
+        raise CliError("--bag plans the bag's own traffic: leave out --layouts and --densities")
+    if args.queries < 1:
+        raise CliError(f"--queries must be >= 1, got {args.queries}")
+    if args.bag is not None:
+        settings = [None]
+    else:
+        settings = [(lay, den) for lay in args.layouts or LAYOUTS for den in args.densities or DENSITIES]
     changes = {"low_level": args.low_level, "use_cbs": not args.no_cbs, "torch_threads": args.threads,
                "checkpoint": args.checkpoint, "cbs_deterministic": args.deterministic}
     if args.budget is not None:
@@ -115,25 +198,31 @@ def run_bench(args: argparse.Namespace) -> int:
     except (ValueError, RuntimeError, OSError) as exc:
         raise CliError(f"cannot build the planner: {exc}") from exc
     results = []
-    for layout in args.layouts:
-        for density in args.densities:
-            planner = Planner(cfg, low_level)
-            r = bench_setting(layout, density, warmup_s=args.warmup, queries=args.queries, seed=args.seed,
+    for setting in settings:
+        planner = Planner(cfg, low_level)
+        if setting is None:
+            try:
+                r = bench_bag(args.bag, warmup_s=args.warmup, queries=args.queries, planner=planner)
+            except BagTrafficError as exc:
+                raise CliError(f"cannot bench on the bag: {exc}") from exc
+        else:
+            r = bench_setting(*setting, warmup_s=args.warmup, queries=args.queries, seed=args.seed,
                               planner=planner)
-            results.append(r)
-            if not args.json:
-                lat = r["latency_ms"]
-                print(f"layout {layout} {density:5s}: {r['active_vehicles_mean']:6.1f} vehicles "
-                      f"(max {r['active_vehicles_max']}), latency ms p50 {lat['p50']:.1f} "
-                      f"p95 {lat['p95']:.1f} "
-                      f"p99 {lat['p99']:.1f} max {lat['max']:.1f}, fallbacks {r['fallbacks']}",
-                      file=sys.stderr, flush=True)
+        results.append(r)
+        if not args.json:
+            lat = r["latency_ms"]
+            print(f"layout {r['layout']} {r['density'] or '-':5s}: {r['active_vehicles_mean']:6.1f} vehicles "
+                  f"(max {r['active_vehicles_max']}), latency ms p50 {lat['p50']:.1f} "
+                  f"p95 {lat['p95']:.1f} "
+                  f"p99 {lat['p99']:.1f} max {lat['max']:.1f}, fallbacks {r['fallbacks']}",
+                  file=sys.stderr, flush=True)
     out = {"results": results, "config": {"low_level": cfg.low_level, "use_cbs": cfg.use_cbs,
                                            "cbs_budget_s": cfg.cbs_budget_s,
                                            "query_deadline_s": cfg.query_deadline_s, "threads": args.threads,
                                            "cbs_deterministic": cfg.cbs_deterministic,
                                            "warmup_s": args.warmup, "queries": args.queries,
                                            "seed": args.seed, "cpus": os.cpu_count(),
+                                           "bag": str(args.bag) if args.bag is not None else None,
                                            "checkpoint": args.checkpoint or "shipped"}}
     print(json.dumps(out, indent=None if args.json else 2))
     return 0

@@ -33,3 +33,84 @@ def test_plans_digest_names_the_plans_not_the_timing():
     assert len(base) == 64
     assert digest(PlannerConfig(use_cbs=False)) == base
     assert digest(PlannerConfig(use_cbs=False), seed=1) != base       # other traffic, other plans
+
+
+def _write_traffic_bag(path, snaps, imap=None, custom=None):
+    """A bag as `dsip run --record` writes one: the latched map, then a states message a step."""
+    from rclpy.serialization import serialize_message
+
+    from dsip_ros import conversions, topics
+    from dsip_ros.bag.metadata import TopicInfo
+    from dsip_ros.bag.writer import BagWriter
+
+    with BagWriter(path, custom_data=custom or {}) as w:
+        w.add_topic(TopicInfo(topics.VEHICLE_STATES, "dsip_msgs/msg/VehicleStateArray"))
+        if imap is not None:
+            w.add_topic(TopicInfo(topics.MAP, "dsip_msgs/msg/IntersectionMap"))
+            w.write(topics.MAP, serialize_message(conversions.map_to_msg(imap)), 1)
+        for s in snaps:
+            ns = 10 + round(s.time_s * 1e9)
+            w.write(topics.VEHICLE_STATES, serialize_message(conversions.snapshot_to_msg(s)), ns)
+
+
+def _through_cdr(value, to_msg, from_msg):
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    msg = to_msg(value)
+    return from_msg(deserialize_message(serialize_message(msg), type(msg)))
+
+
+def _steps(n):
+    from tests.planner_node.planner_doubles import snapshot, south, west
+
+    return [snapshot(west("a", -60.0 + 1.0 * k), south("b", -70.0 + 0.9 * k), west("c", -80.0 + 0.8 * k),
+                     step=k) for k in range(n)]
+
+
+def test_bench_on_a_bag_plans_its_recorded_states_as_the_generated_bench_does(tmp_path):
+    """The planning steps after the warm-up, the bag's map, its layout and density: the same
+    plans (digest) and vehicles as planning those states directly."""
+    from dsip_ros import conversions
+    from dsip_ros.commands.bench_planner import bench_bag, plan_snapshots
+    from tests.planner_node.planner_doubles import crossing_map
+
+    snaps = _steps(40)
+    _write_traffic_bag(tmp_path / "run", snaps, crossing_map(), {"layout": "4", "density": "MedD"})
+    config = PlannerConfig(use_cbs=False)
+    r = bench_bag(tmp_path / "run", warmup_s=1.0, queries=5, planner=Planner(config, SpeedScaleDouble()))
+    chosen = [s for s in snaps if s.step % 4 == 0 and s.time_s >= 1.0][:5]
+    assert [s.step for s in chosen] == [12, 16, 20, 24, 28]
+    # what the planner node sees: the map and states through CDR (float32 fields, ns stamps)
+    chosen = [_through_cdr(s, conversions.snapshot_to_msg, conversions.snapshot_from_msg) for s in chosen]
+    imap = _through_cdr(crossing_map(), conversions.map_to_msg, conversions.map_from_msg)
+    assert imap != crossing_map()
+    want = plan_snapshots(Planner(config, SpeedScaleDouble()), imap, chosen)
+    assert r["queries"] == 5 and r["plans_sha256"] == want["plans_sha256"]
+    assert r["active_vehicles_mean"] == 3.0 and r["layout"] == 4 and r["density"] == "MedD"
+    assert r["source"] == f"bag:{tmp_path / 'run'}"
+    other = plan_snapshots(Planner(config, SpeedScaleDouble()), imap, chosen[1:])
+    assert other["plans_sha256"] != r["plans_sha256"]                 # the digest sees the states
+
+
+def test_bench_on_a_bag_without_map_or_states_or_at_all_is_a_clear_error(tmp_path):
+    from dsip_ros.commands.bench_planner import BagTrafficError, bag_traffic
+    from tests.planner_node.planner_doubles import crossing_map
+
+    _write_traffic_bag(tmp_path / "nomap", _steps(8))
+    with pytest.raises(BagTrafficError, match=r"no /dsip/map message.*dsip run --record"):
+        bag_traffic(tmp_path / "nomap", every=4, warmup_s=0.0, queries=3)
+    _write_traffic_bag(tmp_path / "short", _steps(8), crossing_map())
+    with pytest.raises(BagTrafficError, match="no /dsip/vehicle_states message of a planning step after 5 s"):
+        bag_traffic(tmp_path / "short", every=4, warmup_s=5.0, queries=3)
+    with pytest.raises(BagTrafficError, match="no bag at"):
+        bag_traffic(tmp_path / "missing", every=4, warmup_s=0.0, queries=3)
+
+
+def test_bench_cli_refuses_a_bag_with_generated_settings(tmp_path, capsys):
+    from dsip_ros.cli import main
+
+    assert main(["bench", "planner", "--bag", str(tmp_path / "b"), "--layouts", "4"]) != 0
+    assert "leave out --layouts and --densities" in capsys.readouterr().err
+    assert main(["bench", "planner", "--bag", str(tmp_path / "missing"), "--queries", "2"]) != 0
+    err = capsys.readouterr().err
+    assert "cannot bench on the bag" in err and "no bag at" in err
