@@ -85,23 +85,37 @@ class CbsResult:
 def constraint_disks(conflicts: Conflicts, rows: np.ndarray, yielder_is_i: np.ndarray, xy: np.ndarray,
                      body_center: np.ndarray, rho: np.ndarray, window_steps: int, window_after_steps: int
                      ) -> dict[int, list[np.ndarray]]:
-    """Per constrained vehicle, the new disks (k, 5) for conflicts ``rows``.
+    """Per constrained vehicle, the new disks (k, 5) for conflicts ``rows``: for each conflict at
+    step h, where the yielder a must keep rho[a, b] from the other vehicle b's body centre at each
+    step of [h - window_steps, h + window_after_steps] (within 1..T-1). A vehicle's disks follow
+    the order of ``rows`` (one array per vehicle, in the order the vehicles first yield).
 
     ``body_center`` (n, T, 2) body centres of every vehicle; ``rho`` (n, n) radius when row-vehicle
-    yields to column-vehicle.
+    yields to column-vehicle. Vectorised: CBS asks for every conflict of a node twice an expansion.
     """
+    rows = np.asarray(rows, dtype=np.int64)
+    yi = np.asarray(yielder_is_i, dtype=bool)
+    if rows.shape != yi.shape:
+        raise ValueError(f"one yielder flag per conflict row: {rows.shape} rows, {yi.shape} flags")
+    if rows.size == 0:
+        return {}
     t = xy.shape[1]
-    out: dict[int, list[np.ndarray]] = {}
-    for r, yi in zip(rows, yielder_is_i, strict=True):
-        i, j, h = int(conflicts.i[r]), int(conflicts.j[r]), int(conflicts.step[r])
-        a, b = (i, j) if yi else (j, i)
-        steps = np.arange(max(1, h - window_steps), min(t - 1, h + window_after_steps) + 1)
-        disks = np.column_stack([
-            body_center[b, steps, 0], body_center[b, steps, 1], np.full(steps.size, rho[a, b]),
-            steps.astype(float), steps.astype(float),
-        ])
-        out.setdefault(a, []).append(disks)
-    return out
+    ci, cj = conflicts.i[rows].astype(np.int64), conflicts.j[rows].astype(np.int64)
+    h = conflicts.step[rows].astype(np.int64)
+    a, b = np.where(yi, ci, cj), np.where(yi, cj, ci)
+    lo = np.maximum(1, h - window_steps)
+    n = np.maximum(np.minimum(t - 1, h + window_after_steps) - lo + 1, 0)
+    of = np.repeat(np.arange(rows.size), n)                       # disk -> its conflict
+    steps = lo[of] + np.arange(of.size) - np.repeat(np.cumsum(n) - n, n)
+    fs = steps.astype(float)
+    disks = np.column_stack([body_center[b[of], steps, 0], body_center[b[of], steps, 1],
+                             rho[a[of], b[of]], fs, fs])
+    by_a = np.argsort(a[of], kind="stable")                       # grouped, each in row order
+    disks, owners = disks[by_a], a[of][by_a]
+    vehicles, first = np.unique(a, return_index=True)
+    lo_i = np.searchsorted(owners, vehicles, side="left")
+    hi_i = np.searchsorted(owners, vehicles, side="right")
+    return {int(vehicles[k]): [disks[lo_i[k]:hi_i[k]]] for k in np.argsort(first, kind="stable")}
 
 
 def search(root_xy: np.ndarray, priority_key: np.ndarray, sample: SampleFn, detect: DetectFn,

@@ -1,7 +1,14 @@
 import numpy as np
+import pytest
 
-from planner_node.cbs import CbsSettings, search
-from planner_node.conflicts import FootprintModel, body_disks, detect_conflicts, trajectory_headings
+from planner_node.cbs import CbsSettings, constraint_disks, search
+from planner_node.conflicts import (
+    Conflicts,
+    FootprintModel,
+    body_disks,
+    detect_conflicts,
+    trajectory_headings,
+)
 from planner_node.fallback import points_along
 
 T, DT = 64, 0.1
@@ -92,3 +99,44 @@ def test_budget_stops_the_search_and_returns_the_best_node():
     assert res.budget_exceeded
     assert res.expansions == 0
     assert res.best.n_conflicts == 1
+
+
+def _constraint_disks_loop(conflicts, rows, yielder_is_i, xy, body_center, rho, window_steps,
+                           window_after_steps):
+    """The per-conflict loop ``constraint_disks`` replaced (the reference)."""
+    t = xy.shape[1]
+    out = {}
+    for r, yi in zip(rows, yielder_is_i, strict=True):
+        i, j, h = int(conflicts.i[r]), int(conflicts.j[r]), int(conflicts.step[r])
+        a, b = (i, j) if yi else (j, i)
+        steps = np.arange(max(1, h - window_steps), min(t - 1, h + window_after_steps) + 1)
+        out.setdefault(a, []).append(np.column_stack([
+            body_center[b, steps, 0], body_center[b, steps, 1], np.full(steps.size, rho[a, b]),
+            steps.astype(float), steps.astype(float)]))
+    return {a: np.concatenate(parts) for a, parts in out.items()}
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_constraint_disks_are_the_per_conflict_loops(seed):
+    """Each vehicle's disks, their order, and the order of the vehicles, to the bit; the windows
+    clipped at both ends of the horizon, a vehicle yielding in several conflicts."""
+    rng = np.random.default_rng(seed)
+    n, t, m = 9, 64, int(rng.integers(1, 40))
+    i = rng.integers(0, n - 1, m)
+    j = np.minimum(i + rng.integers(1, n, m), n - 1)
+    step = rng.choice([0, 1, 2, 3, 30, 61, 62, 63], m)      # 0 with no window after: no disks
+    c = Conflicts(i, j, step, np.zeros(m), np.zeros((m, 2)), np.zeros((m, 2)))
+    xy = rng.normal(size=(n, t, 2))
+    centers = rng.normal(size=(n, t, 2)) * 30
+    rho = rng.uniform(1, 3, (n, n))
+    rows = rng.permutation(m)
+    yi = rng.random(m) < 0.5
+    for window, after in ((6, 3), (0, 0), (80, 80)):
+        got = constraint_disks(c, rows, yi, xy, centers, rho, window, after)
+        want = _constraint_disks_loop(c, rows, yi, xy, centers, rho, window, after)
+        assert list(got) == list(want)
+        for v, parts in got.items():
+            assert np.concatenate(parts).tobytes() == want[v].tobytes()
+    assert constraint_disks(c, rows[:0], yi[:0], xy, centers, rho, 6, 3) == {}
+    with pytest.raises(ValueError, match="one yielder flag per conflict"):
+        constraint_disks(c, rows, yi[:-1], xy, centers, rho, 6, 3)
