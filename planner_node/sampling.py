@@ -40,8 +40,9 @@ them and plan the others); nothing is computed before validation, and rows never
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 
 import numpy as np
 import torch
@@ -143,14 +144,27 @@ class SamplerConfig:
 
 @dataclass(frozen=True, eq=False)
 class SampleResult:
-    """World-frame samples of one call; index b follows the query order."""
+    """World-frame samples of one call; index b follows the query order. The eq. 12 costs are
+    computed when first read: with one sample per vehicle (the planner's) there is nothing to
+    choose."""
 
     vehicle_ids: tuple[str, ...]
     samples_xy_m: np.ndarray    # (B, S, H, 2)
-    costs: np.ndarray           # (B, S) eq. 12 cost of each sample (start frame, metres)
-    best_index: np.ndarray      # (B,)
     dt_s: float
     warm: np.ndarray            # (B,) bool, True where the vehicle was warm-started
+    cost_of: Callable[[], np.ndarray] = field(repr=False)   # -> costs
+
+    @cached_property
+    def costs(self) -> np.ndarray:
+        """(B, S) eq. 12 cost of each sample (start frame, metres), +1e6 a disk violated."""
+        return self.cost_of()
+
+    @cached_property
+    def best_index(self) -> np.ndarray:
+        """(B,) the least-cost sample of each vehicle."""
+        if self.samples_xy_m.shape[1] == 1:
+            return np.zeros(self.samples_xy_m.shape[0], dtype=np.intp)
+        return np.argmin(self.costs, axis=1)
 
     @property
     def best_xy_m(self) -> np.ndarray:
@@ -563,17 +577,18 @@ class TrajectorySampler:
                     out_m[rows] = self._guide(out_m[rows], terms.select(rows), cfg.final_step, iters)
         if cfg.speed_limit_mps is not None:
             out_m = limit_speed(out_m, cfg.speed_limit_mps * spec.dt_s)
-        costs, _ = total_cost(out_m, terms, cfg.weights, lane_mode=cfg.lane_mode)
-        if terms.disks is not None:  # prefer collision-free samples
-            costs = costs + 1e6 * disk_violations(out_m, terms.disks).to(costs.dtype)
+
+        def cost_of() -> np.ndarray:
+            costs, _ = total_cost(out_m, terms, cfg.weights, lane_mode=cfg.lane_mode)
+            if terms.disks is not None:  # prefer collision-free samples
+                costs = costs + 1e6 * disk_violations(out_m, terms.disks).to(costs.dtype)
+            return costs.reshape(b, s_per).numpy().astype(float)
+
         local = out_m.double().reshape(b, s_per, h, 2)
         c = torch.cos(prep.heading)[:, None, None]
         s = torch.sin(prep.heading)[:, None, None]
         world = torch.stack([c * local[..., 0] - s * local[..., 1],
                              s * local[..., 0] + c * local[..., 1]], -1)
         world = world + prep.origin[:, None, None, :]
-        costs_b = costs.reshape(b, s_per).numpy().astype(float)
-        return SampleResult(
-            vehicle_ids=tuple(q.vehicle_id for q in queries), samples_xy_m=world.numpy(), costs=costs_b,
-            best_index=np.argmin(costs_b, axis=1), dt_s=spec.dt_s, warm=prep.warm_mask.copy(),
-        )
+        return SampleResult(vehicle_ids=tuple(q.vehicle_id for q in queries), samples_xy_m=world.numpy(),
+                            dt_s=spec.dt_s, warm=prep.warm_mask.copy(), cost_of=cost_of)

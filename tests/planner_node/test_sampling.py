@@ -150,3 +150,28 @@ def test_limit_speed_projection():
     assert torch.all(steps <= 1.5 + 1e-6)
     assert torch.allclose(y[0, :, 0], torch.tensor([0.0, 1.0, 2.5, 3.5, 5.0]))
     assert torch.equal(limit_speed(y, 1.5), y)  # idempotent where nothing exceeds the limit
+
+
+def test_costs_are_eq12_of_the_samples_and_choose_the_best(sampler, tiny_prior):
+    """The costs, computed when read, are eq. 12 (+1e6 a violated disk) of the returned samples;
+    with one sample per vehicle the best is that one, and its costs can still be read."""
+    import torch
+
+    from planner_node.guidance import disk_violations, total_cost
+    from planner_node.sampling import _prepare
+
+    disk = DiskConstraint(center_xy_m=(12.0, 0.5), radius_m=2.0, h_start=10, h_end=40)
+    queries = [straight_query("a"), replace(straight_query("b", y=3.5), disks=(disk,))]
+    r = sampler.sample(queries)
+    prep = _prepare(tiny_prior, queries, pack_disks([q.disks for q in queries]), sampler.config)
+    terms = prep.terms.select(torch.arange(2).repeat_interleave(2))
+    local = torch.from_numpy(r.samples_xy_m - np.asarray([q.start_xy_m for q in queries])[:, None, None])
+    local = local.reshape(4, 64, 2).float()      # headings are 0: the start frame is a shift
+    want, _ = total_cost(local, terms, sampler.config.weights, lane_mode=sampler.config.lane_mode)
+    want = want + 1e6 * disk_violations(local, terms.disks).to(want.dtype)
+    np.testing.assert_allclose(r.costs, want.reshape(2, 2).numpy(), rtol=1e-4, atol=1e-3)
+    np.testing.assert_array_equal(r.best_index, np.argmin(r.costs, axis=1))
+    one = TrajectorySampler(tiny_prior, replace(sampler.config, samples_per_vehicle=1)).sample(queries)
+    np.testing.assert_array_equal(one.best_index, [0, 0])
+    np.testing.assert_array_equal(one.best_xy_m, one.samples_xy_m[:, 0])
+    assert one.costs.shape == (2, 1) and np.all(np.isfinite(one.costs))
