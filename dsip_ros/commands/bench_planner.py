@@ -60,7 +60,6 @@ def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
 
 
 def bench_setting(layout: int, density: str, *, warmup_s: float, queries: int, seed: int, planner) -> dict:
-
     from planner_node.closed_loop import run_closed_loop
     from sim_bridge.scenario import ScenarioSpec, generate_scenario
 
