@@ -223,11 +223,18 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
             got = frames[v] = _path_frame(v)
         return got
 
+    from_start: list[tuple[np.ndarray, np.ndarray]] = []
+
     def envelope(v: int) -> tuple[np.ndarray, np.ndarray]:
+        """v's curve-speed envelope (``yielding.curve_speed_envelope``); every vehicle's at the
+        first ask, in one batch (most vehicles of a busy query ask)."""
         got = envelopes.get(v)
         if got is None:
-            path, _, s0 = path_frame(v)
-            got = envelopes[v] = yielding.curve_speed_envelope(path, s0, follow)
+            if not from_start:
+                from_start.extend(yielding.curve_speed_envelopes(
+                    [np.asarray(p, dtype=float) for p in ref_paths], follow))
+            cum, cap = from_start[v]
+            got = envelopes[v] = (cum - path_frame(v)[2], cap)
         return got
 
     coarse_frames: dict[int, tuple] = {}

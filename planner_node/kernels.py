@@ -309,6 +309,15 @@ def arc_lengths(path):
 
 
 @njit(cache=True)
+def arc_lengths_rows(paths):
+    """``arc_lengths`` of each row of (K, N, 2) paths: (K, max(N, 1))."""
+    out = np.empty((paths.shape[0], max(paths.shape[1], 1)))
+    for r in range(paths.shape[0]):
+        out[r] = arc_lengths(paths[r])
+    return out
+
+
+@njit(cache=True)
 def at_arc_length(path, cum, s):
     """``confirmation.at_arc_length`` for a flat (M,) array ``s``: (M, 2) points at those arc
     lengths of a polyline of at least 2 points (cumulative lengths ``cum``), extrapolated straight
@@ -792,6 +801,15 @@ def brake_ahead(cap, cum, decel):
     return env
 
 
+@njit(cache=True)
+def brake_ahead_rows(cap, cum, decel):
+    """``brake_ahead`` of each row of (K, N) caps and arc lengths."""
+    out = np.empty_like(cap)
+    for r in range(cap.shape[0]):
+        out[r] = brake_ahead(cap[r], cum[r], decel)
+    return out
+
+
 def warm_up() -> None:
     """Compile (or load from the cache) every kernel, so the first planning query does not pay it."""
     t, d = 3, 2
@@ -818,6 +836,8 @@ def warm_up() -> None:
     project_polyline(path, 0.5, 0.5)
     project_arc_length(path[None], xy)
     brake_ahead(np.ones(2), np.array([0.0, 1.0]), 2.0)
+    arc_lengths_rows(path[None])
+    brake_ahead_rows(np.ones((1, 2)), np.array([[0.0, 1.0]]), 2.0)
     continuation(np.zeros((1, 4, 2)), 1, path, np.array([0.0, 1.0]), 8.0, 0.1, 0.0, 3.0, 5.0, 1.8, d, 0.8, 2)
     per_step = np.zeros((1, t))
     blocker_ceilings(path, np.array([0.0, 1.0]), 0.0, cor, per_step, per_step, 1.0, 0.7, 1.6, 0.5, 4.5)

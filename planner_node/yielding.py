@@ -19,6 +19,7 @@ everything committed (exact footprints, all steps) before it is executed.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -95,19 +96,49 @@ def curve_speed_envelope(path_xy: np.ndarray, s_start_m: float,
                          limits: FollowLimits) -> tuple[np.ndarray, np.ndarray]:
     """(arc lengths relative to ``s_start_m``, speed cap) along the path: sqrt(a_lat / curvature),
     reached by braking at ``curve_decel_mps2`` before the curve (the training data's rule)."""
-    cum = arc_lengths(path_xy)
-    d = np.diff(path_xy, axis=0)
-    heading = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
-    seg = np.maximum(np.diff(cum), 1e-6)
-    kappa = np.zeros(len(path_xy))
-    if len(heading) > 1:
-        # turn over about 3 m of path (the 1 m polyline's vertices carry rounding kinks)
-        k = np.abs(np.diff(heading)) / (0.5 * (seg[1:] + seg[:-1]))
-        kappa[1:-1] = np.convolve(k, np.ones(3) / 3, mode="same")
+    cum, cap = curve_speed_envelopes([path_xy], limits)[0]
+    return cum - s_start_m, cap
+
+
+def curve_speed_envelopes(paths_xy: Sequence[np.ndarray],
+                          limits: FollowLimits) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``curve_speed_envelope`` of each (N_k, 2) path, relative to its first vertex: (arc lengths,
+    speed cap) per path, in order. Paths of one length go through the array operations together
+    (the walk asks for a few hundred a query; one by one, numpy's per-call overhead was about
+    80 us a path at 8-lane MaxD)."""
+    out: list[tuple[np.ndarray, np.ndarray] | None] = [None] * len(paths_xy)
+    groups: dict[int, list[int]] = {}
+    for i, path in enumerate(paths_xy):
+        groups.setdefault(len(path), []).append(i)
+    for idx in groups.values():
+        paths = kernels.f64(np.stack([np.asarray(paths_xy[i], dtype=float) for i in idx]))
+        if paths.ndim != 3 or paths.shape[2] != 2:
+            raise ValueError(f"curve_speed_envelopes needs (N, 2) polylines, got shape {paths.shape[1:]}")
+        cum, cap = _envelope_rows(paths, limits)
+        for r, i in enumerate(idx):
+            out[i] = (cum[r], cap[r])
+    return out
+
+
+def _envelope_rows(paths: np.ndarray, limits: FollowLimits) -> tuple[np.ndarray, np.ndarray]:
+    """(K, N) arc lengths and speed caps of K paths of N vertices (K, N, 2)."""
+    k_n, n = paths.shape[:2]
+    cum = kernels.arc_lengths_rows(paths)
+    d = np.diff(paths, axis=1)
+    heading = np.unwrap(np.arctan2(d[..., 1], d[..., 0]), axis=-1)
+    seg = np.maximum(np.diff(cum, axis=1), 1e-6)
+    kappa = np.zeros((k_n, n))
+    if n > 2:
+        # turn over about 3 m of path (the 1 m polyline's vertices carry rounding kinks): the mean
+        # of each vertex's turn and its neighbours' (zero beyond the ends), summed left to right
+        # as np.convolve(turn, np.ones(3) / 3, "same") sums it
+        turn = np.abs(np.diff(heading, axis=1)) / (0.5 * (seg[:, 1:] + seg[:, :-1]))
+        w = 1.0 / 3.0
+        padded = np.pad(turn, ((0, 0), (1, 1)))
+        kappa[:, 1:-1] = (padded[:, :-2] * w + padded[:, 1:-1] * w) + padded[:, 2:] * w
     cap = np.sqrt(limits.lateral_accel_mps2 / np.maximum(kappa, 1e-9))
     # backward pass: the cap ahead bounds the speed here
-    return cum - s_start_m, kernels.brake_ahead(kernels.f64(cap), kernels.f64(cum),
-                                                float(limits.curve_decel_mps2))
+    return cum, kernels.brake_ahead_rows(kernels.f64(cap), cum, float(limits.curve_decel_mps2))
 
 
 def follow_profile(v0_mps: float, v_limit_mps: float, v_wish_mps: np.ndarray | None, ceiling_m: np.ndarray,

@@ -9,6 +9,8 @@ from planner_node.yielding import (
     FollowLimits,
     arc_lengths,
     blocker_ceilings,
+    curve_speed_envelope,
+    curve_speed_envelopes,
     effective_ceiling,
     follow_profile,
     project,
@@ -95,6 +97,64 @@ def test_follower_behind_a_slower_leader_follows_and_verifies():
     v = np.hypot(*np.diff(res.xy[1], axis=0).T) / DT
     assert v[-1] > 3.0                    # it keeps following instead of stopping
     assert (-np.diff(np.concatenate([[12.0], v])) / DT).max() <= LIM.max_decel_mps2 + 1e-6
+
+
+def _envelope_one_by_one(path, s0, lim):
+    """The envelope as the walk computed it per path before the batch (np.convolve, np.cumsum)."""
+    cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(path, axis=0).T))])
+    d = np.diff(path, axis=0)
+    heading = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
+    seg = np.maximum(np.diff(cum), 1e-6)
+    kappa = np.zeros(len(path))
+    k = np.abs(np.diff(heading)) / (0.5 * (seg[1:] + seg[:-1]))
+    kappa[1:-1] = np.convolve(k, np.ones(3) / 3, mode="same")
+    cap = np.sqrt(lim.lateral_accel_mps2 / np.maximum(kappa, 1e-9))
+    for i in range(len(cap) - 2, -1, -1):
+        cap[i] = min(cap[i], np.sqrt(cap[i + 1] ** 2 + 2 * lim.curve_decel_mps2 * (cum[i + 1] - cum[i])))
+    return cum - s0, cap
+
+
+def _turn(radius_m, n, rng):
+    """A 1 m polyline: straight, a quarter turn of ``radius_m``, straight, with cm of jitter."""
+    a = np.linspace(0.0, np.pi / 2, max(int(radius_m * np.pi / 2), 2))
+    arc = np.stack([20.0 + radius_m * np.sin(a), radius_m * (1 - np.cos(a))], 1)
+    pts = np.concatenate([np.stack([np.arange(0.0, 20.0), np.zeros(20)], 1), arc,
+                          arc[-1] + np.stack([np.zeros(60), np.arange(1.0, 61.0)], 1)])[:n]
+    return pts + rng.normal(0.0, 0.01, pts.shape)
+
+
+def test_curve_speed_envelope_caps_the_turn_and_brakes_before_it():
+    rng = np.random.default_rng(0)
+    path = _turn(15.0, 100, rng)
+    s, v = curve_speed_envelope(path, 5.0, LIM)
+    assert s[0] == -5.0 and s[-1] == pytest.approx(arc_lengths(path)[-1] - 5.0)
+    in_turn = (s > 20.0) & (s < 35.0)
+    # sqrt(a_lat R) in the turn (about 7.7 m/s at 15 m), braking at curve_decel before it
+    assert np.median(v[in_turn]) == pytest.approx(np.sqrt(LIM.lateral_accel_mps2 * 15.0), rel=0.15)
+    assert v[0] > v[in_turn].max()
+    assert (v[:-1] <= np.sqrt(v[1:] ** 2 + 2 * LIM.curve_decel_mps2 * np.diff(s)) + 1e-12).all()
+
+
+def test_curve_speed_envelopes_are_each_paths_own_to_the_bit():
+    """The batch (paths of one length together, any order of lengths) gives each path the values
+    of the one-by-one code it replaced, bit for bit (the walk's plans do not change)."""
+    rng = np.random.default_rng(3)
+    sizes = [(8.0, 100), (25.0, 121), (12.0, 121), (40.0, 7), (6.0, 121), (9.0, 3)]
+    paths = [_turn(r, n, rng) for r, n in sizes]
+    got = curve_speed_envelopes(paths, LIM)
+    assert len(got) == len(paths)
+    for path, (cum, cap) in zip(paths, got, strict=True):
+        ref_s, ref_v = _envelope_one_by_one(path, 0.0, LIM) if len(path) > 4 else (None, None)
+        if ref_s is not None:      # np.convolve's "same" is longer than the path below 5 vertices
+            assert np.array_equal(cum, ref_s) and np.array_equal(cap, ref_v)
+        s, v = curve_speed_envelope(path, 2.0, LIM)
+        assert np.array_equal(s, cum - 2.0) and np.array_equal(v, cap)
+    assert got[5][1].shape == (3,) and np.isfinite(got[5][1]).all()
+
+
+def test_curve_speed_envelopes_name_a_bad_path():
+    with pytest.raises(ValueError, match="polylines"):
+        curve_speed_envelopes([np.zeros((5, 3))], LIM)
 
 
 def test_bad_follow_limits():
