@@ -265,6 +265,10 @@ def main(args: list[str] | None = None) -> int:
         print(f"dsip-planner: {exc}", file=sys.stderr)
         rclpy.try_shutdown()
         return 2
+    from dsip_ros.heap import freeze_startup_heap
+
+    frozen = freeze_startup_heap()     # no full collection of the start-up heap inside a query
+    node.get_logger().debug(f"{frozen} start-up objects frozen out of full garbage collections")
     try:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):

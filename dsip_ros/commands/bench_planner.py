@@ -59,7 +59,8 @@ def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run_bench)
 
 
-def bench_setting(layout: int, density: str, *, warmup_s: float, queries: int, seed: int, planner) -> dict:
+def bench_setting(layout: int, density: str, *, warmup_s: float, queries: int, seed: int, planner,
+                  freeze_heap: bool = False) -> dict:
     from planner_node.closed_loop import run_closed_loop
     from sim_bridge.scenario import ScenarioSpec, generate_scenario
 
@@ -79,15 +80,21 @@ def bench_setting(layout: int, density: str, *, warmup_s: float, queries: int, s
     finally:
         session.close()
     return {"layout": layout, "density": density, "source": "generated",
-            **plan_snapshots(planner, imap, snaps)}
+            **plan_snapshots(planner, imap, snaps, freeze_heap=freeze_heap)}
 
 
-def plan_snapshots(planner, imap, snaps) -> dict:
+def plan_snapshots(planner, imap, snaps, *, freeze_heap: bool = False) -> dict:
     """Plan ``snaps`` one after another on ``imap`` (the map set first), timing each query: the
-    figures of one result row, but its layout and density."""
+    figures of one result row, but its layout and density. With ``freeze_heap`` the heap is frozen
+    out of full garbage collections first, as the planner node does before it spins
+    (``dsip_ros.heap``; the CLI does this, a caller in a test process need not)."""
     import numpy as np
 
+    from dsip_ros.heap import freeze_startup_heap
+
     planner.set_map(imap)
+    if freeze_heap:
+        freeze_startup_heap()
     latencies, active, fallbacks, conflicts, cuts = [], [], 0, 0, 0
     stages: dict[str, list[float]] = {}
     digest = hashlib.sha256()
@@ -159,14 +166,14 @@ def bag_traffic(path: Path, *, every: int, warmup_s: float, queries: int):
     return imap, snaps, custom
 
 
-def bench_bag(path: Path, *, warmup_s: float, queries: int, planner) -> dict:
+def bench_bag(path: Path, *, warmup_s: float, queries: int, planner, freeze_heap: bool = False) -> dict:
     """One result row planned on a bag's recorded states (``bag_traffic``)."""
     imap, snaps, custom = bag_traffic(path, every=planner.config.plan_every_steps, warmup_s=warmup_s,
                                       queries=queries)
     layout = custom.get("layout")
     return {"layout": int(layout) if layout and layout.isdigit() else None,
             "density": custom.get("density"), "source": f"bag:{path}",
-            **plan_snapshots(planner, imap, snaps)}
+            **plan_snapshots(planner, imap, snaps, freeze_heap=freeze_heap)}
 
 
 def run_bench(args: argparse.Namespace) -> int:
@@ -201,12 +208,13 @@ def run_bench(args: argparse.Namespace) -> int:
         planner = Planner(cfg, low_level)
         if setting is None:
             try:
-                r = bench_bag(args.bag, warmup_s=args.warmup, queries=args.queries, planner=planner)
+                r = bench_bag(args.bag, warmup_s=args.warmup, queries=args.queries, planner=planner,
+                              freeze_heap=True)
             except BagTrafficError as exc:
                 raise CliError(f"cannot bench on the bag: {exc}") from exc
         else:
             r = bench_setting(*setting, warmup_s=args.warmup, queries=args.queries, seed=args.seed,
-                              planner=planner)
+                              planner=planner, freeze_heap=True)
         results.append(r)
         if not args.json:
             lat = r["latency_ms"]
