@@ -231,8 +231,7 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
         got = envelopes.get(v)
         if got is None:
             if not from_start:
-                from_start.extend(yielding.curve_speed_envelopes(
-                    [np.asarray(p, dtype=float) for p in ref_paths], follow))
+                from_start.extend(yielding.curve_speed_envelopes(ref_paths, follow))
             cum, cap = from_start[v]
             got = envelopes[v] = (cum - path_frame(v)[2], cap)
         return got

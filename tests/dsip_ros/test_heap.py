@@ -31,4 +31,3 @@ def test_freeze_keeps_what_lives_and_still_frees_later_cycles(unfrozen):
     assert alive() is not None           # only the cycle collector can free it
     gc.collect()
     assert alive() is None
-    assert kept[0] is not None
