@@ -34,6 +34,7 @@ from planner_node import kernels, yielding
 from planner_node.conflicts import (
     TRAIL_FRACTION,
     Bodies,
+    Conflicts,
     FootprintModel,
     against_rows,
     body_disks,
@@ -154,7 +155,8 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
             slow_obstacle_mps: float = math.inf,
             box_free_speed_mps: float = BOX_FREE_SPEED_MPS,
             hold_m: np.ndarray | None = None, assist: np.ndarray | None = None,
-            leader: np.ndarray | None = None, replan_steps: int = 4) -> Resolution:
+            leader: np.ndarray | None = None, replan_steps: int = 4,
+            candidate_conflicts: Conflicts | None = None) -> Resolution:
     """See the module docstring. With ``follow`` and ``ref_paths`` (each vehicle's reference path),
     a vehicle whose sample is not clear first tries the car-following profile along its reference
     path behind the committed trajectories it runs into (``SOURCE_FOLLOW``, up to ``follow_iters``
@@ -192,7 +194,13 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
     from the leader's committed state there (``keeps_leader``); the ladder prefers such profiles
     and takes another only when none is. Without it a follower's clear sample could bring it, in
     those steps, so close behind a slower leader that no plan of the next query could protect it
-    (session 8: an unresolved follower and a 1.39 m gap, 8-lane MaxD guidance only)."""
+    (session 8: an unresolved follower and a 1.39 m gap, 8-lane MaxD guidance only).
+
+    ``candidate_conflicts``: ``detect_conflicts`` of all of ``candidates`` (their bodies from
+    ``trajectory_headings`` and ``body_disks``, as here), when the caller has them already (the
+    query detects them for its report and for CBS); the walk then takes the pairs of valid
+    candidates from it instead of detecting them again (pairs are checked one by one, so those
+    are the pairs a detection among the valid candidates alone finds)."""
     n, t = candidates.shape[:2]
     d = model.disks_per_vehicle
     box = entry_m is not None and exit_m is not None and ref_paths is not None
@@ -372,7 +380,15 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
     # candidate-vs-candidate and candidate-vs-obstacle conflicts, computed once for the whole walk
     ok_idx = np.nonzero(candidate_ok)[0]
     pair = np.zeros((n, n), dtype=bool)
-    if ok_idx.size >= 2:
+    if candidate_conflicts is not None:
+        ci, cj = np.asarray(candidate_conflicts.i, dtype=int), np.asarray(candidate_conflicts.j, dtype=int)
+        if ci.size and max(int(ci.max()), int(cj.max())) >= n:
+            raise ValueError(f"candidate_conflicts name vehicles beyond the {n} candidates")
+        ok_b = np.asarray(candidate_ok, dtype=bool)
+        both = ok_b[ci] & ok_b[cj]
+        pair[ci[both], cj[both]] = True
+        pair[cj[both], ci[both]] = True
+    elif ok_idx.size >= 2:
         found = detect_conflicts(cand_bodies.take(ok_idx), model)
         pair[ok_idx[found.i], ok_idx[found.j]] = True
         pair[ok_idx[found.j], ok_idx[found.i]] = True

@@ -115,6 +115,7 @@ def apply_reservations(tasks: list[VehicleTask], view: ReservationView,
     their free goal and get a stopping tail spliced onto their sample).
     """
     out = []
+    travels = None
     for b, task in enumerate(tasks):
         if view.rank[b] >= 0:
             key = ADMITTED_KEY + float(view.rank[b])
@@ -126,7 +127,9 @@ def apply_reservations(tasks: list[VehicleTask], view: ReservationView,
         hold = view.hold_m[b]
         if np.isfinite(hold) and (capped is None or capped[b]):
             path = task.path_xy_m
-            travel = int(np.argmin(((path - goal) ** 2).sum(axis=1)))
+            if travels is None:
+                travels = goal_indices(tasks)
+            travel = int(travels[b])
             cap = int(np.floor(hold))
             if cap < travel:
                 goal = path[max(0, min(cap, len(path) - 1))].copy()
@@ -135,6 +138,19 @@ def apply_reservations(tasks: list[VehicleTask], view: ReservationView,
 
 
 FOLLOW_SPACING_M = 3.0     # bumper-to-bumper spacing a follower's horizon goal keeps to its leader
+
+
+def goal_indices(tasks: list[VehicleTask]) -> np.ndarray:
+    """(n,) int: each task's path point nearest its horizon goal (the first of equals), in one
+    batch where the paths have one shape (``confirm`` samples them so), else task by task."""
+    if not tasks:
+        return np.zeros(0, dtype=int)
+    shape = tasks[0].path_xy_m.shape
+    if all(task.path_xy_m.shape == shape for task in tasks):
+        paths = np.stack([task.path_xy_m for task in tasks])
+        goals = np.stack([task.goal_xy_m for task in tasks])
+        return np.argmin(((paths - goals[:, None, :]) ** 2).sum(axis=2), axis=1)
+    return np.array([np.argmin(((task.path_xy_m - task.goal_xy_m) ** 2).sum(axis=1)) for task in tasks])
 
 
 def follow_leaders(tasks: list[VehicleTask]) -> list[VehicleTask]:
@@ -149,16 +165,19 @@ def follow_leaders(tasks: list[VehicleTask]) -> list[VehicleTask]:
     for b, task in enumerate(tasks):
         by_lane.setdefault(task.state.lane_id, []).append(b)
     out = list(tasks)
+    travels = None
     for rows in by_lane.values():
         if len(rows) < 2:
             continue
+        if travels is None:
+            travels = goal_indices(tasks)
         rows.sort(key=lambda b: tasks[b].along_m)
         travel_prev = None
         key_prev = -np.inf
         for pos, b in enumerate(rows):
             task = out[b]
             path = task.path_xy_m
-            travel = float(np.argmin(((path - task.goal_xy_m) ** 2).sum(axis=1)))
+            travel = float(travels[b])
             if task.priority_key_m <= key_prev:
                 # never ahead of its own leader in the priority order
                 task = dataclasses.replace(task, priority_key_m=key_prev + 1e-3)
@@ -428,12 +447,12 @@ class Planner:
             if math.isfinite(cbs_budget_s):
                 settings = dataclasses.replace(settings, budget_s=cbs_budget_s)
             result = cbs_mod.search(root, priority, sample, detect, centers, rho, settings, clock=self.clock)
-            best_xy = result.best.xy
+            best_xy, best_conflicts = result.best.xy, result.best.conflicts
             found, expanded, calls = result.root_conflicts, result.expansions, 1 + result.low_level_calls
             budget_exceeded = result.budget_exceeded
         else:       # no CBS, or no time left for it: the root samples go to the walk as they are
-            best_xy = root
-            found, expanded, calls = detect(root).count, 0, 1
+            best_xy, best_conflicts = root, detect(root)
+            found, expanded, calls = best_conflicts.count, 0, 1
             budget_exceeded = cfg.use_cbs and found > 0
         stages.append(("cbs", (self.clock() - t0) * 1e3))
         t0 = t_tail = self.clock()
@@ -456,7 +475,7 @@ class Planner:
                          hold_m=None if view is None else view.hold_m,
                          assist=self._assist(tasks, view),
                          leader=lane_leaders(tasks) if cfg.leader_stop_check else None,
-                         replan_steps=cfg.plan_every_steps)
+                         replan_steps=cfg.plan_every_steps, candidate_conflicts=best_conflicts)
         verified = fb.verify(res.xy, heading0, length, width, footprint, obstacles=obstacles)
         stages.append(("fallback_verify", (self.clock() - t0) * 1e3))
         outcome = self._outcome(snapshot, plan_id, tasks, res.xy, res.source, excluded, found,

@@ -68,6 +68,29 @@ def test_lower_priority_vehicle_yields_and_the_set_verifies():
     assert (-np.diff(v) / DT).max() <= 9.0
 
 
+def test_the_candidates_conflicts_given_or_found_make_the_same_walk():
+    # four east-bound vehicles each crossing one north-bound one; one sample invalid
+    cands = ([_line(-30 - 8 * k, -1.6, 10, 0) for k in range(4)]
+             + [_line(1.6, -30 - 8 * k, 0, 10) for k in range(4)])
+    heads = np.array([0.0] * 4 + [np.pi / 2] * 4)
+    paths = [np.array([c[0], c[0] + 300 * np.array([np.cos(h), np.sin(h)])])
+             for c, h in zip(cands, heads, strict=True)]
+    ok = np.array([True] * 8)
+    ok[5] = False
+    xy = np.stack(cands)
+    found = detect_conflicts(body_disks(xy, trajectory_headings(xy, heads, np.full(8, 5.0)), np.full(8, 5.0),
+                                        np.full(8, 1.8)), FootprintModel())
+    assert found.count >= 4 and 5 in found.vehicles()     # the invalid one is in some of them
+    args = (cands, ok, paths, [10.0] * 8, heads, np.argsort([0, 2, 4, 6, 1, 3, 5, 7]))
+    walked = _resolve(*args)
+    given = _resolve(*args, candidate_conflicts=found)
+    for name in ("xy", "source", "unresolved", "order"):
+        assert np.array_equal(getattr(walked, name), getattr(given, name)), name
+    assert given.promotions == walked.promotions
+    with pytest.raises(ValueError, match="candidate_conflicts"):
+        _resolve(cands[:4], ok[:4], paths[:4], [10.0] * 4, heads[:4], np.arange(4), candidate_conflicts=found)
+
+
 def test_invalid_sample_without_conflict_keeps_going_along_path():
     bad = np.full((T, 2), np.nan)
     bad[0] = (-30, -1.6)

@@ -117,6 +117,24 @@ def test_follower_goal_stays_behind_the_leader_goal():
     assert follow.goal_xy_m[0] < c.tasks[1].goal_xy_m[0]
 
 
+def test_goal_indices_are_each_tasks_nearest_path_point_batched_or_not():
+    from planner_node.confirmation import ConfirmationSettings, MapIndex, confirm
+    from planner_node.query import goal_indices
+
+    c = confirm(snapshot(west("lead", -40.0, speed=2.0), west("follow", -50.0, speed=13.0),
+                         south("s", -45.0, speed=8.0)),
+                MapIndex(crossing_map()), ConfirmationSettings())
+    one_by_one = [int(np.argmin(((tk.path_xy_m - tk.goal_xy_m) ** 2).sum(axis=1))) for tk in c.tasks]
+    assert goal_indices(c.tasks).tolist() == one_by_one
+    assert len(set(one_by_one)) > 1         # the vehicles' goals lie at different points of their paths
+    # paths of different lengths: task by task, the same answer
+    short = dataclasses.replace(c.tasks[0], path_xy_m=c.tasks[0].path_xy_m[:40])
+    mixed = [short, *c.tasks[1:]]
+    assert goal_indices(mixed).tolist() == [
+        int(np.argmin(((tk.path_xy_m - tk.goal_xy_m) ** 2).sum(axis=1))) for tk in mixed]
+    assert goal_indices([]).shape == (0,)
+
+
 def test_speeds_come_from_the_executed_displacement_when_the_previous_step_is_known():
     calls = []
 
