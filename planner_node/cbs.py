@@ -16,10 +16,12 @@ centre at that step, radius rho = (half-diagonal of the other's body) + clearanc
 the constrained vehicle's width, so the constrained vehicle's front (the point the sampler moves)
 keeps the clearance from the other body. The open list is ordered by (number of conflicts, depth);
 the search stops at a conflict-free node, when the wall-clock budget would be exceeded by another
-expansion, or after ``max_expansions``; it returns the best node found. With ``budget_s = inf``
-only ``max_expansions`` bounds it, so the same inputs give the same result on any machine.
-Whatever conflicts remain
-go to the fallback (``planner_node.fallback``), which is safe by construction.
+expansion (as long as the last one took; before the first, ``expansion_estimate_s``: what
+expansions took in earlier queries, so a budget too short for one expansion starts none instead
+of overrunning by a whole one), or after ``max_expansions``; it returns the best node found.
+With ``budget_s = inf`` only ``max_expansions`` bounds it, so the same inputs give the same
+result on any machine. Whatever conflicts remain go to the fallback (``planner_node.fallback``),
+which is safe by construction.
 """
 
 from __future__ import annotations
@@ -76,6 +78,7 @@ class CbsResult:
     budget_exceeded: bool                        # the time or expansion budget ran out with conflicts left
     elapsed_s: float
     constrained_vehicles: tuple[int, ...] = field(default_factory=tuple)
+    expansion_s: tuple[float, ...] = field(default_factory=tuple)   # how long each expansion took
 
     @property
     def solved(self) -> bool:
@@ -121,8 +124,13 @@ def constraint_disks(conflicts: Conflicts, rows: np.ndarray, yielder_is_i: np.nd
 def search(root_xy: np.ndarray, priority_key: np.ndarray, sample: SampleFn, detect: DetectFn,
            body_center_fn: Callable[[np.ndarray], np.ndarray], rho: np.ndarray,
            settings: CbsSettings, *, clock: Callable[[], float] = time.perf_counter,
-           start_time: float | None = None) -> CbsResult:
-    """Run CBS from the unconstrained root trajectories; see the module docstring."""
+           start_time: float | None = None, expansion_estimate_s: float = 0.0) -> CbsResult:
+    """Run CBS from the unconstrained root trajectories; see the module docstring.
+
+    ``expansion_estimate_s``: the expected duration of an expansion before this search has timed
+    one (0: start the first whenever the budget is not spent yet)."""
+    if not (expansion_estimate_s >= 0 and np.isfinite(expansion_estimate_s)):
+        raise ValueError(f"expansion_estimate_s must be finite and >= 0, got {expansion_estimate_s!r}")
     t0 = clock() if start_time is None else start_time
     root = CbsNode(xy=np.asarray(root_xy, dtype=float), constraints={}, conflicts=detect(root_xy))
     best = root
@@ -132,7 +140,8 @@ def search(root_xy: np.ndarray, priority_key: np.ndarray, sample: SampleFn, dete
     rows_total = 0
     calls = 0
     budget_exceeded = False
-    last_expansion_s = 0.0
+    last_expansion_s = float(expansion_estimate_s)
+    durations: list[float] = []
     constrained: set[int] = set()
     while open_list:
         _, _, _, node = heapq.heappop(open_list)
@@ -202,10 +211,11 @@ def search(root_xy: np.ndarray, priority_key: np.ndarray, sample: SampleFn, dete
                 best = child
         expansions += 1
         last_expansion_s = clock() - t_exp
+        durations.append(last_expansion_s)
     return CbsResult(
         best=best, root_conflicts=root.n_conflicts, expansions=expansions, low_level_rows=rows_total,
         low_level_calls=calls, budget_exceeded=budget_exceeded, elapsed_s=clock() - t0,
-        constrained_vehicles=tuple(sorted(constrained)),
+        constrained_vehicles=tuple(sorted(constrained)), expansion_s=tuple(durations),
     )
 
 

@@ -40,6 +40,8 @@ REFERENCE_SPACING_M = 2.0
 WARM_GOAL_JUMP_M = 5.0         # no warm start when the previous sample ends this far from the new goal
 TAIL_HISTORY = 5               # query_deadline_s: the walk's time per vehicle over the last 5 queries ...
 TAIL_S_PER_VEHICLE = 1.0e-3    # ... and before the first (8-lane MaxD on the 2-core box: about 0.6 ms)
+EXPANSION_HISTORY = 8          # CBS: the first expansion of a query is expected to take the median
+                               # of the last 8 expansions (earlier queries'; 0 before any)
 
 
 class PlannerError(RuntimeError):
@@ -233,6 +235,7 @@ class Planner:
         self._last_positions: tuple[int, dict[str, tuple[float, float]]] | None = None
         self._reservations: Reservations | None = None
         self._tail_s_per_vehicle: collections.deque[float] = collections.deque(maxlen=TAIL_HISTORY)
+        self._expansion_s: collections.deque[float] = collections.deque(maxlen=EXPANSION_HISTORY)
         kernels.warm_up()       # compile (or load) the walk's kernels now, not in the first query
 
     def note_positions(self, step: int, positions: dict[str, tuple[float, float]]) -> None:
@@ -446,7 +449,11 @@ class Planner:
             settings = cfg.cbs()
             if math.isfinite(cbs_budget_s):
                 settings = dataclasses.replace(settings, budget_s=cbs_budget_s)
-            result = cbs_mod.search(root, priority, sample, detect, centers, rho, settings, clock=self.clock)
+            # a budget that one expansion would overrun (at 8-lane MaxD one took 30-60 ms on the
+            # 2-core box, two conflict detections over all vehicles among it) starts none
+            result = cbs_mod.search(root, priority, sample, detect, centers, rho, settings, clock=self.clock,
+                                    expansion_estimate_s=self._expansion_estimate_s())
+            self._expansion_s.extend(result.expansion_s)
             best_xy, best_conflicts = result.best.xy, result.best.conflicts
             found, expanded, calls = result.root_conflicts, result.expansions, 1 + result.low_level_calls
             budget_exceeded = result.budget_exceeded
@@ -485,6 +492,14 @@ class Planner:
                                 cbs_budget_s=cbs_budget_s, deadline_cut=cut, handover=confirmed)
         self._tail_s_per_vehicle.append((self.clock() - t_tail) / n)
         return outcome
+
+    def _expansion_estimate_s(self) -> float:
+        """What the first CBS expansion of a query is expected to take: the median of the last
+        ``EXPANSION_HISTORY`` expansions, 0 before any (an unbounded budget,
+        ``cbs_deterministic``, never runs out, whatever the estimate)."""
+        if not self._expansion_s:
+            return 0.0
+        return float(np.median(self._expansion_s))
 
     def _cbs_budget_s(self, elapsed_s: float, n: int) -> tuple[float, bool]:
         cfg = self.config

@@ -101,6 +101,35 @@ def test_budget_stops_the_search_and_returns_the_best_node():
     assert res.best.n_conflicts == 1
 
 
+def test_an_expansion_the_budget_cannot_fit_is_not_started():
+    # the clock moves 0.1 s per reading; 1 s of budget: the search would start an expansion, but
+    # earlier expansions took 2 s, so it starts none and hands the root's conflicts on
+    def world():
+        return Crossing([(-30, -1.6), (1.6, -32)], [0.0, np.pi / 2], [10.0, 10.0])
+
+    def run(estimate_s):
+        w = world()
+        ticks = iter(np.arange(0, 100, 0.1))
+        res = search(w.root(), np.array([10.0, 20.0]), w.sample, w.detect, w.centers, w.rho(),
+                     CbsSettings(budget_s=1.0), clock=lambda: next(ticks), expansion_estimate_s=estimate_s)
+        return res, w
+
+    res, w = run(2.0)
+    assert res.expansions == 0 and res.budget_exceeded and w.calls == []
+    assert res.best.n_conflicts == 1 and res.expansion_s == ()
+    res, w = run(0.0)       # no estimate: the same budget starts the expansion that solves it
+    assert res.solved and res.expansions == len(res.expansion_s) == len(w.calls) >= 1
+    assert all(d > 0 for d in res.expansion_s)
+
+
+@pytest.mark.parametrize("bad", [-0.1, float("nan"), float("inf")])
+def test_expansion_estimate_must_be_finite_and_not_negative(bad):
+    w = Crossing([(-30, -1.6), (1.6, -32)], [0.0, np.pi / 2], [10.0, 10.0])
+    with pytest.raises(ValueError, match="expansion_estimate_s"):
+        search(w.root(), np.array([10.0, 20.0]), w.sample, w.detect, w.centers, w.rho(),
+               CbsSettings(budget_s=1.0), expansion_estimate_s=bad)
+
+
 def _constraint_disks_loop(conflicts, rows, yielder_is_i, xy, body_center, rho, window_steps,
                            window_after_steps):
     """The per-conflict loop ``constraint_disks`` replaced (the reference)."""
