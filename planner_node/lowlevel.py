@@ -169,7 +169,7 @@ class DiffusionLowLevelPlanner:
     def plan(self, batch: PlanningBatch) -> np.ndarray:
         import torch
 
-        from planner_node.sampling import VehicleQuery, find_invalid
+        from planner_node.sampling import InvalidQueryError, VehicleQuery, find_invalid
 
         h, dt = self.horizon, self.dt_s
         queries = []
@@ -185,13 +185,24 @@ class DiffusionLowLevelPlanner:
                 reference_path_xy_m=np.asarray(batch.reference_xy_m[b]), warm_xy_m=warm,
             ))
         out = np.full((batch.size, batch.num_points, 2), np.nan)
-        bad = {e.index for e in find_invalid(queries, h)}
-        keep = [b for b in range(batch.size) if b not in bad]
-        if not keep:
-            return out
-        disks = np.where(batch.disk_mask[..., None], batch.disks, 0.0)[keep]
-        gen = torch.Generator().manual_seed(int(batch.seed) % (2**63))
-        result = self.sampler.sample([queries[b] for b in keep], disks=disks if disks.shape[1] else None,
-                                     generator=gen)
+        all_disks = np.where(batch.disk_mask[..., None], batch.disks, 0.0)
+
+        def sample(keep: list[int]):
+            disks = all_disks[keep]
+            gen = torch.Generator().manual_seed(int(batch.seed) % (2**63))
+            return self.sampler.sample([queries[b] for b in keep], disks=disks if disks.shape[1] else None,
+                                       generator=gen)
+
+        # the sampler checks every query before it draws anything: only when one is invalid are
+        # they all looked at here (find_invalid), and the invalid ones left out (NaN rows)
+        keep = list(range(batch.size))
+        try:
+            result = sample(keep)
+        except InvalidQueryError:
+            bad = {e.index for e in find_invalid(queries, h)}
+            keep = [b for b in range(batch.size) if b not in bad]
+            if not keep:
+                return out
+            result = sample(keep)
         out[keep] = resample_time(result.best_xy_m, result.dt_s, batch.time_step_s, batch.num_points)
         return out

@@ -536,9 +536,10 @@ class TrajectorySampler:
             disks = np.asarray(disks, dtype=float)
             if disks.ndim != 3 or disks.shape[0] != len(queries) or disks.shape[2] != DISK_FIELDS:
                 raise ValueError(f"disks must be (B={len(queries)}, K, {DISK_FIELDS}), got {disks.shape}")
-            for i in range(len(queries)):
-                if not np.all(np.isfinite(disks[i])):
-                    raise InvalidQueryError(queries[i].vehicle_id, i, "a collision disk holds NaN or inf")
+            finite = np.isfinite(disks).all(axis=(1, 2))
+            if not finite.all():
+                i = int(np.argmin(finite))          # the first such query
+                raise InvalidQueryError(queries[i].vehicle_id, i, "a collision disk holds NaN or inf")
         if cfg.threads:
             torch.set_num_threads(cfg.threads)
         gen = generator

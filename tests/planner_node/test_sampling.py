@@ -55,7 +55,11 @@ def test_nan_disk_rejected(sampler):
     disks[1, 0] = [np.nan, 0.0, 2.0, 0, 5]
     with pytest.raises(InvalidQueryError, match="disk") as err:
         sampler.sample(queries, disks=disks)
-    assert err.value.vehicle_id == "b"
+    assert err.value.vehicle_id == "b" and err.value.index == 1
+    disks[0, 0, 2] = np.inf           # two bad rows: the first is named
+    with pytest.raises(InvalidQueryError, match="disk") as err:
+        sampler.sample(queries, disks=disks)
+    assert err.value.vehicle_id == "a" and err.value.index == 0
     with pytest.raises(ValueError, match="disks must be"):
         sampler.sample(queries, disks=np.zeros((3, 1, 5)))
 
