@@ -135,6 +135,21 @@ def points_along(path_xy: np.ndarray, s_m: np.ndarray) -> np.ndarray:
     return pts.reshape((*s.shape, 2))
 
 
+def points_along_each(paths_xy: list[np.ndarray], s_m: np.ndarray) -> np.ndarray:
+    """(n, T, 2): ``points_along(paths_xy[r], s_m[r])`` for each row r of ``s_m`` (n, T), in
+    one compiled call (the paths may differ in length)."""
+    s = kernels.f64(s_m)
+    if s.ndim != 2 or s.shape[0] != len(paths_xy):
+        raise ValueError(f"need one row of arc lengths per path, got {s.shape} for {len(paths_xy)} paths")
+    if not paths_xy:
+        return np.zeros((0, s.shape[1], 2))
+    if min(len(p) for p in paths_xy) < 1:
+        raise ValueError("every path needs at least one point")
+    flat = kernels.f64(np.concatenate([np.asarray(p, dtype=float).reshape(-1, 2) for p in paths_xy]))
+    starts = np.concatenate([[0], np.cumsum([len(p) for p in paths_xy])]).astype(np.int64)
+    return kernels.points_along_each(flat, starts, s)
+
+
 @dataclass(frozen=True, eq=False)
 class Resolution:
     xy: np.ndarray              # (n, T, 2) committed trajectories
@@ -409,7 +424,7 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
     soft = None
     if protected.size:
         hard_s = hardest_stop_arcs(np.asarray(v0_mps, dtype=float)[protected], t, dt_s, profiles)
-        soft_xy = np.stack([points_along(paths[u], hard_s[i]) for i, u in enumerate(protected)])
+        soft_xy = points_along_each([paths[u] for u in protected], hard_s)
         soft_xy += start_xy[protected][:, None] - soft_xy[:, :1]
         soft = body_disks(soft_xy, trajectory_headings(soft_xy, heading0_rad[protected],
                                                        length_m[protected]),

@@ -370,6 +370,17 @@ def points_along(path, s):
 
 
 @njit(cache=True)
+def points_along_each(flat, starts, s):
+    """``points_along`` of row r of ``s`` (n, T) along path r, the paths stacked in ``flat``
+    (rows ``starts[r]`` to ``starts[r + 1]``): (n, T, 2)."""
+    n, t = s.shape
+    out = np.empty((n, t, 2))
+    for r in range(n):
+        out[r] = points_along(flat[starts[r]:starts[r + 1]], s[r])
+    return out
+
+
+@njit(cache=True)
 def _on_segment(x, y, ax, ay, bx, by):
     """Nearest point of segment a-b to (x, y): its parameter u in [0, 1], the squared distance,
     and the squared length (at least 1e-12)."""
@@ -837,6 +848,7 @@ def warm_up() -> None:
     project_arc_length(path[None], xy)
     brake_ahead(np.ones(2), np.array([0.0, 1.0]), 2.0)
     arc_lengths_rows(path[None])
+    points_along_each(path, np.array([0, 2]), np.zeros((1, t)))
     brake_ahead_rows(np.ones((1, 2)), np.array([[0.0, 1.0]]), 2.0)
     continuation(np.zeros((1, 4, 2)), 1, path, np.array([0.0, 1.0]), 8.0, 0.1, 0.0, 3.0, 5.0, 1.8, d, 0.8, 2)
     per_step = np.zeros((1, t))

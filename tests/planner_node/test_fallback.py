@@ -9,6 +9,7 @@ from planner_node.fallback import (
     SOURCE_YIELD,
     FallbackProfiles,
     points_along,
+    points_along_each,
     resolve,
     speed_profiles,
     verify,
@@ -41,6 +42,23 @@ def test_points_along_holds_geometry():
     path = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0]])
     pts = points_along(path, np.array([0.0, 5.0, 15.0, 25.0]))
     assert np.allclose(pts, [[0, 0], [5, 0], [10, 5], [10, 15]])
+
+
+def test_points_along_each_is_points_along_row_by_row():
+    rng = np.random.default_rng(4)
+    paths = [np.cumsum(rng.normal(size=(k, 2)), axis=0) for k in (2, 7, 30)]
+    paths.append(np.array([[1.0, 2.0], [1.0, 2.0], [1.0, 2.0]]))     # all one point: held there
+    paths.append(np.array([[0.0, 0.0], [0.0, 0.0], [3.0, 4.0]]))     # a zero-length segment skipped
+    s = rng.uniform(-2.0, 40.0, size=(len(paths), 9))
+    got = points_along_each(paths, s)
+    assert got.shape == (len(paths), 9, 2)
+    for r, path in enumerate(paths):
+        assert np.array_equal(got[r], points_along(path, s[r]))
+    assert points_along_each([], np.zeros((0, 4))).shape == (0, 4, 2)
+    with pytest.raises(ValueError, match="one row"):
+        points_along_each(paths[:2], s)
+    with pytest.raises(ValueError, match="at least one point"):
+        points_along_each([paths[0], np.zeros((0, 2))], s[:2])
 
 
 def _resolve(cands, ok, paths, v0, heading0, order, obstacles=None, **kw):
