@@ -11,6 +11,11 @@ planning step after ``--warmup`` simulated seconds, ``--queries`` of them) with 
 load is what a run planned (the 8-lane rows have far more vehicles in the network than the
 SUMO-driven warm-up leaves).
 
+``--idle S`` sleeps S s before each timed query. The node waits for the next planning step's
+states between its queries (in a run, while SUMO steps and the executors apply the plan), and on
+the 2-core dev VM a query after such a pause took 15-20 % longer than one planned back to back
+(session 21: docs/planner.md), so ``--idle 0.3`` gives figures nearer a run's.
+
 ``plans_sha256`` digests every planned trajectory of a setting (vehicle id, source, points to the
 bit). With ``--deterministic`` (``cbs_deterministic``: the search bounded by expansions, not by the
 clock) the plans depend on the code alone, so two commits whose digests agree plan the same; this
@@ -22,8 +27,11 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import math
 import statistics
 import sys
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 from dsip_ros.stats import latency_percentiles
@@ -55,12 +63,15 @@ def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     p.add_argument("--checkpoint", default="", metavar="PT",
                    help="prior checkpoint (default: the shipped one)")
+    p.add_argument("--idle", type=float, default=0.0, metavar="S",
+                   help="sleep S s before each timed query, as a node waits for the next states "
+                        "(default 0: back to back)")
     p.add_argument("--json", action="store_true", help="print the JSON result only")
     p.set_defaults(func=run_bench)
 
 
 def bench_setting(layout: int, density: str, *, warmup_s: float, queries: int, seed: int, planner,
-                  freeze_heap: bool = False) -> dict:
+                  freeze_heap: bool = False, idle_s: float = 0.0) -> dict:
     from planner_node.closed_loop import run_closed_loop
     from sim_bridge.scenario import ScenarioSpec, generate_scenario
 
@@ -80,16 +91,20 @@ def bench_setting(layout: int, density: str, *, warmup_s: float, queries: int, s
     finally:
         session.close()
     return {"layout": layout, "density": density, "source": "generated",
-            **plan_snapshots(planner, imap, snaps, freeze_heap=freeze_heap)}
+            **plan_snapshots(planner, imap, snaps, freeze_heap=freeze_heap, idle_s=idle_s)}
 
 
-def plan_snapshots(planner, imap, snaps, *, freeze_heap: bool = False) -> dict:
+def plan_snapshots(planner, imap, snaps, *, freeze_heap: bool = False, idle_s: float = 0.0,
+                   sleep: Callable[[float], None] = time.sleep) -> dict:
     """Plan ``snaps`` one after another on ``imap`` (the map set first), timing each query: the
     figures of one result row, but its layout and density. With ``freeze_heap`` the heap is frozen
     out of full garbage collections first, as the planner node does before it spins
-    (``dsip_ros.heap``; the CLI does this, a caller in a test process need not)."""
+    (``dsip_ros.heap``; the CLI does this, a caller in a test process need not). ``idle_s``:
+    ``sleep`` that long before each query (``--idle``)."""
     import numpy as np
 
+    if not (idle_s >= 0 and math.isfinite(idle_s)):
+        raise ValueError(f"idle_s must be a finite number of seconds >= 0, got {idle_s!r}")
     from dsip_ros.heap import freeze_startup_heap
 
     planner.set_map(imap)
@@ -99,6 +114,8 @@ def plan_snapshots(planner, imap, snaps, *, freeze_heap: bool = False) -> dict:
     stages: dict[str, list[float]] = {}
     digest = hashlib.sha256()
     for snap in snaps:
+        if idle_s > 0:
+            sleep(idle_s)
         out = planner.plan(snap)
         for tr in out.plan.trajectories:
             digest.update(f"{tr.vehicle_id}\0{tr.source}\0".encode())
@@ -166,14 +183,15 @@ def bag_traffic(path: Path, *, every: int, warmup_s: float, queries: int):
     return imap, snaps, custom
 
 
-def bench_bag(path: Path, *, warmup_s: float, queries: int, planner, freeze_heap: bool = False) -> dict:
+def bench_bag(path: Path, *, warmup_s: float, queries: int, planner, freeze_heap: bool = False,
+              idle_s: float = 0.0) -> dict:
     """One result row planned on a bag's recorded states (``bag_traffic``)."""
     imap, snaps, custom = bag_traffic(path, every=planner.config.plan_every_steps, warmup_s=warmup_s,
                                       queries=queries)
     layout = custom.get("layout")
     return {"layout": int(layout) if layout and layout.isdigit() else None,
             "density": custom.get("density"), "source": f"bag:{path}",
-            **plan_snapshots(planner, imap, snaps, freeze_heap=freeze_heap)}
+            **plan_snapshots(planner, imap, snaps, freeze_heap=freeze_heap, idle_s=idle_s)}
 
 
 def run_bench(args: argparse.Namespace) -> int:
@@ -188,6 +206,8 @@ def run_bench(args: argparse.Namespace) -> int:
         raise CliError("--bag plans the bag's own traffic: leave out --layouts and --densities")
     if args.queries < 1:
         raise CliError(f"--queries must be >= 1, got {args.queries}")
+    if not (args.idle >= 0 and math.isfinite(args.idle)):
+        raise CliError(f"--idle must be a number of seconds >= 0, got {args.idle}")
     if args.bag is not None:
         settings = [None]
     else:
@@ -209,12 +229,12 @@ def run_bench(args: argparse.Namespace) -> int:
         if setting is None:
             try:
                 r = bench_bag(args.bag, warmup_s=args.warmup, queries=args.queries, planner=planner,
-                              freeze_heap=True)
+                              freeze_heap=True, idle_s=args.idle)
             except BagTrafficError as exc:
                 raise CliError(f"cannot bench on the bag: {exc}") from exc
         else:
             r = bench_setting(*setting, warmup_s=args.warmup, queries=args.queries, seed=args.seed,
-                              planner=planner, freeze_heap=True)
+                              planner=planner, freeze_heap=True, idle_s=args.idle)
         results.append(r)
         if not args.json:
             lat = r["latency_ms"]
@@ -228,6 +248,7 @@ def run_bench(args: argparse.Namespace) -> int:
                                            "query_deadline_s": cfg.query_deadline_s, "threads": args.threads,
                                            "cbs_deterministic": cfg.cbs_deterministic,
                                            "warmup_s": args.warmup, "queries": args.queries,
+                                           "idle_s": args.idle,
                                            "seed": args.seed, "cpus": os.cpu_count(),
                                            "bag": str(args.bag) if args.bag is not None else None,
                                            "checkpoint": args.checkpoint or "shipped"}}

@@ -114,3 +114,29 @@ def test_bench_cli_refuses_a_bag_with_generated_settings(tmp_path, capsys):
     assert main(["bench", "planner", "--bag", str(tmp_path / "missing"), "--queries", "2"]) != 0
     err = capsys.readouterr().err
     assert "cannot bench on the bag" in err and "no bag at" in err
+
+
+def test_idle_sleeps_before_every_query_and_plans_the_same(tmp_path):
+    from dsip_ros.commands.bench_planner import plan_snapshots
+    from tests.planner_node.planner_doubles import crossing_map
+
+    snaps = [s for s in _steps(20) if s.step % 4 == 0]
+    config = PlannerConfig(use_cbs=False)
+    naps = []
+    idle = plan_snapshots(Planner(config, SpeedScaleDouble()), crossing_map(), snaps, idle_s=0.25,
+                          sleep=naps.append)
+    assert naps == [0.25] * len(snaps)
+    busy = plan_snapshots(Planner(config, SpeedScaleDouble()), crossing_map(), snaps,
+                          sleep=naps.append)
+    assert len(naps) == len(snaps)          # no sleep by default
+    assert idle["plans_sha256"] == busy["plans_sha256"]
+    for bad in (-1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="idle_s"):
+            plan_snapshots(Planner(config, SpeedScaleDouble()), crossing_map(), snaps, idle_s=bad)
+
+
+def test_bench_cli_refuses_a_negative_idle(tmp_path, capsys):
+    from dsip_ros.cli import main
+
+    assert main(["bench", "planner", "--bag", str(tmp_path / "b"), "--idle", "-0.5"]) != 0
+    assert "--idle must be a number of seconds >= 0" in capsys.readouterr().err
