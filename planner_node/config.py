@@ -85,6 +85,10 @@ class PlannerConfig:
     warm_start: bool = True
     seed: int = 0
     torch_threads: int = 1            # 1 is far more robust than 2 on a shared 2-core box (docs/prior.md)
+    # the node polls (busy) from the states of the step before a planning step until that step's
+    # states arrive, at most this long: on the dev VM a query right after an idle pause took 15-20 %
+    # longer (session 21, docs/planner.md); 0: block while waiting (planner_node.node.Prewarm)
+    prewarm_s: float = 0.15
     # output
     out_dir: str = ""                  # when set, the planner writes out_dir/planner.json at exit
 
@@ -110,6 +114,8 @@ class PlannerConfig:
             raise ValueError(f"low_level must be one of {LOW_LEVEL_KINDS}, got {self.low_level!r}")
         if self.denoise_steps < 1 or self.warm_start_steps < 0 or self.torch_threads < 1:
             raise ValueError("denoise_steps and torch_threads must be >= 1, warm_start_steps >= 0")
+        if not (isinstance(self.prewarm_s, int | float) and 0 <= self.prewarm_s <= 1.0):
+            raise ValueError(f"prewarm_s must be between 0 and 1 s (0: off), got {self.prewarm_s!r}")
         if not (self.promotions_per_vehicle >= 0 and math.isfinite(self.promotions_per_vehicle)):
             raise ValueError(
                 f"promotions_per_vehicle must be finite and >= 0, got {self.promotions_per_vehicle}")

@@ -16,8 +16,10 @@ which ``dsip run`` merges into ``metrics.json``.
 from __future__ import annotations
 
 import json
+import math
 import os
 import sys
+import time
 from collections import Counter
 from pathlib import Path
 
@@ -27,6 +29,45 @@ from dsip_ros.stats import latency_percentiles
 from planner_node.config import PlannerConfig
 
 STATS_EVERY_QUERIES = 25
+
+
+class Prewarm:
+    """When the node should poll instead of block (pure; the node feeds it the clock).
+
+    A query that starts on a CPU that has just been idle runs slower: on the 2-core dev VM,
+    planning after a 0.2-1 s sleep took 15-20 % longer than back to back, and 0.1 s of busy
+    waiting before it took most of that back (session 21). The node knows when its next query
+    comes: the states of the step before a planning step are followed by the planning step's.
+    ``arm(now)`` at those states polls until ``now + prewarm_s``; ``disarm()`` when the planning
+    states arrive (or anything else ends the wait)."""
+
+    def __init__(self, prewarm_s: float) -> None:
+        if not 0 <= prewarm_s <= 1.0:
+            raise ValueError(f"prewarm_s must be between 0 and 1 s, got {prewarm_s!r}")
+        self.prewarm_s = float(prewarm_s)
+        self._until = -math.inf
+        self.armed = 0              # how often, and for how long in all (s), the node polled
+        self.polled_s = 0.0
+        self._since = 0.0
+
+    def arm(self, now_s: float) -> None:
+        if self.prewarm_s > 0:
+            self._until = now_s + self.prewarm_s
+            self._since = now_s
+            self.armed += 1
+
+    def disarm(self, now_s: float) -> None:
+        if self._until > -math.inf:
+            self.polled_s += max(0.0, min(now_s, self._until) - self._since)
+        self._until = -math.inf
+
+    def timeout_s(self, now_s: float) -> float | None:
+        """The wait for the next callback: 0 (poll) while armed, None (block) otherwise."""
+        if now_s < self._until:
+            return 0.0
+        if self._until > -math.inf:
+            self.disarm(now_s)
+        return None
 
 
 class PlannerStats:
@@ -58,6 +99,8 @@ class PlannerStats:
         self.vehicles_planned: list[int] = []
         self.bad_messages = 0
         self.stage_ms: dict[str, list[float]] = {}
+        self.prewarm_polls = 0          # Prewarm: how often, and how long in all, the node polled
+        self.prewarm_polled_s = 0.0
 
     def add(self, report) -> None:
         self.queries += 1
@@ -119,6 +162,9 @@ class PlannerStats:
             "close_releases": self.close_releases,
             "excluded_by_reason": dict(self.excluded),
             "bad_messages": self.bad_messages,
+            "prewarm_s": config.prewarm_s,
+            "prewarm_polls": self.prewarm_polls,
+            "prewarm_polled_s": round(self.prewarm_polled_s, 3),
             "vehicles_planned_mean": float(np.mean(self.vehicles_planned)) if self.vehicles_planned else 0.0,
             "low_level": config.low_level,
             "use_cbs": config.use_cbs,
@@ -164,6 +210,7 @@ def make_node(low_level=None):
             values = {name: self.get_parameter(name).value for name, _ in PlannerConfig.field_defaults()}
             self.config = PlannerConfig(**values)
             self.stats = PlannerStats()
+            self.prewarm = Prewarm(self.config.prewarm_s)
             ll = low_level if low_level is not None else build_low_level(self.config)
             self.planner = Planner(self.config, ll)
             self.plan_pub = self.create_publisher(Plan, topics.PLAN, qos.PLAN_QOS)
@@ -190,8 +237,10 @@ def make_node(low_level=None):
             if (msg.step + 1) % self.config.plan_every_steps == 0:
                 # the step before a planning step: positions for displacement speeds (eq. 23)
                 self.planner.note_positions(msg.step, {v.id: (v.x_m, v.y_m) for v in msg.vehicles})
+                self.prewarm.arm(time.monotonic())
             if msg.step % self.config.plan_every_steps != 0:
                 return
+            self.prewarm.disarm(time.monotonic())
             try:
                 snapshot = conversions.snapshot_from_msg(msg)
             except (ValueError, TypeError) as exc:
@@ -246,6 +295,7 @@ def make_node(low_level=None):
             self.plan_pub.publish(plan)
 
         def write_stats(self) -> None:
+            self.stats.prewarm_polls, self.stats.prewarm_polled_s = self.prewarm.armed, self.prewarm.polled_s
             try:
                 self.stats.write(self.config.out_dir, self.config)
             except OSError as exc:
@@ -256,7 +306,7 @@ def make_node(low_level=None):
 
 def main(args: list[str] | None = None) -> int:
     import rclpy
-    from rclpy.executors import ExternalShutdownException
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
     rclpy.init(args=args)
     try:
@@ -269,8 +319,12 @@ def main(args: list[str] | None = None) -> int:
 
     frozen = freeze_startup_heap()     # no full collection of the start-up heap inside a query
     node.get_logger().debug(f"{frozen} start-up objects frozen out of full garbage collections")
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
     try:
-        rclpy.spin(node)
+        while rclpy.ok():
+            # blocks for the next callback, or polls just before a planning step (Prewarm)
+            executor.spin_once(timeout_sec=node.prewarm.timeout_s(time.monotonic()))
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
