@@ -196,6 +196,8 @@ class DiffusionLowLevelPlanner:
         # the sampler checks every query before it draws anything: only when one is invalid are
         # they all looked at here (find_invalid), and the invalid ones left out (NaN rows)
         keep = list(range(batch.size))
+        if not keep:
+            return out
         try:
             result = sample(keep)
         except InvalidQueryError:

@@ -63,6 +63,9 @@ def test_adapter_isolates_an_invalid_row():
     out = ll.plan(_batch(nan_row=1))
     assert np.isnan(out[1]).all()
     assert np.isfinite(out[0]).all()
+    # the valid row is planned as it would be alone; a batch of invalid rows only is all NaN
+    assert np.array_equal(out[0], ll.plan(_batch(n_rows=1))[0])
+    assert np.isnan(ll.plan(_batch(n_rows=1, nan_row=0))).all()
 
 
 def test_planner_with_the_diffusion_adapter_yields_a_verified_plan():
