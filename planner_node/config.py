@@ -87,8 +87,9 @@ class PlannerConfig:
     torch_threads: int = 1            # 1 is far more robust than 2 on a shared 2-core box (docs/prior.md)
     # > 0: the node polls (busy) from the states of the step before a planning step until that
     # step's states arrive, at most this long (planner_node.node.Prewarm). On the dev VM a query
-    # right after an idle pause took 15-20 % longer, but 0.15 s of polling gained only about 5 %
-    # in one closed-loop pair, within run-to-run noise (session 21, docs/planner.md): off (0)
+    # right after an idle pause took 15-20 % longer in one period (not in a later one), and 0.15 s
+    # of polling gained about 5 % in one closed-loop pair, inside the noise (session 21,
+    # docs/planner.md): off (0)
     prewarm_s: float = 0.0
     # output
     out_dir: str = ""                  # when set, the planner writes out_dir/planner.json at exit

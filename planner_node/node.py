@@ -34,9 +34,10 @@ STATS_EVERY_QUERIES = 25
 class Prewarm:
     """When the node should poll instead of block (pure; the node feeds it the clock).
 
-    A query that starts on a CPU that has just been idle runs slower: on the 2-core dev VM,
-    planning after a 0.2-1 s sleep took 15-20 % longer than back to back, and 0.1 s of busy
-    waiting before it took most of that back (session 21). The node knows when its next query
+    A query that starts on a CPU that has just been idle can run slower: on the 2-core dev VM,
+    in one period of session 21, planning after a 0.2-1 s sleep took 15-20 % longer than back to
+    back, and 0.1 s of busy waiting before it took most of that back (in a later period the
+    pause cost nothing). The node knows when its next query
     comes: the states of the step before a planning step are followed by the planning step's.
     ``arm(now)`` at those states polls until ``now + prewarm_s``; ``disarm()`` when the planning
     states arrive (or anything else ends the wait)."""
