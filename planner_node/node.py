@@ -37,10 +37,10 @@ class Prewarm:
     A query that starts on a CPU that has just been idle can run slower: on the 2-core dev VM,
     in one period of session 21, planning after a 0.2-1 s sleep took 15-20 % longer than back to
     back, and 0.1 s of busy waiting before it took most of that back (in a later period the
-    pause cost nothing). The node knows when its next query
-    comes: the states of the step before a planning step are followed by the planning step's.
-    ``arm(now)`` at those states polls until ``now + prewarm_s``; ``disarm()`` when the planning
-    states arrive (or anything else ends the wait)."""
+    pause cost nothing). The node knows when its next query comes: the states of the step
+    before a planning step are followed by the planning step's. ``arm(now)`` at those states
+    polls until ``now + prewarm_s``; ``disarm(now)`` when the planning states arrive, and
+    ``timeout_s`` disarms by itself once ``prewarm_s`` has passed."""
 
     def __init__(self, prewarm_s: float) -> None:
         if not 0 <= prewarm_s <= 1.0:
