@@ -114,6 +114,24 @@ def _pair_gap(a_cen, a_cor, i, b_cen, b_cor, j, s, radii, gap_m):
 
 
 @njit(cache=True)
+def _same_corners(ca, i, s, cb, j, r):
+    """Rectangle i of ``ca`` at step s is bit-identical to rectangle j of ``cb`` at step r."""
+    same = True
+    for c in range(4):
+        same = same and ca[i, s, c, 0] == cb[j, r, c, 0] and ca[i, s, c, 1] == cb[j, r, c, 1]
+    return same
+
+
+@njit(cache=True)
+def _same_body(cen, cor, i, s, r):
+    """Row i's disk centres and corners at step s are bit-identical to those at step r."""
+    for p in range(cen.shape[2]):
+        if cen[i, s, p, 0] != cen[i, r, p, 0] or cen[i, s, p, 1] != cen[i, r, p, 1]:
+            return False
+    return _same_corners(cor, i, s, cor, i, r)
+
+
+@njit(cache=True)
 def _first_conflict(a_cen, a_rad, a_cor, a_lo, a_hi, i, b_cen, b_rad, b_cor, b_lo, b_hi, j,
                     chunk, gap_m, clearance_m, tolerance_m):
     """First step >= 1 at which rows i of a and j of b conflict (``FootprintModel.is_conflict``:
@@ -121,7 +139,16 @@ def _first_conflict(a_cen, a_rad, a_cor, a_lo, a_hi, i, b_cen, b_rad, b_cor, b_l
     Only chunks whose boxes overlap are looked at; the last chunk repeats the last step."""
     t = a_cen.shape[1]
     radii = a_rad[i] + b_rad[j]
-    d0 = np.nan
+    # Conflict at step s: g < gap_m and (g < d0 - tolerance_m or (g < clearance_m and g < d0 - 1 mm)),
+    # i.e. g < thr with thr below. Until d0 is needed thr is gap_m; from then on _pair_gap stops at
+    # its bounds once one reaches thr (both are lower bounds of the exact gap: the disks cover the
+    # rectangle, and a separating axis's projected gap is at most the distance), so the exact gap
+    # is computed only where it can decide a conflict, and a gap below thr is always the exact one.
+    # A step where both bodies are where they were at the step checked just before it (standing
+    # vehicles: bit-identical centres and corners) has that step's gap, which was no conflict.
+    thr = gap_m
+    have_d0 = False
+    last = -2
     for cc in range(a_lo.shape[1]):
         if not (a_lo[i, cc, 0] <= b_hi[j, cc, 0] and b_lo[j, cc, 0] <= a_hi[i, cc, 0]
                 and a_lo[i, cc, 1] <= b_hi[j, cc, 1] and b_lo[j, cc, 1] <= a_hi[i, cc, 1]):
@@ -130,13 +157,23 @@ def _first_conflict(a_cen, a_rad, a_cor, a_lo, a_hi, i, b_cen, b_rad, b_cor, b_l
             s = min(cc * chunk + k, t - 1)
             if s < 1:
                 continue
-            g = _pair_gap(a_cen, a_cor, i, b_cen, b_cor, j, s, radii, gap_m)
-            if not g < gap_m:
+            if s == last or (s == last + 1 and _same_body(a_cen, a_cor, i, s, last)
+                             and _same_body(b_cen, b_cor, j, s, last)):
+                last = s
                 continue
-            if np.isnan(d0):
+            last = s
+            g = _pair_gap(a_cen, a_cor, i, b_cen, b_cor, j, s, radii, thr)
+            if not g < thr:
+                continue
+            if not have_d0:
+                have_d0 = True
                 d0 = _pair_gap(a_cen, a_cor, i, b_cen, b_cor, j, 0, radii, gap_m)
-            if g < d0 - tolerance_m or (g < clearance_m and g < d0 - 1e-3):
-                return s, g
+                thr = min(gap_m, max(d0 - tolerance_m, min(clearance_m, d0 - 1e-3)))
+                if not thr > 0.0:
+                    return -1, 0.0      # NaN, or apart by <= 1 mm at the start: exact gaps are >= 0
+                if not g < thr:
+                    continue
+            return s, g
     return -1, 0.0
 
 
@@ -625,6 +662,10 @@ def blocker_ceilings(coarse, cum, s_start, corners, heads, speeds, reach, aligne
     near = reach + 0.5 * longest + 1e-3
     for b in range(k_n):
         for k in range(t):
+            if k > 0 and heads[b, k] == heads[b, k - 1] and speeds[b, k] == speeds[b, k - 1] \
+                    and _same_corners(corners, b, k, corners, b, k - 1):
+                out[b, k] = out[b, k - 1]       # a standing blocker: the same inputs as the step before
+                continue
             best, btx, bty = np.inf, 0.0, 0.0
             for c in range(4):
                 x, y = corners[b, k, c, 0], corners[b, k, c, 1]

@@ -495,3 +495,68 @@ def test_blocker_ceilings_on_a_path_with_a_long_segment():
     want = _ceilings_reference(path, 1.0, bodies.corners, heads, speeds, 0.9, 1.6, lim)
     assert np.isfinite(want).sum() > 20 and np.isinf(want).sum() > 20
     np.testing.assert_array_equal(got, want)
+
+
+def _queues(seed: int, n_lanes: int = 4, per_lane: int = 6):
+    """Queues on parallel lanes 3.2 m apart: bumper gaps of 0.5-3 m, each vehicle standing from
+    the start, or creeping then standing from a random step, or braking to a stop (so many steps
+    repeat the step before bit for bit, and many pairs start closer than ``gap_m``)."""
+    rng = np.random.default_rng(seed)
+    xy, heads, lengths, widths = [], [], [], []
+    for lane in range(n_lanes):
+        x = rng.uniform(-5, 5)
+        for _ in range(per_lane):
+            length = rng.uniform(4.0, 6.0)
+            kind = rng.integers(3)
+            if kind == 0:                  # standing all along
+                travel = np.zeros(T)
+            elif kind == 1:                # creeping, then standing from step k
+                k = rng.integers(1, T)
+                travel = np.minimum(TT, TT[k]) * rng.uniform(0.2, 2.0)
+            else:                          # braking from v to a stop
+                v, b = rng.uniform(1, 6), rng.uniform(1, 4)
+                tt = np.minimum(TT, v / b)
+                travel = v * tt - 0.5 * b * tt * tt
+            front = np.stack([x + travel, np.full(T, 3.2 * lane + rng.normal(0, 0.05))], -1)
+            xy.append(front)
+            heads.append(0.0)
+            lengths.append(length)
+            widths.append(rng.uniform(1.6, 2.0))
+            x -= length + rng.uniform(0.5, 3.0)
+    xy, lengths, widths = np.array(xy), np.array(lengths), np.array(widths)
+    return body_disks(xy, trajectory_headings(xy, np.array(heads), lengths), lengths, widths)
+
+
+@pytest.mark.parametrize("seed", [11, 12, 13])
+def test_standing_vehicles_conflict_exactly_as_brute_force(seed):
+    """The kernels skip a step whose bodies are those of the step checked before it, and stop at
+    a bound once it can no longer be a conflict: neither changes a decision or a step."""
+    model = FootprintModel()
+    a, b = _queues(seed), _queues(seed + 50)
+    b = type(b)(b.centers + np.array([1.7, 0.0]), b.radius, b.corners + np.array([1.7, 0.0]))
+    standing = (np.diff(a.corners, axis=1) == 0).all(axis=(2, 3)).sum()
+    assert standing > 500                          # many steps repeat the one before
+    want, _ = _brute(a, b, model)
+    assert want.sum() > 5 and (~want).sum() > 5
+    np.testing.assert_array_equal(conflicts_against(a, b, model), want)
+    found = detect_conflicts(a, model)
+    _, first = _brute(a, a, model)
+    expect = {(i, j, int(first[i, j])) for i, j in zip(*np.nonzero(first >= 0), strict=True) if i < j}
+    assert found.count == len(expect) > 0
+    assert set(zip(found.i.tolist(), found.j.tolist(), found.step.tolist(), strict=True)) == expect
+    for k in range(found.count):
+        exact = float(rect_gap(a.corners[found.i[k], found.step[k]], a.corners[found.j[k], found.step[k]]))
+        assert found.distance_m[k] == exact
+
+
+def test_blocker_ceilings_of_standing_blockers_match_the_numpy_reference():
+    lim = FollowLimits()
+    path = np.stack([np.linspace(-60, 40, 101), np.zeros(101)], axis=1)
+    bodies = _queues(21, n_lanes=1, per_lane=5)
+    heads = np.zeros((5, T))
+    speeds = np.vstack([np.zeros((1, T)), np.abs(np.diff(bodies.corners[1:, :, 0, 0], axis=1,
+                                                         prepend=bodies.corners[1:, :1, 0, 0])) / 0.1])
+    got = blocker_ceilings(path, 0.0, bodies.corners, heads, speeds, 0.9, 1.6, lim)
+    want = _ceilings_reference(path, 0.0, bodies.corners, heads, speeds, 0.9, 1.6, lim)
+    assert np.isfinite(want).all()
+    np.testing.assert_array_equal(got, want)
