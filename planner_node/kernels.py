@@ -168,9 +168,11 @@ def _first_conflict(a_cen, a_rad, a_cor, a_lo, a_hi, i, b_cen, b_rad, b_cor, b_l
             if not have_d0:
                 have_d0 = True
                 d0 = _pair_gap(a_cen, a_cor, i, b_cen, b_cor, j, 0, radii, gap_m)
+                if np.isnan(d0):
+                    return -1, 0.0      # nothing is closer than NaN
                 thr = min(gap_m, max(d0 - tolerance_m, min(clearance_m, d0 - 1e-3)))
                 if not thr > 0.0:
-                    return -1, 0.0      # NaN, or apart by <= 1 mm at the start: exact gaps are >= 0
+                    return -1, 0.0      # exact gaps are >= 0
                 if not g < thr:
                     continue
             return s, g

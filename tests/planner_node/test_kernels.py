@@ -560,3 +560,19 @@ def test_blocker_ceilings_of_standing_blockers_match_the_numpy_reference():
     want = _ceilings_reference(path, 0.0, bodies.corners, heads, speeds, 0.9, 1.6, lim)
     assert np.isfinite(want).all()
     np.testing.assert_array_equal(got, want)
+
+
+def test_a_pair_that_starts_overlapping_never_conflicts_like_brute_force():
+    """A pair with no gap at the start (d0 = 0: no threshold above 0 is left) is never a conflict;
+    the other pairs of the same bodies still are, as brute force finds them."""
+    model = FootprintModel()
+    a = _queues(31, n_lanes=2, per_lane=4)
+    drift = np.array([0.0, 0.4])                      # b: a's bodies drifting sideways after the start
+    b = type(a)(a.centers.copy(), a.radius, a.corners.copy())
+    b.centers[:, 1:] += drift
+    b.corners[:, 1:] += drift
+    want, _ = _brute(a, b, model)
+    got = conflicts_against(a, b, model)
+    own = np.arange(a.n)                              # b's copy of a's own vehicle overlaps it at h = 0
+    assert not got[own, own].any() and got.sum() > 3
+    np.testing.assert_array_equal(got, want)
