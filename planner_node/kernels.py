@@ -94,8 +94,9 @@ def _rect_gap(ca, cb, sat):
 @njit(cache=True)
 def _pair_gap(a_cen, a_cor, i, b_cen, b_cor, j, s, radii, gap_m):
     """Gap of one pair at one step: the exact rectangle gap where the disk bound (closest disk
-    centres minus both radii) and then the separating-axes bound are below ``gap_m``, else the
-    larger of those bounds."""
+    centres minus both radii) and then the separating-axes bound are below ``gap_m`` (the
+    threshold the caller decides with), else the larger of those bounds: a lower bound of the
+    exact gap, at least ``gap_m``."""
     d = a_cen.shape[2]
     e = b_cen.shape[2]
     near = np.inf
