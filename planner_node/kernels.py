@@ -115,11 +115,11 @@ def _pair_gap(a_cen, a_cor, i, b_cen, b_cor, j, s, radii, gap_m):
 
 
 @njit(cache=True)
-def _same_corners(ca, i, s, cb, j, r):
-    """Rectangle i of ``ca`` at step s is bit-identical to rectangle j of ``cb`` at step r."""
+def _same_corners(cor, i, s, r):
+    """Row i's rectangle corners at step s are bit-identical to those at step r."""
     same = True
     for c in range(4):
-        same = same and ca[i, s, c, 0] == cb[j, r, c, 0] and ca[i, s, c, 1] == cb[j, r, c, 1]
+        same = same and cor[i, s, c, 0] == cor[i, r, c, 0] and cor[i, s, c, 1] == cor[i, r, c, 1]
     return same
 
 
@@ -129,7 +129,7 @@ def _same_body(cen, cor, i, s, r):
     for p in range(cen.shape[2]):
         if cen[i, s, p, 0] != cen[i, r, p, 0] or cen[i, s, p, 1] != cen[i, r, p, 1]:
             return False
-    return _same_corners(cor, i, s, cor, i, r)
+    return _same_corners(cor, i, s, r)
 
 
 @njit(cache=True)
@@ -158,11 +158,11 @@ def _first_conflict(a_cen, a_rad, a_cor, a_lo, a_hi, i, b_cen, b_rad, b_cor, b_l
             s = min(cc * chunk + k, t - 1)
             if s < 1:
                 continue
-            if s == last or (s == last + 1 and _same_body(a_cen, a_cor, i, s, last)
-                             and _same_body(b_cen, b_cor, j, s, last)):
-                last = s
-                continue
+            repeat = s == last or (s == last + 1 and _same_body(a_cen, a_cor, i, s, last)
+                                   and _same_body(b_cen, b_cor, j, s, last))
             last = s
+            if repeat:
+                continue
             g = _pair_gap(a_cen, a_cor, i, b_cen, b_cor, j, s, radii, thr)
             if not g < thr:
                 continue
@@ -666,7 +666,7 @@ def blocker_ceilings(coarse, cum, s_start, corners, heads, speeds, reach, aligne
     for b in range(k_n):
         for k in range(t):
             if k > 0 and heads[b, k] == heads[b, k - 1] and speeds[b, k] == speeds[b, k - 1] \
-                    and _same_corners(corners, b, k, corners, b, k - 1):
+                    and _same_corners(corners, b, k, k - 1):
                 out[b, k] = out[b, k - 1]       # a standing blocker: the same inputs as the step before
                 continue
             best, btx, bty = np.inf, 0.0, 0.0
