@@ -19,6 +19,7 @@ DENSITIES = ("MinD", "LowD", "MedD", "HigD", "MaxD")
 CONTROLLERS = ("fixed-time", "sumo-unregulated", "dsip")
 PLANNER_CONTROLLERS = ("dsip",)          # controllers driven by the roadside planner
 SYNC_MODES = ("lockstep", "realtime")
+RUN_OWNED_PLANNER_PARAMS = ("out_dir", "use_sim_time")   # what dsip run gives the planner itself
 STEP_LENGTH_S = 0.1
 
 
@@ -157,6 +158,8 @@ class RunConfig:
     startup_timeout_s: float = 60.0
     vehicle_nodes: bool = True
     progress: bool = True
+    # dsip-planner ROS parameters, (name, value) in order; dsip run sets out_dir and use_sim_time
+    planner_params: tuple[tuple[str, Any], ...] = ()
 
     def __post_init__(self) -> None:
         _choice("sync", self.sync, SYNC_MODES)
@@ -164,6 +167,19 @@ class RunConfig:
         _positive("lockstep_timeout_s", self.lockstep_timeout_s)
         _positive("realtime_factor", self.realtime_factor)
         _positive("startup_timeout_s", self.startup_timeout_s)
+        if self.planner_params and not self.scenario.planner_driven:
+            raise ValueError(f"planner parameters need a planner-driven controller "
+                             f"({', '.join(PLANNER_CONTROLLERS)}), not {self.scenario.controller}")
+        names = [name for name, _ in self.planner_params]
+        if len(set(names)) != len(names):
+            raise ValueError(f"planner parameters name a setting twice: {names}")
+        for name, value in self.planner_params:
+            if name in RUN_OWNED_PLANNER_PARAMS:
+                raise ValueError(f"planner parameter {name} is set by dsip run itself (out_dir is the "
+                                 "run's directory, use_sim_time is true); leave it out")
+            if not isinstance(value, bool | int | float | str):
+                raise ValueError(f"planner parameter {name} must be a bool, int, float or string, "
+                                 f"got {value!r}")
 
     @property
     def expected_subscribers(self) -> int:
@@ -192,12 +208,45 @@ class RunConfig:
             **dataclasses.asdict(self.scenario), "out_dir": str(self.out_dir), "sync": self.sync,
             "record": self.record, "executor_hosts": self.executor_hosts,
             "lockstep_timeout_s": self.lockstep_timeout_s, "realtime_factor": self.realtime_factor,
-            "vehicle_nodes": self.vehicle_nodes,
+            "vehicle_nodes": self.vehicle_nodes, "planner_params": dict(self.planner_params),
         }
 
 
+_BOOL_TEXT = {"true": True, "True": True, "TRUE": True, "false": False, "False": False, "FALSE": False}
+
+
+def parse_param_assignment(text: str) -> tuple[str, Any]:
+    """``NAME:=VALUE`` (the ``--ros-args -p`` form) to (name, value), the value typed as ROS reads a
+    scalar: true/false (also True, TRUE, ...) a bool, an integer literal an int, a decimal or
+    exponent literal a float, anything else a string (one pair of surrounding quotes removed, so
+    ``'1'`` stays the string "1"). Raises ValueError saying what the form is."""
+    name, sep, raw = text.partition(":=")
+    name = name.strip()
+    if not sep or not name or any(c.isspace() for c in name):
+        raise ValueError(f"a parameter is NAME:=VALUE (e.g. use_cbs:=false), got {text!r}")
+    raw = raw.strip()
+    if len(raw) >= 2 and raw[0] == raw[-1] and raw[0] in "'\"":
+        return name, raw[1:-1]
+    if raw in _BOOL_TEXT:
+        return name, _BOOL_TEXT[raw]
+    try:
+        return name, int(raw)
+    except ValueError:
+        pass
+    try:
+        value = float(raw)
+    except ValueError:
+        return name, raw
+    # float() also reads "nan" and "infinity": only literals with a digit are numbers here
+    return (name, value) if any(c.isdigit() for c in raw) else (name, raw)
+
+
 def ros_param_args(values: Mapping[str, Any]) -> list[str]:
-    """``--ros-args -p k:=v ...`` for a child process (booleans as true/false, paths as strings)."""
+    """``--ros-args -p k:=v ...`` for a child process (booleans as true/false, paths as strings).
+
+    A string is quoted where ROS would otherwise read it as something else (empty, spaces, a
+    colon, or a number or boolean literal such as "1"); one with a single quote cannot be passed
+    and raises ValueError (it used to lose the quote)."""
     args = ["--ros-args"]
     for key, value in values.items():
         if isinstance(value, bool):
@@ -208,8 +257,12 @@ def ros_param_args(values: Mapping[str, Any]) -> list[str]:
             text = str(value)
         else:
             text = str(value)
-            if not text or any(c in text for c in ":'\" "):
-                text = "'" + text.replace("'", "") + "'"
+            if "'" in text:
+                raise ValueError(f"parameter {key}: a value with a single quote cannot be passed on a "
+                                 f"ROS command line, got {text!r}")
+            if (not text or any(c in text for c in ':" ')
+                    or parse_param_assignment(f"{key}:={text}")[1] != text):
+                text = f"'{text}'"
         args += ["-p", f"{key}:={text}"]
     return args
 

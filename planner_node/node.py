@@ -205,11 +205,15 @@ def make_node(low_level=None):
 
     class PlannerNode(rclpy.node.Node):
         def __init__(self) -> None:
-            super().__init__("dsip_planner")
+            # every override is declared as given, so that a misspelt or mistyped one is an error
+            # naming it (PlannerConfig.from_params) instead of being ignored or crashing the node
+            super().__init__("dsip_planner", automatically_declare_parameters_from_overrides=True)
+            given = {name: self.get_parameter(name).value
+                     for name in self.list_parameters([], 0).names}
+            self.config = PlannerConfig.from_params(given)
             for name, default in PlannerConfig.field_defaults():
-                self.declare_parameter(name, default)
-            values = {name: self.get_parameter(name).value for name, _ in PlannerConfig.field_defaults()}
-            self.config = PlannerConfig(**values)
+                if not self.has_parameter(name):
+                    self.declare_parameter(name, default)
             self.stats = PlannerStats()
             self.prewarm = Prewarm(self.config.prewarm_s)
             ll = low_level if low_level is not None else build_low_level(self.config)
@@ -309,7 +313,12 @@ def main(args: list[str] | None = None) -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
-    rclpy.init(args=args)
+    try:
+        rclpy.init(args=args)
+    except RuntimeError as exc:    # rclpy's RCLError: e.g. a -p rule it cannot parse
+        print(f"dsip-planner: cannot start: {exc} (parameters are --ros-args -p NAME:=VALUE)",
+              file=sys.stderr)
+        return 2
     try:
         node = make_node()
     except (ValueError, RuntimeError, OSError) as exc:

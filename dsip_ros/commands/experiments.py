@@ -144,10 +144,17 @@ def markdown(rows: list[dict]) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from dsip_ros.cli import CliError
-    from dsip_ros.commands.run import check_components, launch
+    from dsip_ros.commands.run import check_components, check_planner_params, launch, planner_params_from
     from dsip_ros.config import RunConfig, ScenarioChoice
 
     rows = plan_rows(args)
+    params = {}
+    for v in {v for *_, v in rows if v.controller == "dsip"}:
+        try:      # every DSIP variant's parameters checked before the first row starts
+            params[v] = planner_params_from([*v.planner_params, *args.planner_param])
+        except ValueError as exc:
+            raise CliError(f"bad --planner-param: {exc}") from exc
+        check_planner_params(params[v])
     if args.dry_run:
         for layout, density, seed, v in rows:
             print(f"layout {layout} {density} seed {seed} {v.name} {' '.join(v.planner_params)}")
@@ -168,17 +175,13 @@ def run(args: argparse.Namespace) -> int:
                     scenario=ScenarioChoice(layout=layout, density=density, controller=variant.controller,
                                             seed=seed, duration_s=args.duration),
                     out_dir=out, lockstep_timeout_s=args.lockstep_timeout, progress=True,
+                    planner_params=params.get(variant, ()),
                 )
             except ValueError as exc:
                 raise CliError(f"bad experiment settings: {exc}") from exc
             check_components(cfg)
-            planner_argv = None
-            extra = (*variant.planner_params, *args.planner_param)
-            if extra:
-                params = [a for p in extra for a in ("-p", p)]
-                planner_argv = (sys.executable, "-m", "planner_node.node", "--ros-args", *params, "--")
             print(f"running {out.name} ({args.duration:.0f} s simulated)", file=sys.stderr, flush=True)
-            launch(cfg, planner_argv=planner_argv)
+            launch(cfg)
         metrics = json.loads(metrics_file.read_text())
         row = table_row(layout, density, seed, variant, metrics)
         row["source_revision"] = row_revision(out)

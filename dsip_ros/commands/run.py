@@ -11,7 +11,15 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from dsip_ros.config import CONTROLLERS, DENSITIES, LAYOUTS, SYNC_MODES, RunConfig, ScenarioChoice
+from dsip_ros.config import (
+    CONTROLLERS,
+    DENSITIES,
+    LAYOUTS,
+    SYNC_MODES,
+    RunConfig,
+    ScenarioChoice,
+    parse_param_assignment,
+)
 
 DEFAULT_DURATION_S = 300.0
 RUNS_DIR = Path("runs")
@@ -76,6 +84,10 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
                    help="executor hosts without one node per vehicle (for measuring their cost)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print metrics.json instead of the table")
+    p.add_argument("--planner-param", action="append", default=[], metavar="NAME:=VALUE",
+                   help="a dsip-planner ROS parameter (repeatable; the last of a name wins), e.g. "
+                        "use_cbs:=false or torch_threads:=2; checked against the planner's settings "
+                        "before anything starts")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -92,16 +104,45 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
         scenario = ScenarioChoice(layout=args.layout, density=args.density, controller=controller,
                                   seed=args.seed, duration_s=float(args.duration))
         out = args.out or RUNS_DIR / f"{scenario.label()}-{time.strftime('%Y%m%d-%H%M%S')}"
-        return RunConfig(
+        cfg = RunConfig(
             scenario=scenario, out_dir=out.resolve(), sync=args.sync, record=args.record,
             executor_hosts=args.executor_hosts,
             lockstep_timeout_s=args.lockstep_timeout if args.lockstep_timeout is not None else (
                 PLANNER_LOCKSTEP_TIMEOUT_S if scenario.planner_driven else LOCKSTEP_TIMEOUT_S),
             realtime_factor=args.rtf, startup_timeout_s=args.startup_timeout,
             vehicle_nodes=not args.no_vehicle_nodes, progress=not args.no_progress,
+            planner_params=planner_params_from(args.planner_param),
         )
     except ValueError as exc:
         raise CliError(f"bad run settings: {exc}") from exc
+    check_planner_params(cfg.planner_params)
+    return cfg
+
+
+def planner_params_from(items: list[str]) -> tuple[tuple[str, object], ...]:
+    """``NAME:=VALUE`` strings to (name, typed value) pairs in order, the last of a name kept
+    (as ``--ros-args -p`` does). Raises ValueError for a string not of that form."""
+    values: dict[str, object] = {}
+    for item in items:
+        name, value = parse_param_assignment(item)
+        values.pop(name, None)
+        values[name] = value
+    return tuple(values.items())
+
+
+def check_planner_params(pairs: tuple[tuple[str, object], ...]) -> None:
+    """Raise CliError unless the planner accepts these parameters (names, types, values): the
+    check the planner node makes at start-up, made before any process starts."""
+    from dsip_ros.cli import CliError
+
+    if not pairs:
+        return
+    from planner_node.config import PlannerConfig
+
+    try:
+        PlannerConfig.from_params(dict(pairs))
+    except ValueError as exc:
+        raise CliError(f"bad --planner-param: {exc}") from exc
 
 
 def check_components(cfg: RunConfig) -> None:
@@ -168,7 +209,8 @@ def _child_specs(cfg: RunConfig, python: str, planner_argv: tuple[str, ...] | No
     planner = None
     if cfg.scenario.planner_driven:
         argv = planner_argv or (python, "-m", PLANNER_MODULE)
-        planner = ChildSpec("planner", (*argv, *sim_time, "-p", f"out_dir:={cfg.out_dir}"))
+        params = ros_param_args({"out_dir": str(cfg.out_dir), **dict(cfg.planner_params)})[1:]
+        planner = ChildSpec("planner", (*argv, *sim_time, *params))
     recorder = None
     if cfg.record:
         s = cfg.scenario

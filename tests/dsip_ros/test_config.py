@@ -75,3 +75,54 @@ def test_ros_param_args_types() -> None:
     assert args[0] == "--ros-args"
     assert args[1:] == ["-p", "a:=true", "-p", "b:=2", "-p", "c:=2.0", "-p", "d:=MedD",
                         "-p", "e:='/x y'", "-p", "f:=''"]
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ("use_cbs:=false", ("use_cbs", False)),
+        ("use_cbs:=True", ("use_cbs", True)),
+        ("torch_threads:=2", ("torch_threads", 2)),
+        ("cbs_budget_s:=0.25", ("cbs_budget_s", 0.25)),
+        ("cbs_budget_s:=1e-1", ("cbs_budget_s", 0.1)),
+        ("low_level:=guidance_only", ("low_level", "guidance_only")),
+        ("checkpoint:=/tmp/a b.pt", ("checkpoint", "/tmp/a b.pt")),
+        ("checkpoint:='1'", ("checkpoint", "1")),
+        ('checkpoint:="true"', ("checkpoint", "true")),
+        ("checkpoint:=", ("checkpoint", "")),
+        ("low_level:=nan", ("low_level", "nan")),
+    ],
+)
+def test_param_assignments_are_typed_as_ros_reads_them(text, expected) -> None:
+    name, value = c.parse_param_assignment(text)
+    assert (name, value) == expected and type(value) is type(expected[1])
+
+
+@pytest.mark.parametrize("text", ["use_cbs=false", "use_cbs", ":=1", "use cbs:=1"])
+def test_a_param_that_is_not_name_assign_value_is_refused(text) -> None:
+    with pytest.raises(ValueError, match="NAME:=VALUE"):
+        c.parse_param_assignment(text)
+
+
+def test_ros_param_args_quote_strings_ros_would_read_as_numbers_and_refuse_quotes() -> None:
+    args = c.ros_param_args({"a": "1", "b": "false", "c": "2.5", "d": "x"})
+    assert args[1:] == ["-p", "a:='1'", "-p", "b:='false'", "-p", "c:='2.5'", "-p", "d:=x"]
+    # every value reads back as what was given
+    given = {"a": "1", "b": "false", "c": "2.5", "d": "x"}
+    assert [c.parse_param_assignment(rule) for rule in args[2::2]] == list(given.items())
+    with pytest.raises(ValueError, match="single quote"):
+        c.ros_param_args({"out_dir": "/tmp/it's"})
+
+
+def test_run_config_planner_params_are_checked() -> None:
+    dsip = c.ScenarioChoice(controller="dsip")
+    run = c.RunConfig(scenario=dsip, out_dir=Path("o"), planner_params=(("use_cbs", False),))
+    assert run.to_json_dict()["planner_params"] == {"use_cbs": False}
+    with pytest.raises(ValueError, match="planner-driven controller"):
+        c.RunConfig(scenario=c.ScenarioChoice(), out_dir=Path("o"), planner_params=(("use_cbs", False),))
+    with pytest.raises(ValueError, match="set by dsip run itself"):
+        c.RunConfig(scenario=dsip, out_dir=Path("o"), planner_params=(("out_dir", "/tmp"),))
+    with pytest.raises(ValueError, match="twice"):
+        c.RunConfig(scenario=dsip, out_dir=Path("o"), planner_params=(("seed", 1), ("seed", 2)))
+    with pytest.raises(ValueError, match="bool, int, float or string"):
+        c.RunConfig(scenario=dsip, out_dir=Path("o"), planner_params=(("seed", [1]),))

@@ -27,6 +27,13 @@ def test_dry_run_lists_every_row(capsys) -> None:
     assert "layout 8 MaxD seed 0 dsip-guidance-only low_level:=guidance_only" in lines
 
 
+def test_bad_planner_params_stop_the_sweep_before_any_row(tmp_path: Path, capsys) -> None:
+    assert cli.main(["experiments", "--layouts", "4", "--densities", "MedD", "--seeds", "0",
+                     "--out", str(tmp_path), "--planner-param", "torch_threads:=two"]) == 2
+    assert "torch_threads takes an integer" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir()), "no row may start"
+
+
 def test_table_only_uses_existing_rows_and_names_the_missing(tmp_path: Path, capsys) -> None:
     row = tmp_path / "L4-MedD-s0-dsip-60s"
     row.mkdir()

@@ -153,6 +153,36 @@ def test_run_arguments_become_a_validated_config(tmp_path: Path) -> None:
         run_cmd.config_from_args(p.parse_args(["--executor-hosts", "0", "--controller", "fixed-time"]))
 
 
+def test_planner_params_reach_the_planner_command_line_and_bad_ones_stop_the_run_first(tmp_path) -> None:
+    import argparse
+
+    from dsip_ros.cli import CliError
+    from dsip_ros.commands import run as run_cmd
+
+    p = argparse.ArgumentParser()
+    run_cmd.add_run_arguments(p)
+    base = ["--controller", "dsip", "--out", str(tmp_path)]
+    cfg = run_cmd.config_from_args(p.parse_args(
+        [*base, "--planner-param", "torch_threads:=3", "--planner-param", "use_cbs:=false",
+         "--planner-param", "torch_threads:=2", "--planner-param", "checkpoint:=/m/p 1.pt"]))
+    assert cfg.planner_params == (("use_cbs", False), ("torch_threads", 2), ("checkpoint", "/m/p 1.pt"))
+    _, _, planner, _ = run_cmd._child_specs(cfg, "python")
+    argv = list(planner.argv)
+    assert argv[:3] == ["python", "-m", run_cmd.PLANNER_MODULE]
+    rules = [argv[i + 1] for i, a in enumerate(argv) if a == "-p"]
+    assert rules == ["use_sim_time:=true", f"out_dir:={tmp_path.resolve()}", "use_cbs:=false",
+                     "torch_threads:=2", "checkpoint:='/m/p 1.pt'"]
+    for rule, match in [("use_cb:=false", r"use_cb' \(did you mean use_cbs"),
+                        ("torch_threads:=2.5", "torch_threads takes an integer"),
+                        ("torch_threads:=0", "torch_threads must be >= 1"),
+                        ("out_dir:=/tmp/x", "set by dsip run itself"),
+                        ("use_cbs", "NAME:=VALUE")]:
+        with pytest.raises(CliError, match=match):
+            run_cmd.config_from_args(p.parse_args([*base, "--planner-param", rule]))
+    with pytest.raises(CliError, match="planner-driven controller"):
+        run_cmd.config_from_args(p.parse_args(["--controller", "fixed-time", "--planner-param", "seed:=1"]))
+
+
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux only")
 def test_children_of_a_sigkilled_launcher_get_sigterm(tmp_path: Path) -> None:
     # a launcher (Supervisor in its own process) starts a child, then is SIGKILLed: no stop()

@@ -109,3 +109,19 @@ def test_planner_node_plans_reports_and_restarts(tmp_path: Path, spawn) -> None:
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
+
+
+@pytest.mark.parametrize(
+    ("rule", "message"),
+    [("use_cb:=false", "unknown planner parameter 'use_cb' (did you mean use_cbs?)"),
+     ("torch_threads:=2.0", "planner parameter torch_threads takes an integer"),
+     ("checkpoint:=", "cannot start")],
+)
+def test_planner_node_refuses_a_misspelt_mistyped_or_unparsable_parameter(spawn, rule, message) -> None:
+    """A parameter the planner does not have used to be ignored (the run went on with the
+    default); one of the wrong type ended in a traceback. Both now end the node at start-up
+    with exit code 2 and a message naming the parameter."""
+    proc = spawn([sys.executable, "-m", "planner_node.node", "--ros-args", "-p", rule])
+    out, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 2, out
+    assert message in out and "Traceback" not in out, out

@@ -9,8 +9,6 @@ prior's quality (docs/planner.md reports the runs with the shipped prior)."""
 
 from __future__ import annotations
 
-import sys
-
 import pytest
 
 from dsip_ros.commands.run import launch
@@ -26,12 +24,13 @@ DURATION_S = 25.0
 def fallback_run(tmp_path_factory: pytest.TempPathFactory, dds_environment) -> dict:
     tmp_path = tmp_path_factory.mktemp("planner_run")
     ckpt = _tiny_checkpoint(tmp_path / "tiny.pt")
+    # the parameters go the way `dsip run --planner-param` sends them
     cfg = RunConfig(scenario=ScenarioChoice(layout=4, density="MedD", controller="dsip", seed=1,
                                             duration_s=DURATION_S),
-                    out_dir=tmp_path / "run", lockstep_timeout_s=30.0, progress=False)
-    argv = (sys.executable, "-m", "planner_node.node", "--ros-args", "-p", f"checkpoint:={ckpt}",
-            "-p", "denoise_steps:=2", "-p", "refine_samples:=false", "--")
-    return launch(cfg, planner_argv=argv).metrics
+                    out_dir=tmp_path / "run", lockstep_timeout_s=30.0, progress=False,
+                    planner_params=(("checkpoint", str(ckpt)), ("denoise_steps", 2),
+                                    ("refine_samples", False)))
+    return launch(cfg).metrics
 
 
 def test_dsip_run_with_the_real_planner_plans_every_period_and_counts_fallbacks(fallback_run: dict) -> None:
