@@ -8,6 +8,7 @@ declared ROS parameters with ``from_mapping`` right after declaring them.
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -111,9 +112,11 @@ class BridgeConfig:
         rest = {k: v for k, v in values.items() if k not in scenario_fields}
         if "out_dir" in rest:
             rest["out_dir"] = Path(rest["out_dir"])
-        unknown = set(rest) - {f.name for f in dataclasses.fields(cls)}
+        fields = [f.name for f in dataclasses.fields(cls) if f.name != "scenario"]
+        unknown = set(rest) - set(fields)
         if unknown:
-            raise ValueError(f"unknown bridge settings: {', '.join(sorted(unknown))}")
+            hints = with_close_matches(unknown, [*fields, *scenario_fields])
+            raise ValueError(f"unknown bridge settings: {hints}")
         return cls(scenario=scenario, **rest)
 
 
@@ -173,6 +176,13 @@ class RunConfig:
         names = [name for name, _ in self.planner_params]
         if len(set(names)) != len(names):
             raise ValueError(f"planner parameters name a setting twice: {names}")
+        # every node gets these as ROS parameters, which cannot carry a single quote (ros_param_args)
+        texts = [("out_dir", str(self.out_dir)),
+                 *((n, v) for n, v in self.planner_params if isinstance(v, str))]
+        for name, text in texts:
+            if "'" in text:
+                raise ValueError(f"{name} cannot contain a single quote (it cannot be passed as a ROS "
+                                 f"parameter), got {text!r}")
         for name, value in self.planner_params:
             if name in RUN_OWNED_PLANNER_PARAMS:
                 raise ValueError(f"planner parameter {name} is set by dsip run itself (out_dir is the "
@@ -210,6 +220,27 @@ class RunConfig:
             "lockstep_timeout_s": self.lockstep_timeout_s, "realtime_factor": self.realtime_factor,
             "vehicle_nodes": self.vehicle_nodes, "planner_params": dict(self.planner_params),
         }
+
+
+# parameters every rclpy (Jazzy) node declares itself: not settings of ours
+STANDARD_ROS_PARAMS = ("use_sim_time", "start_type_description_service")
+
+
+def without_standard_params(values: Mapping[str, Any]) -> dict[str, Any]:
+    """``values`` less the parameters every node has (``STANDARD_ROS_PARAMS``, ``qos_overrides.*``):
+    what is left of a node's declared overrides must be its own settings."""
+    return {k: v for k, v in values.items()
+            if k not in STANDARD_ROS_PARAMS and not k.startswith("qos_overrides.")}
+
+
+def with_close_matches(names, known) -> str:
+    """``names`` (sorted, comma-separated), each with the closest of ``known`` when there are any:
+    "use_cb (did you mean use_cbs?)"."""
+    hints = []
+    for name in sorted(names):
+        close = difflib.get_close_matches(name, list(known), n=3)
+        hints.append(name + (f" (did you mean {', '.join(close)}?)" if close else ""))
+    return ", ".join(hints)
 
 
 _BOOL_TEXT = {"true": True, "True": True, "TRUE": True, "false": False, "False": False, "FALSE": False}

@@ -7,11 +7,11 @@ after declaring them; sub-settings of the pure modules are derived from it by th
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
+from dsip_ros.config import with_close_matches, without_standard_params
 from planner_node.cbs import CbsSettings
 from planner_node.confirmation import ConfirmationSettings
 from planner_node.conflicts import FootprintModel
@@ -22,8 +22,6 @@ from planner_node.reservation import ReservationSettings
 from planner_node.yielding import FollowLimits
 
 LOW_LEVEL_KINDS = ("diffusion", "guidance_only")
-# declared by every rclpy (Jazzy) node, not planner settings
-STANDARD_ROS_PARAMS = ("use_sim_time", "start_type_description_service")
 _KIND_TEXT = {bool: "true or false", int: "an integer", float: "a number", str: "a string"}
 
 
@@ -188,21 +186,17 @@ class PlannerConfig:
         """The config of the given parameter values (the others keep their defaults).
 
         Raises ValueError naming every name that is not a setting (with the closest ones; the ROS
-        parameters every node has, ``STANDARD_ROS_PARAMS`` and ``qos_overrides.*``, are skipped), a value
+        parameters every node has are skipped: ``dsip_ros.config.without_standard_params``), a value
         whose type does not fit its setting (an integer is accepted for a float setting, nothing
         else is converted), and then whatever the config's own validation rejects."""
         defaults = dict(cls.field_defaults())
-        given = {k: v for k, v in values.items() if k not in STANDARD_ROS_PARAMS
-                 and not k.startswith("qos_overrides.")}
+        given = without_standard_params(values)
         unknown = sorted(set(given) - set(defaults))
         if unknown:
-            hints = []
-            for name in unknown:
-                close = difflib.get_close_matches(name, list(defaults), n=3)
-                hints.append(f"{name!r}" + (f" (did you mean {', '.join(close)}?)" if close else ""))
             raise ValueError(f"unknown planner parameter{'s' if len(unknown) > 1 else ''} "
-                             f"{', '.join(hints)}; the settings are the fields of planner_node.config."
-                             "PlannerConfig (docs/planner.md, \"Node, parameters, outputs\")")
+                             f"{with_close_matches(unknown, defaults)}; the settings are the fields of "
+                             "planner_node.config.PlannerConfig (docs/planner.md, \"Node, parameters, "
+                             "outputs\")")
         typed = {}
         for name, value in given.items():
             kind = type(defaults[name])

@@ -18,7 +18,7 @@ from collections import Counter
 from dataclasses import fields
 from pathlib import Path
 
-from dsip_ros.config import BridgeConfig, ScenarioChoice, bridge_param_values
+from dsip_ros.config import BridgeConfig, ScenarioChoice, bridge_param_values, without_standard_params
 from dsip_ros.stats import latency_percentiles
 from dsip_ros.types import MODE_SUMO, VehicleCommand
 from sim_bridge.lockstep import StepTracker, needs_plan, plan_header_from_cdr
@@ -49,10 +49,15 @@ def build_bridge_node(sumo=None):
 
     class BridgeNode(Node):
         def __init__(self) -> None:
-            super().__init__("dsip_bridge")
-            values = {name: self.declare_parameter(name, default).value
-                      for name, default in _default_values().items()}
-            self.config = BridgeConfig.from_mapping(values)
+            # every override is declared as given, so that a misspelt or mistyped one is an error
+            # naming it (BridgeConfig.from_mapping), not ignored or a traceback
+            super().__init__("dsip_bridge", automatically_declare_parameters_from_overrides=True)
+            given = without_standard_params({name: self.get_parameter(name).value
+                                             for name in self.list_parameters([], 0).names})
+            self.config = BridgeConfig.from_mapping({**_default_values(), **given})
+            for name, default in _default_values().items():
+                if not self.has_parameter(name):
+                    self.declare_parameter(name, default)
             c = self.config
             s = c.scenario
             self.spec = ScenarioSpec.from_layout(

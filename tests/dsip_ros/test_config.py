@@ -126,3 +126,7 @@ def test_run_config_planner_params_are_checked() -> None:
         c.RunConfig(scenario=dsip, out_dir=Path("o"), planner_params=(("seed", 1), ("seed", 2)))
     with pytest.raises(ValueError, match="bool, int, float or string"):
         c.RunConfig(scenario=dsip, out_dir=Path("o"), planner_params=(("seed", [1]),))
+    with pytest.raises(ValueError, match="single quote"):
+        c.RunConfig(scenario=dsip, out_dir=Path("o"), planner_params=(("checkpoint", "/m/it's.pt"),))
+    with pytest.raises(ValueError, match="out_dir cannot contain a single quote"):
+        c.RunConfig(scenario=dsip, out_dir=Path("/tmp/it's"))

@@ -172,7 +172,7 @@ def test_planner_params_reach_the_planner_command_line_and_bad_ones_stop_the_run
     rules = [argv[i + 1] for i, a in enumerate(argv) if a == "-p"]
     assert rules == ["use_sim_time:=true", f"out_dir:={tmp_path.resolve()}", "use_cbs:=false",
                      "torch_threads:=2", "checkpoint:='/m/p 1.pt'"]
-    for rule, match in [("use_cb:=false", r"use_cb' \(did you mean use_cbs"),
+    for rule, match in [("use_cb:=false", r"use_cb \(did you mean use_cbs"),
                         ("torch_threads:=2.5", "torch_threads takes an integer"),
                         ("torch_threads:=0", "torch_threads must be >= 1"),
                         ("out_dir:=/tmp/x", "set by dsip run itself"),

@@ -113,7 +113,7 @@ def test_planner_node_plans_reports_and_restarts(tmp_path: Path, spawn) -> None:
 
 @pytest.mark.parametrize(
     ("rule", "message"),
-    [("use_cb:=false", "unknown planner parameter 'use_cb' (did you mean use_cbs?)"),
+    [("use_cb:=false", "unknown planner parameter use_cb (did you mean use_cbs?)"),
      ("torch_threads:=2.0", "planner parameter torch_threads takes an integer"),
      ("checkpoint:=", "cannot start")],
 )

@@ -111,3 +111,19 @@ def test_bad_commands_are_rejected_counted_and_the_run_goes_on(spawn, tmp_path: 
     assert "lockstep miss for step 131" in output and missed[0] in output
     # each rejection is logged with the vehicle id
     assert "ghost_vehicle" in output and "impossible_jump" in output
+
+
+@pytest.mark.parametrize(
+    ("rule", "message"),
+    [("densty:=MaxD", "unknown bridge settings: densty (did you mean density?)"),
+     ("executor_hosts:=2.0", "executor_hosts must be an integer"),
+     ("layout:=five", "layout must be one of 4, 6, 8")],
+)
+def test_the_bridge_refuses_a_misspelt_or_mistyped_parameter(spawn, tmp_path: Path, rule, message) -> None:
+    """A misspelt parameter used to be ignored (the bridge ran the default scenario) and one of
+    the wrong type ended in a traceback; now the bridge stops at start-up, exit code 2, naming it."""
+    proc = spawn([sys.executable, "-m", "sim_bridge.node", "--ros-args", "-p", rule,
+                  "-p", f"out_dir:={tmp_path}"])
+    out, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 2, out
+    assert message in out and "Traceback" not in out, out

@@ -17,10 +17,10 @@ def test_given_values_replace_defaults_and_standard_ros_params_are_skipped() -> 
 
 
 def test_unknown_names_are_listed_with_close_matches() -> None:
-    with pytest.raises(ValueError, match=r"unknown planner parameters 'torch_thread' \(did you mean "
-                                         r"torch_threads\?\), 'use_cb' \(did you mean use_cbs"):
+    with pytest.raises(ValueError, match=r"unknown planner parameters torch_thread \(did you mean "
+                                         r"torch_threads\?\), use_cb \(did you mean use_cbs"):
         PlannerConfig.from_params({"use_cb": False, "torch_thread": 2})
-    with pytest.raises(ValueError, match="unknown planner parameter 'zzz';"):
+    with pytest.raises(ValueError, match="unknown planner parameter zzz;"):
         PlannerConfig.from_params({"zzz": 1})
 
 
