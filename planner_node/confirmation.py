@@ -328,6 +328,7 @@ def confirm(snapshot: StateSnapshot, index: MapIndex, settings: ConfirmationSett
     step_s = (snapshot.step_length_s if math.isfinite(snapshot.step_length_s) and snapshot.step_length_s > 0
               else STEP_LENGTH_S)
     seen: set[str] = set()
+    offsets = np.arange(0.0, settings.path_reach_m + 1e-9, settings.path_spacing_m)
     min_x, min_y, max_x, max_y = index.bounds
     m = settings.map_margin_m
     for st in snapshot.vehicles:
@@ -376,10 +377,6 @@ def confirm(snapshot: StateSnapshot, index: MapIndex, settings: ConfirmationSett
         if chain is None:
             excluded.append(Exclusion(st.id, EXCLUDE_NO_PATH, st))
             continue
-        s0, _ = project(chain.path, xy)
-        s = s0 + np.arange(0.0, settings.path_reach_m + 1e-9, settings.path_spacing_m)
-        ahead = at_arc_length(chain.path, chain.cum, s)
-        ahead[0] = xy
         # the road's limit along the whole chain: SUMO gives junction-internal turn lanes lower
         # "speeds" (curvature comfort, e.g. 6.6 m/s); a vehicle entering one must not be told to
         # drop to it within a step
@@ -388,8 +385,9 @@ def confirm(snapshot: StateSnapshot, index: MapIndex, settings: ConfirmationSett
         acc = settings.accel_mps2
         t_acc = min(settings.horizon_s, (v_lim - v0) / acc) if acc > 0 else 0.0
         reach = v0 * t_acc + 0.5 * settings.accel_mps2 * t_acc**2 + v_lim * (settings.horizon_s - t_acc)
-        remaining = chain.cum[-1] - s0
-        goal = at_arc_length(chain.path, chain.cum, np.array([s0 + min(reach, max(remaining, 0.0))]))[0]
+        # the reference path from the vehicle on, and the goal ``reach`` ahead capped at the chain's
+        # end: one compiled call (``project`` and ``at_arc_length`` of the chain)
+        s0, ahead, goal = kernels.chain_task_points(chain.path, chain.cum, st.x_m, st.y_m, offsets, reach)
         goal[0] = min(max(goal[0], min_x), max_x)
         goal[1] = min(max(goal[1], min_y), max_y)
         tasks.append(VehicleTask(

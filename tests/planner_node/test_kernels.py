@@ -320,6 +320,30 @@ def test_at_arc_length_is_the_numpy_interpolation_to_the_bit():
     assert at_arc_length(path, cum, grid).tobytes() == reference(path, cum, grid).tobytes()
 
 
+def test_chain_task_points_are_the_projection_and_interpolations_they_replace():
+    """``kernels.chain_task_points`` against the calls ``confirm`` made before: ``project`` of the
+    position, ``at_arc_length`` at s0 + offsets with the first point replaced, and the goal
+    ``min(reach, remaining)`` ahead (0 when the position projects past the end), to the bit."""
+    from planner_node.confirmation import _cum, at_arc_length, project
+
+    rng = np.random.default_rng(17)
+    offsets = np.arange(0.0, 120.0 + 1e-9, 1.0)
+    for trial in range(300):
+        path = np.cumsum(rng.normal(size=(int(rng.integers(2, 60)), 2)) * 3, axis=0)
+        if trial % 5 == 0 and len(path) > 6:
+            path[3:5] = path[3]                  # a zero-length segment
+        cum = _cum(path)
+        x, y = (float(v) for v in path[int(rng.integers(len(path)))] + rng.normal(size=2))
+        reach = float(rng.choice([0.0, rng.uniform(0.0, 90.0), 1e3]))
+        s0, ahead, goal = kernels.chain_task_points(path, cum, x, y, offsets, reach)
+        want_s0, _ = project(path, np.array([x, y]))
+        want_ahead = at_arc_length(path, cum, want_s0 + offsets)
+        want_ahead[0] = [x, y]
+        want_goal = at_arc_length(path, cum, np.array([want_s0 + min(reach, max(cum[-1] - want_s0, 0.0))]))[0]
+        assert s0 == want_s0
+        assert ahead.tobytes() == want_ahead.tobytes() and goal.tobytes() == want_goal.tobytes()
+
+
 def test_continuation_is_the_numpy_follow_then_hardest_stop():
     """``kernels.continuation`` against the numpy composition it replaced in the walk: project
     the step-``kk`` point onto the path, brake from its speed with ``hardest_stop_arcs``, place
