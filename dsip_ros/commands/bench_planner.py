@@ -66,6 +66,9 @@ def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--idle", type=float, default=0.0, metavar="S",
                    help="sleep S s before each timed query, as a node waits for the next states "
                         "(default 0: back to back)")
+    p.add_argument("--planner-param", action="append", default=[], metavar="NAME:=VALUE",
+                   help="any other planner setting (repeatable, as dsip run --planner-param); it has the "
+                        "last word over the flags above, e.g. phases:=false")
     p.add_argument("--json", action="store_true", help="print the JSON result only")
     p.set_defaults(func=run_bench)
 
@@ -198,6 +201,7 @@ def run_bench(args: argparse.Namespace) -> int:
     import os
 
     from dsip_ros.cli import CliError
+    from dsip_ros.commands.run import planner_params_from
     from planner_node.config import PlannerConfig
     from planner_node.node import build_low_level
     from planner_node.query import Planner
@@ -219,7 +223,11 @@ def run_bench(args: argparse.Namespace) -> int:
     if args.deadline is not None:
         changes["query_deadline_s"] = args.deadline
     try:
-        cfg = PlannerConfig(**changes)
+        params = dict(planner_params_from(args.planner_param))
+    except ValueError as exc:
+        raise CliError(f"bad --planner-param: {exc}") from exc
+    try:
+        cfg = PlannerConfig.from_params({**changes, **params})
         low_level = build_low_level(cfg)
     except (ValueError, RuntimeError, OSError) as exc:
         raise CliError(f"cannot build the planner: {exc}") from exc
@@ -248,7 +256,7 @@ def run_bench(args: argparse.Namespace) -> int:
                                            "query_deadline_s": cfg.query_deadline_s, "threads": args.threads,
                                            "cbs_deterministic": cfg.cbs_deterministic,
                                            "warmup_s": args.warmup, "queries": args.queries,
-                                           "idle_s": args.idle,
+                                           "idle_s": args.idle, "planner_params": params,
                                            "seed": args.seed, "cpus": os.cpu_count(),
                                            "bag": str(args.bag) if args.bag is not None else None,
                                            "checkpoint": args.checkpoint or "shipped"}}

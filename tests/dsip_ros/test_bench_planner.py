@@ -140,3 +140,24 @@ def test_bench_cli_refuses_a_negative_idle(tmp_path, capsys):
 
     assert main(["bench", "planner", "--bag", str(tmp_path / "b"), "--idle", "-0.5"]) != 0
     assert "--idle must be a number of seconds >= 0" in capsys.readouterr().err
+
+
+def test_bench_cli_takes_planner_params_and_refuses_bad_ones(tmp_path, capsys):
+    """``--planner-param`` reaches the planner (its value in the JSON's config, and it changes the
+    plans), and a misspelt one stops the bench with the setting it most resembles."""
+    import json
+
+    from dsip_ros.cli import main
+    from tests.planner_node.planner_doubles import crossing_map
+
+    assert main(["bench", "planner", "--bag", str(tmp_path / "b"), "--planner-param", "phase:=false"]) != 0
+    assert "unknown planner parameter phase (did you mean phases" in capsys.readouterr().err
+    _write_traffic_bag(tmp_path / "run", _steps(40), crossing_map(), {"layout": "4", "density": "MedD"})
+    digests = {}
+    for rule in ("refine_samples:=true", "refine_samples:=false"):
+        assert main(["bench", "planner", "--bag", str(tmp_path / "run"), "--warmup", "1", "--queries", "2",
+                     "--no-cbs", "--deterministic", "--planner-param", rule, "--json"]) == 0
+        out = json.loads(capsys.readouterr().out)
+        assert out["config"]["planner_params"] == {"refine_samples": rule.endswith("true")}
+        digests[rule] = out["results"][0]["plans_sha256"]
+    assert digests["refine_samples:=true"] != digests["refine_samples:=false"]
