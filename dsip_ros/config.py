@@ -21,6 +21,10 @@ CONTROLLERS = ("fixed-time", "sumo-unregulated", "dsip")
 PLANNER_CONTROLLERS = ("dsip",)          # controllers driven by the roadside planner
 SYNC_MODES = ("lockstep", "realtime")
 RUN_OWNED_PLANNER_PARAMS = ("out_dir", "use_sim_time")   # what dsip run gives the planner itself
+# realtime: the planner plans from where the vehicles will be this many steps on, one planning
+# period, so that a plan reaching the executors within it takes over without a jump
+# (planner_node/lead.py); lockstep needs none (the simulation waits for the plan)
+REALTIME_LEAD_STEPS = 4
 STEP_LENGTH_S = 0.1
 
 
@@ -191,6 +195,14 @@ class RunConfig:
                 raise ValueError(f"planner parameter {name} must be a bool, int, float or string, "
                                  f"got {value!r}")
 
+    def planner_param_values(self) -> dict[str, Any]:
+        """The planner parameters of this run: ``planner_params``, and in realtime ``lead_steps``
+        = ``REALTIME_LEAD_STEPS`` unless they set it."""
+        values = dict(self.planner_params)
+        if self.sync == "realtime" and self.scenario.planner_driven:
+            values.setdefault("lead_steps", REALTIME_LEAD_STEPS)
+        return values
+
     @property
     def expected_subscribers(self) -> int:
         """States subscribers the bridge waits for: hosts + planner + recorder."""
@@ -218,7 +230,7 @@ class RunConfig:
             **dataclasses.asdict(self.scenario), "out_dir": str(self.out_dir), "sync": self.sync,
             "record": self.record, "executor_hosts": self.executor_hosts,
             "lockstep_timeout_s": self.lockstep_timeout_s, "realtime_factor": self.realtime_factor,
-            "vehicle_nodes": self.vehicle_nodes, "planner_params": dict(self.planner_params),
+            "vehicle_nodes": self.vehicle_nodes, "planner_params": self.planner_param_values(),
         }
 
 

@@ -29,6 +29,10 @@ _KIND_TEXT = {bool: "true or false", int: "an integer", float: "a number", str: 
 class PlannerConfig:
     # planning cadence and horizon
     plan_every_steps: int = 4
+    # the plan starts this many steps after the states it is planned from, each vehicle predicted
+    # to then along its last trajectory (planner_node/lead.py): in realtime the simulation goes on
+    # during the query. 0: at the states' own step (lockstep, where the simulation waits)
+    lead_steps: int = 0
     horizon_points: int = 64           # points per trajectory incl. point 0 (64 x 0.1 s = 6.3 s ahead)
     time_step_s: float = 0.1
     # coordination
@@ -102,6 +106,9 @@ class PlannerConfig:
             raise ValueError(f"plan_every_steps must be >= 1, got {self.plan_every_steps}")
         if self.horizon_points < 8:
             raise ValueError(f"horizon_points must be >= 8, got {self.horizon_points}")
+        if not 0 <= self.lead_steps <= self.horizon_points // 4:
+            raise ValueError(f"lead_steps must be between 0 and {self.horizon_points // 4} (a quarter of the "
+                             f"horizon), got {self.lead_steps}")
         for name in ("time_step_s", "cbs_budget_s", "max_lane_deviation_m", "max_accel_mps2",
                      "max_step_accel_mps2"):
             v = getattr(self, name)

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -313,9 +314,12 @@ def lane_leaders(tasks: list[VehicleTask]) -> np.ndarray:
 
 
 def confirm(snapshot: StateSnapshot, index: MapIndex, settings: ConfirmationSettings,
-            released_before: frozenset[str] = frozenset()) -> Confirmation:
+            released_before: frozenset[str] = frozenset(),
+            planned_from: Mapping[str, VehicleState] | None = None) -> Confirmation:
     """See the module docstring. ``released_before``: ids released by an earlier query, which stay
-    released (SUMO keeps them; a release is never taken back)."""
+    released (SUMO keeps them; a release is never taken back). ``planned_from``: the state each
+    vehicle is planned from, by id, when it is not the measured one (``planner_node.lead``: where
+    it will be when the plan takes effect); the checks are made on the measured states."""
     tasks: list[VehicleTask] = []
     excluded: list[Exclusion] = []
     released: list[VehicleState] = []
@@ -377,6 +381,8 @@ def confirm(snapshot: StateSnapshot, index: MapIndex, settings: ConfirmationSett
         if chain is None:
             excluded.append(Exclusion(st.id, EXCLUDE_NO_PATH, st))
             continue
+        if planned_from is not None:
+            st = planned_from.get(st.id, st)
         # the road's limit along the whole chain: SUMO gives junction-internal turn lanes lower
         # "speeds" (curvature comfort, e.g. 6.6 m/s); a vehicle entering one must not be told to
         # drop to it within a step

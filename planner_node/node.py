@@ -95,6 +95,8 @@ class PlannerStats:
         self.deadline_cuts = 0
         self.release_holds = 0
         self.close_releases = 0
+        self.lead_on_plan = 0       # lead_steps: vehicle-queries planned from their trajectory's point
+        self.lead_straight = 0      # ... and from a straight-on prediction
         self.verified_conflicts = 0
         self.excluded = Counter()
         self.vehicles_planned: list[int] = []
@@ -124,6 +126,8 @@ class PlannerStats:
         self.deadline_cuts += int(report.deadline_cut)
         self.release_holds += report.release_holds
         self.close_releases += report.close_releases
+        self.lead_on_plan += report.lead_on_plan
+        self.lead_straight += report.lead_straight
         self.verified_conflicts += report.verified_conflicts
         self.vehicles_planned.append(report.vehicles_planned)
         for e in report.excluded:
@@ -161,6 +165,9 @@ class PlannerStats:
             # point because SUMO would have braked them hard, and releases made anyway at the last point
             "release_holds": self.release_holds,
             "close_releases": self.close_releases,
+            "lead_steps": config.lead_steps,
+            "lead_predicted_on_plan": self.lead_on_plan,
+            "lead_predicted_straight": self.lead_straight,
             "excluded_by_reason": dict(self.excluded),
             "bad_messages": self.bad_messages,
             "prewarm_s": config.prewarm_s,

@@ -30,6 +30,7 @@ from planner_node.config import PlannerConfig
 from planner_node.confirmation import Confirmation, Exclusion, MapIndex, VehicleTask, confirm, lane_leaders
 from planner_node.conflicts import Bodies, body_disks, detect_conflicts, trajectory_headings
 from planner_node.handover import SUMO_DECEL_MPS2
+from planner_node.lead import predict_at_start
 from planner_node.lowlevel import LowLevelError, LowLevelPlanner, PlanningBatch, pad_disks
 from planner_node.phases import PhaseScheduler, compatibility, maximal_phases
 from planner_node.refine import refine
@@ -79,6 +80,8 @@ class QueryReport:
     deadline_cut: bool = False       # query_deadline_s shortened it (PlannerConfig)
     release_holds: int = 0          # vehicles planned on past the release point: SUMO would brake them hard
     close_releases: int = 0         # vehicles released at the last point although SUMO will brake them hard
+    lead_on_plan: int = 0           # lead_steps: vehicles planned from their last trajectory's point ...
+    lead_straight: int = 0          # ... and from a straight-on prediction (not on a trajectory)
 
     @property
     def fallbacks(self) -> int:
@@ -224,6 +227,7 @@ class Planner:
         self.clock = clock
         self.index: MapIndex | None = None
         self._prev: dict[str, tuple[float, np.ndarray]] = {}    # id -> (start time, (T, 2) points)
+        self._published: dict[str, t.Trajectory] = {}          # the last plan's trajectories, by id
         self._next_plan_id = 1
         self._released: frozenset[str] = frozenset()     # vehicles released to SUMO by earlier queries
         self.fallbacks_total = 0
@@ -373,7 +377,14 @@ class Planner:
         t_start = self.clock()
         stages: list[tuple[str, float]] = []
         snapshot = self._displacement_speeds(snapshot)
-        confirmed = confirm(snapshot, self.index, cfg.confirmation(), released_before=self._released)
+        # lead_steps > 0 (realtime): plan from where every vehicle will be when the plan takes
+        # effect (planner_node/lead.py); the checks are made on the measured states
+        lead = predict_at_start(snapshot, self._published, cfg.lead_steps, cfg.time_step_s)
+        ahead = {st.id: st for st in lead.snapshot.vehicles} if cfg.lead_steps else None
+        confirmed = confirm(snapshot, self.index, cfg.confirmation(), released_before=self._released,
+                            planned_from=ahead)
+        snapshot = lead.snapshot
+        lead_counts = {"lead_on_plan": len(lead.on_plan), "lead_straight": len(lead.straight)}
         # a release is never taken back; ids no longer in the states drop out
         self._released = frozenset(s.id for s in confirmed.released)
         tasks, excluded = confirmed.tasks, confirmed.excluded
@@ -391,8 +402,10 @@ class Planner:
         box = cfg.box_rule and view is None
         n = len(tasks)
         n_pts = cfg.horizon_points
-        obstacles = self._obstacles([e.state for e in excluded if e.state is not None] + confirmed.released,
-                                    braking=confirmed.released_braking)
+        unplanned = [e.state for e in excluded if e.state is not None] + confirmed.released
+        if ahead is not None:
+            unplanned = [ahead.get(s.id, s) for s in unplanned]
+        obstacles = self._obstacles(unplanned, braking=confirmed.released_braking)
         stages.append(("confirm", (self.clock() - t_start) * 1e3))
         plan_id = self._next_plan_id
         self._next_plan_id += 1
@@ -401,7 +414,7 @@ class Planner:
             self._prev = {}
             return self._outcome(snapshot, plan_id, [], np.zeros((0, n_pts, 2)), np.zeros(0, int),
                                  excluded, 0, 0, 0, 0, False, 0, np.zeros(0, bool), stages, t_start,
-                                 handover=confirmed)
+                                 handover=confirmed, **lead_counts)
         heading0 = np.array([task.state.heading_rad for task in tasks])
         length = np.array([task.state.length_m for task in tasks])
         width = np.array([task.state.width_m for task in tasks])
@@ -489,7 +502,8 @@ class Planner:
                                 max(0, found - verified), expanded, calls, budget_exceeded, verified,
                                 res.unresolved, stages, t_start, view,
                                 free_goal=None if free_hold is None else np.isfinite(free_hold),
-                                cbs_budget_s=cbs_budget_s, deadline_cut=cut, handover=confirmed)
+                                cbs_budget_s=cbs_budget_s, deadline_cut=cut, handover=confirmed,
+                                **lead_counts)
         self._tail_s_per_vehicle.append((self.clock() - t_tail) / n)
         return outcome
 
@@ -544,7 +558,8 @@ class Planner:
                  stages: list[tuple[str, float]], t_start: float,
                  view: ReservationView | None = None, free_goal: np.ndarray | None = None,
                  cbs_budget_s: float = math.inf, deadline_cut: bool = False,
-                 handover: Confirmation | None = None) -> QueryOutcome:
+                 handover: Confirmation | None = None, lead_on_plan: int = 0,
+                 lead_straight: int = 0) -> QueryOutcome:
         cfg = self.config
         trajs = []
         prev: dict[str, tuple[float, np.ndarray]] = {}
@@ -569,6 +584,7 @@ class Planner:
                 # the vehicle waiting long after the road is free
                 prev[task.state.id] = (snapshot.time_s, xy[b].copy())
         self._prev = prev      # departed vehicles and fallbacks drop out here
+        self._published = {tr.vehicle_id: tr for tr in trajs}   # what the executors will follow
         fallback_ids = tuple(task.state.id for b, task in enumerate(tasks) if source[b] != fb.SOURCE_SAMPLE)
         follow_count = int(np.count_nonzero(np.asarray(source) == fb.SOURCE_FOLLOW))
         self.fallbacks_total += len(fallback_ids)
@@ -595,6 +611,7 @@ class Planner:
             deadline_cut=deadline_cut,
             release_holds=0 if handover is None else len(handover.held),
             close_releases=0 if handover is None else len(handover.close_releases),
+            lead_on_plan=lead_on_plan, lead_straight=lead_straight,
         )
         plan = t.Plan(plan_id=plan_id, step=snapshot.step, time_s=snapshot.time_s, trajectories=tuple(trajs))
         return QueryOutcome(plan=plan, report=report)

@@ -205,42 +205,77 @@ def reason_key(reason: str) -> str:
 class VehicleExecutor:
     """The executor state of one vehicle: its latest trajectory, and what it last did.
 
+    A plan takes effect at its trajectories' start time. In lockstep that is the time of the states
+    it was planned from, so a new trajectory is used from the next step on. A planner that plans
+    ahead (``lead_steps``, realtime) starts its trajectories where the vehicle will be when the plan
+    takes effect, so the newest trajectory waits as ``pending`` until then and the current one is
+    followed up to it: every vehicle moves along one verified plan at a time, without the jump a
+    switch to a plan of an earlier start would make. A newer plan that leaves the vehicle out
+    likewise drops its trajectory at that plan's start.
+
     Mutable by design (it lives as long as its vehicle); the decisions are the pure functions above.
     """
 
     def __init__(self, vehicle_id: str) -> None:
         self.vehicle_id = vehicle_id
         self.trajectory: Trajectory | None = None
+        self.pending: Trajectory | None = None     # the newest plan's trajectory, before its start
+        self.pending_withdrawal: tuple[int, float] | None = None   # (plan id, its start time)
         self.commands_sent = 0
         self.fallbacks = 0
+        self.late_switches = 0       # trajectories taken on more than a step after their start
         self.last_reason = ""
         self.withdrawn_by_plan = 0   # id of the plan that left this vehicle out (0: none)
 
+    def _newest_plan_id(self) -> int:
+        ids = [tr.plan_id for tr in (self.trajectory, self.pending) if tr is not None]
+        if self.pending_withdrawal is not None:
+            ids.append(self.pending_withdrawal[0])
+        return max(ids, default=-1)
+
     def offer(self, trajectory: Trajectory) -> bool:
-        """Keep ``trajectory`` when it is at least as new as the current one (by plan id)."""
+        """Keep ``trajectory`` when it is at least as new as what this vehicle has (by plan id);
+        it is used from its start time on (``command``)."""
         if trajectory.vehicle_id != self.vehicle_id:
             return False
-        if self.trajectory is not None and trajectory.plan_id < self.trajectory.plan_id:
+        if trajectory.plan_id < self._newest_plan_id():
             return False
-        self.trajectory = trajectory
-        self.withdrawn_by_plan = 0
+        self.pending = trajectory
+        self.pending_withdrawal = None
         return True
 
-    def withdraw(self, plan_id: int) -> bool:
-        """Plan ``plan_id`` has no (valid) trajectory for this vehicle: drop any older one.
+    def withdraw(self, plan_id: int, at_time_s: float = -math.inf) -> bool:
+        """Plan ``plan_id``, which takes effect at ``at_time_s``, has no (valid) trajectory for this
+        vehicle: from then on, drop any older one.
 
         Each plan is verified as a whole, so a trajectory of an older plan is not safe to execute
-        next to the newer trajectories of the others. Returns True when a trajectory was dropped.
-        """
-        if self.trajectory is None or self.trajectory.plan_id >= plan_id:
+        next to the newer trajectories of the others. Returns True when a trajectory will be
+        dropped (a pending one of an older plan is dropped at once: it never took effect)."""
+        if self._newest_plan_id() >= plan_id or (self.trajectory is None and self.pending is None):
             return False
-        self.trajectory = None
-        self.withdrawn_by_plan = plan_id
+        self.pending = None
+        self.pending_withdrawal = (plan_id, at_time_s)
         return True
+
+    def _take_effect(self, target_time_s: float) -> None:
+        """Apply the pending trajectory or withdrawal whose start time ``target_time_s`` has reached."""
+        p = self.pending
+        if p is not None and target_time_s >= p.start_time_s - _TIME_EPS_S:
+            if target_time_s > p.start_time_s + p.time_step_s + _TIME_EPS_S:
+                self.late_switches += 1
+            self.trajectory, self.pending = p, None
+            self.withdrawn_by_plan = 0
+        w = self.pending_withdrawal
+        if w is not None and target_time_s >= w[1] - _TIME_EPS_S:
+            self.pending_withdrawal = None
+            if self.trajectory is not None and self.trajectory.plan_id < w[0]:
+                self.trajectory = None
+                self.withdrawn_by_plan = w[0]
 
     def command(
         self, step: int, target_time_s: float, bounds: Bounds | None, current_heading_rad: float = 0.0
     ) -> VehicleCommand:
+        self._take_effect(target_time_s)
         if self.trajectory is None and self.withdrawn_by_plan:
             cmd = fallback_command(self.vehicle_id, step, REASON_NOT_IN_PLAN, self.withdrawn_by_plan)
         else:

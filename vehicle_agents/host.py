@@ -59,6 +59,8 @@ class HostStats:
         self.plans_received = 0
         self.trajectories_rejected = 0
         self.trajectories_withdrawn = 0   # older trajectories dropped because a newer plan left them out
+        # trajectories taken on more than a step after their start: the plan came late (realtime)
+        self.late_switches = 0
         self.plan_waits_timed_out = 0
         self.steps_skipped = 0
         self.bad_messages = 0
@@ -73,7 +75,7 @@ class HostStats:
             "nodes_created": self.nodes_created, "nodes_destroyed": self.nodes_destroyed,
             "max_active_vehicles": self.max_active, "plans_received": self.plans_received,
             "trajectories_rejected": self.trajectories_rejected,
-            "trajectories_withdrawn": self.trajectories_withdrawn,
+            "trajectories_withdrawn": self.trajectories_withdrawn, "late_switches": self.late_switches,
             "plan_waits_timed_out": self.plan_waits_timed_out, "steps_skipped": self.steps_skipped,
             "bad_messages": self.bad_messages,
             "node_create_ms_mean": 1000 * self.node_create_s / max(self.nodes_created, 1),
@@ -239,7 +241,7 @@ def build_host_node(config_overrides: HostConfig | None = None):
                     self.get_logger().warning(f"trajectory of {vid!r} rejected: {why}")
                 planned = {traj.vehicle_id for traj in plan.trajectories}
                 for vid, executor in self._executors.items():
-                    if vid not in planned and executor.withdraw(plan.plan_id):
+                    if vid not in planned and executor.withdraw(plan.plan_id, plan.start_time_s):
                         self.stats.trajectories_withdrawn += 1
 
         # --- output -------------------------------------------------------------------------
@@ -261,7 +263,9 @@ def build_host_node(config_overrides: HostConfig | None = None):
             for vid, heading in p.headings.items():
                 ex = self._executors.get(vid)
                 if ex is not None:
+                    late = ex.late_switches
                     cmds.append(ex.command(cmd_step, target_time_s, self._bounds, heading))
+                    self.stats.late_switches += ex.late_switches - late
             for cmd in cmds:
                 if cmd.reason:
                     self.stats.fallbacks[reason_key(cmd.reason)] += 1

@@ -362,6 +362,9 @@ class PlanTrajectories:
     trajectories: tuple          # Trajectory values of the wanted vehicles
     rejected: tuple[tuple[str, str], ...]   # (vehicle id, why) of wanted but malformed trajectories
     total: int                   # trajectories in the plan
+    # when the plan takes effect: the earliest start time of all its trajectories (wanted or not),
+    # the header's time for a plan without any
+    start_time_s: float = math.nan
 
 
 def decode_plan(data: bytes, wanted) -> PlanTrajectories:
@@ -389,6 +392,7 @@ def decode_plan(data: bytes, wanted) -> PlanTrajectories:
     size = len(data)
     out = []
     rejected = []
+    start_s = math.inf
     try:
         for _ in range(n):
             vid, off = _read_id(data, off, size, u32)
@@ -398,6 +402,7 @@ def decode_plan(data: bytes, wanted) -> PlanTrajectories:
             off += 9
             off += (-(off - 4)) % 4
             s_sec, s_ns, d_sec, d_ns = tt(data, off)
+            start_s = min(start_s, s_sec + s_ns / _NS)
             off += 16
             (n_pts,) = u32(data, off)
             off += 4
@@ -435,4 +440,5 @@ def decode_plan(data: bytes, wanted) -> PlanTrajectories:
     except struct.error as exc:
         raise WireError(f"message truncated at byte {off}") from exc
     return PlanTrajectories(plan_id=plan_id, step=step, time_s=time_s, trajectories=tuple(out),
-                            rejected=tuple(rejected), total=n)
+                            rejected=tuple(rejected), total=n,
+                            start_time_s=start_s if n else time_s)

@@ -115,7 +115,7 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
         )
     except ValueError as exc:
         raise CliError(f"bad run settings: {exc}") from exc
-    check_planner_params(cfg.planner_params)
+    check_planner_params(tuple(cfg.planner_param_values().items()))
     return cfg
 
 
@@ -209,7 +209,7 @@ def _child_specs(cfg: RunConfig, python: str, planner_argv: tuple[str, ...] | No
     planner = None
     if cfg.scenario.planner_driven:
         argv = planner_argv or (python, "-m", PLANNER_MODULE)
-        params = ros_param_args({"out_dir": str(cfg.out_dir), **dict(cfg.planner_params)})[1:]
+        params = ros_param_args({"out_dir": str(cfg.out_dir), **cfg.planner_param_values()})[1:]
         planner = ChildSpec("planner", (*argv, *sim_time, *params))
     recorder = None
     if cfg.record:

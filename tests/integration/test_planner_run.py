@@ -55,3 +55,33 @@ def test_dsip_run_with_the_real_planner_plans_every_period_and_counts_fallbacks(
 def test_dsip_run_keeps_gaps_above_1_5_m_and_no_abrupt_decelerations(fallback_run: dict) -> None:
     assert fallback_run["gap_violations"] == 0, fallback_run["min_gap_m"]
     assert fallback_run["abrupt_decelerations"] == 0
+
+
+def test_dsip_in_realtime_plans_ahead_and_switches_plans_without_jumps(
+        tmp_path_factory: pytest.TempPathFactory, dds_environment) -> None:
+    """In realtime the simulation goes on during a query. Before session 23 each plan started at
+    the states it was planned from and reached the executors steps later, so every switch moved
+    the vehicles by the distance between two plans. Now the planner plans from where the vehicles
+    will be one period on (lead_steps, which dsip run sets in realtime) and the executors switch
+    at that time. With the shipped prior, this run (40 s, seed 1, dev box) gave 0 gap violations
+    and 33 abrupt decelerations, 32 of them SUMO's own emergency braking of vehicles it drives
+    before their first plan; with lead_steps 0 it gave 312-332 abrupt decelerations and a gap of
+    1.33 m, and 60 s at seed 0 gave 2298 commands rejected as impossible jumps and 663 gap
+    violations. The bound of 100 sits between the two by a factor of 3 either way."""
+    import json
+
+    tmp_path = tmp_path_factory.mktemp("planner_realtime")
+    cfg = RunConfig(scenario=ScenarioChoice(layout=4, density="MedD", controller="dsip", seed=1,
+                                            duration_s=40.0),
+                    out_dir=tmp_path / "run", sync="realtime", progress=False)
+    m = launch(cfg).metrics
+    assert m["completed"] is True and m["vehicles_departed"] > 50
+    assert m["command_rejections_total"] == 0, m["command_rejections"]
+    assert m["gap_violations"] == 0, m["min_gap_m"]
+    assert m["abrupt_decelerations"] < 100, m["abrupt_deceleration_events"][:20]
+    planner = m["planner"]
+    assert planner["lead_steps"] == 4 and planner["failed_queries"] == 0
+    assert planner["lead_predicted_on_plan"] > planner["lead_predicted_straight"] > 0
+    assert json.loads((cfg.out_dir / "run_config.json").read_text())["planner_params"] == {"lead_steps": 4}
+    host = json.loads((cfg.out_dir / "executor_host_0.json").read_text())
+    assert host["trajectory_commands"] > 0 and "late_switches" in host

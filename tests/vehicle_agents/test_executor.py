@@ -126,8 +126,9 @@ def test_vehicle_executor_keeps_newest_plan_and_counts_fallbacks() -> None:
     assert v.offer(straight(plan_id=5))
     assert not v.offer(straight(plan_id=4)), "an older plan must not replace a newer one"
     assert not v.offer(straight(vehicle_id="v1", plan_id=9))
-    assert v.trajectory is not None and v.trajectory.plan_id == 5
+    assert v.pending is not None and v.pending.plan_id == 5
     assert v.command(1, 10.1, BOUNDS).mode == MODE_TRAJECTORY
+    assert v.trajectory.plan_id == 5 and v.pending is None and v.late_switches == 0
     assert (v.commands_sent, v.fallbacks) == (2, 1)
 
 
@@ -143,3 +144,50 @@ def test_a_newer_plan_that_leaves_the_vehicle_out_withdraws_its_older_trajectory
     assert ex.reason_key(cmd.reason) in ex.FALLBACK_REASONS
     assert v.offer(straight(plan_id=7)), "a later plan that includes the vehicle takes over again"
     assert v.command(3, 10.3, BOUNDS).mode == MODE_TRAJECTORY
+
+
+def test_a_plan_that_starts_later_takes_over_at_its_start_without_a_jump() -> None:
+    """A planner that plans ahead (lead_steps) starts the new trajectory where the current one puts
+    the vehicle at the new start: the current one is followed up to then, the switch is seamless."""
+    v = ex.VehicleExecutor("v0")
+    v.offer(straight(plan_id=5, start_s=10.0, vx=10.0))
+    assert v.command(1, 10.1, BOUNDS).x_m == pytest.approx(1.0)
+    # plan 6 is computed from the states at 10.1 and starts at 10.5, at plan 5's point there (5 m),
+    # then drives at 4 m/s; it arrives early (before 10.2)
+    later = Trajectory("v0", 6, 10.5, 0.1, np.stack([5.0 + 0.4 * np.arange(11), np.zeros(11)], axis=1), 11.5)
+    assert v.offer(later)
+    xs = [v.command(k, 10.1 + 0.1 * k, BOUNDS).x_m for k in range(1, 7)]   # targets 10.2 ... 10.7
+    assert xs == pytest.approx([2.0, 3.0, 4.0, 5.0, 5.4, 5.8])             # 10 m/s, then 4 m/s from 5 m
+    assert v.trajectory.plan_id == 6 and v.late_switches == 0
+
+
+def test_a_plan_that_arrives_after_its_start_is_taken_at_once_and_counted_late() -> None:
+    v = ex.VehicleExecutor("v0")
+    v.offer(straight(plan_id=5, start_s=10.0))
+    v.command(1, 10.1, BOUNDS)
+    v.offer(straight(plan_id=6, start_s=10.2))
+    assert v.command(2, 10.2, BOUNDS).plan_id == 6 and v.late_switches == 0     # exactly at its start
+    v.offer(straight(plan_id=7, start_s=10.3))
+    assert v.command(3, 10.4, BOUNDS).plan_id == 7 and v.late_switches == 0     # lockstep: start + 1 step
+    v.offer(straight(plan_id=8, start_s=10.4))
+    assert v.command(4, 10.6, BOUNDS).plan_id == 8 and v.late_switches == 1     # two steps after its start
+
+
+def test_a_later_plan_without_the_vehicle_withdraws_its_trajectory_at_that_plans_start() -> None:
+    v = ex.VehicleExecutor("v0")
+    v.offer(straight(plan_id=5, start_s=10.0))
+    assert v.command(1, 10.1, BOUNDS).mode == MODE_TRAJECTORY
+    assert v.withdraw(6, at_time_s=10.4)
+    assert not v.withdraw(6, at_time_s=10.4), "withdrawn once"
+    modes = [v.command(k, 10.0 + 0.1 * k, BOUNDS).mode for k in (2, 3, 4)]
+    assert modes == [MODE_TRAJECTORY, MODE_TRAJECTORY, MODE_SUMO]
+    cmd = v.command(5, 10.5, BOUNDS)
+    assert cmd.reason == ex.REASON_NOT_IN_PLAN and cmd.plan_id == 6
+    # a pending trajectory of an older plan never takes effect once a newer plan left the vehicle out
+    w = ex.VehicleExecutor("v0")
+    w.offer(straight(plan_id=5, start_s=10.0))
+    w.command(1, 10.1, BOUNDS)
+    w.offer(straight(plan_id=6, start_s=10.5))
+    assert w.withdraw(7, at_time_s=10.9) and w.pending is None
+    assert w.command(2, 10.6, BOUNDS).plan_id == 5     # still plan 5 up to plan 7's start
+    assert not w.offer(straight(plan_id=6, start_s=10.5)), "older than the withdrawal"

@@ -1,0 +1,107 @@
+"""Where the vehicles will be when a plan takes effect (``lead_steps``; pure, no ROS).
+
+In lockstep the simulation waits for the plan of a planning step, so a plan can start at the
+states it was planned from. In realtime the simulation goes on during the query: a plan of the
+states of step k reaches the executors a few steps later, and until then every vehicle follows
+its trajectory of the previous plan. A plan that started at step k would then move each vehicle
+back or forth by the distance between the two plans over the query's latency (measured in
+session 23 at 4-lane MedD in realtime: jumps of several metres, which the bridge rejected, SUMO
+then drove the vehicles, and they collided).
+
+So with ``lead_steps`` = L the planner plans from step k + L: each vehicle that is on its last
+published trajectory (within ``on_plan_tol_m`` of it at step k) is placed where that trajectory
+has it at k + L, with its heading and speed there; the plan's trajectories start at k + L, and the
+executors switch to them then (``vehicle_agents.executor``), at the very point the previous
+trajectory reaches. Every vehicle then moves along one verified plan at a time and, when plans
+arrive within L steps, without a jump. A vehicle that is not on a trajectory (SUMO drove it: new,
+released, or a fallback to SUMO) is predicted straight on with SUMO's last acceleration; it
+reaches the plan's start point only as far as SUMO drives it so, and where it does not, its
+first planned step makes up the difference (a jump the metrics see).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+from dsip_ros import types as t
+
+ON_PLAN_TOL_M = 0.5     # a vehicle this close to its trajectory's point at the states' time follows it
+SUMO_ACCEL_MPS2 = 2.6           # SUMO's default passenger car: accel ...
+SUMO_EMERGENCY_DECEL_MPS2 = 9.0  # ... and emergency deceleration
+
+
+@dataclass(frozen=True)
+class LeadPrediction:
+    """The states at the plan's start (same step number, time moved on) and how each was found."""
+
+    snapshot: t.StateSnapshot
+    on_plan: tuple[str, ...] = ()       # placed on their last published trajectory
+    straight: tuple[str, ...] = ()      # predicted straight on at their speed
+
+
+def _on_trajectory(state: t.VehicleState, traj: t.Trajectory | None, time_s: float, lead_steps: int,
+                   tol_m: float) -> t.VehicleState | None:
+    """``state`` moved to ``traj``'s point ``lead_steps`` after ``time_s``, or None when the
+    trajectory does not cover both times on its grid or the vehicle is not on it now."""
+    if traj is None or traj.time_step_s <= 0:
+        return None
+    u = (time_s - traj.start_time_s) / traj.time_step_s
+    k0 = round(u)
+    k1 = k0 + lead_steps
+    if abs(u - k0) > 1e-6 or k0 < 0 or k1 > traj.num_points - 1:
+        return None
+    p0, p1 = traj.points_xy_m[k0], traj.points_xy_m[k1]
+    if not math.hypot(p0[0] - state.x_m, p0[1] - state.y_m) <= tol_m:
+        return None
+    heading = (float(traj.headings_rad[k1]) if traj.headings_rad is not None
+               else math.atan2(p1[1] - traj.points_xy_m[k1 - 1][1], p1[0] - traj.points_xy_m[k1 - 1][0]))
+    if traj.speeds_mps is not None:
+        speed = float(traj.speeds_mps[k1])
+    else:
+        prev = traj.points_xy_m[k1 - 1]
+        speed = math.hypot(p1[0] - prev[0], p1[1] - prev[1]) / traj.time_step_s
+    return dataclasses.replace(state, x_m=float(p1[0]), y_m=float(p1[1]), heading_rad=heading,
+                               speed_mps=speed)
+
+
+def _straight_on(state: t.VehicleState, lead_steps: int, step_s: float) -> t.VehicleState:
+    """Straight along the heading, keeping SUMO's last acceleration (bounded to what SUMO's
+    passenger cars do), stepped as SUMO steps (Euler: each step moves by the speed at its end)."""
+    if not state.is_finite():
+        return state
+    a = min(max(state.accel_mps2, -SUMO_EMERGENCY_DECEL_MPS2), SUMO_ACCEL_MPS2)
+    v, d = max(state.speed_mps, 0.0), 0.0
+    for _ in range(lead_steps):
+        v = max(v + a * step_s, 0.0)
+        d += v * step_s
+    return dataclasses.replace(state, x_m=state.x_m + d * math.cos(state.heading_rad),
+                               y_m=state.y_m + d * math.sin(state.heading_rad), speed_mps=v)
+
+
+def predict_at_start(snapshot: t.StateSnapshot, published: Mapping[str, t.Trajectory], lead_steps: int,
+                     step_s: float, on_plan_tol_m: float = ON_PLAN_TOL_M) -> LeadPrediction:
+    """Every vehicle of ``snapshot`` ``lead_steps`` steps of ``step_s`` later (see the module
+    docstring), from its ``published`` trajectory (by vehicle id) or straight on. ``lead_steps`` 0
+    returns the snapshot as it is."""
+    if lead_steps < 0:
+        raise ValueError(f"lead_steps must be >= 0, got {lead_steps}")
+    if not (math.isfinite(step_s) and step_s > 0):
+        raise ValueError(f"step_s must be a positive number of seconds, got {step_s}")
+    if lead_steps == 0:
+        return LeadPrediction(snapshot)
+    ahead_s = lead_steps * step_s
+    on_plan, straight, out = [], [], []
+    for st in snapshot.vehicles:
+        moved = _on_trajectory(st, published.get(st.id), snapshot.time_s, lead_steps, on_plan_tol_m)
+        if moved is not None:
+            on_plan.append(st.id)
+        else:
+            moved = _straight_on(st, lead_steps, step_s)
+            straight.append(st.id)
+        out.append(moved)
+    return LeadPrediction(
+        snapshot=dataclasses.replace(snapshot, time_s=snapshot.time_s + ahead_s, vehicles=tuple(out)),
+        on_plan=tuple(on_plan), straight=tuple(straight))

@@ -1,0 +1,71 @@
+"""Planning ahead (``lead_steps``): every vehicle from where it will be when the plan takes effect."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from dsip_ros import types as t
+from planner_node.config import PlannerConfig
+from planner_node.lead import predict_at_start
+from planner_node.query import Planner
+from tests.planner_node.planner_doubles import SpeedScaleDouble, crossing_map, snapshot, south, west
+
+
+def _traj(vid: str, start_s: float, x0: float, v: float, plan_id: int = 1, n: int = 64) -> t.Trajectory:
+    tt = np.arange(n) * 0.1
+    return t.Trajectory(vid, plan_id, start_s, 0.1, np.stack([x0 + v * tt, np.full(n, -1.6)], axis=1),
+                        start_s + 6.3, headings_rad=np.zeros(n), speeds_mps=np.full(n, v))
+
+
+def test_a_vehicle_on_its_trajectory_is_placed_where_the_trajectory_has_it_at_the_start():
+    snap = snapshot(west("a", -30.0 + 0.8, speed=8.0), step=12)        # at 1.2 s, 0.1 s after start
+    lead = predict_at_start(snap, {"a": _traj("a", 1.1, -30.0, 8.0)}, 4, 0.1)
+    (st,) = lead.snapshot.vehicles
+    assert lead.on_plan == ("a",) and lead.straight == ()
+    assert lead.snapshot.time_s == pytest.approx(1.6) and lead.snapshot.step == 12
+    assert (st.x_m, st.y_m, st.speed_mps) == pytest.approx((-30.0 + 8.0 * 0.5, -1.6, 8.0))
+
+
+def test_a_vehicle_off_or_past_its_trajectory_or_without_one_goes_straight_on_with_sumos_acceleration():
+    braking = dataclasses.replace(west("b", -20.0, speed=10.0), accel_mps2=-4.0)
+    snap = snapshot(west("a", -25.0, speed=8.0), braking, south("c", -30.0, speed=5.0), step=12)
+    published = {"a": _traj("a", 1.1, -30.0, 8.0),             # 4.2 m off its trajectory's point
+                 "c": _traj("c", 0.0, -30.0, 5.0, n=14)}       # ends before the start (1.6 s)
+    lead = predict_at_start(snap, published, 4, 0.1)
+    a, b, c = lead.snapshot.vehicles
+    assert lead.on_plan == () and lead.straight == ("a", "b", "c")
+    assert (a.x_m, a.speed_mps) == pytest.approx((-25.0 + 8.0 * 0.4, 8.0))
+    # SUMO's Euler steps at -4 m/s^2: 9.6, 9.2, 8.8, 8.4 m/s over four 0.1 s steps
+    assert (b.x_m, b.speed_mps) == pytest.approx((-20.0 + 0.1 * (9.6 + 9.2 + 8.8 + 8.4), 8.4))
+    assert (c.x_m, c.y_m) == pytest.approx((1.6, -30.0 + 2.0))
+    assert predict_at_start(snap, published, 0, 0.1).snapshot is snap
+    with pytest.raises(ValueError, match="lead_steps"):
+        predict_at_start(snap, published, -1, 0.1)
+
+
+def test_the_planner_plans_from_the_predicted_states_and_its_plan_starts_then():
+    p = Planner(PlannerConfig(lead_steps=4, use_cbs=False, reservation=False), SpeedScaleDouble())
+    p.set_map(crossing_map())
+    first = p.plan(snapshot(west("a", -40.0, speed=10.0), step=8))
+    (tr,) = first.plan.trajectories
+    assert first.plan.step == 8 and tr.start_time_s == pytest.approx(1.2)   # 0.8 s + 4 steps
+    assert tr.points_xy_m[0][0] == pytest.approx(-40.0 + 10.0 * 0.4)         # straight on: no plan yet
+    assert (first.report.lead_on_plan, first.report.lead_straight) == (0, 1)
+    # four steps later the vehicle is where that plan's current trajectory has it ...
+    at = tr.points_xy_m[0]
+    nxt = p.plan(snapshot(dataclasses.replace(west("a", float(at[0])), y_m=float(at[1])), step=12))
+    (tr2,) = nxt.plan.trajectories
+    # ... and the next plan starts where the first one has it four steps on: no jump at the switch
+    assert tr2.start_time_s == pytest.approx(1.6)
+    assert np.allclose(tr2.points_xy_m[0], tr.points_xy_m[4], atol=1e-9)
+    assert (nxt.report.lead_on_plan, nxt.report.lead_straight) == (1, 0)
+    assert math.isclose(tr2.speeds_mps[0], tr.speeds_mps[4], abs_tol=1e-9)
+
+
+def test_lead_steps_is_bounded():
+    with pytest.raises(ValueError, match="lead_steps must be between 0 and 16"):
+        PlannerConfig(lead_steps=17)
