@@ -28,6 +28,14 @@ STATES_QOS = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
 )
 
+# a planner that plans ahead (realtime, lead_steps > 0) plans from the newest states only: a states
+# message that arrives while a query runs is replaced by the next, so the planner never works through
+# a backlog of old planning steps whose plans would start in the past (skipped steps are counted)
+LATEST_STATES_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
+)
+
 MAP_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=1,
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,

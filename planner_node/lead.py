@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 from dsip_ros import types as t
@@ -42,10 +42,11 @@ class LeadPrediction:
     straight: tuple[str, ...] = ()      # predicted straight on at their speed
 
 
-def _on_trajectory(state: t.VehicleState, traj: t.Trajectory | None, time_s: float, lead_steps: int,
-                   tol_m: float) -> t.VehicleState | None:
+def _at(state: t.VehicleState, traj: t.Trajectory | None, time_s: float, lead_steps: int,
+        tol_m: float) -> t.VehicleState | None:
     """``state`` moved to ``traj``'s point ``lead_steps`` after ``time_s``, or None when the
-    trajectory does not cover both times on its grid or the vehicle is not on it now."""
+    trajectory does not cover both times on its grid or the vehicle is farther than ``tol_m``
+    from its point at ``time_s``."""
     if traj is None or traj.time_step_s <= 0:
         return None
     u = (time_s - traj.start_time_s) / traj.time_step_s
@@ -56,13 +57,14 @@ def _on_trajectory(state: t.VehicleState, traj: t.Trajectory | None, time_s: flo
     p0, p1 = traj.points_xy_m[k0], traj.points_xy_m[k1]
     if not math.hypot(p0[0] - state.x_m, p0[1] - state.y_m) <= tol_m:
         return None
-    heading = (float(traj.headings_rad[k1]) if traj.headings_rad is not None
-               else math.atan2(p1[1] - traj.points_xy_m[k1 - 1][1], p1[0] - traj.points_xy_m[k1 - 1][0]))
-    if traj.speeds_mps is not None:
-        speed = float(traj.speeds_mps[k1])
-    else:
-        prev = traj.points_xy_m[k1 - 1]
-        speed = math.hypot(p1[0] - prev[0], p1[1] - prev[1]) / traj.time_step_s
+    seg = max(k1, 1)            # the step that ends at k1 (the first one at k1 = 0)
+    if traj.num_points < 2 and (traj.headings_rad is None or traj.speeds_mps is None):
+        return None
+    dx = traj.points_xy_m[seg][0] - traj.points_xy_m[seg - 1][0]
+    dy = traj.points_xy_m[seg][1] - traj.points_xy_m[seg - 1][1]
+    heading = float(traj.headings_rad[k1]) if traj.headings_rad is not None else math.atan2(dy, dx)
+    speed = (float(traj.speeds_mps[k1]) if traj.speeds_mps is not None
+             else math.hypot(dx, dy) / traj.time_step_s)
     return dataclasses.replace(state, x_m=float(p1[0]), y_m=float(p1[1]), heading_rad=heading,
                                speed_mps=speed)
 
@@ -81,11 +83,24 @@ def _straight_on(state: t.VehicleState, lead_steps: int, step_s: float) -> t.Veh
                                y_m=state.y_m + d * math.sin(state.heading_rad), speed_mps=v)
 
 
-def predict_at_start(snapshot: t.StateSnapshot, published: Mapping[str, t.Trajectory], lead_steps: int,
-                     step_s: float, on_plan_tol_m: float = ON_PLAN_TOL_M) -> LeadPrediction:
+def _in_effect(history: Sequence[tuple[float, Mapping[str, t.Trajectory]]], vid: str,
+               time_s: float) -> t.Trajectory | None:
+    """The trajectory ``vid`` follows at ``time_s``: the one of the newest plan that has started
+    by then, None when that plan leaves the vehicle out (or no plan has started)."""
+    for start_s, trajs in reversed(history):
+        if start_s <= time_s + 1e-6:
+            return trajs.get(vid)
+    return None
+
+
+def predict_at_start(snapshot: t.StateSnapshot, history: Sequence[tuple[float, Mapping[str, t.Trajectory]]],
+                     lead_steps: int, step_s: float, on_plan_tol_m: float = ON_PLAN_TOL_M) -> LeadPrediction:
     """Every vehicle of ``snapshot`` ``lead_steps`` steps of ``step_s`` later (see the module
-    docstring), from its ``published`` trajectory (by vehicle id) or straight on. ``lead_steps`` 0
-    returns the snapshot as it is."""
+    docstring). ``history``: the published plans, oldest first, as (start time, trajectories by
+    vehicle id). A vehicle that is on the trajectory it follows now (within ``on_plan_tol_m``) is
+    placed where the trajectory it will follow then has it (with a lead of more than one planning
+    period, a plan not started yet takes over on the way, at the point the current one reaches);
+    the others go straight on. ``lead_steps`` 0 returns the snapshot as it is."""
     if lead_steps < 0:
         raise ValueError(f"lead_steps must be >= 0, got {lead_steps}")
     if not (math.isfinite(step_s) and step_s > 0):
@@ -93,9 +108,13 @@ def predict_at_start(snapshot: t.StateSnapshot, published: Mapping[str, t.Trajec
     if lead_steps == 0:
         return LeadPrediction(snapshot)
     ahead_s = lead_steps * step_s
+    t0, t1 = snapshot.time_s, snapshot.time_s + ahead_s
     on_plan, straight, out = [], [], []
     for st in snapshot.vehicles:
-        moved = _on_trajectory(st, published.get(st.id), snapshot.time_s, lead_steps, on_plan_tol_m)
+        moved = None
+        if _at(st, _in_effect(history, st.id, t0), t0, 0, on_plan_tol_m) is not None:
+            later = _in_effect(history, st.id, t1)
+            moved = _at(st, later, t1, 0, math.inf) if later is not None else None
         if moved is not None:
             on_plan.append(st.id)
         else:
@@ -103,5 +122,5 @@ def predict_at_start(snapshot: t.StateSnapshot, published: Mapping[str, t.Trajec
             straight.append(st.id)
         out.append(moved)
     return LeadPrediction(
-        snapshot=dataclasses.replace(snapshot, time_s=snapshot.time_s + ahead_s, vehicles=tuple(out)),
+        snapshot=dataclasses.replace(snapshot, time_s=t1, vehicles=tuple(out)),
         on_plan=tuple(on_plan), straight=tuple(straight))

@@ -96,6 +96,8 @@ class PlannerStats:
         self.release_holds = 0
         self.close_releases = 0
         self.lead_on_plan = 0       # lead_steps: vehicle-queries planned from their trajectory's point
+        self.skipped_planning_steps = 0   # planning steps never received (realtime: newer states won)
+        self._last_planning_step: int | None = None
         self.lead_straight = 0      # ... and from a straight-on prediction
         self.verified_conflicts = 0
         self.excluded = Counter()
@@ -104,6 +106,14 @@ class PlannerStats:
         self.stage_ms: dict[str, list[float]] = {}
         self.prewarm_polls = 0          # Prewarm: how often, and how long in all, the node polled
         self.prewarm_polled_s = 0.0
+
+    def note_planning_step(self, step: int, every: int) -> None:
+        """A planning step's states arrived: count the planning steps between it and the last one
+        that never did (in realtime the planner keeps only the newest states)."""
+        last = self._last_planning_step
+        if last is not None and step > last:
+            self.skipped_planning_steps += (step - last) // every - 1
+        self._last_planning_step = step if last is None else max(last, step)
 
     def add(self, report) -> None:
         self.queries += 1
@@ -166,6 +176,7 @@ class PlannerStats:
             "release_holds": self.release_holds,
             "close_releases": self.close_releases,
             "lead_steps": config.lead_steps,
+            "skipped_planning_steps": self.skipped_planning_steps,
             "lead_predicted_on_plan": self.lead_on_plan,
             "lead_predicted_straight": self.lead_straight,
             "excluded_by_reason": dict(self.excluded),
@@ -229,7 +240,8 @@ def make_node(low_level=None):
             self.status_pub = self.create_publisher(PlannerStatus, topics.PLANNER_STATUS, qos.STATUS_QOS)
             self.create_subscription(IntersectionMap, topics.MAP, self.on_map, qos.MAP_QOS)
             # subscribe to states last: the bridge starts stepping once this subscription matches
-            self.create_subscription(VehicleStateArray, topics.VEHICLE_STATES, self.on_states, qos.STATES_QOS)
+            states_qos = qos.LATEST_STATES_QOS if self.config.lead_steps > 0 else qos.STATES_QOS
+            self.create_subscription(VehicleStateArray, topics.VEHICLE_STATES, self.on_states, states_qos)
             self.get_logger().info(
                 f"planner ready: low_level={self.config.low_level} use_cbs={self.config.use_cbs} "
                 f"horizon={self.config.horizon_points}x{self.config.time_step_s}s "
@@ -252,6 +264,7 @@ def make_node(low_level=None):
                 self.prewarm.arm(time.monotonic())
             if msg.step % self.config.plan_every_steps != 0:
                 return
+            self.stats.note_planning_step(msg.step, self.config.plan_every_steps)
             self.prewarm.disarm(time.monotonic())
             try:
                 snapshot = conversions.snapshot_from_msg(msg)

@@ -43,6 +43,7 @@ TAIL_HISTORY = 5               # query_deadline_s: the walk's time per vehicle o
 TAIL_S_PER_VEHICLE = 1.0e-3    # ... and before the first (8-lane MaxD on the 2-core box: about 0.6 ms)
 EXPANSION_HISTORY = 8          # CBS: the first expansion of a query is expected to take the median
                                # of the last 8 expansions (earlier queries'; 0 before any)
+PUBLISHED_HISTORY = 6          # lead_steps: the published plans kept (a lead of up to 5 planning periods)
 
 
 class PlannerError(RuntimeError):
@@ -227,7 +228,9 @@ class Planner:
         self.clock = clock
         self.index: MapIndex | None = None
         self._prev: dict[str, tuple[float, np.ndarray]] = {}    # id -> (start time, (T, 2) points)
-        self._published: dict[str, t.Trajectory] = {}          # the last plan's trajectories, by id
+        # the last plans, oldest first: (start time, trajectories by id), what the executors follow
+        self._published: collections.deque[tuple[float, dict[str, t.Trajectory]]] = collections.deque(
+            maxlen=PUBLISHED_HISTORY)
         self._next_plan_id = 1
         self._released: frozenset[str] = frozenset()     # vehicles released to SUMO by earlier queries
         self.fallbacks_total = 0
@@ -584,7 +587,7 @@ class Planner:
                 # the vehicle waiting long after the road is free
                 prev[task.state.id] = (snapshot.time_s, xy[b].copy())
         self._prev = prev      # departed vehicles and fallbacks drop out here
-        self._published = {tr.vehicle_id: tr for tr in trajs}   # what the executors will follow
+        self._published.append((snapshot.time_s, {tr.vehicle_id: tr for tr in trajs}))
         fallback_ids = tuple(task.state.id for b, task in enumerate(tasks) if source[b] != fb.SOURCE_SAMPLE)
         follow_count = int(np.count_nonzero(np.asarray(source) == fb.SOURCE_FOLLOW))
         self.fallbacks_total += len(fallback_ids)

@@ -23,7 +23,7 @@ def _traj(vid: str, start_s: float, x0: float, v: float, plan_id: int = 1, n: in
 
 def test_a_vehicle_on_its_trajectory_is_placed_where_the_trajectory_has_it_at_the_start():
     snap = snapshot(west("a", -30.0 + 0.8, speed=8.0), step=12)        # at 1.2 s, 0.1 s after start
-    lead = predict_at_start(snap, {"a": _traj("a", 1.1, -30.0, 8.0)}, 4, 0.1)
+    lead = predict_at_start(snap, [(1.1, {"a": _traj("a", 1.1, -30.0, 8.0)})], 4, 0.1)
     (st,) = lead.snapshot.vehicles
     assert lead.on_plan == ("a",) and lead.straight == ()
     assert lead.snapshot.time_s == pytest.approx(1.6) and lead.snapshot.step == 12
@@ -33,15 +33,16 @@ def test_a_vehicle_on_its_trajectory_is_placed_where_the_trajectory_has_it_at_th
 def test_a_vehicle_off_or_past_its_trajectory_or_without_one_goes_straight_on_with_sumos_acceleration():
     braking = dataclasses.replace(west("b", -20.0, speed=10.0), accel_mps2=-4.0)
     snap = snapshot(west("a", -25.0, speed=8.0), braking, south("c", -30.0, speed=5.0), step=12)
-    published = {"a": _traj("a", 1.1, -30.0, 8.0),             # 4.2 m off its trajectory's point
-                 "c": _traj("c", 0.0, -30.0, 5.0, n=14)}       # ends before the start (1.6 s)
+    published = [(0.0, {"c": _traj("c", 0.0, -30.0, 5.0, n=14)}),    # ends before the start (1.6 s)
+                 (1.1, {"a": _traj("a", 1.1, -30.0, 8.0),              # 4.2 m off its trajectory's point
+                        "c": _traj("c", 1.1, -30.0, 5.0)})]            # c not on this one (2 m behind)
     lead = predict_at_start(snap, published, 4, 0.1)
     a, b, c = lead.snapshot.vehicles
     assert lead.on_plan == () and lead.straight == ("a", "b", "c")
     assert (a.x_m, a.speed_mps) == pytest.approx((-25.0 + 8.0 * 0.4, 8.0))
     # SUMO's Euler steps at -4 m/s^2: 9.6, 9.2, 8.8, 8.4 m/s over four 0.1 s steps
     assert (b.x_m, b.speed_mps) == pytest.approx((-20.0 + 0.1 * (9.6 + 9.2 + 8.8 + 8.4), 8.4))
-    assert (c.x_m, c.y_m) == pytest.approx((1.6, -30.0 + 2.0))
+    assert (c.x_m, c.y_m) == pytest.approx((1.6, -30.0 + 2.0))       # straight on at 5 m/s
     assert predict_at_start(snap, published, 0, 0.1).snapshot is snap
     with pytest.raises(ValueError, match="lead_steps"):
         predict_at_start(snap, published, -1, 0.1)
@@ -69,3 +70,19 @@ def test_the_planner_plans_from_the_predicted_states_and_its_plan_starts_then():
 def test_lead_steps_is_bounded():
     with pytest.raises(ValueError, match="lead_steps must be between 0 and 16"):
         PlannerConfig(lead_steps=17)
+
+
+def test_with_a_lead_of_two_periods_the_plan_that_takes_over_on_the_way_places_the_vehicle():
+    """lead_steps 8, plans every 4 steps: at 1.2 s the vehicle follows the plan that started then;
+    the one published last starts at 1.6 s (where the first has it) and has it at 2.0 s."""
+    first = _traj("a", 1.2, -30.0, 8.0, plan_id=1)
+    second = t.Trajectory("a", 2, 1.6, 0.1, np.stack([-30.0 + 3.2 + 5.0 * np.arange(64) * 0.1,
+                                                      np.full(64, -1.6)], axis=1), 7.9,
+                          headings_rad=np.zeros(64), speeds_mps=np.full(64, 5.0))
+    snap = snapshot(west("a", -30.0, speed=8.0), step=12)
+    lead = predict_at_start(snap, [(1.2, {"a": first}), (1.6, {"a": second})], 8, 0.1)
+    (st,) = lead.snapshot.vehicles
+    assert lead.on_plan == ("a",) and (st.x_m, st.speed_mps) == pytest.approx((-30.0 + 3.2 + 2.0, 5.0))
+    # a plan that leaves the vehicle out by then: straight on
+    gone = predict_at_start(snap, [(1.2, {"a": first}), (1.6, {})], 8, 0.1)
+    assert gone.straight == ("a",) and gone.snapshot.vehicles[0].x_m == pytest.approx(-30.0 + 6.4)

@@ -41,3 +41,13 @@ def test_planner_json_reports_the_polling():
     out = stats.to_json_dict(PlannerConfig())
     assert out["prewarm_s"] == PlannerConfig().prewarm_s
     assert out["prewarm_polls"] == 3 and out["prewarm_polled_s"] == 0.312
+
+
+def test_planning_steps_that_never_arrived_are_counted():
+    """In realtime the planner keeps only the newest states (qos.LATEST_STATES_QOS): a planning
+    step replaced by newer states while a query ran is skipped, and counted."""
+    stats = PlannerStats()
+    for step in (0, 4, 8, 16, 28, 28, 24):       # 12 missing, 20 and 24 missing; a repeat, a stale one
+        stats.note_planning_step(step, 4)
+    assert stats.skipped_planning_steps == 3
+    assert stats.to_json_dict(PlannerConfig(lead_steps=4))["skipped_planning_steps"] == 3
