@@ -228,10 +228,11 @@ class VehicleExecutor:
         self.withdrawn_by_plan = 0   # id of the plan that left this vehicle out (0: none)
 
     def _newest_plan_id(self) -> int:
+        """The newest plan that decided for this vehicle (a trajectory or leaving it out)."""
         ids = [tr.plan_id for tr in (self.trajectory, self.pending) if tr is not None]
         if self.pending_withdrawal is not None:
             ids.append(self.pending_withdrawal[0])
-        return max(ids, default=-1)
+        return max(ids, default=self.withdrawn_by_plan or -1)
 
     def offer(self, trajectory: Trajectory) -> bool:
         """Keep ``trajectory`` when it is at least as new as what this vehicle has (by plan id);

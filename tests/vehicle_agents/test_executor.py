@@ -142,6 +142,7 @@ def test_a_newer_plan_that_leaves_the_vehicle_out_withdraws_its_older_trajectory
     cmd = v.command(2, 10.2, BOUNDS)
     assert cmd.mode == MODE_SUMO and cmd.reason == ex.REASON_NOT_IN_PLAN and cmd.plan_id == 6
     assert ex.reason_key(cmd.reason) in ex.FALLBACK_REASONS
+    assert not v.offer(straight(plan_id=5)), "a plan older than the one that left it out"
     assert v.offer(straight(plan_id=7)), "a later plan that includes the vehicle takes over again"
     assert v.command(3, 10.3, BOUNDS).mode == MODE_TRAJECTORY
 
