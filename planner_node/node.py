@@ -96,9 +96,9 @@ class PlannerStats:
         self.release_holds = 0
         self.close_releases = 0
         self.lead_on_plan = 0       # lead_steps: vehicle-queries planned from their trajectory's point
+        self.lead_straight = 0      # ... and from a straight-on prediction
         self.skipped_planning_steps = 0   # planning steps never received (realtime: newer states won)
         self._last_planning_step: int | None = None
-        self.lead_straight = 0      # ... and from a straight-on prediction
         self.verified_conflicts = 0
         self.excluded = Counter()
         self.vehicles_planned: list[int] = []
