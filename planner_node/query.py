@@ -587,7 +587,8 @@ class Planner:
                 # the vehicle waiting long after the road is free
                 prev[task.state.id] = (snapshot.time_s, xy[b].copy())
         self._prev = prev      # departed vehicles and fallbacks drop out here
-        self._published.append((snapshot.time_s, {tr.vehicle_id: tr for tr in trajs}))
+        if cfg.lead_steps:      # only a planner that plans ahead predicts along its published plans
+            self._published.append((snapshot.time_s, {tr.vehicle_id: tr for tr in trajs}))
         fallback_ids = tuple(task.state.id for b, task in enumerate(tasks) if source[b] != fb.SOURCE_SAMPLE)
         follow_count = int(np.count_nonzero(np.asarray(source) == fb.SOURCE_FOLLOW))
         self.fallbacks_total += len(fallback_ids)

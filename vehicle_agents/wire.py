@@ -364,7 +364,7 @@ class PlanTrajectories:
     total: int                   # trajectories in the plan
     # when the plan takes effect: the earliest start time of all its trajectories (wanted or not),
     # the header's time for a plan without any
-    start_time_s: float = math.nan
+    start_time_s: float
 
 
 def decode_plan(data: bytes, wanted) -> PlanTrajectories:
