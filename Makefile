@@ -5,6 +5,8 @@ VENV := .venv
 PY := $(VENV)/bin/python
 INSTALLED := $(VENV)/.dsip-installed
 MSGS_STAMP := build/msgs/stamp
+KERNELS := planner_node/kernels.py planner_node/walk_kernel.py planner_node/guide_kernel.py
+KERNELS_STAMP := $(VENV)/.dsip-kernels-compiled
 
 .PHONY: run test setup msgs lint clean-build
 
@@ -14,7 +16,7 @@ run: setup
 test: setup
 	$(PY) -m pytest
 
-setup: $(INSTALLED) msgs
+setup: $(INSTALLED) msgs $(KERNELS_STAMP)
 
 $(PY):
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "dsip-ros needs Python 3.11 ($(PYTHON) not found): install it (e.g. apt-get install python3.11 python3.11-venv, or pyenv install 3.11) or pass PYTHON=/path/to/python3.11"; exit 1; }
@@ -26,6 +28,12 @@ $(INSTALLED): pyproject.toml | $(PY)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q torch==2.13.0
 	$(PY) -m pip install -q -e '.[test]'
+	touch $@
+
+# the planner's compiled kernels (numba, cached next to their modules), compiled once here: cold,
+# they take about half a minute, which a node's first start or a test would otherwise pay
+$(KERNELS_STAMP): $(INSTALLED) $(KERNELS)
+	$(PY) -c 'from planner_node import guide_kernel, walk_kernel; walk_kernel.warm_up(); guide_kernel.warm_up()'
 	touch $@
 
 msgs: $(INSTALLED)

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner_node import kernels, yielding
+from planner_node import kernels, walk_kernel, yielding
 from planner_node.conflicts import (
     TRAIL_FRACTION,
     Bodies,
@@ -171,7 +171,7 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
             box_free_speed_mps: float = BOX_FREE_SPEED_MPS,
             hold_m: np.ndarray | None = None, assist: np.ndarray | None = None,
             leader: np.ndarray | None = None, replan_steps: int = 4,
-            candidate_conflicts: Conflicts | None = None) -> Resolution:
+            candidate_conflicts: Conflicts | None = None, compiled_walk: bool = True) -> Resolution:
     """See the module docstring. With ``follow`` and ``ref_paths`` (each vehicle's reference path),
     a vehicle whose sample is not clear first tries the car-following profile along its reference
     path behind the committed trajectories it runs into (``SOURCE_FOLLOW``, up to ``follow_iters``
@@ -215,7 +215,12 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
     ``trajectory_headings`` and ``body_disks``, as here), when the caller has them already (the
     query detects them for its report and for CBS); the walk then takes the pairs of valid
     candidates from it instead of detecting them again (pairs are checked one by one, so those
-    are the pairs a detection among the valid candidates alone finds)."""
+    are the pairs a detection among the valid candidates alone finds).
+
+    ``compiled_walk`` (with ``follow`` and ``ref_paths``): the vehicles settled by their sample or
+    their car-following profile are walked by ``walk_kernel.walk`` in one compiled call, and only
+    the others by the loop here; the same checks in the same order, so the same result as
+    ``compiled_walk=False`` (the loop here for every vehicle) to the bit."""
     n, t = candidates.shape[:2]
     d = model.disks_per_vehicle
     box = entry_m is not None and exit_m is not None and ref_paths is not None
@@ -470,7 +475,25 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
     is_sample = np.zeros(n_obs + n, dtype=bool)     # committed row holds its vehicle's own candidate
     pos = 0
     promotions = 0
+    kernel_walk = None
+    if compiled_walk and follow is not None and ref_paths is not None and n:
+        kernel_walk = _kernel_walk(
+            candidates, cand_bodies, cand_lo, cand_hi,
+            ~np.asarray(candidate_ok, dtype=bool) | vs_obs | sample_blocks_box, pair,
+            (store.centers, store.radius, store.corners, store_lo, store_hi, store_glo, store_ghi), owner,
+            is_sample, xy_out, source, unresolved, done, [path_frame(v) for v in range(n)],
+            [envelope(v) for v in range(n)], v0_mps, v_limit_mps, holds, box, entry_m, exit_m, lengths,
+            widths, heads0, trails, soft_arrays if soft is not None else None, protected, lead_of, assist,
+            (STOP_LINE_M, box_free_speed_mps, dt_s, follow.accel_mps2, follow.decel_mps2,
+             follow.max_decel_mps2, follow.aligned_cos, follow.buffer_m, model.gap_m, model.clearance_m,
+             model.tolerance_m, START_GAIN_M, d_hard, model.gap_m / 2),
+            (d, model.chunk_steps, follow_iters + 2, START_STEPS, kk_re, SOURCE_SAMPLE, SOURCE_FOLLOW), n_obs)
     while pos < len(order):
+        if kernel_walk is not None:
+            pos = kernel_walk(order, pos)
+            lead_hard.clear()       # the kernel's commitments invalidate leaders' continuations
+            if pos >= len(order):
+                break
         v = order[pos]
         k = n_obs + pos
         committed = store.head(k)
@@ -571,10 +594,78 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
         owner[k] = v
         done[v] = True
         lead_hard.pop(v, None)      # its continuation as a leader is that of this commitment
+        if kernel_walk is not None:
+            kernel_walk.forget_leader(v)
         is_sample[k] = src == SOURCE_SAMPLE
         pos += 1
     return Resolution(xy=xy_out, source=source, unresolved=unresolved, promotions=promotions,
                       order=np.asarray(order))
+
+
+class _KernelWalk:
+    """``resolve``'s arrays as ``walk_kernel.walk`` takes them, and the leaders' continuations it
+    keeps between calls; calling it walks ``order`` from ``pos`` and returns where it stopped."""
+
+    def __init__(self, **arrays) -> None:
+        self.__dict__.update(arrays)
+
+    def forget_leader(self, v: int) -> None:
+        self.lc_valid[v] = False
+
+    def __call__(self, order: list[int], pos: int) -> int:
+        return int(walk_kernel.walk(
+            np.asarray(order, dtype=np.int64), pos, self.n_obs, self.cand_xy, self.cand, self.barred,
+            self.pair, self.store, self.owner, self.is_sample, self.xy_out, self.source,
+            self.unresolved, self.done, self.frames, self.env, self.coarse, self.s0, self.v0, self.v_lim,
+            self.holds, self.box_on, self.entry, self.exit, self.lengths, self.widths, self.heads0,
+            self.trails, self.soft, self.soft_on, self.protected, self.lead_of, self.lc, self.lc_valid,
+            self.assist, self.follow_params, self.geometry))
+
+
+def _stack(rows: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Arrays of different lengths stacked along their first axis, and each one's start row
+    (n + 1 of them)."""
+    starts = np.zeros(len(rows) + 1, dtype=np.int64)
+    starts[1:] = np.cumsum([len(r) for r in rows])
+    return kernels.f64(np.concatenate(rows)), starts
+
+
+def _kernel_walk(candidates, cand_bodies, cand_lo, cand_hi, barred, pair, store, owner, is_sample, xy_out,
+                 source, unresolved, done, frames, envelopes, v0_mps, v_limit_mps, holds, box, entry_m,
+                 exit_m, lengths, widths, heads0, trails, soft_arrays, protected, lead_of, assist,
+                 follow_params, geometry, n_obs) -> _KernelWalk:
+    """The ``_KernelWalk`` of one ``resolve``: its per-vehicle frames stacked, the absent options
+    as arrays that turn them off (no hold: inf; no leader: -1; no assist: False)."""
+    n, t = candidates.shape[:2]
+    f = kernels.f64
+    p_flat, p_starts = _stack([fr[0] for fr in frames])
+    p_cum, _ = _stack([fr[1] for fr in frames])
+    env_s, e_starts = _stack([e[0] for e in envelopes])
+    env_v, _ = _stack([e[1] for e in envelopes])
+    chunks = cand_lo.shape[1]
+    d = cand_bodies.centers.shape[2]
+    empty = (np.zeros((0, t, d, 2)), np.zeros(0), np.zeros((0, t, 4, 2)), np.zeros((0, chunks, 2)),
+             np.zeros((0, chunks, 2)), np.zeros((0, 2)), np.zeros((0, 2)))
+    return _KernelWalk(
+        n_obs=int(n_obs), cand_xy=f(candidates),
+        cand=(f(cand_bodies.centers), f(cand_bodies.radius), f(cand_bodies.corners), f(cand_lo), f(cand_hi)),
+        barred=np.ascontiguousarray(barred, dtype=bool), pair=pair, store=store,
+        owner=owner, is_sample=is_sample, xy_out=xy_out, source=source, unresolved=unresolved, done=done,
+        frames=(p_flat, p_cum, p_starts), env=(env_s, env_v, e_starts),
+        coarse=walk_kernel.coarse_paths(p_flat, p_starts),
+        s0=f([fr[2] for fr in frames]), v0=f(v0_mps), v_lim=f(v_limit_mps),
+        holds=np.full(n, np.inf) if holds is None else f(holds), box_on=bool(box),
+        entry=f(entry_m) if box else np.zeros(n), exit=f(exit_m) if box else np.zeros(n),
+        lengths=lengths, widths=widths, heads0=heads0, trails=trails,
+        soft=empty if soft_arrays is None else soft_arrays, soft_on=soft_arrays is not None,
+        protected=np.ascontiguousarray(protected, dtype=np.int64),
+        lead_of=(np.full(n, -1, dtype=np.int64) if lead_of is None
+                 else np.ascontiguousarray(lead_of, dtype=np.int64)),
+        lc=(np.zeros((n, t, d, 2)), np.zeros(n), np.zeros((n, t, 4, 2)), np.zeros((n, chunks, 2)),
+            np.zeros((n, chunks, 2)), np.zeros((n, 2)), np.zeros((n, 2))),
+        lc_valid=np.zeros(n, dtype=bool),
+        assist=np.zeros(n, dtype=bool) if assist is None else np.ascontiguousarray(assist, dtype=bool),
+        follow_params=tuple(float(x) for x in follow_params), geometry=tuple(int(x) for x in geometry))
 
 
 def verify(xy: np.ndarray, heading0_rad: np.ndarray, length_m: np.ndarray, width_m: np.ndarray,

@@ -25,7 +25,7 @@ import numpy as np
 from dsip_ros import types as t
 from planner_node import cbs as cbs_mod
 from planner_node import fallback as fb
-from planner_node import holds, kernels
+from planner_node import holds, kernels, walk_kernel
 from planner_node.config import PlannerConfig
 from planner_node.confirmation import Confirmation, Exclusion, MapIndex, VehicleTask, confirm, lane_leaders
 from planner_node.conflicts import Bodies, body_disks, detect_conflicts, trajectory_headings
@@ -243,7 +243,7 @@ class Planner:
         self._reservations: Reservations | None = None
         self._tail_s_per_vehicle: collections.deque[float] = collections.deque(maxlen=TAIL_HISTORY)
         self._expansion_s: collections.deque[float] = collections.deque(maxlen=EXPANSION_HISTORY)
-        kernels.warm_up()       # compile (or load) the walk's kernels now, not in the first query
+        walk_kernel.warm_up()   # compile (or load) the walk's kernels now, not in the first query
 
     def note_positions(self, step: int, positions: dict[str, tuple[float, float]]) -> None:
         """Positions of every vehicle at ``step`` (call it for EVERY states message).

@@ -1,0 +1,273 @@
+"""The fallback walk's common case in one compiled call (numba, no ROS).
+
+``fallback.resolve`` walks the vehicles in priority order. Most of them (at 8-lane MaxD nearly
+all: 4 of about 6800 visits in 15 recorded queries went further) are settled by one of two
+choices: their own diffusion sample, when it is clear of everything committed before them, of
+the uncommitted vehicles' hardest stops and of their leader's hardest stop; else their
+car-following profile behind what they run into (``kernels.follow_behind``). Done from Python,
+each such visit was a dozen small kernel calls and as many numpy operations, whose overhead was
+about half of the walk's time. ``walk`` makes the same checks with the same kernels, in the same
+order and on the same arrays, for one vehicle after another, and commits them in place; it stops
+at the first vehicle that needs anything else (the speed-profile ladder, a promotion, a
+car-following profile that does not keep the leader), which the Python loop then walks as
+before, and calls ``walk`` again after it. The plans are therefore the same to the bit
+(``tests/planner_node/test_walk_kernel.py`` compares the two walks on queued and crossing
+traffic; the planner's plan digests on a recorded bag are unchanged).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from planner_node.kernels import against, continuation, follow_behind
+
+CHOSEN_NONE = 0
+CHOSEN_SAMPLE = 1
+CHOSEN_FOLLOW = 2
+
+
+@njit(cache=True)
+def _soft_rows(done, protected, v):
+    """``fallback.resolve``'s ``soft_rows``: indices into ``protected`` of the uncommitted
+    vehicles but v, in order."""
+    out = np.empty(protected.shape[0], dtype=np.int64)
+    m = 0
+    for i in range(protected.shape[0]):
+        u = protected[i]
+        if not done[u] and u != v:
+            out[m] = i
+            m += 1
+    return out[:m]
+
+
+@njit(cache=True)
+def _keeps_leader(v, xy, lead_of, done, xy_out, lc, lc_valid, frames, kk_re, d_hard, dt, heads0,
+                  trails, lengths, widths, d, pad, chunk, gap, clearance, tolerance):
+    """``fallback.resolve``'s ``keeps_leader``: (m,) bool, which rows of ``xy`` (m, T, 2) leave v
+    able, at the next query, to stop behind its committed leader braking as hard as it can. The
+    leader's continuation is kept in ``lc`` (valid while ``lc_valid``; a commitment clears it)."""
+    m = xy.shape[0]
+    u = lead_of[v]
+    if u < 0 or not done[u]:
+        return np.ones(m, dtype=np.bool_)
+    p_flat, p_cum, p_starts = frames[0], frames[1], frames[2]
+    lc_cen, lc_rad, lc_cor, lc_lo, lc_hi, lc_glo, lc_ghi = lc
+    if not lc_valid[u]:
+        a, b = p_starts[u], p_starts[u + 1]
+        cen, rad, cor, lo, hi = continuation(xy_out[u:u + 1], kk_re, p_flat[a:b], p_cum[a:b], d_hard, dt,
+                                             heads0[u], trails[u], lengths[u], widths[u], d, pad, chunk)
+        lc_cen[u] = cen[0]
+        lc_rad[u] = rad[0]
+        lc_cor[u] = cor[0]
+        lc_lo[u] = lo[0]
+        lc_hi[u] = hi[0]
+        for ax in range(2):
+            lc_glo[u, ax] = lo[0, :, ax].min()
+            lc_ghi[u, ax] = hi[0, :, ax].max()
+        lc_valid[u] = True
+    a, b = p_starts[v], p_starts[v + 1]
+    cen, rad, cor, lo, hi = continuation(xy, kk_re, p_flat[a:b], p_cum[a:b], d_hard, dt, heads0[v], trails[v],
+                                         lengths[v], widths[v], d, pad, chunk)
+    rows = np.full(1, u, dtype=np.int64)
+    hit = against(cen, rad, cor, lo, hi, lc_cen, lc_rad, lc_cor, lc_lo, lc_hi, lc_glo, lc_ghi, rows, chunk,
+                  gap, clearance, tolerance)
+    return ~hit[:, 0]
+
+
+@njit(cache=True)
+def walk(order, pos, n_obs, cand_xy, cand, sample_barred, pair, store, owner, is_sample,
+         xy_out, source, unresolved, done, frames, env, coarse, s0s, v0, v_lim, holds, box_on, entry,
+         exit_, lengths, widths, heads0, trails, soft, soft_on, protected, lead_of, lc, lc_valid, assist,
+         follow_params, geometry):
+    """Walk ``order`` from ``pos`` while each vehicle is settled by its sample or its car-following
+    profile (``fallback.resolve``'s loop body, those two branches), committing each in place;
+    returns the position of the first vehicle that is not (``len(order)`` when all are).
+
+    ``cand``: the candidates' (centres, radii, corners, chunk lo, chunk hi); ``sample_barred``:
+    candidate invalid, against an obstacle, against the box rule or past its hold line;
+    ``store``: the committed rows' (centres, radii, corners, lo, hi, whole lo, whole hi);
+    ``frames``: the reference paths stacked (points, arc lengths, row starts per vehicle), with
+    ``env`` (arc lengths from the start, speed caps, starts) and ``coarse`` (points, arc lengths,
+    starts) alike; ``soft``: the uncommitted vehicles' hardest stops as ``store``; ``lc``: the
+    leaders' continuations as ``store``; ``follow_params``: (stop line, box-free speed, dt,
+    accel, decel, max decel, aligned cos, buffer, gap, clearance, tolerance, start gain, hardest
+    deceleration, pad); ``geometry``: (disks per vehicle, chunk steps, follow rounds, start
+    steps, replan steps, the source codes of a sample and of a car-following profile)."""
+    (stop_line, box_free, dt, accel, decel, decel_max, aligned_cos, buffer, gap, clearance, tolerance,
+     start_gain, d_hard, pad) = follow_params
+    d, chunk, rounds, start_steps, kk_re, src_sample, src_follow = geometry
+    c_cen, c_rad, c_cor, c_lo, c_hi, c_glo, c_ghi = store
+    a_cen, a_rad, a_cor, a_lo, a_hi = cand
+    s_cen, s_rad, s_cor, s_lo, s_hi, s_glo, s_ghi = soft
+    p_flat, p_starts = frames[0], frames[2]
+    env_s, env_v, e_starts = env
+    c_flat, c_cum, c_starts = coarse
+    t = cand_xy.shape[1]
+    kk = min(start_steps, t - 1)
+    no_rows = np.zeros(0, dtype=np.int64)
+    while pos < order.shape[0]:
+        v = order[pos]
+        k = n_obs + pos
+        unresolved[v] = False
+        chosen = CHOSEN_NONE
+        f_xy = np.empty((t, 2))
+        f_cen = np.empty((1, t, d, 2))
+        f_rad = np.empty(1)
+        f_cor = np.empty((1, t, 4, 2))
+        f_lo = np.empty((1, a_lo.shape[1], 2))
+        f_hi = np.empty_like(f_lo)
+        pa, pb = p_starts[v], p_starts[v + 1]
+        ea, eb = e_starts[v], e_starts[v + 1]
+        ca, cb = c_starts[v], c_starts[v + 1]
+        entry_v = entry[v] if box_on else 0.0
+        exit_v = exit_[v] if box_on else 0.0
+        if not sample_barred[v]:
+            clear = True
+            n_yield = 0
+            for r in range(n_obs, k):
+                if is_sample[r]:
+                    if pair[v, owner[r]]:
+                        clear = False
+                else:
+                    n_yield += 1
+            if clear and n_yield:
+                yield_rows = np.empty(n_yield, dtype=np.int64)
+                m = 0
+                for r in range(n_obs, k):
+                    if not is_sample[r]:
+                        yield_rows[m] = r
+                        m += 1
+                clear = not against(a_cen[v:v + 1], a_rad[v:v + 1], a_cor[v:v + 1], a_lo[v:v + 1],
+                                    a_hi[v:v + 1], c_cen, c_rad, c_cor, c_lo, c_hi, c_glo, c_ghi, yield_rows,
+                                    chunk, gap, clearance, tolerance).any()
+            if clear and soft_on:
+                rows = _soft_rows(done, protected, v)
+                if rows.shape[0]:
+                    clear = not against(a_cen[v:v + 1], a_rad[v:v + 1], a_cor[v:v + 1], a_lo[v:v + 1],
+                                        a_hi[v:v + 1], s_cen, s_rad, s_cor, s_lo, s_hi, s_glo, s_ghi, rows,
+                                        chunk, gap, clearance, tolerance)[0].any()
+            if clear:
+                clear = _keeps_leader(v, cand_xy[v:v + 1], lead_of, done, xy_out, lc, lc_valid, frames, kk_re,
+                                      d_hard, dt, heads0, trails, lengths, widths, d, pad, chunk, gap,
+                                      clearance, tolerance)[0]
+            if clear:
+                chosen = CHOSEN_SAMPLE
+                if assist[v]:
+                    rows = _soft_rows(done, protected, v) if soft_on else no_rows
+                    ok, xy, cen, rad, cor, lo, hi = follow_behind(
+                        p_flat[pa:pb], s0s[v], c_flat[ca:cb], c_cum[ca:cb], env_s[ea:eb], env_v[ea:eb], v0[v],
+                        v_lim[v], holds[v], cand_xy[v, 0, 0], cand_xy[v, 0, 1], box_on, entry_v, exit_v,
+                        lengths[v], stop_line, box_free, dt, accel, decel, decel_max, widths[v] / 2 + gap,
+                        aligned_cos, buffer, heads0[v], trails[v], widths[v], d, pad, chunk, c_cen, c_rad,
+                        c_cor, c_lo, c_hi, c_glo, c_ghi, k, s_cen, s_rad, s_cor, s_lo, s_hi, s_glo, s_ghi,
+                        rows, gap, clearance, tolerance, rounds)
+                    if ok:
+                        got = math.hypot(xy[kk, 0] - xy[0, 0], xy[kk, 1] - xy[0, 1])
+                        own = math.hypot(cand_xy[v, kk, 0] - cand_xy[v, 0, 0],
+                                         cand_xy[v, kk, 1] - cand_xy[v, 0, 1])
+                        if got > own + start_gain and _keeps_leader(
+                                v, xy.reshape((1, t, 2)), lead_of, done, xy_out, lc, lc_valid, frames, kk_re,
+                                d_hard, dt, heads0, trails, lengths, widths, d, pad, chunk, gap, clearance,
+                                tolerance)[0]:
+                            chosen = CHOSEN_FOLLOW
+                            f_xy, f_cen, f_rad, f_cor, f_lo, f_hi = xy, cen, rad, cor, lo, hi
+        if chosen == CHOSEN_NONE:
+            rows = _soft_rows(done, protected, v) if soft_on else no_rows
+            ok, xy, cen, rad, cor, lo, hi = follow_behind(
+                p_flat[pa:pb], s0s[v], c_flat[ca:cb], c_cum[ca:cb], env_s[ea:eb], env_v[ea:eb], v0[v],
+                v_lim[v], holds[v], cand_xy[v, 0, 0], cand_xy[v, 0, 1], box_on, entry_v, exit_v,
+                lengths[v], stop_line, box_free, dt, accel, decel, decel_max, widths[v] / 2 + gap,
+                aligned_cos, buffer, heads0[v], trails[v], widths[v], d, pad, chunk, c_cen, c_rad,
+                c_cor, c_lo, c_hi, c_glo, c_ghi, k, s_cen, s_rad, s_cor, s_lo, s_hi, s_glo, s_ghi,
+                rows, gap, clearance, tolerance, rounds)
+            if not ok or not _keeps_leader(v, xy.reshape((1, t, 2)), lead_of, done, xy_out, lc, lc_valid,
+                                           frames, kk_re, d_hard, dt, heads0, trails, lengths, widths, d, pad,
+                                           chunk, gap, clearance, tolerance)[0]:
+                return pos          # the ladder, a promotion or a profile that does not keep the leader
+            chosen = CHOSEN_FOLLOW
+            f_xy, f_cen, f_rad, f_cor, f_lo, f_hi = xy, cen, rad, cor, lo, hi
+        if chosen == CHOSEN_SAMPLE:
+            xy_out[v] = cand_xy[v]
+            c_cen[k] = a_cen[v]
+            c_rad[k] = a_rad[v]
+            c_cor[k] = a_cor[v]
+            c_lo[k] = a_lo[v]
+            c_hi[k] = a_hi[v]
+        else:
+            xy_out[v] = f_xy
+            c_cen[k] = f_cen[0]
+            c_rad[k] = f_rad[0]
+            c_cor[k] = f_cor[0]
+            c_lo[k] = f_lo[0]
+            c_hi[k] = f_hi[0]
+        for ax in range(2):
+            c_glo[k, ax] = c_lo[k, :, ax].min()
+            c_ghi[k, ax] = c_hi[k, :, ax].max()
+        source[v] = src_sample if chosen == CHOSEN_SAMPLE else src_follow
+        owner[k] = v
+        done[v] = True
+        lc_valid[v] = False        # its continuation as a leader is that of this commitment
+        is_sample[k] = chosen == CHOSEN_SAMPLE
+        pos += 1
+    return pos
+
+
+@njit(cache=True)
+def coarse_paths(flat, starts):
+    """Every reference path (stacked in ``flat``, rows ``starts[v]`` to ``starts[v + 1]``) at 2 m
+    for ``yielding.blocker_ceilings``' search (``fallback.resolve``'s ``coarse_frame``: every
+    other vertex of a path of more than 4, else the path) and its arc lengths (``arc_lengths``),
+    stacked alike: (points, arc lengths, starts)."""
+    n = starts.shape[0] - 1
+    c_starts = np.zeros(n + 1, dtype=np.int64)
+    for v in range(n):
+        p = starts[v + 1] - starts[v]
+        c_starts[v + 1] = c_starts[v] + ((p + 1) // 2 if p > 4 else p)
+    pts = np.empty((c_starts[n], 2))
+    cum = np.empty(c_starts[n])
+    for v in range(n):
+        a, p = starts[v], starts[v + 1] - starts[v]
+        step = 2 if p > 4 else 1
+        c = c_starts[v]
+        for i in range(c_starts[v + 1] - c):
+            pts[c + i, 0] = flat[a + i * step, 0]
+            pts[c + i, 1] = flat[a + i * step, 1]
+            cum[c + i] = 0.0 if i == 0 else cum[c + i - 1] + math.hypot(pts[c + i, 0] - pts[c + i - 1, 0],
+                                                                         pts[c + i, 1] - pts[c + i - 1, 1])
+    return pts, cum, c_starts
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) ``walk`` and ``coarse_paths`` on a two-vehicle walk."""
+    from planner_node import kernels
+
+    kernels.warm_up()
+    t, d, n = 8, 2, 2
+    xy = np.zeros((n, t, 2))
+    xy[1, :, 0] = 20.0 + np.arange(t)
+    path = np.stack([np.arange(30.0), np.zeros(30)], axis=1)
+    flat = np.concatenate([path, path])
+    starts = np.array([0, 30, 60], dtype=np.int64)
+    cum = np.concatenate([np.arange(30.0), np.arange(30.0)])
+    coarse = coarse_paths(flat, starts)
+    heads = np.zeros((n, t))
+    lengths, widths = np.full(n, 5.0), np.full(n, 1.8)
+    cen, rad, cor = kernels.body_disks(xy, heads, lengths, widths, d)
+    lo, hi = kernels.chunk_boxes(cen, rad + 0.8, 4)
+
+    def rows(m):
+        return (np.zeros((m, t, d, 2)), np.zeros(m), np.zeros((m, t, 4, 2)), np.zeros((m, 2, 2)),
+                np.zeros((m, 2, 2)), np.zeros((m, 2)), np.zeros((m, 2)))
+
+    none = np.zeros(n, dtype=np.bool_)
+    ints = np.zeros(n, dtype=np.int64)
+    walk(np.arange(n, dtype=np.int64), 0, 0, xy, (cen, rad, cor, lo, hi), none,
+         np.zeros((n, n), dtype=np.bool_), rows(n), ints - 1, none.copy(), xy.copy(), ints.copy(),
+         none.copy(), none.copy(), (flat, cum, starts), (cum.copy(), np.full(60, 13.9), starts), coarse,
+         np.zeros(n), np.full(n, 10.0), np.full(n, 13.9), np.full(n, np.inf), True, np.full(n, 50.0),
+         np.full(n, 70.0), lengths, widths, np.zeros(n), np.full(n, 3.0), rows(0), True,
+         np.arange(n, dtype=np.int64), np.array([-1, 0], dtype=np.int64), rows(n), none.copy(), ~none,
+         (3.0, 3.0, 0.1, 2.6, 4.5, 6.0, 0.7, 0.5, 1.6, 1.5, 0.02, 0.3, 8.0, 0.8), (d, 4, 5, 7, 4, 0, 2))

@@ -1,0 +1,125 @@
+"""The compiled walk (``walk_kernel.walk``) against the Python loop of ``fallback.resolve``: the
+same resolutions to the bit on queued and crossing traffic with every option of the walk on."""
+
+import numpy as np
+import pytest
+
+from planner_node import walk_kernel
+from planner_node.conflicts import FootprintModel, body_disks
+from planner_node.fallback import SOURCE_FOLLOW, SOURCE_SAMPLE, SOURCE_YIELD, FallbackProfiles, resolve
+from planner_node.yielding import FollowLimits
+
+T, DT = 64, 0.1
+TT = np.arange(T) * DT
+
+
+def _traffic(seed: int):
+    """Queues on an east-bound and a north-bound lane towards a junction at the origin, and one
+    west-bound vehicle, with samples that drive on at their speed (so queued followers run into
+    their leaders and crossing vehicles into each other), a few invalid, standing obstacles."""
+    rng = np.random.default_rng(seed)
+    starts, heads, v0, lanes = [], [], [], []
+    for lane, (direction, offset) in enumerate(((np.array([1.0, 0.0]), -1.6), (np.array([0.0, 1.0]), 1.6))):
+        along = -12.0 - rng.uniform(0.0, 4.0)
+        for _ in range(9):
+            normal = np.array([-direction[1], direction[0]])
+            starts.append(direction * along + normal * offset)
+            heads.append(np.arctan2(direction[1], direction[0]))
+            v0.append(rng.choice([0.0, rng.uniform(0.0, 12.0)]))
+            lanes.append(lane)
+            along -= 5.0 + rng.uniform(1.6, 9.0)
+    starts.append(np.array([40.0, 1.6]))
+    heads.append(np.pi)
+    v0.append(9.0)
+    lanes.append(2)
+    starts, heads, v0 = np.array(starts), np.array(heads), np.array(v0)
+    n = len(starts)
+    unit = np.stack([np.cos(heads), np.sin(heads)], axis=1)
+    speed = v0 * rng.uniform(0.6, 1.3, size=n)
+    cands = starts[:, None, :] + unit[:, None, :] * (speed[:, None] * TT[None, :])[..., None]
+    ref_paths = [starts[i] + unit[i] * np.arange(0.0, 160.0, 1.0)[:, None] for i in range(n)]
+    ok = rng.random(n) > 0.1
+    leader = np.full(n, -1)
+    for i in range(n):
+        same = [j for j in range(n) if lanes[j] == lanes[i] and j != i]
+        ahead = [j for j in same if (starts[j] - starts[i]) @ unit[i] > 0]
+        if ahead:
+            leader[i] = min(ahead, key=lambda j: (starts[j] - starts[i]) @ unit[i])
+    entry = np.array([max(-(s @ u) - 8.0, 0.0) for s, u in zip(starts, unit, strict=True)])
+    hold = np.where(rng.random(n) < 0.2, entry - 3.0, np.inf)
+    obstacle_xy = np.repeat(np.array([[[-3.0, -30.0]]]), T, axis=1)
+    obstacles = body_disks(obstacle_xy, np.full((1, T), np.pi / 2), np.array([5.0]), np.array([1.8]), 3)
+    paths = [c if k else r for c, k, r in zip(cands, ok, ref_paths, strict=True)]
+    return dict(candidates=cands, candidate_ok=ok, paths=paths,
+                v0_mps=v0, v_limit_mps=np.full(n, 13.89), heading0_rad=heads, length_m=np.full(n, 5.0),
+                width_m=np.full(n, 1.8), priority_order=rng.permutation(n), model=FootprintModel(), dt_s=DT,
+                profiles=FallbackProfiles(), obstacles=obstacles, ref_paths=ref_paths, follow=FollowLimits(),
+                entry_m=entry, exit_m=entry + 16.0, hold_m=hold, assist=rng.random(n) < 0.3, leader=leader)
+
+
+def _same(a, b) -> None:
+    assert np.array_equal(a.xy, b.xy)
+    assert np.array_equal(a.source, b.source)
+    assert np.array_equal(a.unresolved, b.unresolved)
+    assert a.promotions == b.promotions
+    assert np.array_equal(a.order, b.order)
+
+
+@pytest.mark.parametrize("slow_obstacle_mps", [np.inf, 2.0])
+def test_compiled_walk_resolves_as_the_python_loop(monkeypatch, slow_obstacle_mps):
+    calls = []
+    original = walk_kernel.walk
+
+    def counting(*args):
+        calls.append(args[1])
+        return original(*args)
+
+    monkeypatch.setattr(walk_kernel, "walk", counting)
+    sources = set()
+    for seed in range(6):
+        kw = _traffic(seed)
+        calls.clear()
+        compiled = resolve(**kw, slow_obstacle_mps=slow_obstacle_mps)
+        assert calls, "the compiled walk was not used"
+        n_calls = len(calls)
+        python = resolve(**kw, slow_obstacle_mps=slow_obstacle_mps, compiled_walk=False)
+        assert len(calls) == n_calls, "compiled_walk=False still called the compiled walk"
+        _same(compiled, python)
+        sources |= set(compiled.source.tolist())
+    # both branches of the kernel and the Python loop's ladder were walked
+    assert {SOURCE_SAMPLE, SOURCE_FOLLOW, SOURCE_YIELD} <= sources
+
+
+def test_compiled_walk_without_the_options():
+    kw = _traffic(3)
+    for drop in ("hold_m", "assist", "leader", "entry_m", "obstacles"):
+        changed = {**kw, drop: None}
+        _same(resolve(**changed), resolve(**changed, compiled_walk=False))
+
+
+def test_compiled_walk_hands_back_a_vehicle_it_cannot_settle(monkeypatch):
+    # a vehicle at 12 m/s 4 m behind a standing one cannot stop behind it: the standing vehicle
+    # (first in the order) is in the way of the mover's hardest stop whatever it does, so neither
+    # its sample nor car-following is clear and the compiled walk hands it to the Python loop (the
+    # ladder); the walk then resumes in the kernel
+    stops = []
+    original = walk_kernel.walk
+
+    def recording(*args):
+        stops.append(original(*args))
+        return stops[-1]
+
+    monkeypatch.setattr(walk_kernel, "walk", recording)
+    path = np.stack([np.arange(-60.0, 60.0, 1.0), np.zeros(120)], axis=1)
+    standing = np.repeat(np.array([[0.0, 0.0]]), T, axis=0)
+    mover = np.stack([-9.0 + 12.0 * TT, np.zeros(T)], axis=1)
+    kw = dict(candidates=np.stack([standing, mover]), candidate_ok=np.array([True, True]), paths=[path, path],
+              v0_mps=np.array([0.0, 12.0]), v_limit_mps=np.full(2, 13.89), heading0_rad=np.zeros(2),
+              length_m=np.full(2, 5.0), width_m=np.full(2, 1.8), priority_order=np.array([0, 1]),
+              model=FootprintModel(), dt_s=DT, profiles=FallbackProfiles(), ref_paths=[path, path],
+              follow=FollowLimits(), leader=np.array([-1, 0]))
+    compiled = resolve(**kw)
+    assert stops[0] == 0, "the kernel should hand the first vehicle back"
+    assert len(stops) >= 2
+    _same(compiled, resolve(**kw, compiled_walk=False))
+    assert compiled.source[0] == SOURCE_YIELD
