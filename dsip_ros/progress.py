@@ -60,6 +60,7 @@ SUMMARY_FIELDS = (
     ("abrupt decelerations", "abrupt_decelerations", "{}"),
     ("command rejections", "command_rejections_total", "{}"),
     ("lockstep misses", "lockstep_misses", "{}"),
+    ("late plan switches", "late_plan_switches", "{}"),
     ("planner queries", "planner_queries", "{}"),
     ("planner fallbacks", "fallbacks", "{}"),
     ("wall time", "wall_time_s", "{:.1f} s"),
@@ -69,9 +70,15 @@ SUMMARY_FIELDS = (
 
 def summary_rows(metrics: Mapping) -> list[tuple[str, str]]:
     flat = dict(metrics)
+    realtime = flat.get("sync") == "realtime"
     lockstep = flat.get("lockstep")
-    if isinstance(lockstep, Mapping):
+    # in realtime nothing waits: a plan "missing" at its states' step is the normal case there (it
+    # starts lead_steps later), and what counts is whether executors got it before its start
+    if isinstance(lockstep, Mapping) and not realtime:
         flat["lockstep_misses"] = lockstep.get("host_misses_total", 0) + lockstep.get("plan_misses", 0)
+    executors = flat.get("executors")
+    if isinstance(executors, Mapping) and realtime:
+        flat["late_plan_switches"] = executors.get("late_switches")
     rows = []
     for label, key, fmt in SUMMARY_FIELDS:
         if key not in flat or flat[key] is None:

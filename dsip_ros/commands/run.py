@@ -240,6 +240,8 @@ def launch(cfg: RunConfig, *, planner_argv: tuple[str, ...] | None = None) -> Ru
     _RSS_SAMPLES.clear()
     for stale in ("metrics.json", "timeseries.csv", "planner.json"):   # never report a previous run
         (cfg.out_dir / stale).unlink(missing_ok=True)
+    for stale_host in cfg.out_dir.glob("executor_host_*.json"):
+        stale_host.unlink()
     from dsip_ros.provenance import source_revision
 
     run_config = {**cfg.to_json_dict(), "source_revision": source_revision()}
@@ -316,6 +318,9 @@ def launch(cfg: RunConfig, *, planner_argv: tuple[str, ...] | None = None) -> Ru
             f"the bridge finished but wrote no {cfg.out_dir}/metrics.json (see {cfg.out_dir}/logs)"
         )
     metrics["peak_rss_mb_all_children"] = peak_rss
+    executors = executor_totals(sorted(cfg.out_dir.glob("executor_host_*.json")))
+    if executors is not None:
+        metrics["executors"] = executors
     planner_json = cfg.out_dir / "planner.json"
     if planner_json.exists():
         try:
@@ -367,6 +372,35 @@ def _stop_everything(sup) -> None:
     middle = [c for c in sup.children if c.name not in ("bridge", "recorder")]
     last = [c for c in sup.children if c.name == "recorder"]
     sup.stop_all(order=[*first, *middle, *last])
+
+
+EXECUTOR_COUNTERS = ("steps_answered", "commands", "trajectory_commands", "plans_received",
+                     "trajectories_rejected", "trajectories_withdrawn", "late_switches",
+                     "plan_waits_timed_out", "steps_skipped", "bad_messages")
+
+
+def executor_totals(paths: list[Path]) -> dict | None:
+    """The executor hosts' counters (``executor_host_N.json``) added up, with their fallbacks by
+    reason, as ``metrics.json``'s ``executors``; None without any such file. A file that cannot
+    be read is named in ``unreadable`` (its counters are then missing from the sums)."""
+    if not paths:
+        return None
+    out: dict = {"hosts": len(paths), **{key: 0 for key in EXECUTOR_COUNTERS}, "fallbacks": {},
+                 "unreadable": []}
+    for path in paths:
+        try:
+            host = json.loads(path.read_text())
+            counts = {key: int(host.get(key, 0)) for key in EXECUTOR_COUNTERS}
+            fallbacks = {str(k): int(v) for k, v in dict(host.get("fallbacks", {})).items()}
+        except (OSError, ValueError, TypeError, AttributeError):
+            out["unreadable"].append(path.name)
+            continue
+        for key, value in counts.items():
+            out[key] += value
+        for reason, value in fallbacks.items():
+            out["fallbacks"][reason] = out["fallbacks"].get(reason, 0) + value
+    out["fallbacks"] = dict(sorted(out["fallbacks"].items()))
+    return out
 
 
 def _read_metrics(out_dir: Path) -> dict:

@@ -105,6 +105,30 @@ def test_progress_lines_and_summary() -> None:
                            "lockstep": {"host_misses_total": 2, "plan_misses": 1}})
     assert "12.35 s" in table and "fixed-time" in table
     assert any("lockstep misses" in line and line.rstrip("| ").endswith("3") for line in table.splitlines())
+    assert "late plan switches" not in table
+    # in realtime nothing waits for a plan: the table shows the executors' late switches instead
+    realtime = summary_table({"controller": "dsip", "sync": "realtime",
+                              "lockstep": {"host_misses_total": 0, "plan_misses": 114},
+                              "executors": {"late_switches": 7}})
+    assert "lockstep misses" not in realtime
+    late = [line for line in realtime.splitlines() if "late plan switches" in line]
+    assert len(late) == 1 and late[0].rstrip("| ").endswith("7")
+
+
+def test_executor_totals_add_up_the_hosts_and_name_an_unreadable_one(tmp_path: Path) -> None:
+    import json
+
+    from dsip_ros.commands.run import executor_totals
+
+    assert executor_totals([]) is None
+    for i, (late, fallbacks) in enumerate([(2, {"no_trajectory": 5}), (3, {"no_trajectory": 1, "stale": 4})]):
+        (tmp_path / f"executor_host_{i}.json").write_text(json.dumps(
+            {"late_switches": late, "trajectory_commands": 10, "fallbacks": fallbacks}))
+    (tmp_path / "executor_host_2.json").write_text("{not json")
+    got = executor_totals(sorted(tmp_path.glob("executor_host_*.json")))
+    assert got["hosts"] == 3 and got["unreadable"] == ["executor_host_2.json"]
+    assert got["late_switches"] == 5 and got["trajectory_commands"] == 20 and got["steps_skipped"] == 0
+    assert got["fallbacks"] == {"no_trajectory": 6, "stale": 4}
 
 
 def test_run_refuses_missing_components_with_a_clear_message(monkeypatch, tmp_path: Path) -> None:

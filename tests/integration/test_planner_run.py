@@ -85,3 +85,7 @@ def test_dsip_in_realtime_plans_ahead_and_switches_plans_without_jumps(
     assert json.loads((cfg.out_dir / "run_config.json").read_text())["planner_params"] == {"lead_steps": 4}
     host = json.loads((cfg.out_dir / "executor_host_0.json").read_text())
     assert host["trajectory_commands"] > 0 and "late_switches" in host
+    # metrics.json adds the hosts' counters up (the summary table shows late switches from them)
+    assert m["executors"]["hosts"] == 1 and m["executors"]["unreadable"] == []
+    assert m["executors"]["late_switches"] == host["late_switches"]
+    assert m["executors"]["fallbacks"] == host["fallbacks"]
