@@ -26,6 +26,24 @@ RUN_OWNED_PLANNER_PARAMS = ("out_dir", "use_sim_time")   # what dsip run gives t
 # (planner_node/lead.py); lockstep needs none (the simulation waits for the plan)
 REALTIME_LEAD_STEPS = 4
 STEP_LENGTH_S = 0.1
+# realtime: a plan must reach the executors before it starts, lead_steps steps after the states it
+# comes from, i.e. lead_steps * STEP_LENGTH_S / rtf wall seconds; the states' age when the
+# planner reads them (up to a step), their transport and the plan's take the rest of that. So
+# dsip run ends the query's CBS search (query_deadline_s) this long before the plan's start, and
+# never later than the planner's own deadline (8-lane MaxD, RTF 1, session 24: with the planner's
+# 0.35 s most plans came after their start; with 0.25 s none did)
+REALTIME_PLAN_MARGIN_S = 0.15
+PLANNER_QUERY_DEADLINE_S = 0.35          # PlannerConfig.query_deadline_s's default (tested equal)
+MIN_QUERY_DEADLINE_S = 0.05
+
+
+def realtime_query_deadline_s(lead_steps: int, realtime_factor: float) -> float:
+    """The ``query_deadline_s`` dsip run gives the planner in realtime (``REALTIME_PLAN_MARGIN_S``):
+    at RTF 1 and a lead of 4 steps 0.25 s; at RTF 0.5 the planner's own 0.35 s; never below
+    ``MIN_QUERY_DEADLINE_S`` (the deadline only shortens CBS: the walk always runs)."""
+    wall_lead_s = lead_steps * STEP_LENGTH_S / realtime_factor
+    left_s = wall_lead_s - REALTIME_PLAN_MARGIN_S
+    return round(min(PLANNER_QUERY_DEADLINE_S, max(MIN_QUERY_DEADLINE_S, left_s)), 3)
 
 
 def _choice(name: str, value: Any, allowed: tuple | dict) -> None:
@@ -197,10 +215,14 @@ class RunConfig:
 
     def planner_param_values(self) -> dict[str, Any]:
         """The planner parameters of this run: ``planner_params``, and in realtime ``lead_steps``
-        = ``REALTIME_LEAD_STEPS`` unless they set it."""
+        = ``REALTIME_LEAD_STEPS`` and ``query_deadline_s`` = ``realtime_query_deadline_s`` unless
+        they set them."""
         values = dict(self.planner_params)
         if self.sync == "realtime" and self.scenario.planner_driven:
             values.setdefault("lead_steps", REALTIME_LEAD_STEPS)
+            lead = values["lead_steps"]
+            if isinstance(lead, int) and not isinstance(lead, bool):
+                values.setdefault("query_deadline_s", realtime_query_deadline_s(lead, self.realtime_factor))
         return values
 
     @property

@@ -114,6 +114,29 @@ def test_ros_param_args_quote_strings_ros_would_read_as_numbers_and_refuse_quote
         c.ros_param_args({"out_dir": "/tmp/it's"})
 
 
+def test_realtime_gives_the_planner_a_lead_and_a_deadline_that_leaves_time_for_transport() -> None:
+    from planner_node.config import PlannerConfig
+
+    assert PlannerConfig().query_deadline_s == c.PLANNER_QUERY_DEADLINE_S
+    assert c.realtime_query_deadline_s(4, 1.0) == 0.25          # 0.4 s of lead less the margin
+    assert c.realtime_query_deadline_s(4, 0.5) == 0.35          # never later than the planner's own
+    assert c.realtime_query_deadline_s(4, 4.0) == c.MIN_QUERY_DEADLINE_S
+    assert c.realtime_query_deadline_s(8, 1.0) == 0.35
+    dsip = c.ScenarioChoice(controller="dsip")
+    rt = c.RunConfig(scenario=dsip, out_dir=Path("o"), sync="realtime")
+    assert rt.planner_param_values() == {"lead_steps": 4, "query_deadline_s": 0.25}
+    slow = c.RunConfig(scenario=dsip, out_dir=Path("o"), sync="realtime", realtime_factor=0.8)
+    assert slow.planner_param_values()["query_deadline_s"] == 0.35
+    # what the user sets wins, and the deadline follows the user's lead
+    mine = c.RunConfig(scenario=dsip, out_dir=Path("o"), sync="realtime",
+                       planner_params=(("lead_steps", 2), ("use_cbs", False)))
+    assert mine.planner_param_values() == {"lead_steps": 2, "use_cbs": False, "query_deadline_s": 0.05}
+    given = c.RunConfig(scenario=dsip, out_dir=Path("o"), sync="realtime",
+                        planner_params=(("query_deadline_s", 0.3),))
+    assert given.planner_param_values() == {"query_deadline_s": 0.3, "lead_steps": 4}
+    assert c.RunConfig(scenario=dsip, out_dir=Path("o")).planner_param_values() == {}
+
+
 def test_run_config_planner_params_are_checked() -> None:
     dsip = c.ScenarioChoice(controller="dsip")
     run = c.RunConfig(scenario=dsip, out_dir=Path("o"), planner_params=(("use_cbs", False),))

@@ -82,7 +82,9 @@ def test_dsip_in_realtime_plans_ahead_and_switches_plans_without_jumps(
     planner = m["planner"]
     assert planner["lead_steps"] == 4 and planner["failed_queries"] == 0
     assert planner["lead_predicted_on_plan"] > planner["lead_predicted_straight"] > 0
-    assert json.loads((cfg.out_dir / "run_config.json").read_text())["planner_params"] == {"lead_steps": 4}
+    recorded = json.loads((cfg.out_dir / "run_config.json").read_text())["planner_params"]
+    assert recorded == {"lead_steps": 4, "query_deadline_s": 0.25}
+    assert planner["query_deadline_s"] == 0.25
     host = json.loads((cfg.out_dir / "executor_host_0.json").read_text())
     assert host["trajectory_commands"] > 0 and "late_switches" in host
     # metrics.json adds the hosts' counters up (the summary table shows late switches from them)
