@@ -155,26 +155,9 @@ def walk(order, pos, n_obs, cand_xy, cand, sample_barred, pair, store, owner, is
                                       clearance, tolerance)[0]
             if clear:
                 chosen = CHOSEN_SAMPLE
-                if assist[v]:
-                    rows = _soft_rows(done, protected, v) if soft_on else no_rows
-                    ok, xy, cen, rad, cor, lo, hi = follow_behind(
-                        p_flat[pa:pb], s0s[v], c_flat[ca:cb], c_cum[ca:cb], env_s[ea:eb], env_v[ea:eb], v0[v],
-                        v_lim[v], holds[v], cand_xy[v, 0, 0], cand_xy[v, 0, 1], box_on, entry_v, exit_v,
-                        lengths[v], stop_line, box_free, dt, accel, decel, decel_max, widths[v] / 2 + gap,
-                        aligned_cos, buffer, heads0[v], trails[v], widths[v], d, pad, chunk, c_cen, c_rad,
-                        c_cor, c_lo, c_hi, c_glo, c_ghi, k, s_cen, s_rad, s_cor, s_lo, s_hi, s_glo, s_ghi,
-                        rows, gap, clearance, tolerance, rounds)
-                    if ok:
-                        got = math.hypot(xy[kk, 0] - xy[0, 0], xy[kk, 1] - xy[0, 1])
-                        own = math.hypot(cand_xy[v, kk, 0] - cand_xy[v, 0, 0],
-                                         cand_xy[v, kk, 1] - cand_xy[v, 0, 1])
-                        if got > own + start_gain and _keeps_leader(
-                                v, xy.reshape((1, t, 2)), lead_of, done, xy_out, lc, lc_valid, frames, kk_re,
-                                d_hard, dt, heads0, trails, lengths, widths, d, pad, chunk, gap, clearance,
-                                tolerance)[0]:
-                            chosen = CHOSEN_FOLLOW
-                            f_xy, f_cen, f_rad, f_cor, f_lo, f_hi = xy, cen, rad, cor, lo, hi
-        if chosen == CHOSEN_NONE:
+        # the car-following profile: instead of a sample that is not clear, or against a clear one
+        # of a vehicle the start assist is for (taken when it gets farther in the first second)
+        if chosen == CHOSEN_NONE or assist[v]:
             rows = _soft_rows(done, protected, v) if soft_on else no_rows
             ok, xy, cen, rad, cor, lo, hi = follow_behind(
                 p_flat[pa:pb], s0s[v], c_flat[ca:cb], c_cum[ca:cb], env_s[ea:eb], env_v[ea:eb], v0[v],
@@ -183,12 +166,24 @@ def walk(order, pos, n_obs, cand_xy, cand, sample_barred, pair, store, owner, is
                 aligned_cos, buffer, heads0[v], trails[v], widths[v], d, pad, chunk, c_cen, c_rad,
                 c_cor, c_lo, c_hi, c_glo, c_ghi, k, s_cen, s_rad, s_cor, s_lo, s_hi, s_glo, s_ghi,
                 rows, gap, clearance, tolerance, rounds)
-            if not ok or not _keeps_leader(v, xy.reshape((1, t, 2)), lead_of, done, xy_out, lc, lc_valid,
-                                           frames, kk_re, d_hard, dt, heads0, trails, lengths, widths, d, pad,
-                                           chunk, gap, clearance, tolerance)[0]:
+            if chosen == CHOSEN_SAMPLE:
+                take = False
+                if ok:
+                    got = math.hypot(xy[kk, 0] - xy[0, 0], xy[kk, 1] - xy[0, 1])
+                    own = math.hypot(cand_xy[v, kk, 0] - cand_xy[v, 0, 0],
+                                     cand_xy[v, kk, 1] - cand_xy[v, 0, 1])
+                    take = got > own + start_gain
+            else:
+                take = ok
+            if take:
+                take = _keeps_leader(v, xy.reshape((1, t, 2)), lead_of, done, xy_out, lc, lc_valid, frames,
+                                     kk_re, d_hard, dt, heads0, trails, lengths, widths, d, pad, chunk, gap,
+                                     clearance, tolerance)[0]
+            if take:
+                chosen = CHOSEN_FOLLOW
+                f_xy, f_cen, f_rad, f_cor, f_lo, f_hi = xy, cen, rad, cor, lo, hi
+            elif chosen == CHOSEN_NONE:
                 return pos          # the ladder, a promotion or a profile that does not keep the leader
-            chosen = CHOSEN_FOLLOW
-            f_xy, f_cen, f_rad, f_cor, f_lo, f_hi = xy, cen, rad, cor, lo, hi
         if chosen == CHOSEN_SAMPLE:
             xy_out[v] = cand_xy[v]
             c_cen[k] = a_cen[v]
