@@ -14,23 +14,44 @@ has it at k + L, with its heading and speed there; the plan's trajectories start
 executors switch to them then (``vehicle_agents.executor``), at the very point the previous
 trajectory reaches. Every vehicle then moves along one verified plan at a time and, when plans
 arrive within L steps, without a jump. A vehicle that is not on a trajectory (SUMO drove it: new,
-released, or a fallback to SUMO) is predicted straight on with SUMO's last acceleration; it
+released, or a fallback to SUMO) is predicted straight on as SUMO's car-following drives it; it
 reaches the plan's start point only as far as SUMO drives it so, and where it does not, its
 first planned step makes up the difference (a jump the metrics see).
+
+How SUMO drives it: Krauss, with SUMO's defaults (as the seed asks): each step a driver speeds
+up by up to ``SUMO_ACCEL_MPS2`` dt, to at most the lane's limit and its safe speed behind the
+vehicle ahead on its lane (``handover.krauss_safe_speed_mps`` with tau 1 s and minGap 2.5 m), and
+then dawdles, slowing by a random share of sigma x accel x dt (sigma 0.5: 0 to 0.13 m/s a step).
+A vehicle SUMO has driven since it entered (no plan has had it yet) whose last acceleration is
+within that dawdle of driving on is predicted so, with the dawdle's mean taken off every step and
+its leader where that leader will be (on its plan, or straight on); the others keep their last
+acceleration (predicted so for every vehicle SUMO drives until session 24; predicting the
+vehicles SUMO drives again after a plan, in queues, by Krauss too left 5 and 7 vehicles
+unresolved in two 90 s realtime runs at 8-lane MaxD, against 0-1 in five). Keeping the last acceleration
+for every vehicle (session 23) extrapolated one step's dawdle over the whole lead: the first
+plan of a new vehicle then started 0.1-0.25 m off, and its first step on it was a speed jump of
+1-2.5 m/s (session 24: all the abrupt decelerations of a realtime run at 4-lane MedD; lockstep
+has none).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Set as AbstractSet
 from dataclasses import dataclass
 
 from dsip_ros import types as t
+from planner_node.handover import SUMO_DECEL_MPS2, krauss_safe_speed_mps
 
 ON_PLAN_TOL_M = 0.5     # a vehicle this close to its trajectory's point at the states' time follows it
 SUMO_ACCEL_MPS2 = 2.6           # SUMO's default passenger car: accel ...
 SUMO_EMERGENCY_DECEL_MPS2 = 9.0  # ... and emergency deceleration
+SUMO_SIGMA = 0.5                 # ... and Krauss driver imperfection (dawdling) ...
+SUMO_VTYPE_TAU_S = 1.0           # ... and the scenario's vType's tau and minGap (SUMO's defaults)
+SUMO_VTYPE_MIN_GAP_M = 2.5
+LEADER_LATERAL_M = 1.0           # the vehicle ahead on the lane: within this of the heading line
 
 
 @dataclass(frozen=True)
@@ -69,18 +90,50 @@ def _at(state: t.VehicleState, traj: t.Trajectory | None, time_s: float, lead_st
                                speed_mps=speed)
 
 
-def _straight_on(state: t.VehicleState, lead_steps: int, step_s: float) -> t.VehicleState:
-    """Straight along the heading, keeping SUMO's last acceleration (bounded to what SUMO's
-    passenger cars do), stepped as SUMO steps (Euler: each step moves by the speed at its end)."""
+def _straight_on(state: t.VehicleState, lead_steps: int, step_s: float, limit_mps: float = math.inf,
+                 leader: Callable[[int], tuple[float, float, float]] | None = None,
+                 leader_length_m: float = 0.0) -> t.VehicleState:
+    """Straight along the heading as SUMO drives it (see the module docstring): when its last
+    acceleration is within one step's dawdle of driving on (and a limit is known), Krauss's
+    expected speed under ``limit_mps`` and behind ``leader`` (step j -> its front bumper x, y and
+    speed at the start of step j; None: nothing ahead), else keeping that acceleration (bounded
+    to what SUMO's passenger cars do); stepped as SUMO steps (each step moves by the speed at its end)."""
     if not state.is_finite():
         return state
     a = min(max(state.accel_mps2, -SUMO_EMERGENCY_DECEL_MPS2), SUMO_ACCEL_MPS2)
     v, d = max(state.speed_mps, 0.0), 0.0
-    for _ in range(lead_steps):
-        v = max(v + a * step_s, 0.0)
+    ux, uy = math.cos(state.heading_rad), math.sin(state.heading_rad)
+    dawdle_mps = SUMO_SIGMA * SUMO_ACCEL_MPS2 * step_s        # the most a driver dawdles in a step
+    krauss = math.isfinite(limit_mps) and a >= -dawdle_mps / step_s - 1e-9 and v <= limit_mps
+    for j in range(lead_steps):
+        if krauss:
+            v_next = min(v + SUMO_ACCEL_MPS2 * step_s, limit_mps)
+            if leader is not None:
+                lx, ly, lv = leader(j)
+                gap = (lx - state.x_m) * ux + (ly - state.y_m) * uy - d - leader_length_m
+                v_next = min(v_next, krauss_safe_speed_mps(gap, lv, SUMO_VTYPE_TAU_S, SUMO_DECEL_MPS2,
+                                                            SUMO_VTYPE_MIN_GAP_M))
+            v = max(v_next - dawdle_mps / 2, v - SUMO_EMERGENCY_DECEL_MPS2 * step_s, 0.0)
+        else:
+            v = max(v + a * step_s, 0.0)
         d += v * step_s
     return dataclasses.replace(state, x_m=state.x_m + d * math.cos(state.heading_rad),
                                y_m=state.y_m + d * math.sin(state.heading_rad), speed_mps=v)
+
+
+def _leader(st: t.VehicleState, lane: Sequence[t.VehicleState]) -> t.VehicleState | None:
+    """The nearest vehicle of ``lane`` ahead of ``st`` along its heading, within
+    ``LEADER_LATERAL_M`` of that line; None when there is none."""
+    ux, uy = math.cos(st.heading_rad), math.sin(st.heading_rad)
+    best, best_ahead = None, math.inf
+    for other in lane:
+        if other.id == st.id or not other.is_finite():
+            continue
+        dx, dy = other.x_m - st.x_m, other.y_m - st.y_m
+        ahead = dx * ux + dy * uy
+        if 0.0 < ahead < best_ahead and abs(dy * ux - dx * uy) <= LEADER_LATERAL_M:
+            best, best_ahead = other, ahead
+    return best
 
 
 def _in_effect(history: Sequence[tuple[float, Mapping[str, t.Trajectory]]], vid: str,
@@ -94,13 +147,18 @@ def _in_effect(history: Sequence[tuple[float, Mapping[str, t.Trajectory]]], vid:
 
 
 def predict_at_start(snapshot: t.StateSnapshot, history: Sequence[tuple[float, Mapping[str, t.Trajectory]]],
-                     lead_steps: int, step_s: float, on_plan_tol_m: float = ON_PLAN_TOL_M) -> LeadPrediction:
+                     lead_steps: int, step_s: float, on_plan_tol_m: float = ON_PLAN_TOL_M,
+                     lane_limits_mps: Mapping[str, float] | None = None,
+                     never_planned: AbstractSet[str] = frozenset()) -> LeadPrediction:
     """Every vehicle of ``snapshot`` ``lead_steps`` steps of ``step_s`` later (see the module
     docstring). ``history``: the published plans, oldest first, as (start time, trajectories by
     vehicle id). A vehicle that is on the trajectory it follows now (within ``on_plan_tol_m``) is
     placed where the trajectory it will follow then has it (with a lead of more than one planning
     period, a plan not started yet takes over on the way, at the point the current one reaches);
-    the others go straight on. ``lead_steps`` 0 returns the snapshot as it is."""
+    the others go straight on: those in ``never_planned`` as SUMO's Krauss drives them, under
+    their lane's limit from ``lane_limits_mps`` (lane id -> m/s; a lane not in it: their last
+    acceleration) and behind their leader, the rest at their last acceleration. ``lead_steps`` 0
+    returns the snapshot as it is."""
     if lead_steps < 0:
         raise ValueError(f"lead_steps must be >= 0, got {lead_steps}")
     if not (math.isfinite(step_s) and step_s > 0):
@@ -109,16 +167,44 @@ def predict_at_start(snapshot: t.StateSnapshot, history: Sequence[tuple[float, M
         return LeadPrediction(snapshot)
     ahead_s = lead_steps * step_s
     t0, t1 = snapshot.time_s, snapshot.time_s + ahead_s
+    following = {st.id for st in snapshot.vehicles
+                 if _at(st, _in_effect(history, st.id, t0), t0, 0, on_plan_tol_m) is not None}
+    by_lane: dict[str, list[t.VehicleState]] = {}
+    for st in snapshot.vehicles:
+        by_lane.setdefault(st.lane_id, []).append(st)
+
+    def track(st: t.VehicleState) -> Callable[[int], tuple[float, float, float]]:
+        """Where ``st`` is at the start of step j: on the plans it follows, else straight on at
+        its speed and acceleration (a leader's own leader is not looked at)."""
+        def at(j: int) -> tuple[float, float, float]:
+            if j == 0:
+                return st.x_m, st.y_m, max(st.speed_mps, 0.0)
+            if st.id in following:
+                time_s = t0 + j * step_s
+                traj = _in_effect(history, st.id, time_s)
+                there = _at(st, traj, time_s, 0, math.inf) if traj is not None else None
+                if there is not None:
+                    return there.x_m, there.y_m, there.speed_mps
+            there = _straight_on(st, j, step_s)
+            return there.x_m, there.y_m, there.speed_mps
+        return at
+
     on_plan, straight, out = [], [], []
     for st in snapshot.vehicles:
         moved = None
-        if _at(st, _in_effect(history, st.id, t0), t0, 0, on_plan_tol_m) is not None:
+        if st.id in following:
             later = _in_effect(history, st.id, t1)
             moved = _at(st, later, t1, 0, math.inf) if later is not None else None
         if moved is not None:
             on_plan.append(st.id)
         else:
-            moved = _straight_on(st, lead_steps, step_s)
+            if st.id in never_planned and lane_limits_mps is not None:
+                limit = lane_limits_mps.get(st.lane_id, math.inf)
+                ahead = _leader(st, by_lane.get(st.lane_id, ()))
+                moved = _straight_on(st, lead_steps, step_s, limit, None if ahead is None else track(ahead),
+                                     0.0 if ahead is None else ahead.length_m)
+            else:
+                moved = _straight_on(st, lead_steps, step_s)
             straight.append(st.id)
         out.append(moved)
     return LeadPrediction(

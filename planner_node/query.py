@@ -227,6 +227,10 @@ class Planner:
         self.low_level = low_level
         self.clock = clock
         self.index: MapIndex | None = None
+        self._lane_limits: dict[str, float] = {}
+        # lead_steps: the vehicles in the states that some published plan had (the others SUMO has
+        # driven since they entered: planner_node/lead.py predicts them as SUMO drives)
+        self._ever_planned: frozenset[str] | set[str] = frozenset()
         self._prev: dict[str, tuple[float, np.ndarray]] = {}    # id -> (start time, (T, 2) points)
         # the last plans, oldest first: (start time, trajectories by id), what the executors follow
         self._published: collections.deque[tuple[float, dict[str, t.Trajectory]]] = collections.deque(
@@ -272,6 +276,8 @@ class Planner:
 
     def set_map(self, imap: t.IntersectionMap) -> None:
         self.index = MapIndex(imap)
+        # each lane's limit: where lead_steps predicts a vehicle SUMO drives freely (planner_node/lead.py)
+        self._lane_limits = {lid: float(ln.speed_limit_mps) for lid, ln in self.index.lanes.items()}
         self._reservations = None
         if self.config.reservation:
             table = ZoneTable(self.index, self.config.reservation_settings())
@@ -382,7 +388,10 @@ class Planner:
         snapshot = self._displacement_speeds(snapshot)
         # lead_steps > 0 (realtime): plan from where every vehicle will be when the plan takes
         # effect (planner_node/lead.py); the checks are made on the measured states
-        lead = predict_at_start(snapshot, self._published, cfg.lead_steps, cfg.time_step_s)
+        lead = predict_at_start(snapshot, self._published, cfg.lead_steps, cfg.time_step_s,
+                                lane_limits_mps=self._lane_limits,
+                                never_planned=frozenset(st.id for st in snapshot.vehicles
+                                                        if st.id not in self._ever_planned))
         ahead = {st.id: st for st in lead.snapshot.vehicles} if cfg.lead_steps else None
         confirmed = confirm(snapshot, self.index, cfg.confirmation(), released_before=self._released,
                             planned_from=ahead)
@@ -589,6 +598,8 @@ class Planner:
         self._prev = prev      # departed vehicles and fallbacks drop out here
         if cfg.lead_steps:      # only a planner that plans ahead predicts along its published plans
             self._published.append((snapshot.time_s, {tr.vehicle_id: tr for tr in trajs}))
+            present = {st.id for st in snapshot.vehicles}
+            self._ever_planned = (self._ever_planned | {tr.vehicle_id for tr in trajs}) & present
         fallback_ids = tuple(task.state.id for b, task in enumerate(tasks) if source[b] != fb.SOURCE_SAMPLE)
         follow_count = int(np.count_nonzero(np.asarray(source) == fb.SOURCE_FOLLOW))
         self.fallbacks_total += len(fallback_ids)

@@ -64,10 +64,13 @@ def test_dsip_in_realtime_plans_ahead_and_switches_plans_without_jumps(
     the vehicles by the distance between two plans. Now the planner plans from where the vehicles
     will be one period on (lead_steps, which dsip run sets in realtime) and the executors switch
     at that time. With the shipped prior, this run (40 s, seed 1, dev box) gave 0 gap violations
-    and 33 abrupt decelerations, 32 of them SUMO's own emergency braking of vehicles it drives
-    before their first plan; with lead_steps 0 it gave 312-332 abrupt decelerations and a gap of
-    1.33 m, and 60 s at seed 0 gave 2298 commands rejected as impossible jumps and 663 gap
-    violations. The bound of 100 sits between the two by a factor of 3 either way."""
+    and 1 abrupt deceleration. Before session 24 it gave 33: the vehicles SUMO drives until their
+    first plan were predicted with their last acceleration (one step's random dawdle extrapolated
+    over the lead), and their first planned step was a speed jump; now they are predicted as
+    SUMO's Krauss drives them (planner_node/lead.py). With lead_steps 0 it gave 312-332 abrupt
+    decelerations and a gap of 1.33 m, and 60 s at seed 0 gave 2298 commands rejected as
+    impossible jumps and 663 gap violations. The bound of 10 sits 3 times below the old
+    predictor's 33 and well above this run's 1 (0 in 60 s at seed 0)."""
     import json
 
     tmp_path = tmp_path_factory.mktemp("planner_realtime")
@@ -78,7 +81,7 @@ def test_dsip_in_realtime_plans_ahead_and_switches_plans_without_jumps(
     assert m["completed"] is True and m["vehicles_departed"] > 50
     assert m["command_rejections_total"] == 0, m["command_rejections"]
     assert m["gap_violations"] == 0, m["min_gap_m"]
-    assert m["abrupt_decelerations"] < 100, m["abrupt_deceleration_events"][:20]
+    assert m["abrupt_decelerations"] < 10, m["abrupt_deceleration_events"][:20]
     planner = m["planner"]
     assert planner["lead_steps"] == 4 and planner["failed_queries"] == 0
     assert planner["lead_predicted_on_plan"] > planner["lead_predicted_straight"] > 0

@@ -48,13 +48,65 @@ def test_a_vehicle_off_or_past_its_trajectory_or_without_one_goes_straight_on_wi
         predict_at_start(snap, published, -1, 0.1)
 
 
+def test_a_vehicle_sumo_drives_freely_is_predicted_at_krauss_expected_speed_not_its_last_dawdle():
+    # session 24: a new vehicle at the limit whose last step was a dawdle (-1.13 m/s^2) was
+    # predicted 0.12 m short, and its first planned step was a jump
+    dawdled = dataclasses.replace(west("a", -193.52, speed=13.78), accel_mps2=-1.13)
+    below = dataclasses.replace(west("b", -100.0, speed=10.02), accel_mps2=-0.68)
+    braking = dataclasses.replace(west("c", -60.0, speed=10.0), accel_mps2=-4.0)
+    elsewhere = dataclasses.replace(west("d", -20.0, speed=10.0), accel_mps2=-1.0, lane_id="unknown")
+    snap = snapshot(dawdled, below, braking, elsewhere, step=44)
+    limits = {dawdled.lane_id: 13.89}
+    new = frozenset("abcd")                      # SUMO has driven them since they entered
+    a, b, c, d = predict_at_start(snap, [], 4, 0.1, lane_limits_mps=limits,
+                                  never_planned=new).snapshot.vehicles
+    # free at the limit: 13.89 - 0.065 every step (SUMO then drove it 1.38 m a step)
+    assert a.speed_mps == pytest.approx(13.825) and a.x_m == pytest.approx(-193.52 + 4 * 1.3825)
+    # free below it: +0.26 less 0.065 a step
+    assert b.speed_mps == pytest.approx(10.02 + 4 * 0.195)
+    assert b.x_m == pytest.approx(-100.0 + 0.1 * sum(10.02 + 0.195 * j for j in (1, 2, 3, 4)))
+    # braking harder than any dawdle: its own deceleration, as without limits
+    assert c.speed_mps == pytest.approx(8.4)
+    # a lane without a known limit: its last acceleration
+    assert d.speed_mps == pytest.approx(9.6)
+    old = predict_at_start(snap, [], 4, 0.1).snapshot.vehicles[0]
+    assert old.speed_mps == pytest.approx(13.78 - 4 * 0.113)
+    # a vehicle a plan has had (SUMO drives it again, in a queue say) keeps its last acceleration
+    again = predict_at_start(snap, [], 4, 0.1, lane_limits_mps=limits, never_planned=frozenset("bcd"))
+    assert again.snapshot.vehicles[0].speed_mps == pytest.approx(13.78 - 4 * 0.113)
+
+
+def test_a_vehicle_sumo_drives_behind_a_leader_is_held_back_by_it():
+    # inserted behind a slower vehicle (session 24: NS.1 entered at 10.2 m/s behind a planned
+    # one and did not speed up; predicted free, its first plan started 0.24 m ahead of it)
+    follower = west("f", -40.0, speed=10.0)
+    standing = west("s", -30.0, speed=0.0)                          # 5 m gap bumper to bumper
+    beside = dataclasses.replace(west("b", -35.0, speed=0.0), lane_id="other")
+    limits = {follower.lane_id: 13.89}
+    new = frozenset({"f"})
+    (f_alone,) = predict_at_start(snapshot(follower, step=4), [], 4, 0.1, lane_limits_mps=limits,
+                                  never_planned=new).snapshot.vehicles
+    f, s, _ = predict_at_start(snapshot(follower, standing, beside, step=4), [], 4, 0.1,
+                               lane_limits_mps=limits, never_planned=new).snapshot.vehicles
+    assert f_alone.speed_mps > 10.0                                  # free: speeds up
+    assert f.speed_mps < 10.0 - 4 * 0.1 * 4.5 + 1e-9                 # behind the standing one: brakes
+    assert f.speed_mps >= 10.0 - 4 * 0.1 * 9.0 - 1e-9                # at most SUMO's emergency braking
+    assert f.x_m < s.x_m - s.length_m                                # and stays behind it
+    # a vehicle on another lane is no leader, and a vehicle ahead of nothing goes on free
+    f_beside, _ = predict_at_start(snapshot(follower, beside, step=4), [], 4, 0.1,
+                                   lane_limits_mps=limits, never_planned=new).snapshot.vehicles
+    assert f_beside.speed_mps == pytest.approx(f_alone.speed_mps)
+
+
 def test_the_planner_plans_from_the_predicted_states_and_its_plan_starts_then():
     p = Planner(PlannerConfig(lead_steps=4, use_cbs=False, reservation=False), SpeedScaleDouble())
     p.set_map(crossing_map())
     first = p.plan(snapshot(west("a", -40.0, speed=10.0), step=8))
     (tr,) = first.plan.trajectories
     assert first.plan.step == 8 and tr.start_time_s == pytest.approx(1.2)   # 0.8 s + 4 steps
-    assert tr.points_xy_m[0][0] == pytest.approx(-40.0 + 10.0 * 0.4)         # straight on: no plan yet
+    # straight on (no plan yet), as SUMO drives a free vehicle: +0.26 m/s a step less the mean
+    # dawdle of 0.065 m/s, the lane's limit far above
+    assert tr.points_xy_m[0][0] == pytest.approx(-40.0 + 0.1 * sum(10.0 + 0.195 * j for j in (1, 2, 3, 4)))
     assert (first.report.lead_on_plan, first.report.lead_straight) == (0, 1)
     # four steps later the vehicle is where that plan's current trajectory has it ...
     at = tr.points_xy_m[0]
