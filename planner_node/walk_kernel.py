@@ -44,6 +44,21 @@ def _soft_rows(done, protected, v):
 
 
 @njit(cache=True)
+def _put(rows, r, cen, rad, cor, lo, hi, i):
+    """Row i of a body (centres, radii, corners, chunk lo / hi) into row r of ``rows`` (those
+    five and the whole-horizon lo / hi, which are the chunks' min / max)."""
+    r_cen, r_rad, r_cor, r_lo, r_hi, r_glo, r_ghi = rows
+    r_cen[r] = cen[i]
+    r_rad[r] = rad[i]
+    r_cor[r] = cor[i]
+    r_lo[r] = lo[i]
+    r_hi[r] = hi[i]
+    for ax in range(2):
+        r_glo[r, ax] = lo[i, :, ax].min()
+        r_ghi[r, ax] = hi[i, :, ax].max()
+
+
+@njit(cache=True)
 def _keeps_leader(v, xy, lead_of, done, xy_out, lc, lc_valid, frames, kk_re, d_hard, dt, heads0,
                   trails, lengths, widths, d, pad, chunk, gap, clearance, tolerance):
     """``fallback.resolve``'s ``keeps_leader``: (m,) bool, which rows of ``xy`` (m, T, 2) leave v
@@ -59,14 +74,7 @@ def _keeps_leader(v, xy, lead_of, done, xy_out, lc, lc_valid, frames, kk_re, d_h
         a, b = p_starts[u], p_starts[u + 1]
         cen, rad, cor, lo, hi = continuation(xy_out[u:u + 1], kk_re, p_flat[a:b], p_cum[a:b], d_hard, dt,
                                              heads0[u], trails[u], lengths[u], widths[u], d, pad, chunk)
-        lc_cen[u] = cen[0]
-        lc_rad[u] = rad[0]
-        lc_cor[u] = cor[0]
-        lc_lo[u] = lo[0]
-        lc_hi[u] = hi[0]
-        for ax in range(2):
-            lc_glo[u, ax] = lo[0, :, ax].min()
-            lc_ghi[u, ax] = hi[0, :, ax].max()
+        _put(lc, u, cen, rad, cor, lo, hi, 0)
         lc_valid[u] = True
     a, b = p_starts[v], p_starts[v + 1]
     cen, rad, cor, lo, hi = continuation(xy, kk_re, p_flat[a:b], p_cum[a:b], d_hard, dt, heads0[v], trails[v],
@@ -186,21 +194,10 @@ def walk(order, pos, n_obs, cand_xy, cand, sample_barred, pair, store, owner, is
                 return pos          # the ladder, a promotion or a profile that does not keep the leader
         if chosen == CHOSEN_SAMPLE:
             xy_out[v] = cand_xy[v]
-            c_cen[k] = a_cen[v]
-            c_rad[k] = a_rad[v]
-            c_cor[k] = a_cor[v]
-            c_lo[k] = a_lo[v]
-            c_hi[k] = a_hi[v]
+            _put(store, k, a_cen, a_rad, a_cor, a_lo, a_hi, v)
         else:
             xy_out[v] = f_xy
-            c_cen[k] = f_cen[0]
-            c_rad[k] = f_rad[0]
-            c_cor[k] = f_cor[0]
-            c_lo[k] = f_lo[0]
-            c_hi[k] = f_hi[0]
-        for ax in range(2):
-            c_glo[k, ax] = c_lo[k, :, ax].min()
-            c_ghi[k, ax] = c_hi[k, :, ax].max()
+            _put(store, k, f_cen, f_rad, f_cor, f_lo, f_hi, 0)
         source[v] = src_sample if chosen == CHOSEN_SAMPLE else src_follow
         owner[k] = v
         done[v] = True

@@ -107,8 +107,20 @@ def test_lockstep_is_deterministic_and_independent_of_host_count(tmp_path: Path)
         if k == "planner_latency_ms":
             continue
         assert results[0][k] == results[1][k], f"{k} differs between identical runs"
-    same = {k: v for k, v in results[0].items() if k not in ("planner_latency_ms", "lockstep")}
-    assert same == {k: v for k, v in results[2].items() if k not in ("planner_latency_ms", "lockstep")}
+    def host_independent(r: dict) -> dict:
+        return {k: v for k, v in r.items() if k not in ("planner_latency_ms", "lockstep", "executors")}
+
+    assert host_independent(results[0]) == host_independent(results[2])
+    # the hosts' counters added up: the same commands and fallbacks, whatever the number of hosts
+    # (each host answers every step and receives every plan)
+    per_host = ("hosts", "steps_answered", "plans_received")
+    one, two = results[0]["executors"], results[2]["executors"]
+    assert (one["hosts"], two["hosts"]) == (1, 2) and two["steps_answered"] == 2 * one["steps_answered"]
+    assert one["trajectory_commands"] > 0
+    def summed(e: dict) -> dict:
+        return {k: v for k, v in e.items() if k not in per_host}
+
+    assert summed(one) == summed(two)
 
 
 def test_record_puts_every_step_into_the_bag(tmp_path: Path) -> None:
