@@ -31,7 +31,7 @@ STEP_LENGTH_S = 0.1
 # planner reads them (up to a step), their transport and the plan's take the rest of that. So
 # dsip run ends the query's CBS search (query_deadline_s) this long before the plan's start, and
 # never later than the planner's own deadline (8-lane MaxD, RTF 1, session 24: with the planner's
-# 0.35 s most plans came after their start; with 0.25 s none did)
+# 0.35 s 41-65 % of the trajectories were taken after their start, with 0.25 s 0-14 %)
 REALTIME_PLAN_MARGIN_S = 0.15
 PLANNER_QUERY_DEADLINE_S = 0.35          # PlannerConfig.query_deadline_s's default (tested equal)
 MIN_QUERY_DEADLINE_S = 0.05
@@ -215,13 +215,14 @@ class RunConfig:
 
     def planner_param_values(self) -> dict[str, Any]:
         """The planner parameters of this run: ``planner_params``, and in realtime ``lead_steps``
-        = ``REALTIME_LEAD_STEPS`` and ``query_deadline_s`` = ``realtime_query_deadline_s`` unless
-        they set them."""
+        = ``REALTIME_LEAD_STEPS`` and, with a lead, ``query_deadline_s`` =
+        ``realtime_query_deadline_s`` unless they set them."""
         values = dict(self.planner_params)
         if self.sync == "realtime" and self.scenario.planner_driven:
             values.setdefault("lead_steps", REALTIME_LEAD_STEPS)
             lead = values["lead_steps"]
-            if isinstance(lead, int) and not isinstance(lead, bool):
+            # with no lead (lead_steps:=0, plans taken on arrival) no deadline could be in time
+            if isinstance(lead, int) and not isinstance(lead, bool) and lead > 0:
                 values.setdefault("query_deadline_s", realtime_query_deadline_s(lead, self.realtime_factor))
         return values
 

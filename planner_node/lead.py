@@ -23,15 +23,18 @@ up by up to ``SUMO_ACCEL_MPS2`` dt, to at most the lane's limit and its safe spe
 vehicle ahead on its lane (``handover.krauss_safe_speed_mps`` with tau 1 s and minGap 2.5 m), and
 then dawdles, slowing by a random share of sigma x accel x dt (sigma 0.5: 0 to 0.13 m/s a step).
 A vehicle SUMO has driven since it entered (no plan has had it yet) whose last acceleration is
-within that dawdle of driving on is predicted so, with the dawdle's mean taken off every step and
-its leader where that leader will be (on its plan, or straight on); the others keep their last
-acceleration (predicted so for every vehicle SUMO drives until session 24; predicting the
-vehicles SUMO drives again after a plan, in queues, by Krauss too left 5 and 7 vehicles
-unresolved in two 90 s realtime runs at 8-lane MaxD, against 0-1 in five). Keeping the last acceleration
-for every vehicle (session 23) extrapolated one step's dawdle over the whole lead: the first
-plan of a new vehicle then started 0.1-0.25 m off, and its first step on it was a speed jump of
-1-2.5 m/s (session 24: all the abrupt decelerations of a realtime run at 4-lane MedD; lockstep
-has none).
+within that dawdle of driving on is predicted so: the dawdle's mean taken off every step, its
+leader where that leader will be (on its plan, or straight on). Every other vehicle keeps its
+last acceleration.
+
+Why (session 24): with the last acceleration for every vehicle (session 23), one step's dawdle
+was extrapolated over the whole lead, the first plan of a new vehicle started 0.1-0.25 m off,
+and its first step on it was a speed jump of 1-2.5 m/s: every abrupt deceleration of a recorded
+realtime run at 4-lane MedD was such a step. With this prediction there were none in 60 s at
+4-lane MedD (27-31 before) or in 90 s at 8-lane MaxD (182-211 before); lockstep has none.
+The vehicles SUMO drives again after a plan (queued ones) keep their last acceleration:
+predicted by Krauss too, they left 5 and 7 vehicles unresolved in two 90 s runs at 8-lane MaxD,
+against 0-1 in five.
 """
 
 from __future__ import annotations

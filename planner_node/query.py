@@ -230,7 +230,7 @@ class Planner:
         self._lane_limits: dict[str, float] = {}
         # lead_steps: the vehicles in the states that some published plan had (the others SUMO has
         # driven since they entered: planner_node/lead.py predicts them as SUMO drives)
-        self._ever_planned: frozenset[str] | set[str] = frozenset()
+        self._ever_planned: frozenset[str] = frozenset()
         self._prev: dict[str, tuple[float, np.ndarray]] = {}    # id -> (start time, (T, 2) points)
         # the last plans, oldest first: (start time, trajectories by id), what the executors follow
         self._published: collections.deque[tuple[float, dict[str, t.Trajectory]]] = collections.deque(

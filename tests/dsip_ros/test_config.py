@@ -131,6 +131,9 @@ def test_realtime_gives_the_planner_a_lead_and_a_deadline_that_leaves_time_for_t
     mine = c.RunConfig(scenario=dsip, out_dir=Path("o"), sync="realtime",
                        planner_params=(("lead_steps", 2), ("use_cbs", False)))
     assert mine.planner_param_values() == {"lead_steps": 2, "use_cbs": False, "query_deadline_s": 0.05}
+    no_lead = c.RunConfig(scenario=dsip, out_dir=Path("o"), sync="realtime",
+                          planner_params=(("lead_steps", 0),))
+    assert no_lead.planner_param_values() == {"lead_steps": 0}      # the planner's own deadline
     given = c.RunConfig(scenario=dsip, out_dir=Path("o"), sync="realtime",
                         planner_params=(("query_deadline_s", 0.3),))
     assert given.planner_param_values() == {"query_deadline_s": 0.3, "lead_steps": 4}
