@@ -30,8 +30,9 @@ last acceleration.
 Why (session 24): with the last acceleration for every vehicle (session 23), one step's dawdle
 was extrapolated over the whole lead, the first plan of a new vehicle started 0.1-0.25 m off,
 and its first step on it was a speed jump of 1-2.5 m/s: every abrupt deceleration of a recorded
-realtime run at 4-lane MedD was such a step. With this prediction there were none in 60 s at
-4-lane MedD (27-31 before) or in 90 s at 8-lane MaxD (182-211 before); lockstep has none.
+realtime run at 4-lane MedD was such a step. With this prediction there were none in two 60 s
+runs at 4-lane MedD (27-31 before) and 0, 0 and 3 in three 90 s runs at 8-lane MaxD (182-211
+before); lockstep has none.
 The vehicles SUMO drives again after a plan (queued ones) keep their last acceleration:
 predicted by Krauss too, they left 5 and 7 vehicles unresolved in two 90 s runs at 8-lane MaxD,
 against 0-1 in five.
