@@ -121,8 +121,7 @@ def _straight_on(state: t.VehicleState, lead_steps: int, step_s: float, limit_mp
         else:
             v = max(v + a * step_s, 0.0)
         d += v * step_s
-    return dataclasses.replace(state, x_m=state.x_m + d * math.cos(state.heading_rad),
-                               y_m=state.y_m + d * math.sin(state.heading_rad), speed_mps=v)
+    return dataclasses.replace(state, x_m=state.x_m + d * ux, y_m=state.y_m + d * uy, speed_mps=v)
 
 
 def _leader(st: t.VehicleState, lane: Sequence[t.VehicleState]) -> t.VehicleState | None:

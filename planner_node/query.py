@@ -391,7 +391,8 @@ class Planner:
         lead = predict_at_start(snapshot, self._published, cfg.lead_steps, cfg.time_step_s,
                                 lane_limits_mps=self._lane_limits,
                                 never_planned=frozenset(st.id for st in snapshot.vehicles
-                                                        if st.id not in self._ever_planned))
+                                                        if st.id not in self._ever_planned)
+                                if cfg.lead_steps else frozenset())
         ahead = {st.id: st for st in lead.snapshot.vehicles} if cfg.lead_steps else None
         confirmed = confirm(snapshot, self.index, cfg.confirmation(), released_before=self._released,
                             planned_from=ahead)

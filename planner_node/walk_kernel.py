@@ -68,7 +68,7 @@ def _keeps_leader(v, xy, lead_of, done, xy_out, lc, lc_valid, frames, kk_re, d_h
     u = lead_of[v]
     if u < 0 or not done[u]:
         return np.ones(m, dtype=np.bool_)
-    p_flat, p_cum, p_starts = frames[0], frames[1], frames[2]
+    p_flat, p_cum, p_starts = frames
     lc_cen, lc_rad, lc_cor, lc_lo, lc_hi, lc_glo, lc_ghi = lc
     if not lc_valid[u]:
         a, b = p_starts[u], p_starts[u + 1]
@@ -121,12 +121,6 @@ def walk(order, pos, n_obs, cand_xy, cand, sample_barred, pair, store, owner, is
         k = n_obs + pos
         unresolved[v] = False
         chosen = CHOSEN_NONE
-        f_xy = np.empty((t, 2))
-        f_cen = np.empty((1, t, d, 2))
-        f_rad = np.empty(1)
-        f_cor = np.empty((1, t, 4, 2))
-        f_lo = np.empty((1, a_lo.shape[1], 2))
-        f_hi = np.empty_like(f_lo)
         pa, pb = p_starts[v], p_starts[v + 1]
         ea, eb = e_starts[v], e_starts[v + 1]
         ca, cb = c_starts[v], c_starts[v + 1]
@@ -189,15 +183,13 @@ def walk(order, pos, n_obs, cand_xy, cand, sample_barred, pair, store, owner, is
                                      clearance, tolerance)[0]
             if take:
                 chosen = CHOSEN_FOLLOW
-                f_xy, f_cen, f_rad, f_cor, f_lo, f_hi = xy, cen, rad, cor, lo, hi
+                xy_out[v] = xy
+                _put(store, k, cen, rad, cor, lo, hi, 0)
             elif chosen == CHOSEN_NONE:
                 return pos          # the ladder, a promotion or a profile that does not keep the leader
         if chosen == CHOSEN_SAMPLE:
             xy_out[v] = cand_xy[v]
             _put(store, k, a_cen, a_rad, a_cor, a_lo, a_hi, v)
-        else:
-            xy_out[v] = f_xy
-            _put(store, k, f_cen, f_rad, f_cor, f_lo, f_hi, 0)
         source[v] = src_sample if chosen == CHOSEN_SAMPLE else src_follow
         owner[k] = v
         done[v] = True
