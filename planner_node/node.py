@@ -10,7 +10,10 @@ is latched). Settings are ROS parameters, one per ``PlannerConfig`` field.
 
 With ``out_dir`` set, the node writes ``out_dir/planner.json`` (atomically, every 25 queries and at
 exit): ``planner_queries``, ``fallbacks``, ``planner_latency_ms`` {p50, p95, p99, max} and more,
-which ``dsip run`` merges into ``metrics.json``.
+which ``dsip run`` merges into ``metrics.json``; and appends one row per query to
+``out_dir/planner_queries.csv`` (``QUERY_COLUMNS``: its latency, each stage's time, the CBS budget
+the deadline left, the time to convert and publish the plan), so a slow query can be read
+stage by stage.
 """
 
 from __future__ import annotations
@@ -29,6 +32,11 @@ from dsip_ros.stats import latency_percentiles
 from planner_node.config import PlannerConfig
 
 STATS_EVERY_QUERIES = 25
+STAGES = ("confirm", "root_sample", "cbs", "fallback_verify")     # query.Planner's stage names
+# planner_queries.csv: one row per query, in this order
+QUERY_COLUMNS = ("plan_id", "step", "vehicles_planned", "latency_ms", *(f"{s}_ms" for s in STAGES),
+                 "cbs_budget_ms", "deadline_cut", "cbs_nodes_expanded", "conflicts_found", "fallbacks",
+                 "publish_ms")
 
 
 class Prewarm:
@@ -104,6 +112,8 @@ class PlannerStats:
         self.vehicles_planned: list[int] = []
         self.bad_messages = 0
         self.stage_ms: dict[str, list[float]] = {}
+        self._query_rows: list[str] = []    # planner_queries.csv rows not yet written
+        self._query_header_written = False
         self.prewarm_polls = 0          # Prewarm: how often, and how long in all, the node polled
         self.prewarm_polled_s = 0.0
 
@@ -115,7 +125,8 @@ class PlannerStats:
             self.skipped_planning_steps += (step - last) // every - 1
         self._last_planning_step = step if last is None else max(last, step)
 
-    def add(self, report) -> None:
+    def add(self, report, publish_ms: float = math.nan) -> None:
+        """Count one query's report; ``publish_ms``: what converting and publishing its plan took."""
         self.queries += 1
         self.latencies_ms.append(report.latency_ms)
         self.fallbacks += report.fallbacks
@@ -144,6 +155,12 @@ class PlannerStats:
             self.excluded[e.reason] += 1
         for name, ms in report.stage_ms:
             self.stage_ms.setdefault(name, []).append(float(ms))
+        stages = dict(report.stage_ms)
+        row = (report.plan_id, report.step, report.vehicles_planned, _ms(report.latency_ms),
+               *(_ms(stages.get(s, math.nan)) for s in STAGES), _ms(report.cbs_budget_ms),
+               int(report.deadline_cut), report.cbs_nodes_expanded, report.conflicts_found,
+               report.fallbacks, _ms(publish_ms))
+        self._query_rows.append(",".join(str(v) for v in row))
 
     def to_json_dict(self, config: PlannerConfig) -> dict:
         return {
@@ -162,6 +179,14 @@ class PlannerStats:
             "planner_latency_ms": latency_percentiles(self.latencies_ms),
             # where a query's time goes: median ms of each stage (confirm, root_sample, cbs, fallback_verify)
             "planner_stage_ms_p50": {name: float(np.median(v)) for name, v in sorted(self.stage_ms.items())},
+            "planner_stage_ms_p99": {name: float(np.percentile(v, 99))
+                                     for name, v in sorted(self.stage_ms.items())},
+            # queries that ended after query_deadline_s (0: none set), and after the planning period
+            # (plan_every_steps x time_step_s): the missed cycles
+            "deadline_overruns": (sum(ms > config.query_deadline_s * 1e3 for ms in self.latencies_ms)
+                                  if config.query_deadline_s > 0 else 0),
+            "period_overruns": sum(ms > config.plan_every_steps * config.time_step_s * 1e3
+                                   for ms in self.latencies_ms),
             "failed_queries": self.failed_queries,
             "conflicts_found": self.conflicts_found,
             "conflicts_resolved": self.conflicts_resolved,
@@ -202,6 +227,31 @@ class PlannerStats:
         tmp = path.with_suffix(".json.tmp")
         tmp.write_text(json.dumps(self.to_json_dict(config), indent=2, sort_keys=True) + "\n")
         os.replace(tmp, path)
+        self._append_query_rows(Path(out_dir) / "planner_queries.csv")
+
+    def _append_query_rows(self, path: Path) -> None:
+        """Append the rows not yet written. A planner restarted into the same ``out_dir`` goes on
+        with the file its predecessor wrote (same header); any other file there is replaced."""
+        header = ",".join(QUERY_COLUMNS)
+        mode = "a"
+        if not self._query_header_written:
+            try:
+                with open(path, encoding="utf-8") as f:
+                    same = f.readline().rstrip("\n") == header
+            except OSError:
+                same = False
+            mode = "a" if same else "w"
+        with open(path, mode, encoding="utf-8") as f:
+            if mode == "w":
+                f.write(header + "\n")
+            f.writelines(r + "\n" for r in self._query_rows)
+        self._query_header_written = True
+        self._query_rows = []
+
+
+def _ms(value: float) -> str:
+    """A time in ms for planner_queries.csv: 0.1 ms resolution, empty when unknown or unbounded."""
+    return f"{value:.1f}" if math.isfinite(value) else ""
 
 
 def build_low_level(config: PlannerConfig):
@@ -285,10 +335,11 @@ def make_node(low_level=None):
                 self.get_logger().error(f"planning query at step {msg.step} failed: {exc!r}")
                 self._publish_empty(msg)
                 return
+            t0 = time.perf_counter()
             plan_msg = conversions.plan_to_msg(outcome.plan)
             self.plan_pub.publish(plan_msg)
             self.status_pub.publish(self._status(msg, outcome.report))
-            self.stats.add(outcome.report)
+            self.stats.add(outcome.report, publish_ms=(time.perf_counter() - t0) * 1e3)
             if outcome.report.excluded:
                 reasons = Counter(e.reason for e in outcome.report.excluded)
                 self.get_logger().warning(

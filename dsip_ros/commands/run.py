@@ -238,7 +238,8 @@ def launch(cfg: RunConfig, *, planner_argv: tuple[str, ...] | None = None) -> Ru
 
     cfg.out_dir.mkdir(parents=True, exist_ok=True)
     _RSS_SAMPLES.clear()
-    for stale in ("metrics.json", "timeseries.csv", "planner.json"):   # never report a previous run
+    # never report a previous run
+    for stale in ("metrics.json", "timeseries.csv", "planner.json", "planner_queries.csv"):
         (cfg.out_dir / stale).unlink(missing_ok=True)
     for stale_host in cfg.out_dir.glob("executor_host_*.json"):
         stale_host.unlink()

@@ -1,0 +1,76 @@
+"""The node's per-query log (planner_queries.csv) and its overrun counts (planner_node.node.PlannerStats),
+without ROS."""
+
+import csv
+import math
+
+from planner_node.config import PlannerConfig
+from planner_node.node import QUERY_COLUMNS, PlannerStats
+from planner_node.query import QueryReport
+
+
+def _report(plan_id: int, latency_ms: float, cbs_ms: float = 100.0, budget_ms: float = 120.0,
+            cut: bool = False) -> QueryReport:
+    return QueryReport(
+        plan_id=plan_id, step=4 * plan_id, latency_ms=latency_ms, vehicles_active=12, vehicles_planned=10,
+        excluded=(), conflicts_found=3, conflicts_resolved=2, cbs_nodes_expanded=5, low_level_calls=6,
+        fallback_ids=("a",), fallbacks_total=plan_id, budget_exceeded=False, verified_conflicts=0,
+        stage_ms=(("confirm", 10.0), ("root_sample", 50.0), ("cbs", cbs_ms), ("fallback_verify", 60.0)),
+        cbs_budget_ms=budget_ms, deadline_cut=cut)
+
+
+def _rows(path):
+    with open(path, newline="", encoding="utf-8") as f:
+        return list(csv.DictReader(f))
+
+
+def test_every_query_gets_a_row_with_its_stages_and_the_file_grows_with_each_write(tmp_path):
+    stats = PlannerStats()
+    cfg = PlannerConfig()
+    stats.add(_report(1, 230.04), publish_ms=4.26)
+    stats.write(str(tmp_path), cfg)
+    stats.add(_report(2, 371.0, cbs_ms=240.0, budget_ms=-3.0, cut=True))     # no publish time known
+    stats.add(_report(3, 90.0, budget_ms=math.inf))                          # no wall-clock budget
+    stats.write(str(tmp_path), cfg)
+    stats.write(str(tmp_path), cfg)                                          # nothing new: no row twice
+    path = tmp_path / "planner_queries.csv"
+    assert path.read_text().splitlines()[0] == ",".join(QUERY_COLUMNS)
+    rows = _rows(path)
+    assert [r["plan_id"] for r in rows] == ["1", "2", "3"]
+    first, cut, unbounded = rows
+    assert first["latency_ms"] == "230.0" and first["publish_ms"] == "4.3"
+    assert (first["confirm_ms"], first["root_sample_ms"], first["cbs_ms"], first["fallback_verify_ms"]) == (
+        "10.0", "50.0", "100.0", "60.0")
+    assert first["vehicles_planned"] == "10" and first["fallbacks"] == "1" and first["deadline_cut"] == "0"
+    assert cut["deadline_cut"] == "1" and cut["cbs_budget_ms"] == "-3.0" and cut["publish_ms"] == ""
+    assert unbounded["cbs_budget_ms"] == ""
+
+
+def test_a_restarted_planner_goes_on_with_the_file_and_a_foreign_file_is_replaced(tmp_path):
+    cfg = PlannerConfig()
+    first = PlannerStats()
+    first.add(_report(1, 200.0))
+    first.write(str(tmp_path), cfg)
+    restarted = PlannerStats()          # a new process into the same out_dir
+    restarted.add(_report(7, 210.0))
+    restarted.write(str(tmp_path), cfg)
+    assert [r["plan_id"] for r in _rows(tmp_path / "planner_queries.csv")] == ["1", "7"]
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "planner_queries.csv").write_text("step,latency\n1,2\n")     # not this format
+    fresh = PlannerStats()
+    fresh.add(_report(1, 200.0))
+    fresh.write(str(other), cfg)
+    assert [r["plan_id"] for r in _rows(other / "planner_queries.csv")] == ["1"]
+
+
+def test_queries_past_the_deadline_and_past_the_period_are_counted():
+    stats = PlannerStats()
+    for i, ms in enumerate((120.0, 349.0, 351.0, 399.0, 401.0, 650.0)):
+        stats.add(_report(i + 1, ms))
+    out = stats.to_json_dict(PlannerConfig(query_deadline_s=0.35))
+    assert out["deadline_overruns"] == 4 and out["period_overruns"] == 2
+    assert out["planner_stage_ms_p99"]["cbs"] == 100.0
+    # no deadline set: nothing can overrun it, the period still can
+    out = stats.to_json_dict(PlannerConfig(query_deadline_s=0.0))
+    assert out["deadline_overruns"] == 0 and out["period_overruns"] == 2
