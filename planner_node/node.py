@@ -270,6 +270,7 @@ def make_node(low_level=None):
 
     from dsip_ros import conversions, qos, topics
     from planner_node.query import Planner
+    from vehicle_agents import wire
 
     class PlannerNode(rclpy.node.Node):
         def __init__(self) -> None:
@@ -336,8 +337,16 @@ def make_node(low_level=None):
                 self._publish_empty(msg)
                 return
             t0 = time.perf_counter()
-            plan_msg = conversions.plan_to_msg(outcome.plan)
-            self.plan_pub.publish(plan_msg)
+            try:
+                # the CDR bytes directly (vehicle_agents.wire): 5 ms against rclpy's 100-300 ms for a
+                # plan of 410 trajectories
+                data = wire.encode_plan(outcome.plan)
+            except ValueError as exc:
+                self.stats.failed_queries += 1
+                self.get_logger().error(f"plan of step {msg.step} cannot be sent: {exc}")
+                self._publish_empty(msg)
+                return
+            self.plan_pub.publish(data)
             self.status_pub.publish(self._status(msg, outcome.report))
             self.stats.add(outcome.report, publish_ms=(time.perf_counter() - t0) * 1e3)
             if outcome.report.excluded:

@@ -15,12 +15,13 @@ length including the NUL terminator, sequences as uint32 count then elements. Pu
 
 from __future__ import annotations
 
+import functools
 import math
 import struct
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from dsip_ros.types import MODE_SUMO, StateSnapshot, VehicleCommand, VehicleState
+from dsip_ros.types import MODE_SUMO, Plan, StateSnapshot, VehicleCommand, VehicleState
 
 _ENCAP_LE = b"\x00\x01\x00\x00"
 _NS = 1_000_000_000
@@ -352,6 +353,84 @@ def decode_commands(data: bytes) -> CommandBatch:
 # TrajectoryPoint: float64 x, float64 y, bool has_heading, float64 heading, bool has_speed, float64 speed
 # -> 48 bytes per point once the first x is 8-aligned (every field lands on the same offsets:
 # x 0, y 8, has_heading 16, heading 24, has_speed 32, speed 40).
+
+
+# --- Plan -------------------------------------------------------------------------------------
+
+_TT = struct.Struct("<iIiI")
+_T = struct.Struct("<iI")
+
+
+@functools.cache
+def _point_dtype():
+    """One TrajectoryPoint (x, y, has_heading, heading, has_speed, speed): 48 bytes, each float64
+    8-aligned (a point sequence starts 8-aligned, and 48 keeps the next point so)."""
+    import numpy as np
+
+    return np.dtype({"names": ["x", "y", "has_heading", "heading", "has_speed", "speed"],
+                     "formats": ["<f8", "<f8", "u1", "<f8", "u1", "<f8"],
+                     "offsets": [0, 8, 16, 24, 32, 40], "itemsize": 48})
+
+
+def _sec_ns(value_s: float, what: str) -> tuple[int, int]:
+    """(sec, nanosec) as ``conversions.time_to_msg`` / ``duration_to_msg`` round them."""
+    if not math.isfinite(value_s) or value_s < 0:
+        raise ValueError(f"{what} must be finite and >= 0, got {value_s}")
+    ns = round(value_s * _NS)
+    return ns // _NS, ns % _NS
+
+
+def encode_plan(plan: Plan, frame_id: str = "map") -> bytes:
+    """dsip_msgs/Plan CDR bytes for a plan (as ``serialize_message(conversions.plan_to_msg(plan))``).
+
+    rclpy built a message object per point and then serialized them: at 8-lane MaxD (410
+    trajectories of 64 points) 100-170 ms per plan on the 2-core box, which the lockstep cycle
+    and, in realtime, the plan's way to the executors paid after every query. Here the points of a
+    trajectory are one numpy block. Raises ValueError where ``plan_to_msg`` would (a negative or
+    non-finite time) and for a source or id out of range (which rclpy's setters let through)."""
+    import numpy as np
+
+    if not (math.isfinite(plan.time_s) and plan.time_s >= 0):
+        raise ValueError(f"simulation time must be finite and >= 0, got {plan.time_s}")
+    w = _Writer()
+    w.header(plan.time_s, frame_id)
+    try:
+        w.pack(8, "<QQ", plan.plan_id, plan.step)
+    except struct.error as exc:
+        raise ValueError(f"plan id {plan.plan_id} and step {plan.step} must be uint64") from exc
+    w.u32(len(plan.trajectories))
+    buf = w.buf
+    zeros = _ZEROS
+    cstr = _cdr_string
+    dtype = _point_dtype()
+    for tr in plan.trajectories:
+        if not 0 <= tr.source <= 255:
+            raise ValueError(f"trajectory of {tr.vehicle_id!r}: source {tr.source} is not a uint8")
+        buf += zeros[(-(len(buf) - 4)) % 4]
+        buf += cstr(tr.vehicle_id)
+        buf += zeros[(-(len(buf) - 4)) % 8]
+        try:
+            buf += _QB.pack(tr.plan_id, tr.source)
+        except struct.error as exc:
+            raise ValueError(f"trajectory of {tr.vehicle_id!r}: plan id {tr.plan_id} is not a uint64"
+                             ) from exc
+        buf += zeros[(-(len(buf) - 4)) % 4]
+        buf += _TT.pack(*_sec_ns(tr.start_time_s, "simulation time"), *_sec_ns(tr.time_step_s, "duration"))
+        xy = np.asarray(tr.points_xy_m, dtype=float)
+        n = len(xy)
+        buf += _U32.pack(n)
+        if n:
+            buf += zeros[(-(len(buf) - 4)) % 8]
+            pts = np.zeros(n, dtype)
+            pts["x"], pts["y"] = xy[:, 0], xy[:, 1]
+            if tr.headings_rad is not None:
+                pts["has_heading"], pts["heading"] = 1, tr.headings_rad
+            if tr.speeds_mps is not None:
+                pts["has_speed"], pts["speed"] = 1, tr.speeds_mps
+            buf += pts.tobytes()
+        buf += zeros[(-(len(buf) - 4)) % 4]
+        buf += _T.pack(*_sec_ns(tr.valid_until_s, "simulation time"))
+    return bytes(buf)
 
 
 @dataclass(frozen=True)

@@ -145,6 +145,72 @@ def test_plan_decoder_rejects_truncated_bytes() -> None:
             wire.decode_plan(data[:cut], {"v0"})
 
 
+def _plan(seed: int, n: int = 12):
+    from dsip_ros import types as t
+
+    rng = np.random.default_rng(seed)
+    trajs = []
+    for i in range(n):
+        k = int(rng.integers(1, 70))
+        kw = {}
+        if i % 3 != 1:
+            kw["headings_rad"] = rng.uniform(-3, 3, k)
+        if i % 4 != 2:
+            kw["speeds_mps"] = rng.uniform(0, 14, k)
+        trajs.append(t.Trajectory(
+            vehicle_id=f"v{i}{'é' * (i % 5)}", plan_id=2**40 + i, start_time_s=float(rng.uniform(0, 99)),
+            time_step_s=0.1, points_xy_m=rng.normal(0, 50, (k, 2)), valid_until_s=120.5 + i / 3,
+            source=i % 3, **kw))
+    trajs.append(t.Trajectory(vehicle_id="nan", plan_id=3, start_time_s=1.0, time_step_s=0.1,
+                              points_xy_m=np.array([[math.nan, 1.0], [math.inf, 2.0]]),
+                              valid_until_s=7.3, source=1))
+    return t.Plan(plan_id=77, step=2**33 + 4, time_s=4.05, trajectories=tuple(trajs))
+
+
+@pytest.mark.parametrize(("seed", "n"), [(0, 0), (1, 1), (2, 12), (3, 40)])
+def test_plan_bytes_equal_rclpy_serializer(seed: int, n: int) -> None:
+    from dsip_msgs.msg import Plan
+
+    plan = _plan(seed, n)
+    theirs = serialize_message(conversions.plan_to_msg(plan))
+    ours = wire.encode_plan(plan)
+    assert len(ours) == len(theirs)
+    # repr: NaN coordinates compare equal
+    assert repr(deserialize_message(ours, Plan)) == repr(deserialize_message(theirs, Plan))
+    back = wire.decode_plan(ours, {tr.vehicle_id for tr in plan.trajectories})
+    assert (back.plan_id, back.step, back.time_s, back.total) == (77, 2**33 + 4, 4.05, n + 1)
+    expected = conversions.plan_from_msg(deserialize_message(theirs, Plan)).trajectories
+    assert repr(back.trajectories) == repr(expected)
+
+
+def test_plan_encoder_refuses_bad_times_and_out_of_range_ids_with_a_reason() -> None:
+    """Bad times as ``conversions.plan_to_msg`` refuses them; ids out of range too (rclpy's
+    setters let them through to its C conversion)."""
+    import dataclasses
+
+    plan = _plan(4, 2)
+    tr = plan.trajectories[0]
+
+    def one(**changes):
+        """The plan with its one trajectory changed."""
+        return dataclasses.replace(plan, trajectories=(dataclasses.replace(tr, **changes),))
+
+    for bad, match in (
+        (dataclasses.replace(plan, time_s=-1.0), "simulation time"),
+        (dataclasses.replace(plan, plan_id=-1), "uint64"),
+        (one(start_time_s=math.nan), "time"),
+        (one(valid_until_s=-0.5), "time"),
+        (one(time_step_s=math.inf), "duration"),
+        (one(source=256), "uint8"),
+        (one(plan_id=2**64), "uint64"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            wire.encode_plan(bad)
+        if match in ("time", "simulation time", "duration"):
+            with pytest.raises(ValueError, match=match):
+                conversions.plan_to_msg(bad)
+
+
 def test_sumo_batch_encoding_equals_the_general_encoder_and_fast_commands_are_values() -> None:
     ids = ["a", "bé", "c.1", "d" * 13]
     general = wire.encode_commands(9, "executor_host_0", 0.9,
