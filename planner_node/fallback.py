@@ -602,12 +602,48 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
                       order=np.asarray(order))
 
 
+@dataclass(eq=False)
 class _KernelWalk:
-    """``resolve``'s arrays as ``walk_kernel.walk`` takes them, and the leaders' continuations it
-    keeps between calls; calling it walks ``order`` from ``pos`` and returns where it stopped."""
+    """``resolve``'s arrays as ``walk_kernel.walk`` takes them (in its argument order), and the
+    leaders' continuations it keeps between calls; calling it walks ``order`` from ``pos`` and
+    returns where it stopped. The arrays it writes (``store``, ``xy_out``, ``source``, ``done`` ...)
+    are ``resolve``'s own, shared, not copies."""
 
-    def __init__(self, **arrays) -> None:
-        self.__dict__.update(arrays)
+    n_obs: int
+    cand_xy: np.ndarray
+    cand: tuple           # the candidates' bodies: centers, radius, corners, chunk bounds lo / hi
+    barred: np.ndarray
+    pair: np.ndarray      # (n, n): which pairs of candidates conflict
+    store: tuple
+    owner: np.ndarray
+    is_sample: np.ndarray
+    xy_out: np.ndarray
+    source: np.ndarray
+    unresolved: np.ndarray
+    done: np.ndarray
+    frames: tuple         # the paths stacked: points, cumulative lengths, each one's start row
+    env: tuple            # the speed envelopes stacked: arc lengths, speeds, start rows
+    coarse: tuple
+    s0: np.ndarray
+    v0: np.ndarray
+    v_lim: np.ndarray
+    holds: np.ndarray
+    box_on: bool
+    entry: np.ndarray
+    exit: np.ndarray
+    lengths: np.ndarray
+    widths: np.ndarray
+    heads0: np.ndarray
+    trails: np.ndarray
+    soft: tuple
+    soft_on: bool
+    protected: np.ndarray
+    lead_of: np.ndarray
+    lc: tuple             # each leader's continuation as bodies (the kernel fills them) ...
+    lc_valid: np.ndarray  # ... and whether it is still the leader's
+    assist: np.ndarray
+    follow_params: tuple[float, ...]
+    geometry: tuple[int, ...]
 
     def forget_leader(self, v: int) -> None:
         self.lc_valid[v] = False
