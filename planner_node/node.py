@@ -112,7 +112,7 @@ class PlannerStats:
         self.vehicles_planned: list[int] = []
         self.bad_messages = 0
         self.stage_ms: dict[str, list[float]] = {}
-        self._query_rows: list[str] = []    # planner_queries.csv rows not yet written
+        self._query_rows: list[list[str]] = []    # planner_queries.csv rows not yet written
         self._query_header_written = False
         self.prewarm_polls = 0          # Prewarm: how often, and how long in all, the node polled
         self.prewarm_polled_s = 0.0
@@ -125,8 +125,9 @@ class PlannerStats:
             self.skipped_planning_steps += (step - last) // every - 1
         self._last_planning_step = step if last is None else max(last, step)
 
-    def add(self, report, publish_ms: float = math.nan) -> None:
-        """Count one query's report; ``publish_ms``: what converting and publishing its plan took."""
+    def add(self, report) -> None:
+        """Count one query's report (before its plan is published: a shutdown signal that arrives
+        while it is being sent must not lose the query from ``planner.json``)."""
         self.queries += 1
         self.latencies_ms.append(report.latency_ms)
         self.fallbacks += report.fallbacks
@@ -159,8 +160,13 @@ class PlannerStats:
         row = (report.plan_id, report.step, report.vehicles_planned, _ms(report.latency_ms),
                *(_ms(stages.get(s, math.nan)) for s in STAGES), _ms(report.cbs_budget_ms),
                int(report.deadline_cut), report.cbs_nodes_expanded, report.conflicts_found,
-               report.fallbacks, _ms(publish_ms))
-        self._query_rows.append(",".join(str(v) for v in row))
+               report.fallbacks, "")
+        self._query_rows.append([str(v) for v in row])
+
+    def note_publish_ms(self, publish_ms: float) -> None:
+        """What converting and publishing the last query's plan and status took."""
+        if self._query_rows:
+            self._query_rows[-1][-1] = _ms(publish_ms)
 
     def to_json_dict(self, config: PlannerConfig) -> dict:
         return {
@@ -244,7 +250,7 @@ class PlannerStats:
         with open(path, mode, encoding="utf-8") as f:
             if mode == "w":
                 f.write(header + "\n")
-            f.writelines(r + "\n" for r in self._query_rows)
+            f.writelines(",".join(r) + "\n" for r in self._query_rows)
         self._query_header_written = True
         self._query_rows = []
 
@@ -269,6 +275,7 @@ def make_node(low_level=None):
     from dsip_msgs.msg import IntersectionMap, Plan, PlannerStatus, VehicleStateArray
 
     from dsip_ros import conversions, qos, topics
+    from dsip_ros import types as t
     from planner_node.query import Planner
     from vehicle_agents import wire
 
@@ -292,7 +299,8 @@ def make_node(low_level=None):
             self.create_subscription(IntersectionMap, topics.MAP, self.on_map, qos.MAP_QOS)
             # subscribe to states last: the bridge starts stepping once this subscription matches
             states_qos = qos.LATEST_STATES_QOS if self.config.lead_steps > 0 else qos.STATES_QOS
-            self.create_subscription(VehicleStateArray, topics.VEHICLE_STATES, self.on_states, states_qos)
+            self.create_subscription(VehicleStateArray, topics.VEHICLE_STATES, self.on_states, states_qos,
+                                     raw=True)
             self.get_logger().info(
                 f"planner ready: low_level={self.config.low_level} use_cbs={self.config.use_cbs} "
                 f"horizon={self.config.horizon_points}x{self.config.time_step_s}s "
@@ -308,60 +316,76 @@ def make_node(low_level=None):
                 return
             self.get_logger().info(f"map {msg.network_id!r}: {len(msg.lanes)} lanes")
 
-        def on_states(self, msg) -> None:
-            if (msg.step + 1) % self.config.plan_every_steps == 0:
-                # the step before a planning step: positions for displacement speeds (eq. 23)
-                self.planner.note_positions(msg.step, {v.id: (v.x_m, v.y_m) for v in msg.vehicles})
-                self.prewarm.arm(time.monotonic())
-            if msg.step % self.config.plan_every_steps != 0:
-                return
-            self.stats.note_planning_step(msg.step, self.config.plan_every_steps)
-            self.prewarm.disarm(time.monotonic())
+        def on_states(self, data: bytes) -> None:
+            # raw CDR (vehicle_agents.wire): the header first, so the steps the planner does not use
+            # (two of every four) cost no decoding
             try:
-                snapshot = conversions.snapshot_from_msg(msg)
-            except (ValueError, TypeError) as exc:
+                head = wire.decode_states_header(data)
+            except wire.WireError as exc:
                 self.stats.bad_messages += 1
-                self.get_logger().error(f"rejected states message of step {msg.step}: {exc}")
-                self._publish_empty(msg)
+                self.get_logger().error(f"unreadable states message: {exc}")
                 return
+            every = self.config.plan_every_steps
+            before, planning = (head.step + 1) % every == 0, head.step % every == 0
+            if not (before or planning):
+                return
+            if planning:
+                self.stats.note_planning_step(head.step, every)
+            try:
+                snapshot = wire.decode_states(data)
+            except (ValueError, TypeError) as exc:     # WireError is a ValueError
+                self.stats.bad_messages += 1
+                self.get_logger().error(f"rejected states message of step {head.step}: {exc}")
+                if planning:
+                    self.prewarm.disarm(time.monotonic())
+                    self._publish_empty(head)
+                return
+            if before:
+                # the step before a planning step: positions for displacement speeds (eq. 23)
+                self.planner.note_positions(snapshot.step, {v.id: (v.x_m, v.y_m) for v in snapshot.vehicles})
+                self.prewarm.arm(time.monotonic())
+            if not planning:
+                return
+            self.prewarm.disarm(time.monotonic())
             if self.planner.index is None:
-                self.get_logger().warning(f"no map yet at step {msg.step}: publishing an empty plan",
+                self.get_logger().warning(f"no map yet at step {head.step}: publishing an empty plan",
                                           throttle_duration_sec=5.0)
-                self._publish_empty(msg)
+                self._publish_empty(head)
                 return
             try:
                 outcome = self.planner.plan(snapshot)
             except Exception as exc:   # a failing query must not stop the planner: log, count, go on
                 self.stats.failed_queries += 1
-                self.get_logger().error(f"planning query at step {msg.step} failed: {exc!r}")
-                self._publish_empty(msg)
+                self.get_logger().error(f"planning query at step {head.step} failed: {exc!r}")
+                self._publish_empty(head)
                 return
             t0 = time.perf_counter()
             try:
                 # the CDR bytes directly (vehicle_agents.wire): 5 ms against rclpy's 100-300 ms for a
                 # plan of 410 trajectories
-                data = wire.encode_plan(outcome.plan)
+                plan_bytes = wire.encode_plan(outcome.plan)
             except ValueError as exc:
                 self.stats.failed_queries += 1
-                self.get_logger().error(f"plan of step {msg.step} cannot be sent: {exc}")
-                self._publish_empty(msg)
+                self.get_logger().error(f"plan of step {head.step} cannot be sent: {exc}")
+                self._publish_empty(head)
                 return
-            self.plan_pub.publish(data)
-            self.status_pub.publish(self._status(msg, outcome.report))
-            self.stats.add(outcome.report, publish_ms=(time.perf_counter() - t0) * 1e3)
+            self.stats.add(outcome.report)
+            self.plan_pub.publish(plan_bytes)
+            self.status_pub.publish(self._status(head, outcome.report))
+            self.stats.note_publish_ms((time.perf_counter() - t0) * 1e3)
             if outcome.report.excluded:
                 reasons = Counter(e.reason for e in outcome.report.excluded)
                 self.get_logger().warning(
-                    f"step {msg.step}: excluded {dict(reasons)} "
+                    f"step {head.step}: excluded {dict(reasons)} "
                     f"({', '.join(e.vehicle_id for e in outcome.report.excluded[:5])})",
                     throttle_duration_sec=2.0,
                 )
             if outcome.report.unresolved_ids:
-                self.get_logger().warning(f"step {msg.step}: unresolved {outcome.report.unresolved_ids}")
+                self.get_logger().warning(f"step {head.step}: unresolved {outcome.report.unresolved_ids}")
             if self.stats.queries % STATS_EVERY_QUERIES == 0:
                 self.write_stats()
 
-        def _status(self, msg, report):
+        def _status(self, head, report):
             st = PlannerStatus(
                 plan_id=report.plan_id, step=report.step, query_latency_ms=float(report.latency_ms),
                 vehicles_active=report.vehicles_active, vehicles_planned=report.vehicles_planned,
@@ -371,13 +395,16 @@ def make_node(low_level=None):
                 budget_exceeded=report.budget_exceeded,
                 excluded_ids=[e.vehicle_id for e in report.excluded], fallback_ids=list(report.fallback_ids),
             )
-            st.header = msg.header
+            st.header.stamp = conversions.time_to_msg(head.time_s)      # the states' stamp and frame
+            st.header.frame_id = "map"
             return st
 
-        def _publish_empty(self, msg) -> None:
-            plan = Plan(plan_id=0, step=msg.step)
-            plan.header = msg.header
-            self.plan_pub.publish(plan)
+        def _publish_empty(self, head) -> None:
+            """The plan of a planning step that has none (the lockstep bridge waits for one)."""
+            try:
+                self.plan_pub.publish(wire.encode_plan(t.Plan(plan_id=0, step=head.step, time_s=head.time_s)))
+            except ValueError as exc:     # a stamp no plan can carry (negative): the bridge logs the miss
+                self.get_logger().error(f"no plan can be sent for step {head.step}: {exc}")
 
         def write_stats(self) -> None:
             self.stats.prewarm_polls, self.stats.prewarm_polled_s = self.prewarm.armed, self.prewarm.polled_s

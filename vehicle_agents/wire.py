@@ -186,6 +186,14 @@ def decode_states(data: bytes) -> StateSnapshot:
     return StateSnapshot(step=step, time_s=time_s, step_length_s=dt, vehicles=tuple(vehicles))
 
 
+def decode_states_header(data: bytes) -> StatesHeader:
+    """Only the step header of VehicleStateArray bytes (a subscriber that skips most steps)."""
+    r = _Reader(data)
+    time_s, _ = r.header()
+    step, dt = r.unpack(8, "Qd")
+    return StatesHeader(step=step, time_s=time_s, step_length_s=dt)
+
+
 def decode_state_headings(data: bytes) -> tuple[StatesHeader, list[tuple[str, float]]]:
     """Only what an executor host needs: the step header and (id, heading) of every vehicle."""
     r = _Reader(data)

@@ -85,12 +85,32 @@ def test_planner_node_plans_reports_and_restarts(tmp_path: Path, spawn) -> None:
         assert st.query_latency_ms > 0
         tr = conversions.trajectory_from_msg(plans[0].trajectories[0])
         assert tr.num_points == 64 and tr.start_time_s == pytest.approx(0.0)
+        assert (st.header.stamp.sec, st.header.stamp.nanosec, st.header.frame_id) == (0, 0, "map")
+        assert statuses[1].header.stamp.nanosec == 400_000_000      # the states' stamp (step 4)
+
+        # broken bytes (the node reads the states' CDR itself): counted, never a crash; a planning
+        # step whose header is readable but whose body is not still gets its (empty) plan
+        from vehicle_agents import wire
+
+        plans.clear()
+        states_pub.publish(b"\x07\x07\x00\x00 not a states message")
+        good = wire.encode_states(snapshot(west("a", -20.0), south("b", -50.0), step=12))
+        states_pub.publish(good[:60])
+        assert spin_until(lambda: len(plans) >= 1)
+        assert plans[0].step == 12 and len(plans[0].trajectories) == 0
+        states_pub.publish(good)       # and the next good states are planned (the same step, again)
+        assert spin_until(lambda: len(plans) >= 2)
+        assert plans[1].step == 12 and {t.vehicle_id for t in plans[1].trajectories} == {"a", "b"}
 
         # restart mid-run: the new process resumes with the next states message (map is latched)
         proc.send_signal(signal.SIGINT)
         proc.wait(timeout=20)
         first = json.loads((tmp_path / "planner.json").read_text())
-        assert first["planner_queries"] == 2 and first["excluded_by_reason"] == {"non_finite_state": 2}
+        assert first["planner_queries"] == 3 and first["excluded_by_reason"] == {"non_finite_state": 2}
+        assert first["bad_messages"] == 2
+        queries = (tmp_path / "planner_queries.csv").read_text().splitlines()
+        assert len(queries) == 1 + 3 and queries[0].startswith("plan_id,step,vehicles_planned,latency_ms")
+        assert [row.split(",")[1] for row in queries[1:]] == ["0", "4", "12"]
         assert set(first["planner_latency_ms"]) == {"p50", "p95", "p99", "max"}
         stages = first["planner_stage_ms_p50"]
         assert {"confirm", "root_sample", "cbs", "fallback_verify"} == set(stages)
@@ -106,6 +126,11 @@ def test_planner_node_plans_reports_and_restarts(tmp_path: Path, spawn) -> None:
         states_pub.publish(conversions.snapshot_to_msg(snapshot(west("a", -20.0), step=8)))
         assert spin_until(lambda: len(plans) >= 1)
         assert plans[0].step == 8 and [t.vehicle_id for t in plans[0].trajectories] == ["a"]
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=20)
+        # the restarted planner went on with its predecessor's per-query log
+        queries = (tmp_path / "planner_queries.csv").read_text().splitlines()
+        assert [row.split(",")[1] for row in queries[1:]] == ["0", "4", "12", "8"]
     finally:
         node.destroy_node()
         rclpy.try_shutdown()

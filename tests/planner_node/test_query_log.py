@@ -27,7 +27,9 @@ def _rows(path):
 def test_every_query_gets_a_row_with_its_stages_and_the_file_grows_with_each_write(tmp_path):
     stats = PlannerStats()
     cfg = PlannerConfig()
-    stats.add(_report(1, 230.04), publish_ms=4.26)
+    stats.note_publish_ms(1.0)                 # before any query: nothing to note it on
+    stats.add(_report(1, 230.04))
+    stats.note_publish_ms(4.26)
     stats.write(str(tmp_path), cfg)
     stats.add(_report(2, 371.0, cbs_ms=240.0, budget_ms=-3.0, cut=True))     # no publish time known
     stats.add(_report(3, 90.0, budget_ms=math.inf))                          # no wall-clock budget
