@@ -274,10 +274,9 @@ def make_node(low_level=None):
     import rclpy.node
     from dsip_msgs.msg import IntersectionMap, Plan, PlannerStatus, VehicleStateArray
 
-    from dsip_ros import conversions, qos, topics
+    from dsip_ros import conversions, qos, topics, wire
     from dsip_ros import types as t
     from planner_node.query import Planner
-    from vehicle_agents import wire
 
     class PlannerNode(rclpy.node.Node):
         def __init__(self) -> None:
@@ -317,7 +316,7 @@ def make_node(low_level=None):
             self.get_logger().info(f"map {msg.network_id!r}: {len(msg.lanes)} lanes")
 
         def on_states(self, data: bytes) -> None:
-            # raw CDR (vehicle_agents.wire): the header first, so the steps the planner does not use
+            # raw CDR (dsip_ros.wire): the header first, so the steps the planner does not use
             # (two of every four) cost no decoding
             try:
                 head = wire.decode_states_header(data)
@@ -361,7 +360,7 @@ def make_node(low_level=None):
                 return
             t0 = time.perf_counter()
             try:
-                # the CDR bytes directly (vehicle_agents.wire): 5 ms against rclpy's 100-300 ms for a
+                # the CDR bytes directly (dsip_ros.wire): 5 ms against rclpy's 100-300 ms for a
                 # plan of 410 trajectories
                 plan_bytes = wire.encode_plan(outcome.plan)
             except ValueError as exc:

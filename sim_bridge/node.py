@@ -18,11 +18,11 @@ from collections import Counter
 from dataclasses import fields
 from pathlib import Path
 
+from dsip_ros import wire
 from dsip_ros.config import BridgeConfig, ScenarioChoice, bridge_param_values, without_standard_params
 from dsip_ros.stats import latency_percentiles
 from dsip_ros.types import MODE_SUMO, VehicleCommand
 from sim_bridge.lockstep import StepTracker, needs_plan, plan_header_from_cdr
-from vehicle_agents import wire
 
 EXIT_STARTUP_FAILED = 3
 
@@ -70,7 +70,7 @@ def build_bridge_node(sumo=None):
             self._states_pub = self.create_publisher(VehicleStateArray, topics.VEHICLE_STATES, qos.STATES_QOS)
             self._clock_pub = self.create_publisher(Clock, topics.CLOCK, qos.CLOCK_QOS)
             self._map_pub = self.create_publisher(IntersectionMap, topics.MAP, qos.MAP_QOS)
-            # the per-step messages go through the fast CDR codec (vehicle_agents.wire): raw bytes
+            # the per-step messages go through the fast CDR codec (dsip_ros.wire): raw bytes
             self._cmd_sub = self.create_subscription(
                 VehicleCommandArray, topics.COMMANDS, self._on_commands, qos.COMMANDS_QOS, raw=True
             )

@@ -29,9 +29,9 @@ import time
 from collections import Counter
 from dataclasses import dataclass, fields
 
+from dsip_ros import wire
 from dsip_ros.config import HostConfig
 from sim_bridge.lockstep import needs_plan, plan_header_from_cdr
-from vehicle_agents import wire
 from vehicle_agents.assignment import host_for_vehicle, host_id, vehicle_node_name
 from vehicle_agents.executor import REASON_CONTROLLER, Bounds, VehicleExecutor, reason_key
 
@@ -119,7 +119,7 @@ def build_host_node(config_overrides: HostConfig | None = None):
             )
             self.create_subscription(IntersectionMap, topics.MAP, self._on_map, qos.MAP_QOS)
             if c.planner_driven:
-                # raw: each host decodes only its own vehicles' trajectories (vehicle_agents.wire)
+                # raw: each host decodes only its own vehicles' trajectories (dsip_ros.wire)
                 self.create_subscription(Plan, topics.PLAN, self._on_plan, qos.PLAN_QOS, raw=True)
             # vehicle nodes: no ~/get_type_description service (2 DDS endpoints per node otherwise)
             self._no_type_service = Parameter("start_type_description_service", Parameter.Type.BOOL, False)

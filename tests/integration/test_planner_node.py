@@ -90,7 +90,7 @@ def test_planner_node_plans_reports_and_restarts(tmp_path: Path, spawn) -> None:
 
         # broken bytes (the node reads the states' CDR itself): counted, never a crash; a planning
         # step whose header is readable but whose body is not still gets its (empty) plan
-        from vehicle_agents import wire
+        from dsip_ros import wire
 
         plans.clear()
         states_pub.publish(b"\x07\x07\x00\x00 not a states message")

@@ -13,9 +13,8 @@ import numpy as np
 import pytest
 from rclpy.serialization import deserialize_message, serialize_message
 
-from dsip_ros import conversions
+from dsip_ros import conversions, wire
 from dsip_ros.types import MODE_SUMO, MODE_TRAJECTORY, StateSnapshot, VehicleCommand, VehicleState
-from vehicle_agents import wire
 
 
 def snapshot(n: int, seed: int = 0) -> StateSnapshot:
