@@ -168,11 +168,16 @@ class StatesHeader:
     step_length_s: float
 
 
+def _states_header(r: _Reader) -> StatesHeader:
+    time_s, _ = r.header()
+    step, dt = r.unpack(8, "Qd")
+    return StatesHeader(step=step, time_s=time_s, step_length_s=dt)
+
+
 def decode_states(data: bytes) -> StateSnapshot:
     """The full snapshot from VehicleStateArray CDR bytes; raises WireError when malformed."""
     r = _Reader(data)
-    time_s, _ = r.header()
-    step, dt = r.unpack(8, "Qd")
+    head = _states_header(r)
     vehicles = []
     for _ in range(r.count(4 * 7)):
         vid = r.string()
@@ -186,22 +191,19 @@ def decode_states(data: bytes) -> StateSnapshot:
         vehicles.append(VehicleState(id=vid, x_m=x, y_m=y, heading_rad=h, speed_mps=s, accel_mps2=a,
                                      lane_id=lane, route_edges=edges, route_index=ri,
                                      length_m=length, width_m=width))
-    return StateSnapshot(step=step, time_s=time_s, step_length_s=dt, vehicles=tuple(vehicles))
+    return StateSnapshot(step=head.step, time_s=head.time_s, step_length_s=head.step_length_s,
+                         vehicles=tuple(vehicles))
 
 
 def decode_states_header(data: bytes) -> StatesHeader:
     """Only the step header of VehicleStateArray bytes (a subscriber that skips most steps)."""
-    r = _Reader(data)
-    time_s, _ = r.header()
-    step, dt = r.unpack(8, "Qd")
-    return StatesHeader(step=step, time_s=time_s, step_length_s=dt)
+    return _states_header(_Reader(data))
 
 
 def decode_state_headings(data: bytes) -> tuple[StatesHeader, list[tuple[str, float]]]:
     """Only what an executor host needs: the step header and (id, heading) of every vehicle."""
     r = _Reader(data)
-    time_s, _ = r.header()
-    step, dt = r.unpack(8, "Qd")
+    head = _states_header(r)
     n = r.count(4 * 7)
     e = r.e
     u32 = struct.Struct(e + "I").unpack_from
@@ -236,7 +238,7 @@ def decode_state_headings(data: bytes) -> tuple[StatesHeader, list[tuple[str, fl
             out.append((vid, h))
     except struct.error as exc:
         raise WireError(f"message truncated at byte {off}") from exc
-    return StatesHeader(step=step, time_s=time_s, step_length_s=dt), out
+    return head, out
 
 
 # --- VehicleCommandArray ----------------------------------------------------------------------

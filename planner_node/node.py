@@ -317,7 +317,7 @@ def make_node(low_level=None):
 
         def on_states(self, data: bytes) -> None:
             # raw CDR (dsip_ros.wire): the header first, so the steps the planner does not use
-            # (two of every four) cost no decoding
+            # (two of every four with plan_every_steps 4) cost no decoding
             try:
                 head = wire.decode_states_header(data)
             except wire.WireError as exc:

@@ -45,6 +45,7 @@ def test_states_bytes_equal_rclpy_serializer(n: int, seed: int) -> None:
     assert wire.decode_states(ours) == expected
     header, headings = wire.decode_state_headings(ours)
     assert (header.step, header.time_s, header.step_length_s) == (12345, 1234.5, 0.1)
+    assert wire.decode_states_header(theirs) == header
     assert headings == [(v.id, v.heading_rad) for v in snap.vehicles]
 
 
@@ -71,6 +72,17 @@ def test_commands_bytes_equal_rclpy_serializer() -> None:
     back = deserialize_message(ours, VehicleCommandArray)
     assert repr(back.commands) == repr(msg.commands) and back.host_id == msg.host_id and back.step == 7
     assert math.isnan(back.commands[2].x_m)
+
+
+def test_a_states_header_needs_only_its_own_bytes_and_garbage_is_refused() -> None:
+    data = wire.encode_states(snapshot(5))
+    head = wire.decode_states_header(data[:40])      # the vehicles are cut off: the header is whole
+    assert (head.step, head.time_s, head.step_length_s) == (12345, 1234.5, 0.1)
+    for bad in (b"", b"\x07\x07\x00\x00 not a states message", data[:12]):
+        with pytest.raises(wire.WireError):
+            wire.decode_states_header(bad)
+    with pytest.raises(wire.WireError):
+        wire.decode_states(data[:40])
 
 
 def test_malformed_bytes_raise_wire_error() -> None:
