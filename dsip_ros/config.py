@@ -31,7 +31,10 @@ STEP_LENGTH_S = 0.1
 # planner reads them (up to a step), their transport and the plan's take the rest of that. So
 # dsip run ends the query's CBS search (query_deadline_s) this long before the plan's start, and
 # never later than the planner's own deadline (8-lane MaxD, RTF 1, session 24: with the planner's
-# 0.35 s 41-65 % of the trajectories were taken after their start, with 0.25 s 0-14 %)
+# 0.35 s 41-65 % of the trajectories were taken after their start, with 0.25 s 0-14 %). Sized
+# when sending a plan took 90-300 ms; since session 25 (dsip_ros.wire.encode_plan) it takes under
+# 20 ms, so the margin is wider than the transport needs: kept, as more CBS time has not been
+# shown to help at 8 lanes
 REALTIME_PLAN_MARGIN_S = 0.15
 PLANNER_QUERY_DEADLINE_S = 0.35          # PlannerConfig.query_deadline_s's default (tested equal)
 MIN_QUERY_DEADLINE_S = 0.05
