@@ -225,21 +225,7 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
     d = model.disks_per_vehicle
     box = entry_m is not None and exit_m is not None and ref_paths is not None
 
-    def blocks_box(v: int, xy: np.ndarray, path: np.ndarray, cum: np.ndarray, s0: float,
-                   s_end: float | None = None) -> bool:
-        if not box or entry_m[v] <= STOP_LINE_M:
-            return False
-        if s_end is None:
-            s_end = float(yielding.project(path, cum, xy[-1][None])[0][0]) - s0
-        v_end = float(np.hypot(*(xy[-1] - xy[-2]))) / dt_s
-        return entry_m[v] - STOP_LINE_M < s_end < exit_m[v] + length_m[v] and v_end < box_free_speed_mps
-
     holds = None if hold_m is None or ref_paths is None else np.asarray(hold_m, dtype=float)
-
-    def past_hold(v: int, xy: np.ndarray, path: np.ndarray, cum: np.ndarray, s0: float) -> bool:
-        if holds is None or not np.isfinite(holds[v]):
-            return False
-        return float(yielding.project(path, cum, xy[-1][None])[0][0]) - s0 > holds[v] + HOLD_TOLERANCE_M
 
     frames: dict[int, tuple] = {}        # per vehicle, once per walk (promotions walk vehicles again)
     envelopes: dict[int, tuple] = {}
@@ -281,6 +267,30 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
         s0 = 0.0 if np.array_equal(path[0], start_xy[v]) else float(
             yielding.project(path, cum, start_xy[v][None])[0][0])
         return path, cum, s0
+
+    stacked: list[np.ndarray] = []      # every reference path and its arc lengths, when of one shape
+
+    def all_frames() -> None:
+        """Every vehicle's ``path_frame`` in one compiled call (``kernels.path_frames``: the same
+        values as ``_path_frame``'s one by one), when the reference paths have one shape, as the
+        query's do (``confirm`` samples them so); else they are made one by one when asked."""
+        if ref_paths is None or n == 0 or any(np.shape(p) != np.shape(ref_paths[0]) for p in ref_paths):
+            return
+        paths = f(np.stack([np.asarray(p, dtype=float) for p in ref_paths]))
+        if paths.ndim != 3 or paths.shape[1] < 1 or paths.shape[2] != 2:
+            return
+        cums, s0s = kernels.path_frames(paths, f(start_xy))
+        stacked.extend((paths, cums))
+        for v in range(n):
+            frames[v] = (paths[v], cums[v], float(s0s[v]))
+
+    def end_arcs(rows: np.ndarray) -> np.ndarray:
+        """Arc length along its reference path where each vehicle of ``rows`` ends its sample."""
+        if stacked:
+            return kernels.end_arcs(stacked[0], stacked[1], np.asarray(rows, dtype=np.int64),
+                                    f(candidates[:, -1]))
+        return np.array([yielding.project(*path_frame(int(v))[:2], candidates[v, -1][None])[0][0]
+                         for v in rows], dtype=float)
 
     f = kernels.f64
     heads0, trails = f(heading0_rad), f(np.asarray(length_m, dtype=float) * TRAIL_FRACTION)
@@ -397,6 +407,7 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
     promoted = np.zeros(n, dtype=int)
     order = list(np.asarray(priority_order, dtype=int))
     start_xy = candidates[:, 0]
+    all_frames()
     # candidate-vs-candidate and candidate-vs-obstacle conflicts, computed once for the whole walk
     ok_idx = np.nonzero(candidate_ok)[0]
     pair = np.zeros((n, n), dtype=bool)
@@ -414,13 +425,24 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
         pair[ok_idx[found.j], ok_idx[found.i]] = True
     vs_obs = (conflicts_against(cand_bodies, obstacles, model).any(axis=1) if n_obs
               else np.zeros(n, dtype=bool))
+    # samples not taken whatever they meet: those that would wait in the junction (the box rule:
+    # ending the horizon inside it slower than ``box_free_speed_mps``) or end past their hold line
     sample_blocks_box = np.zeros(n, dtype=bool)
-    if box:
-        for v in np.nonzero(candidate_ok & (np.asarray(entry_m) > STOP_LINE_M))[0]:
-            sample_blocks_box[v] = blocks_box(v, candidates[v], *path_frame(v))
-    if holds is not None:
-        for v in np.nonzero(candidate_ok & np.isfinite(holds))[0]:
-            sample_blocks_box[v] |= past_hold(v, candidates[v], *path_frame(v))
+    in_box = (np.asarray(candidate_ok, dtype=bool) & (np.asarray(entry_m) > STOP_LINE_M) if box
+              else np.zeros(n, dtype=bool))
+    held = (np.asarray(candidate_ok, dtype=bool) & np.isfinite(holds) if holds is not None
+            else np.zeros(n, dtype=bool))
+    rows = np.nonzero(in_box | held)[0]
+    if rows.size:
+        s_end = end_arcs(rows) - np.array([path_frame(int(v))[2] for v in rows])
+        if box:
+            v_end = np.hypot(*(candidates[rows, -1] - candidates[rows, -2]).T) / dt_s
+            entry, leave = np.asarray(entry_m, dtype=float)[rows], np.asarray(exit_m, dtype=float)[rows]
+            sample_blocks_box[rows] = (in_box[rows] & (entry - STOP_LINE_M < s_end)
+                                       & (s_end < leave + np.asarray(length_m, dtype=float)[rows])
+                                       & (v_end < box_free_speed_mps))
+        if holds is not None:
+            sample_blocks_box[rows] |= held[rows] & (s_end > holds[rows] + HOLD_TOLERANCE_M)
     # the vehicles not committed yet (or the slow ones only): their hardest stop along their path is
     # an obstacle for everything committed before them, so that no earlier commitment drives into,
     # or brakes in front of, a vehicle that can do nothing about it (found as unresolved conflicts

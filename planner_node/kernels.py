@@ -529,6 +529,38 @@ def project(path, cum, pts):
 
 
 @njit(cache=True)
+def path_frames(paths, starts):
+    """``fallback.resolve``'s frame of each of n paths (n, P, 2) in one call: the arc lengths
+    (``arc_lengths``, (n, max(P, 1))) and the arc length of each start (n, 2) on its own path: 0
+    where the path begins exactly there, else ``project``'s of it (the same calls, row by row,
+    as the walk made them one vehicle at a time)."""
+    n = paths.shape[0]
+    cum = np.empty((n, max(paths.shape[1], 1)))
+    s0 = np.zeros(n)
+    pt = np.empty((1, 2))
+    for r in range(n):
+        cum[r] = arc_lengths(paths[r])
+        if paths[r, 0, 0] == starts[r, 0] and paths[r, 0, 1] == starts[r, 1]:
+            continue
+        pt[0, 0], pt[0, 1] = starts[r, 0], starts[r, 1]
+        s0[r] = project(paths[r], cum[r], pt)[0][0]
+    return cum, s0
+
+
+@njit(cache=True)
+def end_arcs(paths, cums, rows, pts):
+    """(len(rows),) ``project``'s arc length of ``pts[r]`` (n, 2) on ``paths[r]`` (arc lengths
+    ``cums[r]``) for each r of ``rows``: where the walk's samples end along their paths."""
+    out = np.empty(rows.shape[0])
+    pt = np.empty((1, 2))
+    for i in range(rows.shape[0]):
+        r = rows[i]
+        pt[0, 0], pt[0, 1] = pts[r, 0], pts[r, 1]
+        out[i] = project(paths[r], cums[r], pt)[0][0]
+    return out
+
+
+@njit(cache=True)
 def project_polyline(path, x, y):
     """``confirmation.project``: (arc length of the closest point, distance to it) of the point
     (x, y) over every segment of ``path`` (P >= 2; the first of equally near segments)."""
@@ -905,6 +937,8 @@ def warm_up() -> None:
     at_arc_length(path, np.array([0.0, 1.0]), np.zeros(t))
     arc_lengths(path)
     project(path, np.array([0.0, 1.0]), np.zeros((t, 2)))
+    path_frames(path[None], np.zeros((1, 2)))
+    end_arcs(path[None], np.array([[0.0, 1.0]]), np.zeros(1, dtype=np.int64), np.zeros((1, 2)))
     nearest_vertex_distance(xy, path[None])
     project_polyline(path, 0.5, 0.5)
     project_arc_length(path[None], xy)
