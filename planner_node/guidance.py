@@ -74,11 +74,17 @@ def goal_cost(x: torch.Tensor, goal_xy: torch.Tensor, goal_mask: torch.Tensor | 
     return cost, grad
 
 
-def nearest_vertex(x: torch.Tensor, lane_xy: torch.Tensor) -> torch.Tensor:
-    """(N, H) index of the nearest lane point, via one batched matmul (no (N, H, P, 2) temporaries)."""
+def vertex_distances(x: torch.Tensor, lane_xy: torch.Tensor) -> torch.Tensor:
+    """(N, H, P) squared distance of each waypoint to each lane point, less the waypoint's own
+    squared norm (the same for every lane point, so the nearest is the same), via one batched
+    matmul (no (N, H, P, 2) temporaries)."""
     sq = lane_xy[..., 0] * lane_xy[..., 0] + lane_xy[..., 1] * lane_xy[..., 1]
-    d2 = torch.baddbmm(sq[:, None, :], x, lane_xy.transpose(1, 2), alpha=-2.0)
-    return d2.argmin(dim=2)
+    return torch.baddbmm(sq[:, None, :], x, lane_xy.transpose(1, 2), alpha=-2.0)
+
+
+def nearest_vertex(x: torch.Tensor, lane_xy: torch.Tensor) -> torch.Tensor:
+    """(N, H) index of the nearest lane point (the first of equals)."""
+    return vertex_distances(x, lane_xy).argmin(dim=2)
 
 
 def track_nearest_vertex(x: torch.Tensor, lane_xy: torch.Tensor, k: torch.Tensor,

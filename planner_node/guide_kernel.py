@@ -201,6 +201,31 @@ def guide_step(x, goal, lane, k, track, disks, use_disks, w_goal, w_lane, w_col,
         x[b, 0, 1] = zero
 
 
+@njit(cache=True)
+def argmin_last(d2):
+    """``d2.argmin(dim=2)`` of an (N, H, P) tensor as torch computes it: the first smallest value
+    of each row, where a NaN counts as the smallest (the first NaN); (N, H) int64. The sampler's
+    full nearest-lane-point search (``guidance.nearest_vertex``'s distances, then this): torch's
+    reduction over a short last axis took about 1 ms a call at 8-lane MaxD, seven calls a query."""
+    n, h, p_n = d2.shape
+    out = np.zeros((n, h), dtype=np.int64)
+    for b in range(n):
+        for j in range(h):
+            best = d2[b, j, 0]
+            k = 0
+            if best == best:
+                for v in range(1, p_n):
+                    val = d2[b, j, v]
+                    if val != val:
+                        k = v
+                        break
+                    if val < best:
+                        best = val
+                        k = v
+            out[b, j] = k
+    return out
+
+
 def warm_up() -> None:
     """Compile (or load from the cache) the kernel, so the first planning query does not pay it."""
     f = np.float32
@@ -210,3 +235,4 @@ def warm_up() -> None:
     for disks in (np.zeros((1, 1, 5), dtype=np.float32), np.zeros((1, 0, 5), dtype=np.float32)):
         guide_step(x, np.zeros((1, 2), dtype=np.float32), lane, np.zeros((1, 3), dtype=np.int64), True,
                    disks, disks.shape[1] > 0, f(1.0), f(1.0), f(4.0), f(0.1), f(2.0))
+    argmin_last(np.zeros((1, 3, 2), dtype=np.float32))

@@ -58,6 +58,7 @@ from planner_node.guidance import (
     nearest_vertex,
     total_cost,
     track_nearest_vertex,
+    vertex_distances,
 )
 from planner_node.guide_kernel import COMPILED_HORIZON_MULTIPLE, guide_step
 from planner_node.prior.checkpoint import Prior
@@ -483,7 +484,8 @@ class TrajectorySampler:
         (``planner_node.guide_kernel``: the same float32 arithmetic, the same samples to the bit)."""
         f32 = np.float32
         x = np.array(x_m.numpy(), dtype=f32, order="C")                      # a copy: x_m is kept
-        k = np.ascontiguousarray(nearest_vertex(x_m, terms.lane_xy).numpy(), dtype=np.int64)
+        # guidance.nearest_vertex, its argmin compiled (the same indices)
+        k = guide_kernel.argmin_last(np.ascontiguousarray(vertex_distances(x_m, terms.lane_xy).numpy()))
         goal = np.ascontiguousarray(terms.goal_xy.numpy(), dtype=f32)
         lane = np.ascontiguousarray(terms.lane_xy.numpy(), dtype=f32)
         use_disks = terms.disks is not None and explicit.collision != 0

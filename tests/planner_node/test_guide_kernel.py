@@ -9,7 +9,7 @@ import torch
 
 from dsip_ros.types import DiskConstraint
 from planner_node.guidance import GuidanceTerms
-from planner_node.guide_kernel import _disk_sum, _norm2
+from planner_node.guide_kernel import _disk_sum, _norm2, argmin_last
 from planner_node.sampling import SamplerConfig, TrajectorySampler, VehicleQuery
 
 H, P = 64, 48
@@ -91,6 +91,19 @@ def test_disk_sum_is_torch_sum_over_the_disks(k):
     got = np.array([[[_disk_sum(np.ascontiguousarray(gn[b, :, h, c]), k) for c in range(2)]
                      for h in range(H)] for b in range(3)], dtype=np.float32)
     assert got.tobytes() == want.tobytes()
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_argmin_last_is_torch_argmin(seed):
+    """Ties (small integers), NaN (torch takes the first NaN as the smallest), +-inf, one-point rows."""
+    rng = np.random.default_rng(seed)
+    n, h, p = int(rng.integers(1, 40)), int(rng.integers(1, 70)), int(rng.integers(1, 60)) if seed else 1
+    d = rng.integers(-5, 5, size=(n, h, p)).astype(np.float32)
+    for value, share in ((np.nan, 0.05 * (seed % 2)), (np.inf, 0.1), (-np.inf, 0.05 * (seed % 3 == 0))):
+        d[rng.random((n, h, p)) < share] = value
+    got = argmin_last(d)
+    assert got.dtype == np.int64
+    np.testing.assert_array_equal(got, torch.from_numpy(d).argmin(dim=2).numpy())
 
 
 def test_norm2_is_torch_norm():
