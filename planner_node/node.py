@@ -11,9 +11,9 @@ is latched). Settings are ROS parameters, one per ``PlannerConfig`` field.
 With ``out_dir`` set, the node writes ``out_dir/planner.json`` (atomically, every 25 queries and at
 exit): ``planner_queries``, ``fallbacks``, ``planner_latency_ms`` {p50, p95, p99, max} and more,
 which ``dsip run`` merges into ``metrics.json``; and appends one row per query to
-``out_dir/planner_queries.csv`` (``QUERY_COLUMNS``: its latency, each stage's time, the CBS budget
-the deadline left, the time to convert and publish the plan), so a slow query can be read
-stage by stage.
+``out_dir/planner_queries.csv`` (``QUERY_COLUMNS``: its latency and CPU time, each stage's time,
+the CBS budget the deadline left, the time to convert and publish the plan), so a slow query can
+be read stage by stage.
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ from planner_node.config import PlannerConfig
 STATS_EVERY_QUERIES = 25
 STAGES = ("confirm", "root_sample", "cbs", "fallback_verify")     # query.Planner's stage names
 # planner_queries.csv: one row per query, in this order
-QUERY_COLUMNS = ("plan_id", "step", "vehicles_planned", "latency_ms", *(f"{s}_ms" for s in STAGES),
+QUERY_COLUMNS = ("plan_id", "step", "vehicles_planned", "latency_ms", "cpu_ms", *(f"{s}_ms" for s in STAGES),
                  "cbs_budget_ms", "deadline_cut", "cbs_nodes_expanded", "conflicts_found", "fallbacks",
                  "publish_ms")
 
@@ -158,7 +158,7 @@ class PlannerStats:
             self.stage_ms.setdefault(name, []).append(float(ms))
         stages = dict(report.stage_ms)
         row = (report.plan_id, report.step, report.vehicles_planned, _ms(report.latency_ms),
-               *(_ms(stages.get(s, math.nan)) for s in STAGES), _ms(report.cbs_budget_ms),
+               _ms(report.cpu_ms), *(_ms(stages.get(s, math.nan)) for s in STAGES), _ms(report.cbs_budget_ms),
                int(report.deadline_cut), report.cbs_nodes_expanded, report.conflicts_found,
                report.fallbacks, "")
         self._query_rows.append([str(v) for v in row])

@@ -83,6 +83,9 @@ class QueryReport:
     close_releases: int = 0         # vehicles released at the last point although SUMO will brake them hard
     lead_on_plan: int = 0           # lead_steps: vehicles planned from their last trajectory's point ...
     lead_straight: int = 0          # ... and from a straight-on prediction (not on a trajectory)
+    # the query's CPU time in its thread (``Planner.cpu_clock``); well below ``latency_ms`` when the
+    # planner waited for a CPU (other processes, or a virtual machine's host, had it)
+    cpu_ms: float = math.nan
 
     @property
     def fallbacks(self) -> int:
@@ -222,10 +225,13 @@ class Planner:
     """Stateful planning across queries; ``plan(snapshot)`` is one query."""
 
     def __init__(self, config: PlannerConfig, low_level: LowLevelPlanner,
-                 clock: Callable[[], float] = time.perf_counter) -> None:
+                 clock: Callable[[], float] = time.perf_counter,
+                 cpu_clock: Callable[[], float] = time.thread_time) -> None:
         self.config = config
         self.low_level = low_level
         self.clock = clock
+        self.cpu_clock = cpu_clock      # the query runs in the calling thread (torch with one thread too)
+        self._cpu_start = 0.0           # cpu_clock() when the current query started
         self.index: MapIndex | None = None
         self._lane_limits: dict[str, float] = {}
         # lead_steps: the vehicles in the states that some published plan had (the others SUMO has
@@ -384,6 +390,7 @@ class Planner:
             raise PlannerError("no intersection map received yet: the planner needs /dsip/map first")
         cfg = self.config
         t_start = self.clock()
+        self._cpu_start = self.cpu_clock()
         stages: list[tuple[str, float]] = []
         snapshot = self._displacement_speeds(snapshot)
         # lead_steps > 0 (realtime): plan from where every vehicle will be when the plan takes
@@ -605,6 +612,7 @@ class Planner:
         follow_count = int(np.count_nonzero(np.asarray(source) == fb.SOURCE_FOLLOW))
         self.fallbacks_total += len(fallback_ids)
         latency_ms = (self.clock() - t_start) * 1e3
+        cpu_ms = (self.cpu_clock() - self._cpu_start) * 1e3
         report = QueryReport(
             plan_id=plan_id, step=snapshot.step, latency_ms=latency_ms,
             vehicles_active=len(snapshot.vehicles), vehicles_planned=len(tasks), excluded=tuple(excluded),
@@ -627,7 +635,7 @@ class Planner:
             deadline_cut=deadline_cut,
             release_holds=0 if handover is None else len(handover.held),
             close_releases=0 if handover is None else len(handover.close_releases),
-            lead_on_plan=lead_on_plan, lead_straight=lead_straight,
+            lead_on_plan=lead_on_plan, lead_straight=lead_straight, cpu_ms=cpu_ms,
         )
         plan = t.Plan(plan_id=plan_id, step=snapshot.step, time_s=snapshot.time_s, trajectories=tuple(trajs))
         return QueryOutcome(plan=plan, report=report)

@@ -113,7 +113,7 @@ def plan_snapshots(planner, imap, snaps, *, freeze_heap: bool = False, idle_s: f
     planner.set_map(imap)
     if freeze_heap:
         freeze_startup_heap()
-    latencies, active, fallbacks, conflicts, cuts = [], [], 0, 0, 0
+    latencies, cpu, active, fallbacks, conflicts, cuts = [], [], [], 0, 0, 0
     stages: dict[str, list[float]] = {}
     digest = hashlib.sha256()
     for snap in snaps:
@@ -124,6 +124,7 @@ def plan_snapshots(planner, imap, snaps, *, freeze_heap: bool = False, idle_s: f
             digest.update(f"{tr.vehicle_id}\0{tr.source}\0".encode())
             digest.update(np.ascontiguousarray(tr.points_xy_m, dtype=np.float64).tobytes())
         latencies.append(out.report.latency_ms)
+        cpu.append(out.report.cpu_ms)
         for name, ms in out.report.stage_ms:
             stages.setdefault(name, []).append(ms)
         active.append(out.report.vehicles_active)
@@ -135,6 +136,8 @@ def plan_snapshots(planner, imap, snaps, *, freeze_heap: bool = False, idle_s: f
         "active_vehicles_mean": round(sum(active) / len(active), 1) if active else 0.0,
         "active_vehicles_max": max(active) if active else 0,
         "latency_ms": latency_percentiles(latencies, ndigits=2),
+        # the queries' CPU time in the planning thread: well below latency_ms where it waited for a CPU
+        "cpu_ms": latency_percentiles(cpu, ndigits=2),
         "stage_ms_p50": {name: round(statistics.median(v), 2) for name, v in sorted(stages.items())},
         "fallbacks": fallbacks, "root_conflicts": conflicts, "deadline_cuts": cuts,
         "plans_sha256": digest.hexdigest(),

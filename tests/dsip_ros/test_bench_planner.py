@@ -18,6 +18,9 @@ def test_bench_setting_times_real_queries_on_generated_traffic_and_reports_their
     assert {"confirm", "root_sample", "cbs", "fallback_verify"} == set(r["stage_ms_p50"])
     # each stage is part of a query: no stage's median can exceed the slowest query
     assert all(0 <= ms <= lat["max"] for ms in r["stage_ms_p50"].values())
+    # the queries' CPU time: positive, and no query used more CPU than its wall time (plus the
+    # clocks' resolution)
+    assert r["cpu_ms"]["p50"] > 0 and r["cpu_ms"]["max"] <= lat["max"] + 1.0
 
 
 @pytest.mark.integration

@@ -199,6 +199,19 @@ def test_deterministic_cbs_does_not_depend_on_the_machine_speed():
     assert p.plan(states).report.budget_exceeded
 
 
+def test_the_report_has_the_query_cpu_time_from_the_cpu_clock():
+    """cpu_ms is the CPU clock's difference over the query, apart from the wall clock's latency
+    (a planner that waits for a CPU has the first well below the second)."""
+    ticks = iter(np.arange(1000) * 0.001)          # 1 ms of CPU per read
+    p = Planner(PlannerConfig(use_cbs=False), SpeedScaleDouble(), cpu_clock=lambda: float(next(ticks)))
+    p.set_map(crossing_map())
+    report = p.plan(snapshot(west("a", -30.0), south("b", -32.0))).report
+    assert report.cpu_ms == pytest.approx(1.0)     # two reads: at the start and at the end
+    assert math.isfinite(report.latency_ms) and report.latency_ms != report.cpu_ms
+    default = _planner(use_cbs=False).plan(snapshot(west("a", -30.0))).report      # time.thread_time
+    assert 0 < default.cpu_ms <= default.latency_ms * 1.05 + 1.0
+
+
 def test_with_reservations_the_later_vehicle_stops_before_its_zone_and_the_report_counts_it():
     p = _planner(use_cbs=False, phases=False)     # first come, first served
     # b reaches its stop line first (its crossing is 3.4 m into the box, a's 6.6 m)

@@ -10,13 +10,13 @@ from planner_node.query import QueryReport
 
 
 def _report(plan_id: int, latency_ms: float, cbs_ms: float = 100.0, budget_ms: float = 120.0,
-            cut: bool = False) -> QueryReport:
+            cut: bool = False, cpu_ms: float = math.nan) -> QueryReport:
     return QueryReport(
         plan_id=plan_id, step=4 * plan_id, latency_ms=latency_ms, vehicles_active=12, vehicles_planned=10,
         excluded=(), conflicts_found=3, conflicts_resolved=2, cbs_nodes_expanded=5, low_level_calls=6,
         fallback_ids=("a",), fallbacks_total=plan_id, budget_exceeded=False, verified_conflicts=0,
         stage_ms=(("confirm", 10.0), ("root_sample", 50.0), ("cbs", cbs_ms), ("fallback_verify", 60.0)),
-        cbs_budget_ms=budget_ms, deadline_cut=cut)
+        cbs_budget_ms=budget_ms, deadline_cut=cut, cpu_ms=cpu_ms)
 
 
 def _rows(path):
@@ -28,7 +28,7 @@ def test_every_query_gets_a_row_with_its_stages_and_the_file_grows_with_each_wri
     stats = PlannerStats()
     cfg = PlannerConfig()
     stats.note_publish_ms(1.0)                 # before any query: nothing to note it on
-    stats.add(_report(1, 230.04))
+    stats.add(_report(1, 230.04, cpu_ms=121.96))
     stats.note_publish_ms(4.26)
     stats.write(str(tmp_path), cfg)
     stats.add(_report(2, 371.0, cbs_ms=240.0, budget_ms=-3.0, cut=True))     # no publish time known
@@ -40,7 +40,8 @@ def test_every_query_gets_a_row_with_its_stages_and_the_file_grows_with_each_wri
     rows = _rows(path)
     assert [r["plan_id"] for r in rows] == ["1", "2", "3"]
     first, cut, unbounded = rows
-    assert first["latency_ms"] == "230.0" and first["publish_ms"] == "4.3"
+    assert first["latency_ms"] == "230.0" and first["cpu_ms"] == "122.0" and first["publish_ms"] == "4.3"
+    assert cut["cpu_ms"] == ""                  # a report without a CPU time
     assert (first["confirm_ms"], first["root_sample_ms"], first["cbs_ms"], first["fallback_verify_ms"]) == (
         "10.0", "50.0", "100.0", "60.0")
     assert first["vehicles_planned"] == "10" and first["fallbacks"] == "1" and first["deadline_cut"] == "0"
