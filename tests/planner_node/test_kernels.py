@@ -600,3 +600,25 @@ def test_a_pair_that_starts_overlapping_never_conflicts_like_brute_force():
     own = np.arange(a.n)                              # b's copy of a's own vehicle overlaps it at h = 0
     assert not got[own, own].any() and got.sum() > 3
     np.testing.assert_array_equal(got, want)
+
+
+def test_path_frames_and_end_arcs_are_the_walks_one_by_one_projections_to_the_bit():
+    """``fallback.resolve``'s frames of every vehicle in one call: arc lengths, and the start's arc
+    length (0 where the path starts exactly there); where samples end along their paths."""
+    rng = np.random.default_rng(3)
+    n, p = 9, 40
+    s = np.arange(p, dtype=float)
+    paths = np.stack([np.stack([s * math.cos(a), s * math.sin(a) + 0.02 * s ** 2 * b], axis=1)
+                      for a, b in zip(rng.uniform(-3, 3, n), rng.uniform(-1, 1, n), strict=True)])
+    starts = paths[:, 0] + rng.normal(0.0, 0.3, (n, 2))
+    starts[2] = paths[2, 0]                       # begins exactly at its path
+    cums, s0s = kernels.path_frames(paths, starts)
+    for v in range(n):
+        cum = arc_lengths(paths[v])
+        assert cums[v].tobytes() == cum.tobytes()
+        want = 0.0 if v == 2 else float(project(paths[v], cum, starts[v][None])[0][0])
+        assert s0s[v] == want
+    ends = paths[:, 25] + rng.normal(0.0, 0.5, (n, 2))
+    rows = np.array([1, 4, 8], dtype=np.int64)
+    got = kernels.end_arcs(paths, cums, rows, ends)
+    assert got.tolist() == [float(project(paths[v], cums[v], ends[v][None])[0][0]) for v in rows]

@@ -123,3 +123,14 @@ def test_compiled_walk_hands_back_a_vehicle_it_cannot_settle(monkeypatch):
     assert len(stops) >= 2
     _same(compiled, resolve(**kw, compiled_walk=False))
     assert compiled.source[0] == SOURCE_YIELD
+
+
+def test_reference_paths_of_different_lengths_resolve_as_paths_of_one():
+    """Paths of one shape get their frames in one compiled call (``kernels.path_frames``), others
+    one by one: the same frames. Shortening one straight path to 120 m, beyond anything the
+    vehicle reaches in the horizon, leaves the walk's result as it was."""
+    kw = _traffic(4)
+    ragged = list(kw["ref_paths"])
+    ragged[5] = ragged[5][:120]
+    _same(resolve(**kw), resolve(**{**kw, "ref_paths": ragged}))
+    _same(resolve(**kw, compiled_walk=False), resolve(**{**kw, "ref_paths": ragged}, compiled_walk=False))
