@@ -915,6 +915,39 @@ def brake_ahead_rows(cap, cum, decel):
     return out
 
 
+@njit(cache=True)
+def unwrap_rows(p):
+    """``np.unwrap(p, axis=-1)`` of (K, N) angles (period 2 pi) as numpy computes it: each step's
+    difference taken into [-pi, pi) by numpy's float ``mod`` (``fmod``, then the divisor's sign),
+    +pi where that gives -pi for a positive step, no correction where the step is below pi, the
+    corrections summed left to right."""
+    k_n, n = p.shape
+    out = p.copy()
+    period = 2.0 * math.pi
+    high = period / 2.0
+    low = -high
+    for r in range(k_n):
+        acc = 0.0
+        for i in range(1, n):
+            dd = p[r, i] - p[r, i - 1]
+            a = dd - low
+            mod = np.fmod(a, period)
+            if mod != 0.0:
+                if (period < 0.0) != (mod < 0.0):
+                    mod += period
+            else:
+                mod = math.copysign(0.0, period)
+            ddmod = mod + low
+            if ddmod == low and dd > 0.0:
+                ddmod = high
+            correct = ddmod - dd
+            if abs(dd) < high:
+                correct = 0.0
+            acc += correct
+            out[r, i] = p[r, i] + acc
+    return out
+
+
 def warm_up() -> None:
     """Compile (or load from the cache) every kernel, so the first planning query does not pay it."""
     t, d = 3, 2
@@ -946,6 +979,7 @@ def warm_up() -> None:
     arc_lengths_rows(path[None])
     points_along_each(path, np.array([0, 2]), np.zeros((1, t)))
     brake_ahead_rows(np.ones((1, 2)), np.array([[0.0, 1.0]]), 2.0)
+    unwrap_rows(np.zeros((1, 3)))
     continuation(np.zeros((1, 4, 2)), 1, path, np.array([0.0, 1.0]), 8.0, 0.1, 0.0, 3.0, 5.0, 1.8, d, 0.8, 2)
     per_step = np.zeros((1, t))
     blocker_ceilings(path, np.array([0.0, 1.0]), 0.0, cor, per_step, per_step, 1.0, 0.7, 1.6, 0.5, 4.5)

@@ -125,7 +125,9 @@ def _envelope_rows(paths: np.ndarray, limits: FollowLimits) -> tuple[np.ndarray,
     k_n, n = paths.shape[:2]
     cum = kernels.arc_lengths_rows(paths)
     d = np.diff(paths, axis=1)
-    heading = np.unwrap(np.arctan2(d[..., 1], d[..., 0]), axis=-1)
+    # numpy's arctan2 (libm's differs in the last bit for a few per cent of angles), then
+    # np.unwrap's arithmetic compiled (kernels.unwrap_rows: the same values)
+    heading = kernels.unwrap_rows(np.ascontiguousarray(np.arctan2(d[..., 1], d[..., 0])))
     seg = np.maximum(np.diff(cum, axis=1), 1e-6)
     kappa = np.zeros((k_n, n))
     if n > 2:

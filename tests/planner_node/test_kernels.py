@@ -622,3 +622,24 @@ def test_path_frames_and_end_arcs_are_the_walks_one_by_one_projections_to_the_bi
     rows = np.array([1, 4, 8], dtype=np.int64)
     got = kernels.end_arcs(paths, cums, rows, ends)
     assert got.tolist() == [float(project(paths[v], cums[v], ends[v][None])[0][0]) for v in rows]
+
+
+def test_unwrap_rows_is_numpys_unwrap_to_the_bit():
+    """Random walks of angles, steps of exactly +-pi (numpy's boundary rule), one-point and empty
+    rows; with NaN or inf the same finite values and the same non-finite places."""
+    rng = np.random.default_rng(5)
+    for trial in range(60):
+        k_n, n = int(rng.integers(1, 12)), int(rng.integers(0, 120))
+        p = np.cumsum(rng.normal(size=(k_n, n)) * rng.choice([0.1, 1.0, 3.0, 10.0]), axis=1)
+        if trial % 3 == 0 and n > 3:
+            p[:, 2] = p[:, 1] + math.pi
+            p[:, 3] = p[:, 2] - math.pi
+        want = np.unwrap(p, axis=-1)
+        assert kernels.unwrap_rows(p).tobytes() == want.tobytes()
+    p = np.cumsum(rng.normal(size=(3, 30)), axis=1)
+    p[0, 4], p[1, 7] = np.nan, np.inf
+    with np.errstate(invalid="ignore"):
+        want = np.unwrap(p, axis=-1)
+    got = kernels.unwrap_rows(p)
+    finite = np.isfinite(want)
+    assert np.array_equal(np.isfinite(got), finite) and got[finite].tobytes() == want[finite].tobytes()
