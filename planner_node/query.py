@@ -142,7 +142,10 @@ def apply_reservations(tasks: list[VehicleTask], view: ReservationView,
             cap = int(np.floor(hold))
             if cap < travel:
                 goal = path[max(0, min(cap, len(path) - 1))].copy()
-        out.append(dataclasses.replace(task, priority_key_m=key, goal_xy_m=goal))
+        if key == task.priority_key_m and goal is task.goal_xy_m:
+            out.append(task)            # nothing to change (a frozen dataclass's copy costs microseconds)
+        else:
+            out.append(dataclasses.replace(task, priority_key_m=key, goal_xy_m=goal))
     return out
 
 
