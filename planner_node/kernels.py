@@ -930,13 +930,11 @@ def unwrap_rows(p):
         acc = 0.0
         for i in range(1, n):
             dd = p[r, i] - p[r, i - 1]
-            a = dd - low
-            mod = np.fmod(a, period)
-            if mod != 0.0:
-                if (period < 0.0) != (mod < 0.0):
-                    mod += period
-            else:
-                mod = math.copysign(0.0, period)
+            mod = np.fmod(dd - low, period)     # numpy's mod for a positive divisor: fmod, then
+            if mod < 0.0:                       # the divisor's sign, and +0 for a zero
+                mod += period
+            elif mod == 0.0:
+                mod = 0.0
             ddmod = mod + low
             if ddmod == low and dd > 0.0:
                 ddmod = high
