@@ -74,7 +74,6 @@ class PlannerConfig:
     phase_max_green_s: float = 20.0    # ... and ended after this when another movement has demand
     phase_demand_range_m: float = 60.0  # phases: vehicles this close to their stop line are demand
     phase_max_wait_s: float = 60.0     # phases: a vehicle waiting this long is served next
-    phase_serve_starving_together: bool = False  # phases: ... in a phase serving the most such movements
     box_rule: bool = True              # without reservations: no waiting inside the junction (fallback.py)
     box_free_speed_mps: float = 3.0    # box rule: ending the horizon inside slower than this is waiting
     protect_uncommitted: bool = True   # every uncommitted vehicle's hardest stop is an obstacle in the walk
@@ -175,8 +174,7 @@ class PlannerConfig:
 
     def phase_settings(self) -> PhaseSettings:
         return PhaseSettings(min_green_s=self.phase_min_green_s, max_green_s=self.phase_max_green_s,
-                             demand_range_m=self.phase_demand_range_m, max_wait_s=self.phase_max_wait_s,
-                             serve_starving_together=self.phase_serve_starving_together)
+                             demand_range_m=self.phase_demand_range_m, max_wait_s=self.phase_max_wait_s)
 
     def max_total_promotions(self, n_vehicles: int) -> int:
         return max(12, round(self.promotions_per_vehicle * n_vehicles))

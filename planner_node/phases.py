@@ -47,15 +47,8 @@ class PhaseSettings:
     max_green_s: float = 20.0      # then ended when another movement has demand
     demand_range_m: float = 60.0   # vehicles this close to their stop line (not yet in a zone) are demand
     max_wait_s: float = 60.0       # a vehicle waiting this long gets a phase with its movement next
-    # a starving movement's phase is, among those that serve it, one that serves the most starving
-    # movements (then the most demand): two opposite left turns that both waited max_wait_s go
-    # together, as the signal's left-turn phase serves them, instead of each with one straight
-    serve_starving_together: bool = False
 
     def __post_init__(self) -> None:
-        if not isinstance(self.serve_starving_together, bool):
-            raise ValueError(f"PhaseSettings.serve_starving_together must be a bool, "
-                             f"got {self.serve_starving_together!r}")
         for name in ("min_green_s", "max_green_s", "demand_range_m", "max_wait_s"):
             v = getattr(self, name)
             if not (v > 0 and math.isfinite(v)):
@@ -154,24 +147,18 @@ class PhaseScheduler:
         if starving.any():
             # the longest-waiting starving movement is served next
             k = int(np.argmax(np.where(starving, wait_s, -np.inf)))
-            self._switch(self._best(has, demand, wait_s, np.arange(self.n_movements) == k,
-                                    starving=starving if s.serve_starving_together else None), now_s)
+            self._switch(self._best(has, demand, wait_s, np.arange(self.n_movements) == k), now_s)
         elif not (has & mine).any() or green >= s.max_green_s:
             self._switch(self._best(has, demand, wait_s, outside), now_s)
         return self.allowed()
 
-    def _best(self, has: np.ndarray, demand: np.ndarray, wait_s: np.ndarray, serve: np.ndarray,
-              starving: np.ndarray | None = None) -> int:
+    def _best(self, has: np.ndarray, demand: np.ndarray, wait_s: np.ndarray, serve: np.ndarray) -> int:
         """The phase with the most demand among those that serve a movement of ``serve`` (ties: the
-        longer total wait, then the lower index); with ``starving`` (n_movements,) bool, first the
-        phase that serves the most of those."""
+        longer total wait, then the lower index)."""
         rows = np.nonzero(self._members[:, serve].any(axis=1))[0]
         score = (self._members[rows] * np.where(has, demand, 0.0)).sum(axis=1)
         waited = (self._members[rows] * np.where(has, wait_s, 0.0)).sum(axis=1)
-        keys = [rows, -waited, -score]
-        if starving is not None:
-            keys.append(-(self._members[rows] & starving).sum(axis=1))
-        return int(rows[np.lexsort(tuple(keys))[0]])
+        return int(rows[np.lexsort((rows, -waited, -score))[0]])
 
     def _switch(self, phase: int, now_s: float) -> None:
         if phase != self.active:

@@ -118,26 +118,6 @@ def test_the_busier_phase_is_chosen_and_every_movement_is_served_within_a_bound(
     assert longest.max() <= s.max_wait_s + s.min_green_s + 0.4 + 1e-9
 
 
-@pytest.mark.parametrize("together", [False, True])
-def test_starving_left_turns_go_together_when_asked(together):
-    """Opposite straights 0 / 1 and their left turns 2 / 3, each left crossing the opposite
-    straight (the two lefts do not cross), as at a four-leg junction: phases {0, 1}, {0, 2},
-    {1, 3}, {2, 3}. Both lefts have waited past max_wait_s: by default the
-    longest-waiting one goes with its own straight (the most demand); with
-    ``serve_starving_together`` both lefts go together. Either way the longest-waiting is served."""
-    phases = maximal_phases(compatibility(_zone_in(4, [(0, 3), (1, 2)])))
-    assert set(phases) == {frozenset(p) for p in ({0, 1}, {0, 2}, {1, 3}, {2, 3})}
-    sched = PhaseScheduler(phases, 4, PhaseSettings(min_green_s=4.0, max_green_s=20.0, max_wait_s=60.0,
-                                                    serve_starving_together=together))
-    demand = np.array([10.0, 10.0, 3.0, 3.0])
-    assert sched.update(0.0, demand, np.zeros(4)).tolist() == [True, True, False, False]
-    allowed = sched.update(10.0, demand, np.array([0.0, 0.0, 62.0, 61.0]))
-    assert allowed[2]                        # the longest-waiting left turn is served
-    assert allowed.tolist() == ([False, False, True, True] if together else [True, False, True, False])
-    with pytest.raises(ValueError, match="serve_starving_together"):
-        PhaseSettings(serve_starving_together=1)
-
-
 def test_scheduler_input_is_checked():
     sched = _scheduler()
     with pytest.raises(ValueError, match="shape"):
