@@ -268,7 +268,7 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
             yielding.project(path, cum, start_xy[v][None])[0][0])
         return path, cum, s0
 
-    stacked: list[np.ndarray] = []      # every reference path and its arc lengths, when of one shape
+    stacked: list[np.ndarray] = []      # every reference path, arc lengths and start, when of one shape
 
     def all_frames() -> None:
         """Every vehicle's ``path_frame`` in one compiled call (``kernels.path_frames``: the same
@@ -280,17 +280,18 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
         if paths.ndim != 3 or paths.shape[1] < 1 or paths.shape[2] != 2:
             return
         cums, s0s = kernels.path_frames(paths, f(start_xy))
-        stacked.extend((paths, cums))
+        stacked.extend((paths, cums, s0s))
         for v in range(n):
             frames[v] = (paths[v], cums[v], float(s0s[v]))
 
     def end_arcs(rows: np.ndarray) -> np.ndarray:
-        """Arc length along its reference path where each vehicle of ``rows`` ends its sample."""
+        """Arc length from its start along its reference path where each vehicle of ``rows``
+        ends its sample."""
         if stacked:
-            return kernels.end_arcs(stacked[0], stacked[1], np.asarray(rows, dtype=np.int64),
-                                    f(candidates[:, -1]))
+            return (kernels.end_arcs(stacked[0], stacked[1], np.asarray(rows, dtype=np.int64),
+                                     f(candidates[:, -1])) - stacked[2][rows])
         return np.array([yielding.project(*path_frame(int(v))[:2], candidates[v, -1][None])[0][0]
-                         for v in rows], dtype=float)
+                         - path_frame(int(v))[2] for v in rows], dtype=float)
 
     f = kernels.f64
     heads0, trails = f(heading0_rad), f(np.asarray(length_m, dtype=float) * TRAIL_FRACTION)
@@ -428,13 +429,12 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
     # samples not taken whatever they meet: those that would wait in the junction (the box rule:
     # ending the horizon inside it slower than ``box_free_speed_mps``) or end past their hold line
     sample_blocks_box = np.zeros(n, dtype=bool)
-    in_box = (np.asarray(candidate_ok, dtype=bool) & (np.asarray(entry_m) > STOP_LINE_M) if box
-              else np.zeros(n, dtype=bool))
-    held = (np.asarray(candidate_ok, dtype=bool) & np.isfinite(holds) if holds is not None
-            else np.zeros(n, dtype=bool))
+    valid = np.asarray(candidate_ok, dtype=bool)
+    in_box = valid & (np.asarray(entry_m) > STOP_LINE_M) if box else np.zeros(n, dtype=bool)
+    held = valid & np.isfinite(holds) if holds is not None else np.zeros(n, dtype=bool)
     rows = np.nonzero(in_box | held)[0]
     if rows.size:
-        s_end = end_arcs(rows) - np.array([path_frame(int(v))[2] for v in rows])
+        s_end = end_arcs(rows)
         if box:
             v_end = np.hypot(*(candidates[rows, -1] - candidates[rows, -2]).T) / dt_s
             entry, leave = np.asarray(entry_m, dtype=float)[rows], np.asarray(exit_m, dtype=float)[rows]
