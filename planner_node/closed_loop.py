@@ -13,6 +13,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from dsip_ros import types as t
 from planner_node.query import Planner, QueryReport
@@ -28,13 +29,17 @@ class LoopResult:
 
 def run_closed_loop(files, planner: Planner | None, duration_s: float, *,
                     keep_snapshots_every: int = 0,
-                    on_report: Callable[[QueryReport], None] | None = None) -> LoopResult:
-    """Run ``files`` for ``duration_s``; ``planner=None`` lets SUMO drive (states recording only)."""
+                    on_report: Callable[[QueryReport], None] | None = None,
+                    output_dir: Path | None = None) -> LoopResult:
+    """Run ``files`` for ``duration_s``; ``planner=None`` lets SUMO drive (states recording only).
+
+    ``output_dir`` keeps SUMO's outputs there (``tripinfo.xml``, ``sumo-messages.log``); without it
+    they go to a temporary directory that is removed at the end."""
     from sim_bridge.metrics import MetricsCollector
     from sim_bridge.session import SumoSession
     from vehicle_agents.executor import Bounds, command_for_step
 
-    session = SumoSession(files)
+    session = SumoSession(files, output_dir=output_dir)
     result = LoopResult(metrics={})
     t0 = time.perf_counter()
     try:

@@ -4,8 +4,10 @@ SUMO (libsumo) -> planner every 4 steps -> executor -> SUMO, in lockstep (``plan
 the same pure pieces ``dsip run --controller dsip`` wires over DDS, without the processes. Planner
 settings are given as ``--param NAME=VALUE`` (the ``PlannerConfig`` fields, as the node's ROS
 parameters). It prints the run's metrics, the vehicles past the junction every 10 simulated
-seconds, and a summary of the planner's reports. The deliverable rows go through ``dsip run``
-(``dsip experiments``); this is for trying a setting in a minute.
+seconds, and a summary of the planner's reports. ``--out DIR`` also keeps the run: SUMO's
+``DIR/sumo/tripinfo.xml`` (so ``dsip movements DIR`` reads it) and the printed summary as
+``DIR/closed_loop.json``; an existing, non-empty DIR is refused, never overwritten. The deliverable
+rows go through ``dsip run`` (``dsip experiments``); this is for trying a setting in a minute.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import argparse
 import dataclasses
 import json
 import statistics
+from pathlib import Path
 
 from dsip_ros.commands.experiments import DENSITIES, LAYOUTS
 
@@ -32,6 +35,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="planner setting (repeatable), e.g. use_cbs=false, enter_clear=true")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="keep the run in DIR (new or empty): sumo/tripinfo.xml and closed_loop.json")
     p.set_defaults(func=run_closed_loop_verb)
 
 
@@ -84,6 +89,10 @@ def run_closed_loop_verb(args: argparse.Namespace) -> int:
 
     if not args.duration > 0:
         raise CliError(f"--duration must be positive, got {args.duration}")
+    out_dir = args.out
+    if out_dir is not None and out_dir.exists() and (not out_dir.is_dir() or any(out_dir.iterdir())):
+        raise CliError(f"--out {out_dir}: already exists and is not an empty folder; "
+                       f"give a new one (runs are never overwritten)")
     cfg = planner_config(args.param)
     try:
         low_level = build_low_level(cfg)
@@ -92,7 +101,8 @@ def run_closed_loop_verb(args: argparse.Namespace) -> int:
     spec = ScenarioSpec.from_layout(args.layout, density=args.density, seed=args.seed, controller="dsip",
                                     duration_s=args.duration)
     result = run_closed_loop(generate_scenario(spec), Planner(cfg, low_level), args.duration,
-                             keep_snapshots_every=10)
+                             keep_snapshots_every=10,
+                             output_dir=None if out_dir is None else out_dir / "sumo")
     reports = result.reports
     planned = sum(r.vehicles_planned for r in reports)
     stats = PlannerStats()
@@ -121,5 +131,8 @@ def run_closed_loop_verb(args: argparse.Namespace) -> int:
         },
         "wall_s": round(result.wall_s, 1),
     }
-    print(json.dumps(out, indent=2))
+    text = json.dumps(out, indent=2)
+    if out_dir is not None:
+        (out_dir / "closed_loop.json").write_text(text + "\n")
+    print(text)
     return 0

@@ -45,3 +45,10 @@ def test_past_junction_counts_each_vehicle_once_from_its_second_normal_lane_on()
         _snap(200, _vehicle("b", "n_out_0", 1)),                                  # a has left the map
     ]
     assert past_junction(snaps) == [(10, 0), (20, 2)]
+
+
+def test_out_that_holds_files_is_refused_before_any_run(tmp_path, capsys) -> None:
+    (tmp_path / "closed_loop.json").write_text("{}\n")
+    assert cli.main(["closed-loop", "--out", str(tmp_path)]) != 0
+    assert "never overwritten" in capsys.readouterr().err
+    assert (tmp_path / "closed_loop.json").read_text() == "{}\n"

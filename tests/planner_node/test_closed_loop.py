@@ -1,0 +1,22 @@
+"""run_closed_loop on a short libsumo run without a planner: where SUMO's outputs go."""
+
+from __future__ import annotations
+
+import pytest
+
+from planner_node.closed_loop import run_closed_loop
+from sim_bridge.scenario import ScenarioSpec, generate_scenario
+from sim_bridge.tripinfo import summarize_tripinfo
+
+pytest.importorskip("libsumo")
+
+
+def test_output_dir_keeps_sumos_tripinfo_for_dsip_movements(tmp_path) -> None:
+    files = generate_scenario(ScenarioSpec(lanes_per_direction=2, density="MaxD", duration_s=40.0),
+                              cache_dir=tmp_path / "cache")
+    out = tmp_path / "run" / "sumo"
+    result = run_closed_loop(files, None, 40.0, output_dir=out)
+    assert (out / "sumo-messages.log").is_file()
+    summary = summarize_tripinfo(out / "tripinfo.xml")
+    arrived = sum(m.arrived for m in summary.movements)
+    assert arrived == result.metrics["vehicles_arrived"] > 0
