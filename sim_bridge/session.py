@@ -86,7 +86,13 @@ def sumo_options(files: ScenarioFiles, tripinfo_file: Path, log_file: Path) -> l
         "sumo", "-n", str(files.net_file), "-r", str(files.route_file),
         "--step-length", f"{spec.step_length_s:g}", "--begin", "0",
         "--time-to-teleport", "-1", "--default.speeddev", "0",
+        # SUMO registers a "collision" whenever a gap falls below the follower's minGap (2.5 m for
+        # the cav vType), which the planner's 1.6 m clearance does by design; factor 0 makes SUMO
+        # count only physical contact (bumpers meeting, shapes overlapping inside the junction), an
+        # independent check beside the project's own 1.5 m gap metric. Detection only: with
+        # action "warn" nothing about the motion changes.
         "--collision.action", "warn", "--collision.check-junctions", "true",
+        "--collision.mingap-factor", "0",
         "--tripinfo-output", str(tripinfo_file), "--tripinfo-output.write-unfinished", "true",
         "--no-step-log", "true", "--duration-log.disable", "true",
         "--seed", str(spec.seed), "--error-log", str(log_file), "--verbose", "false",

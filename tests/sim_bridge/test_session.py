@@ -188,6 +188,7 @@ def test_unregulated_junction_shows_conflicts_at_high_density(make_scenario):
                                   controller="sumo-unregulated"))
     assert m.gap_violations_in_junction > 0
     assert m.min_gap_m == 0.0                                    # footprints actually overlap
+    assert m.sumo_collisions > 0                                 # and SUMO registers the contact itself
 
 
 @pytest.mark.slow
@@ -288,3 +289,30 @@ def test_a_failed_start_is_a_clear_error_and_leaves_no_files(make_scenario):
     assert not s.tripinfo_file.parent.exists()
     with SumoSession(files) as again:                           # libsumo is usable afterwards
         assert again.step().snapshot.step == 1
+
+
+def test_sumo_counts_only_physical_contact_as_a_collision(make_scenario):
+    """A follower placed 1.7 m behind its leader (inside SUMO's 2.5 m minGap, outside the planner's
+    clearance) is no collision for SUMO (``--collision.mingap-factor 0``); one placed into it is."""
+    files = make_scenario(lanes_per_direction=2, density="MedD", duration_s=60.0)
+    with SumoSession(files) as s:
+        r = _steps(s, 300)
+        queue = sorted((veh for veh in r.snapshot.vehicles
+                        if veh.lane_id == "W_in_1" and veh.speed_mps < 0.1), key=lambda veh: -veh.x_m)
+        assert len(queue) >= 2, "expected a queue at the red light of W_in_1 at 30 s"
+        leader_id, follower_id = queue[0].id, queue[1].id
+
+        def place(snapshot, gap_m):
+            lead = next(veh for veh in snapshot.vehicles if veh.id == leader_id)
+            back = lead.length_m + gap_m
+            x = lead.x_m - back * math.cos(lead.heading_rad)
+            y = lead.y_m - back * math.sin(lead.heading_rad)
+            out = s.apply_command(VehicleCommand(follower_id, s.next_step_index, MODE_TRAJECTORY, x, y,
+                                                 lead.heading_rad, 0.0))
+            assert out.accepted, out
+            return s.step()
+
+        r = place(r.snapshot, 1.7)
+        assert r.sumo_warnings.collisions == 0
+        r = place(r.snapshot, -1.0)                             # 1 m into the leader's rear
+        assert r.sumo_warnings.collisions == 1
