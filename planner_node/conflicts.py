@@ -59,12 +59,13 @@ class FootprintModel:
 
         A pair already closer than ``gap_m`` at the plan's start (a jam no plan can undo) may keep
         its gap, and may shrink by up to ``tolerance_m`` while still above ``clearance_m`` (the
-        margin). Below ``clearance_m`` any shrink beyond rounding (1 mm) is a conflict: otherwise
-        the allowance ratchets down by ``tolerance_m`` per query (each query measures from the gap
-        the previous plan left).
+        margin). Below ``clearance_m`` any shrink beyond float rounding
+        (``kernels.SHRINK_ROUNDING_M``, 1e-6 m) is a conflict: otherwise the allowance ratchets
+        down per query (each query measures from the gap the previous plan left; with 1 mm, until
+        session 27, a creeping follower ended 5 cm inside the clearance after minutes of waiting).
         """
         shrinking = dist < d0 - self.tolerance_m
-        below_clearance = (dist < self.clearance_m) & (dist < d0 - 1e-3)
+        below_clearance = (dist < self.clearance_m) & (dist < d0 - kernels.SHRINK_ROUNDING_M)
         return (dist < self.gap_m) & (shrinking | below_clearance) & (steps >= 1)
 
 

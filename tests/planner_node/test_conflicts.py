@@ -10,6 +10,7 @@ from planner_node.conflicts import (
     rect_gap,
     trajectory_headings,
 )
+from planner_node.kernels import SHRINK_ROUNDING_M
 
 T = 64
 TT = np.arange(T) * 0.1
@@ -113,7 +114,8 @@ def test_many_vehicles_match_brute_force():
     for i in range(n):
         for j in range(i + 1, n):
             d = rect_gap(bodies.corners[i], bodies.corners[j])       # every step, no broad phase
-            getting_closer = (d < d[0] - model.tolerance_m) | ((d < model.clearance_m) & (d < d[0] - 1e-3))
+            getting_closer = (d < d[0] - model.tolerance_m) | (
+                (d < model.clearance_m) & (d < d[0] - SHRINK_ROUNDING_M))
             bad = (d < model.gap_m) & getting_closer
             bad[0] = False
             if bad.any():
@@ -189,3 +191,25 @@ def test_tractrix_headings_turn_the_body_by_the_lateral_offset_over_the_length()
     batch = trajectory_headings(xy, h0, np.full(6, 5.0))
     single = np.stack([trajectory_headings(xy[i:i + 1], h0[i:i + 1], np.full(1, 5.0))[0] for i in range(6)])
     assert np.allclose(batch, single, atol=1e-12)
+
+
+@pytest.mark.parametrize("compiled", [False, True])
+def test_a_creeping_follower_cannot_ratchet_below_the_clearance(compiled):
+    """From a gap just above the clearance a follower may close up to the clearance, never past it;
+    below it (a jam) any shrink beyond float rounding conflicts, so query after query of creeping
+    cannot wear the gap down (session 27: 1 mm per query did, to 1.45 m)."""
+    model = FootprintModel()
+    lead = _line(0, 0, 0, 0)
+
+    def conflicts(gap_m, creep_m):
+        x0 = -5.0 - gap_m
+        follower = np.stack([x0 + np.minimum(TT / TT[-1], 1.0) * creep_m, np.zeros(T)], axis=1)
+        bodies = _bodies([lead, follower], [0, 0])
+        if compiled:
+            return bool(conflicts_against(bodies, bodies, model)[0, 1])
+        return detect_conflicts(bodies, model).count > 0
+
+    assert not conflicts(1.5005, 0.0005)          # ends at the clearance: allowed
+    assert conflicts(1.5005, 0.0008)              # would end 0.3 mm inside it
+    assert not conflicts(1.4990, 0.0)             # a jam may stay as it is
+    assert conflicts(1.4990, 0.0005)              # and may not close in by half a millimetre
