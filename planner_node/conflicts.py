@@ -54,19 +54,25 @@ class FootprintModel:
     def gap_m(self) -> float:
         return self.clearance_m + self.margin_m
 
+    @property
+    def floor_m(self) -> float:
+        """The gap a jam may close in to (``is_conflict``)."""
+        return self.clearance_m + kernels.JAM_FLOOR_MARGIN_M
+
     def is_conflict(self, dist: np.ndarray, d0: np.ndarray, steps: np.ndarray) -> np.ndarray:
         """Pair-steps that conflict: closer than ``gap_m`` and getting closer than at the start.
 
         A pair already closer than ``gap_m`` at the plan's start (a jam no plan can undo) may keep
-        its gap, and may shrink by up to ``tolerance_m`` while still above ``clearance_m`` (the
-        margin). Below ``clearance_m`` any shrink beyond float rounding
-        (``kernels.SHRINK_ROUNDING_M``, 1e-6 m) is a conflict: otherwise the allowance ratchets
-        down per query (each query measures from the gap the previous plan left; with 1 mm, until
-        session 27, a creeping follower ended 5 cm inside the clearance after minutes of waiting).
+        its gap, and may shrink by up to ``tolerance_m`` while still above ``floor_m`` (the
+        clearance plus ``kernels.JAM_FLOOR_MARGIN_M``, 1 cm). Below the floor any shrink beyond
+        float rounding (``kernels.SHRINK_ROUNDING_M``, 1e-6 m) is a conflict: otherwise the
+        allowance ratchets down per query (each query measures from the gap the previous plan
+        left; until session 27, with the floor at the clearance and 1 mm of rounding, a creeping
+        follower ended 5 cm inside the clearance after minutes of waiting).
         """
         shrinking = dist < d0 - self.tolerance_m
-        below_clearance = (dist < self.clearance_m) & (dist < d0 - kernels.SHRINK_ROUNDING_M)
-        return (dist < self.gap_m) & (shrinking | below_clearance) & (steps >= 1)
+        below_floor = (dist < self.floor_m) & (dist < d0 - kernels.SHRINK_ROUNDING_M)
+        return (dist < self.gap_m) & (shrinking | below_floor) & (steps >= 1)
 
 
 TRAIL_FRACTION = 0.6    # the trailing point of the tractrix headings, as a fraction of the length

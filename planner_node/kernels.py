@@ -26,10 +26,15 @@ import math
 import numpy as np
 from numba import njit
 
-# How far a pair already closer than the clearance may still get closer in one plan: float
-# rounding only. Session 27: with 1 mm here a follower creeping behind a standing leader lost up
-# to 1 mm per query below the clearance (each query measures from the gap the last plan left),
-# and after minutes of waiting stood 5 cm inside it (8-lane MedD with 250 m of phase demand).
+# A pair closer than gap_m at a plan's start (a jam) may close in by tolerance_m per plan, but
+# never below clearance_m + JAM_FLOOR_MARGIN_M; one already below that floor may not close in
+# beyond float rounding (SHRINK_ROUNDING_M). Until session 27 the floor was the clearance itself
+# (the 1.5 m of the gap metric) and the rounding 1 mm: a follower creeping behind a standing
+# leader lost up to 1 mm per query below 1.5 m (each query measures from the gap the last plan
+# left) and after minutes of waiting stood 5 cm inside it (8-lane MedD, 250 m of phase demand);
+# with the floor at the clearance exactly, sub-millimetre differences between the planned and the
+# executed bodies still read 1.4997 m.
+JAM_FLOOR_MARGIN_M = 0.01
 SHRINK_ROUNDING_M = 1e-6
 
 
@@ -147,7 +152,7 @@ def _first_conflict(a_cen, a_rad, a_cor, a_lo, a_hi, i, b_cen, b_rad, b_cor, b_l
     t = a_cen.shape[1]
     radii = a_rad[i] + b_rad[j]
     # Conflict at step s: g < gap_m and (g < d0 - tolerance_m or
-    # (g < clearance_m and g < d0 - SHRINK_ROUNDING_M)),
+    # (g < clearance_m + JAM_FLOOR_MARGIN_M and g < d0 - SHRINK_ROUNDING_M)),
     # i.e. g < thr with thr below. Until d0 is needed thr is gap_m; from then on _pair_gap stops at
     # its bounds once one reaches thr (both are lower bounds of the exact gap: the disks cover the
     # rectangle, and a separating axis's projected gap is at most the distance), so the exact gap
@@ -178,7 +183,8 @@ def _first_conflict(a_cen, a_rad, a_cor, a_lo, a_hi, i, b_cen, b_rad, b_cor, b_l
                 d0 = _pair_gap(a_cen, a_cor, i, b_cen, b_cor, j, 0, radii, gap_m)
                 if np.isnan(d0):
                     return -1, 0.0      # nothing is closer than NaN
-                thr = min(gap_m, max(d0 - tolerance_m, min(clearance_m, d0 - SHRINK_ROUNDING_M)))
+                floor = clearance_m + JAM_FLOOR_MARGIN_M
+                thr = min(gap_m, max(d0 - tolerance_m, min(floor, d0 - SHRINK_ROUNDING_M)))
                 if not thr > 0.0:
                     return -1, 0.0      # exact gaps are >= 0
                 if not g < thr:

@@ -115,7 +115,7 @@ def test_many_vehicles_match_brute_force():
         for j in range(i + 1, n):
             d = rect_gap(bodies.corners[i], bodies.corners[j])       # every step, no broad phase
             getting_closer = (d < d[0] - model.tolerance_m) | (
-                (d < model.clearance_m) & (d < d[0] - SHRINK_ROUNDING_M))
+                (d < model.floor_m) & (d < d[0] - SHRINK_ROUNDING_M))
             bad = (d < model.gap_m) & getting_closer
             bad[0] = False
             if bad.any():
@@ -194,11 +194,13 @@ def test_tractrix_headings_turn_the_body_by_the_lateral_offset_over_the_length()
 
 
 @pytest.mark.parametrize("compiled", [False, True])
-def test_a_creeping_follower_cannot_ratchet_below_the_clearance(compiled):
-    """From a gap just above the clearance a follower may close up to the clearance, never past it;
-    below it (a jam) any shrink beyond float rounding conflicts, so query after query of creeping
-    cannot wear the gap down (session 27: 1 mm per query did, to 1.45 m)."""
+def test_a_creeping_follower_cannot_ratchet_to_the_clearance(compiled):
+    """From inside the margin a follower may close up to the floor (the clearance + 1 cm), never
+    past it; below the floor any shrink beyond float rounding conflicts, so query after query of
+    creeping cannot wear the gap down to the 1.5 m the metric counts (session 27: it did, to 1.45 m
+    with 1 mm of rounding and the floor at the clearance)."""
     model = FootprintModel()
+    assert model.floor_m == pytest.approx(model.clearance_m + 0.01)
     lead = _line(0, 0, 0, 0)
 
     def conflicts(gap_m, creep_m):
@@ -209,7 +211,9 @@ def test_a_creeping_follower_cannot_ratchet_below_the_clearance(compiled):
             return bool(conflicts_against(bodies, bodies, model)[0, 1])
         return detect_conflicts(bodies, model).count > 0
 
-    assert not conflicts(1.5005, 0.0005)          # ends at the clearance: allowed
-    assert conflicts(1.5005, 0.0008)              # would end 0.3 mm inside it
-    assert not conflicts(1.4990, 0.0)             # a jam may stay as it is
-    assert conflicts(1.4990, 0.0005)              # and may not close in by half a millimetre
+    assert not conflicts(1.55, 0.02)              # inside the margin: may close in by the tolerance
+    assert conflicts(1.55, 0.03)                  # not by more
+    assert not conflicts(1.52, 0.0099)            # ends just above the floor: allowed
+    assert conflicts(1.52, 0.0105)                # would end below it
+    assert not conflicts(1.5005, 0.0)             # a jam below the floor may stay as it is
+    assert conflicts(1.5005, 0.0005)              # and may not close in by half a millimetre

@@ -50,7 +50,7 @@ def _brute(a, b, model: FootprintModel) -> tuple[np.ndarray, np.ndarray]:
         for j in range(b.n):
             d = rect_gap(a.corners[i], b.corners[j])
             closer = (d < d[0] - model.tolerance_m) | (
-                (d < model.clearance_m) & (d < d[0] - kernels.SHRINK_ROUNDING_M))
+                (d < model.floor_m) & (d < d[0] - kernels.SHRINK_ROUNDING_M))
             bad = (d < model.gap_m) & closer
             bad[0] = False
             if bad.any():
