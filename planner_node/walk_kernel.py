@@ -22,7 +22,11 @@ import math
 import numpy as np
 from numba import njit
 
+from planner_node import kernels, numba_cache
 from planner_node.kernels import against, continuation, follow_behind
+
+# numba does not see changes of kernels.py in this module's cached code: drop it when they happen
+numba_cache.drop_if_stale(__file__, (kernels.__file__,))
 
 CHOSEN_NONE = 0
 CHOSEN_SAMPLE = 1
