@@ -55,7 +55,7 @@ def run_closed_loop(files, planner: Planner | None, duration_s: float, *,
         for _ in range(n_steps):
             r = session.step()
             snap = r.snapshot
-            collector.update(snap, r.departed_ids, r.arrived_ids, r.pending, r.sumo_warnings)
+            collector.update(snap, r.departed_ids, r.arrived_ids, r.pending_ids, r.sumo_warnings)
             if keep_snapshots_every and snap.step % keep_snapshots_every == 0:
                 result.snapshots.append(snap)
             if planner is None:

@@ -20,3 +20,6 @@ def test_output_dir_keeps_sumos_tripinfo_for_dsip_movements(tmp_path) -> None:
     summary = summarize_tripinfo(out / "tripinfo.xml")
     arrived = sum(m.arrived for m in summary.movements)
     assert arrived == result.metrics["vehicles_arrived"] > 0
+    # 4-lane MaxD: vehicles still wait to enter at 40 s, and their delay so far is in the total
+    assert result.metrics["vehicles_waiting_to_enter"] > 0
+    assert result.metrics["mean_total_delay_s"] > result.metrics["mean_depart_delay_s"]
