@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from planner_node import numba_cache
 
 
@@ -53,5 +55,5 @@ def test_the_digest_covers_every_dependency_in_order(tmp_path):
 def test_the_walk_kernel_module_stamps_its_dependency_on_kernels():
     from planner_node import kernels, walk_kernel
 
-    stamp = numba_cache.Path(walk_kernel.__file__).parent / "__pycache__" / "walk_kernel.depends.sha256"
+    stamp = Path(walk_kernel.__file__).parent / "__pycache__" / "walk_kernel.depends.sha256"
     assert stamp.read_text().strip() == numba_cache.dependency_digest([kernels.__file__])
