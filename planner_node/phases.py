@@ -47,6 +47,10 @@ class PhaseSettings:
     max_green_s: float = 20.0      # then ended when another movement has demand
     demand_range_m: float = 60.0   # vehicles this close to their stop line (not yet in a zone) are demand
     max_wait_s: float = 60.0       # a vehicle waiting this long gets a phase with its movement next
+    # True: a starving movement ends the active phase at once (after min_green_s); False: it is
+    # served at the active phase's own end (gap-out or max-out), so it waits at most
+    # max_wait_s + max_green_s
+    starving_preempts: bool = True
 
     def __post_init__(self) -> None:
         for name in ("min_green_s", "max_green_s", "demand_range_m", "max_wait_s"):
@@ -144,11 +148,12 @@ class PhaseScheduler:
         if green < s.min_green_s or not outside.any():
             return self.allowed()
         starving = outside & (wait_s >= s.max_wait_s)
-        if starving.any():
+        due = not (has & mine).any() or green >= s.max_green_s     # gap-out or max-out
+        if starving.any() and (due or s.starving_preempts):
             # the longest-waiting starving movement is served next
             k = int(np.argmax(np.where(starving, wait_s, -np.inf)))
             self._switch(self._best(has, demand, wait_s, np.arange(self.n_movements) == k), now_s)
-        elif not (has & mine).any() or green >= s.max_green_s:
+        elif due:
             self._switch(self._best(has, demand, wait_s, outside), now_s)
         return self.allowed()
 

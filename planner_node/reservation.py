@@ -54,6 +54,7 @@ import numpy as np
 
 from planner_node.confirmation import MapIndex, VehicleTask, at_arc_length, lane_leaders, project
 from planner_node.conflicts import rect_gap, trajectory_headings
+from planner_node.fallback import HOLD_TOLERANCE_M
 from planner_node.phases import PhaseScheduler
 
 TRACTRIX_STEP_M = 0.5        # front positions the zone bodies' headings are integrated over
@@ -374,7 +375,15 @@ class Reservations:
             hold[b] = line
         stop = speed * speed / (2 * s.hold_decel_mps2)
         feasible = stop <= hold + s.hold_margin_m
-        hold = np.where(feasible, np.maximum(hold, 0.0), np.inf)
+        # a vehicle already past its line holds where it is: its hold stays behind it, by the walk's
+        # tolerance (``HOLD_TOLERANCE_M``), so that no sample may end ahead of where it
+        # stands. Clipped at 0 instead (until session 28), each query measured the line from where
+        # the last plan left the vehicle and let it creep up to that tolerance further: a vehicle
+        # waiting out of its phase crept about 1 cm a query past its stop line into its first zone,
+        # was then admitted as "inside" with a hold it could not make (so none), drove into the
+        # zone of a platoon crossing and stopped there in its way: a gridlock of every movement
+        # but the right turns from 240 s on (8-lane MedD, seed 0, phase_starving_preempts:=false).
+        hold = np.where(feasible, np.maximum(hold, -HOLD_TOLERANCE_M), np.inf)
         phase = -1 if self.phases is None or self.phases.active is None else self.phases.active
         return ReservationView(rank=rank, hold_m=hold, movement=movement, admitted_now=admitted_now,
                                forced_now=forced_now, revoked_now=revoked_now, phase=phase)

@@ -96,11 +96,28 @@ def test_a_vehicle_waiting_too_long_gets_its_phase_before_the_maximum_green():
     assert _run(sched, 10.4, [4, 1, 0], wait=[0.0, 30.0, 0.0]) == [False, True, True]
 
 
-def test_the_busier_phase_is_chosen_and_every_movement_is_served_within_a_bound():
+def test_without_preemption_a_starving_vehicle_waits_for_the_active_phase_to_max_out():
+    sched = _scheduler(min_green_s=4.0, max_green_s=40.0, max_wait_s=30.0, starving_preempts=False)
+    _run(sched, 0.0, [4, 1, 0])
+    assert _run(sched, 10.4, [4, 1, 0], wait=[0.0, 30.0, 0.0]) == [True, False, True]
+    assert _run(sched, 39.6, [4, 1, 0], wait=[0.0, 59.2, 0.0]) == [True, False, True]
+    # at max-out the starving movement is served although the active phase has more demand
+    assert _run(sched, 40.0, [9, 1, 0], wait=[0.0, 59.6, 0.0]) == [False, True, True]
+
+
+def test_without_preemption_a_starving_vehicle_is_served_at_gap_out():
+    sched = _scheduler(min_green_s=4.0, max_green_s=40.0, max_wait_s=30.0, starving_preempts=False)
+    _run(sched, 0.0, [4, 1, 0])
+    assert _run(sched, 10.0, [4, 1, 0], wait=[0.0, 30.0, 0.0]) == [True, False, True]
+    assert _run(sched, 10.4, [0, 1, 0], wait=[0.0, 30.4, 0.0]) == [False, True, True]
+
+
+@pytest.mark.parametrize("preempts", [True, False])
+def test_the_busier_phase_is_chosen_and_every_movement_is_served_within_a_bound(preempts):
     # three mutually conflicting movements and one compatible with all: 3 phases
     phases = maximal_phases(compatibility(_zone_in(4, [(0, 1), (1, 2), (0, 2)])))
     assert len(phases) == 3
-    s = PhaseSettings(min_green_s=4.0, max_green_s=20.0)
+    s = PhaseSettings(min_green_s=4.0, max_green_s=20.0, starving_preempts=preempts)
     sched = PhaseScheduler(phases, 4, s)
     sched.update(0.0, np.array([1.0, 5.0, 2.0, 0.0]), np.zeros(4))
     assert sched.allowed().tolist() == [False, True, False, True]      # the most demand first
@@ -115,7 +132,8 @@ def test_the_busier_phase_is_chosen_and_every_movement_is_served_within_a_bound(
         longest = np.maximum(longest, np.where(allowed, wait, 0.0))
         last = np.where(allowed, now, last)
     assert (longest > 0).all()
-    assert longest.max() <= s.max_wait_s + s.min_green_s + 0.4 + 1e-9
+    bound = s.max_wait_s + (s.min_green_s if preempts else s.max_green_s) + 0.4
+    assert longest.max() <= bound + 1e-9
 
 
 def test_scheduler_input_is_checked():

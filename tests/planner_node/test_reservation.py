@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from planner_node.confirmation import ConfirmationSettings, MapIndex, confirm
+from planner_node.fallback import HOLD_TOLERANCE_M
 from planner_node.reservation import Reservations, ReservationSettings, ZoneTable
 from tests.planner_node.planner_doubles import apart_map, crossing_map, snapshot, south, west
 
@@ -99,6 +100,27 @@ def test_restart_admits_the_vehicles_inside_furthest_first_and_forgets_departed_
     tasks = _tasks(index, _on(south("in1", -1.0, speed=3.0), ":c_1_0"))
     view = res.update(tasks)
     assert list(view.rank) == [1] and "in2" not in res._admitted
+
+
+def test_a_vehicle_past_its_hold_line_holds_where_it_stands_not_further_on(index):
+    # hold lines are measured from the vehicle's front every query; with the hold clipped at 0 a
+    # vehicle past its line could take a sample ending HOLD_TOLERANCE_M ahead, and so creep on by
+    # that much every query (session 28: into the zone of a platoon crossing, then a gridlock)
+    res = Reservations(ZoneTable(index, ReservationSettings()))
+    res.update(_tasks(index, west("a", -12.0, speed=8.0), south("b", -10.0, speed=8.0)))
+    line = res.table.zone_in[1, 0] - 0.5            # a's hold line for b's zone (u)
+    b_inside = _on(south("b", 3.0, speed=10.0), ":c_1_0")
+    for past in (0.02, 0.3):
+        a = _on(west("a", line + past - 5.0, speed=0.0), ":c_0_0")
+        view = res.update(_tasks(index, a, b_inside))
+        assert list(view.rank) == [1, 0]
+        assert view.hold_m[0] == pytest.approx(max(-past, -HOLD_TOLERANCE_M))
+        # the walk lets a sample end at most HOLD_TOLERANCE_M past the hold: never further than
+        # that past the line, however long a waits (clipped at 0: past + tolerance on, every query)
+        u_a = line + past
+        assert u_a + view.hold_m[0] + HOLD_TOLERANCE_M <= max(u_a, line + HOLD_TOLERANCE_M) + 1e-9
+    view = res.update(_tasks(index, _on(west("a", line - 1.0 - 5.0, speed=0.0), ":c_0_0"), b_inside))
+    assert view.hold_m[0] == pytest.approx(1.0, abs=0.05)   # before its line: the line itself
 
 
 def test_a_hold_the_vehicle_can_no_longer_make_is_dropped(index):
