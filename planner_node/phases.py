@@ -21,7 +21,8 @@ next by movement groups instead of by arrival alone.
   another movement has demand (max-out). The next phase is the one with the most demand among
   the phases that serve a movement with demand outside the active one, except that a vehicle
   waiting ``max_wait_s`` or longer gets a phase with its movement next, even before max-out
-  (no starvation).
+  (no starvation); with ``starving_preempts`` off, at the active phase's own end (gap-out or
+  max-out) instead, so the starving movement only decides which phase comes next.
 - The reservations then admit an arriving vehicle only when its movement is in the active phase,
   unless it can no longer stop before its first zone at the holds' deceleration (it is admitted
   anyway: counted in ``Reservations.forced``); when a phase ends they withdraw the admissions of
