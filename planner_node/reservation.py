@@ -276,7 +276,8 @@ class ReservationView:
     """What one query's vehicles get: admission rank (-1: none), hold line, movement (-1: none)."""
 
     rank: np.ndarray           # (n,) int, order of admission
-    hold_m: np.ndarray         # (n,) arc length from the vehicle's front to its hold line, inf = none
+    hold_m: np.ndarray         # (n,) arc length from the vehicle's front to its hold line, inf = none;
+                               # negative (down to -HOLD_TOLERANCE_M): the vehicle is past its line
     movement: np.ndarray       # (n,) int
     admitted_now: int          # admissions made by this query
     forced_now: int = 0        # of them, outside the active phase because they could not stop
@@ -375,14 +376,10 @@ class Reservations:
             hold[b] = line
         stop = speed * speed / (2 * s.hold_decel_mps2)
         feasible = stop <= hold + s.hold_margin_m
-        # a vehicle already past its line holds where it is: its hold stays behind it, by the walk's
-        # tolerance (``HOLD_TOLERANCE_M``), so that no sample may end ahead of where it
-        # stands. Clipped at 0 instead (until session 28), each query measured the line from where
-        # the last plan left the vehicle and let it creep up to that tolerance further: a vehicle
-        # waiting out of its phase crept about 1 cm a query past its stop line into its first zone,
-        # was then admitted as "inside" with a hold it could not make (so none), drove into the
-        # zone of a platoon crossing and stopped there in its way: a gridlock of every movement
-        # but the right turns from 240 s on (8-lane MedD, seed 0, phase_starving_preempts:=false).
+        # a vehicle past its line holds where it stands: the hold lies up to the walk's tolerance
+        # behind it, so no sample may end ahead of it. Clipped at 0 (until session 28), the line,
+        # measured anew from the front every query, let a waiting vehicle creep on by the tolerance
+        # each query, into its first zone and then a gridlock (docs/planner.md, "Junction reservations")
         hold = np.where(feasible, np.maximum(hold, -HOLD_TOLERANCE_M), np.inf)
         phase = -1 if self.phases is None or self.phases.active is None else self.phases.active
         return ReservationView(rank=rank, hold_m=hold, movement=movement, admitted_now=admitted_now,
