@@ -90,6 +90,7 @@ class PlannerStats:
         self.forced_admissions = 0
         self.revoked_admissions = 0
         self.phase_switches = 0
+        self.phase_preemptions = 0
         self._phase = -1
         self.free_goal_holds = 0
         self.free_goal_samples = 0
@@ -140,6 +141,7 @@ class PlannerStats:
         if report.phase >= 0:
             self.phase_switches += int(self._phase >= 0 and report.phase != self._phase)
             self._phase = report.phase
+        self.phase_preemptions += report.phase_preemptions
         self.trajectories += report.vehicles_planned
         self.conflicts_found += report.conflicts_found
         self.conflicts_resolved += report.conflicts_resolved
@@ -180,6 +182,8 @@ class PlannerStats:
             "reservation_forced_admissions": self.forced_admissions,
             "reservation_revoked_admissions": self.revoked_admissions,
             "phase_switches": self.phase_switches,
+            # of them, made for a starving movement before the phase's own end (phase_starving_preempts)
+            "phase_preemptions": self.phase_preemptions,
             "hold_free_goals": self.free_goal_holds,
             "hold_free_goal_samples": self.free_goal_samples,
             "planner_latency_ms": latency_percentiles(self.latencies_ms),

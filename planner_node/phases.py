@@ -115,6 +115,9 @@ class PhaseScheduler:
         self.active: int | None = None      # index into phases
         self.started_s = -math.inf
         self.switches = 0
+        # of them, switches made for a starving movement before the active phase's own end (only
+        # with ``starving_preempts``): where this stays 0, turning it off plans the same
+        self.preemptions = 0
         self._members = np.zeros((len(phases), n_movements), dtype=bool)
         for p, movements in enumerate(phases):
             self._members[p, list(movements)] = True
@@ -153,6 +156,7 @@ class PhaseScheduler:
         if starving.any() and (due or s.starving_preempts):
             # the longest-waiting starving movement is served next
             k = int(np.argmax(np.where(starving, wait_s, -np.inf)))
+            self.preemptions += int(not due)
             self._switch(self._best(has, demand, wait_s, np.arange(self.n_movements) == k), now_s)
         elif due:
             self._switch(self._best(has, demand, wait_s, outside), now_s)

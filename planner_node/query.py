@@ -76,6 +76,7 @@ class QueryReport:
     phase: int = -1                 # the active phase of the batching (planner_node.phases), -1: none
     forced_admissions: int = 0      # admitted outside the active phase (they could not stop)
     revoked_admissions: int = 0     # admissions withdrawn because their phase ended
+    phase_preemptions: int = 0      # 1: the phase switched for a starving movement before its own end
     stage_ms: tuple[tuple[str, float], ...] = field(default_factory=tuple)
     cbs_budget_ms: float = math.inf  # what the CBS search was given (inf: no wall-clock budget, or no CBS)
     deadline_cut: bool = False       # query_deadline_s shortened it (PlannerConfig)
@@ -633,6 +634,7 @@ class Planner:
             phase=-1 if view is None else view.phase,
             forced_admissions=0 if view is None else view.forced_now,
             revoked_admissions=0 if view is None else view.revoked_now,
+            phase_preemptions=0 if view is None else view.preempted_now,
             stage_ms=tuple(stages),
             cbs_budget_ms=cbs_budget_s * 1e3,
             deadline_cut=deadline_cut,

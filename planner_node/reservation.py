@@ -283,6 +283,7 @@ class ReservationView:
     forced_now: int = 0        # of them, outside the active phase because they could not stop
     revoked_now: int = 0       # admissions withdrawn by this query (their phase ended)
     phase: int = -1            # the active phase (planner_node.phases), -1: none or no batching
+    preempted_now: int = 0     # 1: this query's phase switch was a starving movement's preemption
 
     @property
     def admitted(self) -> int:
@@ -346,8 +347,11 @@ class Reservations:
         leader = lane_leaders(tasks)
         allowed = None
         revoked_now = 0
+        preempted_now = 0
         if self.phases is not None:
+            preemptions = self.phases.preemptions
             allowed = self._phase_demand(tasks, movement, u, now_s)
+            preempted_now = self.phases.preemptions - preemptions
             revoked_now = self._revoke(tasks, movement, u, leader, allowed)
             self.revoked += revoked_now
         admitted_now, forced_now = self._admit(tasks, movement, u, leader, allowed)
@@ -383,7 +387,8 @@ class Reservations:
         hold = np.where(feasible, np.maximum(hold, -HOLD_TOLERANCE_M), np.inf)
         phase = -1 if self.phases is None or self.phases.active is None else self.phases.active
         return ReservationView(rank=rank, hold_m=hold, movement=movement, admitted_now=admitted_now,
-                               forced_now=forced_now, revoked_now=revoked_now, phase=phase)
+                               forced_now=forced_now, revoked_now=revoked_now, phase=phase,
+                               preempted_now=preempted_now)
 
     def _before_zones(self, k: int, u_m: float) -> bool:
         """Whether a front at ``u_m`` on movement ``k`` is before every zone (at most at its stop line

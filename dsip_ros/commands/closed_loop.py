@@ -122,6 +122,7 @@ def run_closed_loop_verb(args: argparse.Namespace) -> int:
             "latency_ms_p50": statistics.median(r.latency_ms for r in reports) if reports else None,
             "phases": summary["phases"],
             "phase_switches": summary["phase_switches"],
+            "phase_preemptions": summary["phase_preemptions"],
             "forced_admissions": summary["reservation_forced_admissions"],
             "revoked_admissions": summary["reservation_revoked_admissions"],
             "hold_free_goals": summary["hold_free_goals"],

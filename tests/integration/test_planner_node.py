@@ -117,7 +117,8 @@ def test_planner_node_plans_reports_and_restarts(tmp_path: Path, spawn) -> None:
         assert all(0 <= ms <= first["planner_latency_ms"]["max"] for ms in stages.values())
         # the phases are on by default and planner.json counts what they did
         assert first["phases"] is True
-        counted = {"phase_switches", "reservation_forced_admissions", "reservation_revoked_admissions"}
+        counted = {"phase_switches", "phase_preemptions", "reservation_forced_admissions",
+                   "reservation_revoked_admissions"}
         assert counted <= set(first)
         proc = spawn(_planner_argv(ckpt, tmp_path))
         assert spin_until(lambda: states_pub.get_subscription_count() >= 1)

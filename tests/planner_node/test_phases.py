@@ -79,6 +79,7 @@ def test_gap_out_after_the_minimum_green_and_max_out_after_the_maximum():
     assert _run(sched, 23.6, [5, 1, 0]) == [False, True, True]
     assert _run(sched, 24.0, [5, 1, 0]) == [True, False, True]
     assert sched.switches == 2
+    assert sched.preemptions == 0
 
 
 def test_a_phase_stays_while_nobody_outside_it_waits():
@@ -94,6 +95,7 @@ def test_a_vehicle_waiting_too_long_gets_its_phase_before_the_maximum_green():
     _run(sched, 0.0, [4, 1, 0])
     assert _run(sched, 10.0, [4, 1, 0], wait=[0.0, 29.0, 0.0]) == [True, False, True]
     assert _run(sched, 10.4, [4, 1, 0], wait=[0.0, 30.0, 0.0]) == [False, True, True]
+    assert (sched.switches, sched.preemptions) == (1, 1)
 
 
 def test_without_preemption_a_starving_vehicle_waits_for_the_active_phase_to_max_out():
@@ -103,6 +105,7 @@ def test_without_preemption_a_starving_vehicle_waits_for_the_active_phase_to_max
     assert _run(sched, 39.6, [4, 1, 0], wait=[0.0, 59.2, 0.0]) == [True, False, True]
     # at max-out the starving movement is served although the active phase has more demand
     assert _run(sched, 40.0, [9, 1, 0], wait=[0.0, 59.6, 0.0]) == [False, True, True]
+    assert (sched.switches, sched.preemptions) == (1, 0)
 
 
 def test_without_preemption_a_starving_vehicle_is_served_at_gap_out():
@@ -110,6 +113,31 @@ def test_without_preemption_a_starving_vehicle_is_served_at_gap_out():
     _run(sched, 0.0, [4, 1, 0])
     assert _run(sched, 10.0, [4, 1, 0], wait=[0.0, 30.0, 0.0]) == [True, False, True]
     assert _run(sched, 10.4, [0, 1, 0], wait=[0.0, 30.4, 0.0]) == [False, True, True]
+    assert (sched.switches, sched.preemptions) == (1, 0)
+
+
+def test_the_setting_changes_nothing_until_the_first_preemption():
+    # what lets a run with 0 phase_preemptions stand for both settings: fed the same demand and
+    # waits, the two schedulers allow the same movements at every query up to the first
+    # preemption, and differ at it
+    phases = maximal_phases(compatibility(_zone_in(4, [(0, 1), (1, 2), (0, 2)])))
+    rng = np.random.default_rng(7)
+    reached = diverged = 0
+    for _ in range(40):
+        a = PhaseScheduler(phases, 4, PhaseSettings(max_wait_s=12.0, starving_preempts=True))
+        b = PhaseScheduler(phases, 4, PhaseSettings(max_wait_s=12.0, starving_preempts=False))
+        wait = np.zeros(4)
+        for k in range(300):
+            demand = (rng.random(4) < 0.95) * rng.integers(1, 4, 4).astype(float)
+            allowed_a = a.update(k * 0.4, demand, wait)
+            allowed_b = b.update(k * 0.4, demand, wait)
+            if a.preemptions:
+                reached += 1
+                diverged += int((allowed_a != allowed_b).any())
+                break
+            assert (allowed_a == allowed_b).all()
+            wait = np.where(allowed_a | (demand == 0), 0.0, wait + 0.4)
+    assert reached >= 10 and diverged == reached     # preemptions are reached, each changes the outcome
 
 
 @pytest.mark.parametrize("preempts", [True, False])

@@ -282,9 +282,10 @@ def test_with_phases_only_one_of_two_crossing_movements_is_admitted_and_planner_
     stats = PlannerStats()
     stats.add(r)
     stats.add(dataclasses.replace(r, phase=r.phase + 1, revoked_admissions=2))
-    stats.add(dataclasses.replace(r, phase=r.phase + 1))
+    stats.add(dataclasses.replace(r, phase=r.phase + 1, phase_preemptions=1))
     d = stats.to_json_dict(p.config)
     assert d["phases"] is True and d["phase_switches"] == 1 and d["reservation_revoked_admissions"] == 2
+    assert r.phase_preemptions == 0 and d["phase_preemptions"] == 1
 
 
 @pytest.mark.parametrize(("protect", "expected"), [(True, math.inf), (False, 2.0)])
