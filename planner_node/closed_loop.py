@@ -73,9 +73,11 @@ def run_closed_loop(files, planner: Planner | None, duration_s: float, *,
             for v in snap.vehicles:
                 cmd = command_for_step(v.id, next_step, target_time, latest.get(v.id), bounds, v.heading_rad)
                 session.apply_command(cmd)
-        result.metrics = collector.result().with_wall_time(time.perf_counter() - t0).to_json_dict()
-        result.metrics["rejections"] = session.rejections.as_dict()
     finally:
         session.close()
+    # the warnings SUMO logged in its last buffered block reach the log only when it closes
+    collector.add_sumo_warnings(session.warnings_at_close.emergency_braking)
+    result.metrics = collector.result().with_wall_time(time.perf_counter() - t0).to_json_dict()
+    result.metrics["rejections"] = session.rejections.as_dict()
     result.wall_s = time.perf_counter() - t0
     return result

@@ -100,6 +100,7 @@ def build_bridge_node(sumo=None):
             self._executor = SingleThreadedExecutor()
             self._executor.add_node(self)
             self._closed = False
+            self._close_warnings_counted = False
 
         # --- inputs -------------------------------------------------------------------------
         def _on_commands(self, data: bytes) -> None:
@@ -283,6 +284,11 @@ def build_bridge_node(sumo=None):
                 return None
             c = self.config
             wall = time.monotonic() - self.started_wall_s if self.started_wall_s else 0.0
+            # the run is over: SUMO closes here, which writes its last buffered block of warnings
+            self.close()
+            if not self._close_warnings_counted:
+                self._close_warnings_counted = True
+                self.metrics.add_sumo_warnings(self.session.warnings_at_close.emergency_braking)
             data = dict(self.metrics.result().with_wall_time(wall).to_json_dict())
             data["completed"] = self.completed
             data["sync"] = c.sync

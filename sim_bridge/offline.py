@@ -48,9 +48,11 @@ def run_offline_detailed(files: ScenarioFiles, duration_s: float | None = None, 
             update_s += time.perf_counter() - b
             step_s += b - a
             active += len(r.snapshot.vehicles)
-        summary = session.metrics_summary()
     finally:
         session.close()
+    # the warnings SUMO logged in its last buffered block reach the log only when it closes
+    collector.add_sumo_warnings(session.warnings_at_close.emergency_braking)
+    summary = session.metrics_summary()
     wall = time.perf_counter() - t0
     n = max(n_steps, 1)
     return OfflineRun(metrics=collector.result().with_wall_time(wall),

@@ -21,7 +21,7 @@ import math
 import re
 import shutil
 import tempfile
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import ModuleType
 
@@ -60,6 +60,28 @@ class SumoWarnings:
 
     emergency_braking: int = 0
     collisions: int = 0   # new colliding pairs (a pair colliding over several steps counts once)
+
+
+class WarningLineCounter:
+    """Counts the lines of a growing log that match ``pattern``, from the pieces read off its end.
+
+    A read may end inside a line (SUMO writes its log in buffered blocks): that line is kept and
+    counted once complete, so a warning split across two reads is neither lost nor counted twice."""
+
+    def __init__(self, pattern: re.Pattern[str]) -> None:
+        self.pattern = pattern
+        self._partial = ""
+
+    def feed(self, text: str) -> int:
+        """The matching lines completed by ``text``."""
+        complete, _, self._partial = (self._partial + text).rpartition("\n")
+        return sum(1 for line in complete.split("\n") if self.pattern.search(line))
+
+    def finish(self, text: str = "") -> int:
+        """The matching lines in ``text`` and in the last line, complete or not (the log has ended)."""
+        n = self.feed(text)
+        rest, self._partial = self._partial, ""
+        return n + int(bool(self.pattern.search(rest)))
 
 
 @dataclass(frozen=True)
@@ -131,6 +153,10 @@ class SumoSession:
         self.rejections = RejectionCounter()
         self.accepted_commands = 0
         self.total_warnings = SumoWarnings()
+        # SUMO writes its message log in buffered blocks: what a step reads lags the simulation,
+        # and the last block only reaches the file when SUMO closes. close() reads it here (also
+        # added to total_warnings); whoever sums the steps' warnings adds these once SUMO is closed
+        self.warnings_at_close = SumoWarnings()
         self.tripinfo_file: Path | None = None
         self.log_file: Path | None = None
 
@@ -175,6 +201,7 @@ class SumoSession:
         _ACTIVE_SESSION = self
         self._started = True
         self._log_handle = self.log_file.open("r", encoding="utf-8", errors="replace")
+        self._log_counter = WarningLineCounter(_EMERGENCY_RE)
         return self
 
     def close(self) -> None:
@@ -190,8 +217,16 @@ class SumoSession:
             if _ACTIVE_SESSION is self:
                 _ACTIVE_SESSION = None
         if self._log_handle is not None:
+            try:
+                late = self._log_counter.finish(self._log_handle.read())
+            except OSError as exc:   # closing must not raise; the count is then short, and says so
+                log.warning("could not read the end of SUMO's message log %s: %s", self.log_file, exc)
+                late = self._log_counter.finish("")
             self._log_handle.close()
             self._log_handle = None
+            self.warnings_at_close = SumoWarnings(emergency_braking=late)
+            self.total_warnings = replace(
+                self.total_warnings, emergency_braking=self.total_warnings.emergency_braking + late)
         if self._own_tmp is not None:   # nobody asked for the files: every run left one behind
             shutil.rmtree(self._own_tmp, ignore_errors=True)
             self._own_tmp = None
@@ -307,8 +342,7 @@ class SumoSession:
     def _count_new_warnings(self) -> int:
         if self._log_handle is None:
             return 0
-        text = self._log_handle.read()
-        return len(_EMERGENCY_RE.findall(text)) if text else 0
+        return self._log_counter.feed(self._log_handle.read())
 
     # --- commands -----------------------------------------------------------------------------
     def validate(self, cmd: VehicleCommand) -> Verdict:

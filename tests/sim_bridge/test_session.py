@@ -316,3 +316,51 @@ def test_sumo_counts_only_physical_contact_as_a_collision(make_scenario):
         assert r.sumo_warnings.collisions == 0
         r = place(r.snapshot, -1.0)                             # 1 m into the leader's rear
         assert r.sumo_warnings.collisions == 1
+
+
+def test_warning_lines_split_across_reads_are_counted_once():
+    import re
+
+    from sim_bridge.session import WarningLineCounter
+
+    log = "".join(f"Warning: Vehicle 'v{k}' performs emergency braking on lane 'e_0', time={k}.0.\n"
+                  f"Warning: Teleporting vehicle 'w{k}'.\n" for k in range(3))
+    log += "Warning: Vehicle 'last' performs emergency braking"            # SUMO closed mid-line
+    for cut in range(len(log) + 1):
+        for cut2 in (cut, (cut + len(log)) // 2):
+            c = WarningLineCounter(re.compile("performs emergency braking"))
+            n = c.feed(log[:cut]) + c.feed(log[cut:cut2])
+            assert n <= 3
+            assert n + c.finish(log[cut2:]) == 4
+    c = WarningLineCounter(re.compile("emergency"))
+    assert (c.feed(""), c.finish()) == (0, 0)
+
+
+def test_the_warnings_sumo_logs_in_its_last_block_are_counted_at_close(make_scenario, tmp_path):
+    # SUMO writes its message log in buffered blocks: the steps read what has reached the file, and
+    # the last block only when SUMO closes. Vehicles stopped dead in front of fast followers make
+    # the followers brake harder than they can, which SUMO reports as emergency braking
+    files = make_scenario(lanes_per_direction=2, density="MedD", duration_s=60.0, controller="dsip")
+    s = SumoSession(files, output_dir=tmp_path)
+    stepped = 0
+    with s:
+        r = _steps(s, 150)
+        frozen = []
+        for veh in r.snapshot.vehicles:
+            leader = libsumo.vehicle.getLeader(veh.id, 30.0)       # (id, gap), None or ("", -1): none
+            if leader and leader[0] and veh.speed_mps > 8 and not veh.lane_id.startswith(":"):
+                frozen.append(leader[0])
+        frozen = frozen[:6]
+        assert frozen
+        for _ in range(30):
+            for st in r.snapshot.vehicles:
+                if st.id in frozen:
+                    s.apply_command(VehicleCommand(st.id, s.next_step_index, MODE_TRAJECTORY, st.x_m, st.y_m,
+                                                   st.heading_rad, 0.0))
+            r = s.step()
+            stepped += r.sumo_warnings.emergency_braking
+    in_file = (tmp_path / "sumo-messages.log").read_text().count("performs emergency braking")
+    assert in_file > 0
+    assert stepped + s.warnings_at_close.emergency_braking == s.total_warnings.emergency_braking == in_file
+    s.close()                                                    # idempotent: nothing counted twice
+    assert s.total_warnings.emergency_braking == in_file
