@@ -74,7 +74,8 @@ class PlannerConfig:
     phase_max_green_s: float = 20.0    # ... and ended after this when another movement has demand
     phase_demand_range_m: float = 60.0  # phases: vehicles this close to their stop line are demand
     phase_max_wait_s: float = 60.0     # phases: a vehicle waiting this long is served next
-    phase_starving_preempts: bool = True  # phases: ... at once (False: when the active phase ends)
+    # phases: ... at once (True, until session 29), or when the active phase ends (False)
+    phase_starving_preempts: bool = False
     box_rule: bool = True              # without reservations: no waiting inside the junction (fallback.py)
     box_free_speed_mps: float = 3.0    # box rule: ending the horizon inside slower than this is waiting
     protect_uncommitted: bool = True   # every uncommitted vehicle's hardest stop is an obstacle in the walk

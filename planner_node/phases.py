@@ -20,9 +20,10 @@ next by movement groups instead of by arrival alone.
   none of its movements has demand and another has (gap-out), or after ``max_green_s`` when
   another movement has demand (max-out). The next phase is the one with the most demand among
   the phases that serve a movement with demand outside the active one, except that a vehicle
-  waiting ``max_wait_s`` or longer gets a phase with its movement next, even before max-out
-  (no starvation); with ``starving_preempts`` off, at the active phase's own end (gap-out or
-  max-out) instead, so the starving movement only decides which phase comes next.
+  waiting ``max_wait_s`` or longer gets a phase with its movement next (no starvation), at the
+  active phase's own end (gap-out or max-out): the starving movement decides which phase comes
+  next. With ``starving_preempts`` (the default until session 29) it ends the active phase at
+  once, after ``min_green_s``; at saturation that cut most phases short.
 - The reservations then admit an arriving vehicle only when its movement is in the active phase,
   unless it can no longer stop before its first zone at the holds' deceleration (it is admitted
   anyway: counted in ``Reservations.forced``); when a phase ends they withdraw the admissions of
@@ -48,10 +49,10 @@ class PhaseSettings:
     max_green_s: float = 20.0      # then ended when another movement has demand
     demand_range_m: float = 60.0   # vehicles this close to their stop line (not yet in a zone) are demand
     max_wait_s: float = 60.0       # a vehicle waiting this long gets a phase with its movement next
-    # True: a starving movement ends the active phase at once (after min_green_s); False: it is
-    # served at the active phase's own end (gap-out or max-out), so it waits at most
-    # max_wait_s + max_green_s
-    starving_preempts: bool = True
+    # False (the default since session 29): a starving movement is served at the active phase's
+    # own end (gap-out or max-out), so it waits at most max_wait_s + max_green_s; True (until
+    # session 29): it ends the active phase at once (after min_green_s)
+    starving_preempts: bool = False
 
     def __post_init__(self) -> None:
         for name in ("min_green_s", "max_green_s", "demand_range_m", "max_wait_s"):

@@ -90,8 +90,8 @@ def test_a_phase_stays_while_nobody_outside_it_waits():
     assert sched.switches == 0
 
 
-def test_a_vehicle_waiting_too_long_gets_its_phase_before_the_maximum_green():
-    sched = _scheduler(min_green_s=4.0, max_green_s=40.0, max_wait_s=30.0)
+def test_with_preemption_a_vehicle_waiting_too_long_gets_its_phase_before_the_maximum_green():
+    sched = _scheduler(min_green_s=4.0, max_green_s=40.0, max_wait_s=30.0, starving_preempts=True)
     _run(sched, 0.0, [4, 1, 0])
     assert _run(sched, 10.0, [4, 1, 0], wait=[0.0, 29.0, 0.0]) == [True, False, True]
     assert _run(sched, 10.4, [4, 1, 0], wait=[0.0, 30.0, 0.0]) == [False, True, True]
@@ -265,3 +265,10 @@ def test_a_vehicle_past_its_stop_line_keeps_its_admission_when_the_phase_ends(in
     assert view.revoked_now == 0 and view.rank[0] >= 0
     # b, admitted under its new phase, holds before its zone with a until a has cleared it
     assert view.rank[1] > view.rank[0] and np.isfinite(view.hold_m[1])
+
+
+def test_by_default_a_starving_movement_waits_for_the_phase_to_end():
+    from planner_node.config import PlannerConfig
+
+    assert PhaseSettings().starving_preempts is False
+    assert PlannerConfig().phase_settings().starving_preempts is False
