@@ -150,6 +150,7 @@ class SumoSession:
         self._colliding: set[tuple[str, str]] = set()
         self._pending_ids: tuple[str, ...] = ()
         self._log_handle = None
+        self._log_counter = WarningLineCounter(_EMERGENCY_RE)
         self.rejections = RejectionCounter()
         self.accepted_commands = 0
         self.total_warnings = SumoWarnings()
@@ -201,7 +202,6 @@ class SumoSession:
         _ACTIVE_SESSION = self
         self._started = True
         self._log_handle = self.log_file.open("r", encoding="utf-8", errors="replace")
-        self._log_counter = WarningLineCounter(_EMERGENCY_RE)
         return self
 
     def close(self) -> None:
