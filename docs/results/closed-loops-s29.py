@@ -27,10 +27,7 @@ import json
 import sys
 from pathlib import Path
 
-from fixed_time_1000s import DENSITIES, FIXED_TIME  # beside this script
-
-KEYS = ("mean_time_loss_s", "mean_depart_delay_s", "mean_total_delay_s", "mean_speed_mps",
-        "throughput_veh_per_h")
+from fixed_time_1000s import DENSITIES, FIXED_TIME, KEYS  # beside this script
 
 
 def load(runs: Path, variant: str, layout: int, density: str) -> dict | None:

@@ -6,6 +6,9 @@ delay s, mean total delay s, mean speed m/s, throughput veh/h.
 """
 
 DENSITIES = ("MinD", "LowD", "MedD", "HigD", "MaxD")
+# The metrics.json keys of FIXED_TIME's figures, in their order.
+KEYS = ("mean_time_loss_s", "mean_depart_delay_s", "mean_total_delay_s", "mean_speed_mps",
+        "throughput_veh_per_h")
 FIXED_TIME = {
     (4, "MinD"): (129.47, 163.91, 277.35, 2.22, 3340.80),
     (4, "LowD"): (134.26, 211.79, 320.29, 2.15, 3358.80),

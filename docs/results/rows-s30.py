@@ -24,7 +24,7 @@ import json
 import sys
 from pathlib import Path
 
-from fixed_time_1000s import DENSITIES, FIXED_TIME  # beside this script
+from fixed_time_1000s import DENSITIES, FIXED_TIME, KEYS  # beside this script
 
 # The README's cells of the old default (phase_starving_preempts true) before session 30, as it
 # printed them: throughput as a share of the signal's, DSIP minus the signal in time loss / depart
@@ -44,8 +44,6 @@ OLD_DEFAULT_CELLS = {
     (8, "LowD"): "**111 %, -0.4 / -30.5 / -36.3** (e9f02a4)",
     (8, "HigD"): "**112 %, -4.0 / -37.0 / -28.4** (e9f02a4)",
 }
-KEYS = ("mean_time_loss_s", "mean_depart_delay_s", "mean_total_delay_s", "mean_speed_mps",
-        "throughput_veh_per_h")
 
 
 def load(runs: Path, layout: int, density: str) -> tuple[dict, dict] | None:
