@@ -1,21 +1,24 @@
-"""Session 30's DSIP rows with the default planner (``phase_starving_preempts`` false since session 29).
+"""The DSIP rows of the default planner (``phase_starving_preempts`` false since session 29) that
+sessions 30 and 31 ran at the settings of the README's "Where DSIP stands" that had only an
+old-default row.
 
 The runs (1000 s, seed 0, one at a time on the 2-core dev box with nothing else running: a DSIP
 row's CBS gets what is left of each 0.35 s query deadline, so rows that run side by side plan
-differently), for each setting L:D of the README's "Where DSIP stands" that had only an old-default
-row, in this order: 6:HigD 8:HigD 6:MaxD 8:LowD 8:MinD 6:MedD 6:LowD (the other six, the 4-lane
-settings and 6-lane MinD, were not reached in the session):
+differently), for each setting L:D, session 30 (runs/s30) in the order 6:HigD 8:HigD 6:MaxD 8:LowD
+8:MinD 6:MedD 6:LowD, session 31 (runs/s31) in the order 4:MaxD 4:HigD 4:MedD 4:LowD 4:MinD 6:MinD:
 
     dsip experiments --seeds 0 --layouts L --densities D --controllers dsip --duration 1000 \\
-        --out runs/s30/exp-LD
+        --out runs/s3N/exp-LD
 
 Then, from the checkout's root:
 
-    .venv/bin/python docs/results/rows-s30.py [RUNS_DIR]
+    .venv/bin/python docs/results/rows-new-default.py [RUNS_DIR ...]    # default: runs/s30 runs/s31
 
 prints the rows in the columns of docs/results/history.md, the planner's and SUMO's counts, and
-each setting's README cell beside the old default's cell. The fixed-time figures are the 1000 s
-seed-0 rows of docs/results/history.md (fixed_time_1000s.py; they do not depend on the planner).
+each setting's README cell beside the old default's cell (the README's before session 30). The
+fixed-time figures are the 1000 s seed-0 rows of docs/results/history.md (fixed_time_1000s.py;
+they do not depend on the planner). A setting found in more than one directory is printed once
+for each.
 """
 
 from __future__ import annotations
@@ -46,13 +49,30 @@ OLD_DEFAULT_CELLS = {
 }
 
 
-def load(runs: Path, layout: int, density: str) -> tuple[dict, dict] | None:
-    """The metrics and planner report of one row, or None while it has not finished."""
-    row_dir = runs / f"exp-{layout}{density}" / f"L{layout}-{density}-s0-dsip-1000s"
-    if not (row_dir / "metrics.json").exists():
-        return None
-    metrics = json.loads((row_dir / "metrics.json").read_text())
-    return metrics, metrics["planner"]
+def load(runs: Path) -> list[tuple]:
+    """Every finished 1000 s DSIP row under runs/exp-*: (layout, density, seed, metrics, commit,
+    the fixed-time figures it is compared with).
+
+    The fixed-time row beside it when the run has one, else (seed 0 only) fixed_time_1000s.py's.
+    """
+    rows = []
+    for metrics_path in sorted(runs.glob("exp-*/L*-dsip-1000s/metrics.json")):
+        layout_part, density, seed_part = metrics_path.parent.name.split("-")[:3]
+        layout, seed = int(layout_part[1:]), int(seed_part[1:])
+        metrics = json.loads(metrics_path.read_text())
+        results = json.loads((metrics_path.parent.parent / "results.json").read_text())
+        commit = next(r["source_revision"] for r in results if r["controller"] == "dsip")
+        beside = metrics_path.parent.parent / f"L{layout}-{density}-s{seed}-fixed-time-1000s" / "metrics.json"
+        if beside.exists():
+            ft_metrics = json.loads(beside.read_text())
+            fixed_time = tuple(round(ft_metrics[k], 2) for k in KEYS)
+        elif seed == 0:
+            fixed_time = FIXED_TIME[(layout, density)]
+        else:
+            raise SystemExit(f"{metrics_path.parent}: no fixed-time row beside it for seed {seed}; "
+                             f"run `dsip experiments` there with both controllers")
+        rows.append((layout, density, seed, metrics, commit, fixed_time))
+    return rows
 
 
 def cell(share: float, dtl: float, ddd: float, dtot: float, commit: str) -> str:
@@ -62,47 +82,45 @@ def cell(share: float, dtl: float, ddd: float, dtot: float, commit: str) -> str:
 
 
 def main(argv: list[str]) -> int:
-    runs = Path(argv[1] if len(argv) > 1 else "runs/s30")
-    found = []
-    for layout in (4, 6, 8):
-        for density in DENSITIES:
-            got = load(runs, layout, density)
-            if got is not None:
-                found.append((layout, density, *got))
+    dirs = [Path(a) for a in argv[1:]] or [Path("runs/s30"), Path("runs/s31")]
+    order = {(layout, density): i for i, (layout, density) in enumerate(
+        (layout, density) for layout in (4, 6, 8) for density in DENSITIES)}
+    found = sorted((row for runs in dirs for row in load(runs)), key=lambda r: (r[2], order[r[:2]]))
     print("| layout | density | controller | seed | mean time loss s | mean depart delay s | "
           "mean total delay s | mean speed m/s | throughput veh/h | gap violations | abrupt decel. | "
           "planner p50/p99 ms | fallbacks |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
-    for layout, density, m, _ in found:
+    for layout, density, seed, m, _, (tl, dd, tot, v, q) in found:
         lat = m["planner_latency_ms"]
-        print(f"| {layout} | {density} | dsip | 0 | {m['mean_time_loss_s']:.2f} | "
+        print(f"| {layout} | {density} | dsip | {seed} | {m['mean_time_loss_s']:.2f} | "
               f"{m['mean_depart_delay_s']:.2f} | {m['mean_total_delay_s']:.2f} | {m['mean_speed_mps']:.2f} | "
               f"{m['throughput_veh_per_h']:.2f} | {m['gap_violations']} | {m['abrupt_decelerations']} | "
               f"{lat['p50']:.0f}/{lat['p99']:.0f} | {m['fallbacks']} |")
-        tl, dd, tot, v, q = FIXED_TIME[(layout, density)]
-        print(f"| {layout} | {density} | fixed-time | 0 | {tl:.2f} | {dd:.2f} | {tot:.2f} | {v:.2f} | "
+        print(f"| {layout} | {density} | fixed-time | {seed} | {tl:.2f} | {dd:.2f} | {tot:.2f} | {v:.2f} | "
               f"{q:.2f} | 0 | 0 | - | - |")
     print()
     print("| setting | min gap m | unresolved | SUMO collisions / EB warnings | queries past 0.4 s | "
           "deadline cuts | diffusion share | phase switches / preemptions | wall min |")
     print("|---|---|---|---|---|---|---|---|---|")
-    for layout, density, m, p in found:
-        print(f"| {layout} {density} | {m['min_gap_m']:.3f} | {p['unresolved_vehicles']} | "
+    for layout, density, seed, m, _, _ in found:
+        p = m["planner"]
+        print(f"| {setting(layout, density, seed)} | {m['min_gap_m']:.3f} | {p['unresolved_vehicles']} | "
               f"{m['sumo_collisions']} / {m['sumo_emergency_braking_warnings']} | {p['period_overruns']} | "
               f"{p['deadline_cut_queries']} of {p['planner_queries']} | {p['diffusion_share']:.2f} | "
               f"{p['phase_switches']} / {p['phase_preemptions']} | {m['wall_time_s'] / 60:.1f} |")
     print()
     print("| setting | new default's README cell | old default's cell |")
     print("|---|---|---|")
-    for layout, density, m, _ in found:
-        ft = FIXED_TIME[(layout, density)]
+    for layout, density, seed, m, commit, ft in found:
         dsip = tuple(m[k] for k in KEYS)
-        results = json.loads((runs / f"exp-{layout}{density}" / "results.json").read_text())
-        commit = results[0]["source_revision"]
         new = cell(100 * dsip[4] / ft[4], dsip[0] - ft[0], dsip[1] - ft[1], dsip[2] - ft[2], commit + "\\*")
-        old = OLD_DEFAULT_CELLS.get((layout, density))
-        print(f"| {layout} {density} | {new} | {old or '-'} |")
+        old = OLD_DEFAULT_CELLS.get((layout, density)) if seed == 0 else None
+        print(f"| {setting(layout, density, seed)} | {new} | {old or '-'} |")
     return 0
+
+
+def setting(layout: int, density: str, seed: int) -> str:
+    return f"{layout} {density}" + (f" seed {seed}" if seed else "")
 
 
 if __name__ == "__main__":
