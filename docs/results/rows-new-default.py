@@ -10,15 +10,20 @@ differently), for each setting L:D, session 30 (runs/s30) in the order 6:HigD 8:
     dsip experiments --seeds 0 --layouts L --densities D --controllers dsip --duration 1000 \\
         --out runs/s3N/exp-LD
 
+and, in session 31, a second seed with its own fixed-time row:
+
+    dsip experiments --seeds 1 --layouts 6 --densities HigD --duration 1000 --out runs/s31/exp-6HigD-s1
+
 Then, from the checkout's root:
 
     .venv/bin/python docs/results/rows-new-default.py [RUNS_DIR ...]    # default: runs/s30 runs/s31
 
 prints the rows in the columns of docs/results/history.md, the planner's and SUMO's counts, and
 each setting's README cell beside the old default's cell (the README's before session 30). The
-fixed-time figures are the 1000 s seed-0 rows of docs/results/history.md (fixed_time_1000s.py;
-they do not depend on the planner). A setting found in more than one directory is printed once
-for each.
+fixed-time figures are the row beside the DSIP row where the run has one, else (seed 0) the 1000 s
+seed-0 rows of docs/results/history.md (fixed_time_1000s.py; they do not depend on the planner).
+Rows are ordered by seed, then setting; one found in more than one directory is printed once for
+each.
 """
 
 from __future__ import annotations
