@@ -10,9 +10,9 @@ differently), for each setting L:D, session 30 (runs/s30) in the order 6:HigD 8:
     dsip experiments --seeds 0 --layouts L --densities D --controllers dsip --duration 1000 \\
         --out runs/s3N/exp-LD
 
-and, in session 31, a second seed with its own fixed-time row:
+and, in session 31, a second seed with its own fixed-time rows (D: HigD, then MedD):
 
-    dsip experiments --seeds 1 --layouts 6 --densities HigD --duration 1000 --out runs/s31/exp-6HigD-s1
+    dsip experiments --seeds 1 --layouts 6 --densities D --duration 1000 --out runs/s31/exp-6D-s1
 
 Then, from the checkout's root:
 
