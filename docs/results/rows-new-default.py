@@ -56,9 +56,11 @@ OLD_DEFAULT_CELLS = {
 
 def load(runs: Path) -> list[tuple]:
     """Every finished 1000 s DSIP row under runs/exp-*: (layout, density, seed, metrics, commit,
-    the fixed-time figures it is compared with).
+    the fixed-time figures it is compared with, the fixed-time gap violations and abrupt
+    decelerations).
 
-    The fixed-time row beside it when the run has one, else (seed 0 only) fixed_time_1000s.py's.
+    The fixed-time row beside it when the run has one, else (seed 0 only) fixed_time_1000s.py's,
+    whose rows had 0 gap violations and 0 abrupt decelerations (docs/results/history.md).
     """
     rows = []
     for metrics_path in sorted(runs.glob("exp-*/L*-dsip-1000s/metrics.json")):
@@ -71,12 +73,13 @@ def load(runs: Path) -> list[tuple]:
         if beside.exists():
             ft_metrics = json.loads(beside.read_text())
             fixed_time = tuple(round(ft_metrics[k], 2) for k in KEYS)
+            ft_counts = (ft_metrics["gap_violations"], ft_metrics["abrupt_decelerations"])
         elif seed == 0:
-            fixed_time = FIXED_TIME[(layout, density)]
+            fixed_time, ft_counts = FIXED_TIME[(layout, density)], (0, 0)
         else:
             raise SystemExit(f"{metrics_path.parent}: no fixed-time row beside it for seed {seed}; "
                              f"run `dsip experiments` there with both controllers")
-        rows.append((layout, density, seed, metrics, commit, fixed_time))
+        rows.append((layout, density, seed, metrics, commit, fixed_time, ft_counts))
     return rows
 
 
@@ -88,26 +91,26 @@ def cell(share: float, dtl: float, ddd: float, dtot: float, commit: str) -> str:
 
 def main(argv: list[str]) -> int:
     dirs = [Path(a) for a in argv[1:]] or [Path("runs/s30"), Path("runs/s31")]
-    order = {(layout, density): i for i, (layout, density) in enumerate(
-        (layout, density) for layout in (4, 6, 8) for density in DENSITIES)}
+    settings = [(layout, density) for layout in (4, 6, 8) for density in DENSITIES]
+    order = {key: i for i, key in enumerate(settings)}
     found = sorted((row for runs in dirs for row in load(runs)), key=lambda r: (r[2], order[r[:2]]))
     print("| layout | density | controller | seed | mean time loss s | mean depart delay s | "
           "mean total delay s | mean speed m/s | throughput veh/h | gap violations | abrupt decel. | "
           "planner p50/p99 ms | fallbacks |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
-    for layout, density, seed, m, _, (tl, dd, tot, v, q) in found:
+    for layout, density, seed, m, _, (tl, dd, tot, v, q), (ft_gaps, ft_abrupt) in found:
         lat = m["planner_latency_ms"]
         print(f"| {layout} | {density} | dsip | {seed} | {m['mean_time_loss_s']:.2f} | "
               f"{m['mean_depart_delay_s']:.2f} | {m['mean_total_delay_s']:.2f} | {m['mean_speed_mps']:.2f} | "
               f"{m['throughput_veh_per_h']:.2f} | {m['gap_violations']} | {m['abrupt_decelerations']} | "
               f"{lat['p50']:.0f}/{lat['p99']:.0f} | {m['fallbacks']} |")
         print(f"| {layout} | {density} | fixed-time | {seed} | {tl:.2f} | {dd:.2f} | {tot:.2f} | {v:.2f} | "
-              f"{q:.2f} | 0 | 0 | - | - |")
+              f"{q:.2f} | {ft_gaps} | {ft_abrupt} | - | - |")
     print()
     print("| setting | min gap m | unresolved | SUMO collisions / EB warnings | queries past 0.4 s | "
           "deadline cuts | diffusion share | phase switches / preemptions | wall min |")
     print("|---|---|---|---|---|---|---|---|---|")
-    for layout, density, seed, m, _, _ in found:
+    for layout, density, seed, m, _, _, _ in found:
         p = m["planner"]
         print(f"| {setting(layout, density, seed)} | {m['min_gap_m']:.3f} | {p['unresolved_vehicles']} | "
               f"{m['sumo_collisions']} / {m['sumo_emergency_braking_warnings']} | {p['period_overruns']} | "
@@ -116,7 +119,7 @@ def main(argv: list[str]) -> int:
     print()
     print("| setting | new default's README cell | old default's cell |")
     print("|---|---|---|")
-    for layout, density, seed, m, commit, ft in found:
+    for layout, density, seed, m, commit, ft, _ in found:
         dsip = tuple(m[k] for k in KEYS)
         new = cell(100 * dsip[4] / ft[4], dsip[0] - ft[0], dsip[1] - ft[1], dsip[2] - ft[2], commit + "\\*")
         old = OLD_DEFAULT_CELLS.get((layout, density)) if seed == 0 else None
