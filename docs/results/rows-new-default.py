@@ -1,28 +1,39 @@
-"""The DSIP rows of the default planner (``phase_starving_preempts`` false since session 29) that
-sessions 30 and 31 ran at the settings of the README's "Where DSIP stands" that had only an
-old-default row.
+"""The DSIP rows of the default planner (``phase_starving_preempts`` false since session 29): the
+15 seed-0 rows of the README's "Where DSIP stands" and the rows of later seeds.
 
-The runs (1000 s, seed 0, one at a time on the 2-core dev box with nothing else running: a DSIP
-row's CBS gets what is left of each 0.35 s query deadline, so rows that run side by side plan
-differently), for each setting L:D, session 30 (runs/s30) in the order 6:HigD 8:HigD 6:MaxD 8:LowD
-8:MinD 6:MedD 6:LowD, session 31 (runs/s31) in the order 4:MaxD 4:HigD 4:MedD 4:LowD 4:MinD 6:MinD:
+The runs (1000 s, one at a time on the 2-core dev box with nothing else running: a DSIP row's
+CBS gets what is left of each 0.35 s query deadline, so rows that run side by side plan
+differently). Seed 0: 8-lane MaxD in session 28 and MedD in session 29 (with
+``--planner-param phase_starving_preempts:=false``, before it was the default), then, for each
+setting L:D, session 30 (runs/s30) in the order 6:HigD 8:HigD 6:MaxD 8:LowD 8:MinD 6:MedD 6:LowD
+and session 31 (runs/s31) in the order 4:MaxD 4:HigD 4:MedD 4:LowD 4:MinD 6:MinD:
 
-    dsip experiments --seeds 0 --layouts L --densities D --controllers dsip --duration 1000 \\
+    dsip experiments --duration 1000 --seeds 0 --out runs/s28/exp-np --layouts 8 --densities MaxD \
+        --controllers dsip --planner-param phase_starving_preempts:=false     # s29: MedD
+    dsip experiments --seeds 0 --layouts L --densities D --controllers dsip --duration 1000 \
         --out runs/s3N/exp-LD
 
-and, in session 31, a second seed with its own fixed-time rows (D: HigD, then MedD):
+Later seeds, each with its own fixed-time row (L:D:seed): session 31 6:HigD:1 6:MedD:1, session
+32 6:HigD:2 6:LowD:1 6:MaxD:1 8:MedD:1:
 
-    dsip experiments --seeds 1 --layouts 6 --densities D --duration 1000 --out runs/s31/exp-6D-s1
+    dsip experiments --duration 1000 --seeds S --layouts L --densities D --out runs/s3N/exp-LD-sS
+
+and, after them, session 32's signal-only seed-0 rerun (fixed-time-rerun.py):
+
+    dsip experiments --duration 1000 --seeds 0 --controllers fixed-time --out runs/s32/ft-s0
 
 Then, from the checkout's root:
 
-    .venv/bin/python docs/results/rows-new-default.py [RUNS_DIR ...]    # default: runs/s30 runs/s31
+    .venv/bin/python docs/results/rows-new-default.py [RUNS_DIR ...]    # default: runs/s28 ... runs/s32
 
-prints the rows in the columns of docs/results/history.md, the planner's and SUMO's counts, and
-each setting's README cell beside the old default's cell (the README's before session 30). The
-fixed-time figures are the row beside the DSIP row where the run has one, else (seed 0) the 1000 s
-seed-0 rows of docs/results/history.md (fixed_time_1000s.py; they do not depend on the planner).
-Rows are ordered by seed, then setting; one found in more than one directory is printed once for
+prints the rows in the columns of docs/results/history.md, the planner's and SUMO's counts, each
+setting's README cell beside the old default's cell (the README's before session 30), and the
+depart delay both ways: over the departed vehicles (the cells) and over every vehicle due by the
+end, those still waiting to enter included, which is the same set of vehicles under both
+controllers. The fixed-time figures are the row beside the DSIP row where the run has one, else
+one of the same setting and seed under the given directories, else (seed 0) the 1000 s seed-0
+rows of docs/results/history.md (fixed_time_1000s.py; they do not depend on the planner). Rows
+are ordered by seed, then setting; one found in more than one directory is printed once for
 each.
 """
 
@@ -54,13 +65,15 @@ OLD_DEFAULT_CELLS = {
 }
 
 
-def load(runs: Path) -> list[tuple]:
+def load(runs: Path, dirs: list[Path]) -> list[tuple]:
     """Every finished 1000 s DSIP row under runs/exp-*: (layout, density, seed, metrics, commit,
     the fixed-time figures it is compared with, the fixed-time gap violations and abrupt
-    decelerations).
+    decelerations, the fixed-time metrics.json or None).
 
-    The fixed-time row beside it when the run has one, else (seed 0 only) fixed_time_1000s.py's,
-    whose rows had 0 gap violations and 0 abrupt decelerations (docs/results/history.md).
+    The fixed-time row beside it when the run has one, else one of the same setting and seed
+    anywhere under the given directories (session 32's signal-only rerun, runs/s32/ft-s0), else
+    (seed 0 only) fixed_time_1000s.py's, whose rows had 0 gap violations and 0 abrupt
+    decelerations (docs/results/history.md) and give no depart delay with the waiting vehicles.
     """
     rows = []
     for metrics_path in sorted(runs.glob("exp-*/L*-dsip-1000s/metrics.json")):
@@ -69,18 +82,27 @@ def load(runs: Path) -> list[tuple]:
         metrics = json.loads(metrics_path.read_text())
         results = json.loads((metrics_path.parent.parent / "results.json").read_text())
         commit = next(r["source_revision"] for r in results if r["controller"] == "dsip")
-        beside = metrics_path.parent.parent / f"L{layout}-{density}-s{seed}-fixed-time-1000s" / "metrics.json"
-        if beside.exists():
-            ft_metrics = json.loads(beside.read_text())
+        ft_path = fixed_time_path(metrics_path.parent.parent, dirs, layout, density, seed)
+        if ft_path is not None:
+            ft_metrics = json.loads(ft_path.read_text())
             fixed_time = tuple(round(ft_metrics[k], 2) for k in KEYS)
             ft_counts = (ft_metrics["gap_violations"], ft_metrics["abrupt_decelerations"])
         elif seed == 0:
-            fixed_time, ft_counts = FIXED_TIME[(layout, density)], (0, 0)
+            fixed_time, ft_counts, ft_metrics = FIXED_TIME[(layout, density)], (0, 0), None
         else:
             raise SystemExit(f"{metrics_path.parent}: no fixed-time row beside it for seed {seed}; "
                              f"run `dsip experiments` there with both controllers")
-        rows.append((layout, density, seed, metrics, commit, fixed_time, ft_counts))
+        rows.append((layout, density, seed, metrics, commit, fixed_time, ft_counts, ft_metrics))
     return rows
+
+
+def fixed_time_path(run: Path, dirs: list[Path], layout: int, density: str, seed: int) -> Path | None:
+    """The fixed-time metrics.json of this setting and seed: beside the DSIP row, else the first
+    found under the given directories."""
+    name = f"L{layout}-{density}-s{seed}-fixed-time-1000s/metrics.json"
+    if (run / name).exists():
+        return run / name
+    return next((p for d in dirs for p in sorted(d.glob(f"*/{name}"))), None)
 
 
 def cell(share: float, dtl: float, ddd: float, dtot: float, commit: str) -> str:
@@ -90,15 +112,15 @@ def cell(share: float, dtl: float, ddd: float, dtot: float, commit: str) -> str:
 
 
 def main(argv: list[str]) -> int:
-    dirs = [Path(a) for a in argv[1:]] or [Path("runs/s30"), Path("runs/s31")]
+    dirs = [Path(a) for a in argv[1:]] or [Path(f"runs/s{n}") for n in range(28, 33)]
     settings = [(layout, density) for layout in (4, 6, 8) for density in DENSITIES]
     order = {key: i for i, key in enumerate(settings)}
-    found = sorted((row for runs in dirs for row in load(runs)), key=lambda r: (r[2], order[r[:2]]))
+    found = sorted((row for runs in dirs for row in load(runs, dirs)), key=lambda r: (r[2], order[r[:2]]))
     print("| layout | density | controller | seed | mean time loss s | mean depart delay s | "
           "mean total delay s | mean speed m/s | throughput veh/h | gap violations | abrupt decel. | "
           "planner p50/p99 ms | fallbacks |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
-    for layout, density, seed, m, _, (tl, dd, tot, v, q), (ft_gaps, ft_abrupt) in found:
+    for layout, density, seed, m, _, (tl, dd, tot, v, q), (ft_gaps, ft_abrupt), _ in found:
         lat = m["planner_latency_ms"]
         print(f"| {layout} | {density} | dsip | {seed} | {m['mean_time_loss_s']:.2f} | "
               f"{m['mean_depart_delay_s']:.2f} | {m['mean_total_delay_s']:.2f} | {m['mean_speed_mps']:.2f} | "
@@ -110,20 +132,42 @@ def main(argv: list[str]) -> int:
     print("| setting | min gap m | unresolved | SUMO collisions / EB warnings | queries past 0.4 s | "
           "deadline cuts | diffusion share | phase switches / preemptions | wall min |")
     print("|---|---|---|---|---|---|---|---|---|")
-    for layout, density, seed, m, _, _, _ in found:
+    for layout, density, seed, m, _, _, _, _ in found:
         p = m["planner"]
         print(f"| {setting(layout, density, seed)} | {m['min_gap_m']:.3f} | {p['unresolved_vehicles']} | "
               f"{m['sumo_collisions']} / {m['sumo_emergency_braking_warnings']} | {p['period_overruns']} | "
               f"{p['deadline_cut_queries']} of {p['planner_queries']} | {p['diffusion_share']:.2f} | "
-              f"{p['phase_switches']} / {p['phase_preemptions']} | {m['wall_time_s'] / 60:.1f} |")
+              f"{p['phase_switches']} / {p.get('phase_preemptions', '-')} | {m['wall_time_s'] / 60:.1f} |")
     print()
     print("| setting | new default's README cell | old default's cell |")
     print("|---|---|---|")
-    for layout, density, seed, m, commit, ft, _ in found:
+    for layout, density, seed, m, commit, ft, _, _ in found:
         dsip = tuple(m[k] for k in KEYS)
         new = cell(100 * dsip[4] / ft[4], dsip[0] - ft[0], dsip[1] - ft[1], dsip[2] - ft[2], commit + "\\*")
         old = OLD_DEFAULT_CELLS.get((layout, density)) if seed == 0 else None
         print(f"| {setting(layout, density, seed)} | {new} | {old or '-'} |")
+    print()
+    # The depart delay over the same vehicles for both controllers: every vehicle due by the end
+    # (planned departure passed), those still waiting to enter with their delay so far. The
+    # mean over departed vehicles only (the cells above) averages over more vehicles for the
+    # controller that inserts more, and the later ones inserted wait longer.
+    print("| setting | due vehicles | departed DSIP / signal | depart delay, departed only: DSIP / signal / "
+          "difference s | incl. waiting: DSIP / signal / difference s |")
+    print("|---|---|---|---|---|")
+    for layout, density, seed, m, _, ft, _, ft_m in found:
+        due = m["vehicles_departed"] + m["vehicles_waiting_to_enter"]
+        only = f"{m['mean_depart_delay_s']:.2f} / {ft[1]:.2f} / {m['mean_depart_delay_s'] - ft[1]:+.1f}"
+        if ft_m is None:
+            print(f"| {setting(layout, density, seed)} | {due} | {m['vehicles_departed']} / - | {only} | "
+                  f"{m['mean_depart_delay_incl_waiting_s']:.2f} / - / - |")
+            continue
+        ft_due = ft_m["vehicles_departed"] + ft_m["vehicles_waiting_to_enter"]
+        if ft_due != due:
+            raise SystemExit(f"{setting(layout, density, seed)}: {due} vehicles due under DSIP, {ft_due} "
+                             f"under the signal; the two rows do not share their routes")
+        dsip_w, ft_w = m["mean_depart_delay_incl_waiting_s"], ft_m["mean_depart_delay_incl_waiting_s"]
+        print(f"| {setting(layout, density, seed)} | {due} | {m['vehicles_departed']} / "
+              f"{ft_m['vehicles_departed']} | {only} | {dsip_w:.2f} / {ft_w:.2f} / {dsip_w - ft_w:+.1f} |")
     return 0
 
 
