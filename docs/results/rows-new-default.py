@@ -8,9 +8,9 @@ differently). Seed 0: 8-lane MaxD in session 28 and MedD in session 29 (with
 setting L:D, session 30 (runs/s30) in the order 6:HigD 8:HigD 6:MaxD 8:LowD 8:MinD 6:MedD 6:LowD
 and session 31 (runs/s31) in the order 4:MaxD 4:HigD 4:MedD 4:LowD 4:MinD 6:MinD:
 
-    dsip experiments --duration 1000 --seeds 0 --out runs/s28/exp-np --layouts 8 --densities MaxD \
+    dsip experiments --duration 1000 --seeds 0 --out runs/s28/exp-np --layouts 8 --densities MaxD \\
         --controllers dsip --planner-param phase_starving_preempts:=false     # s29: MedD
-    dsip experiments --seeds 0 --layouts L --densities D --controllers dsip --duration 1000 \
+    dsip experiments --seeds 0 --layouts L --densities D --controllers dsip --duration 1000 \\
         --out runs/s3N/exp-LD
 
 Later seeds, each with its own fixed-time row (L:D:seed): session 31 6:HigD:1 6:MedD:1, session
