@@ -76,6 +76,11 @@ class PlannerConfig:
     phase_max_wait_s: float = 60.0     # phases: a vehicle waiting this long is served next
     # phases: ... at once (True, until session 29), or when the active phase ends (False)
     phase_starving_preempts: bool = False
+    # phases: the maximum green counts from when every movement a phase newly serves has a vehicle
+    # past its stop line (True), at most phase_max_clearance_s after the switch, or from the
+    # switch (False, the default)
+    phase_green_from_crossing: bool = False
+    phase_max_clearance_s: float = 10.0
     box_rule: bool = True              # without reservations: no waiting inside the junction (fallback.py)
     box_free_speed_mps: float = 3.0    # box rule: ending the horizon inside slower than this is waiting
     protect_uncommitted: bool = True   # every uncommitted vehicle's hardest stop is an obstacle in the walk
@@ -177,7 +182,9 @@ class PlannerConfig:
     def phase_settings(self) -> PhaseSettings:
         return PhaseSettings(min_green_s=self.phase_min_green_s, max_green_s=self.phase_max_green_s,
                              demand_range_m=self.phase_demand_range_m, max_wait_s=self.phase_max_wait_s,
-                             starving_preempts=self.phase_starving_preempts)
+                             starving_preempts=self.phase_starving_preempts,
+                             green_from_crossing=self.phase_green_from_crossing,
+                             max_clearance_s=self.phase_max_clearance_s)
 
     def max_total_promotions(self, n_vehicles: int) -> int:
         return max(12, round(self.promotions_per_vehicle * n_vehicles))

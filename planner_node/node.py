@@ -12,8 +12,9 @@ With ``out_dir`` set, the node writes ``out_dir/planner.json`` (atomically, ever
 exit): ``planner_queries``, ``fallbacks``, ``planner_latency_ms`` {p50, p95, p99, max} and more,
 which ``dsip run`` merges into ``metrics.json``; and appends one row per query to
 ``out_dir/planner_queries.csv`` (``QUERY_COLUMNS``: its latency and CPU time, each stage's time,
-the CBS budget the deadline left, the time to convert and publish the plan), so a slow query can
-be read stage by stage.
+the CBS budget the deadline left, the active phase, the time to convert and publish the plan), so
+a slow query can be read stage by stage, and the phases served over a run (``phase`` indexes
+``planner.json``'s ``phase_movements``).
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ STAGES = ("confirm", "root_sample", "cbs", "fallback_verify")     # query.Planne
 # planner_queries.csv: one row per query, in this order
 QUERY_COLUMNS = ("plan_id", "step", "vehicles_planned", "latency_ms", "cpu_ms", *(f"{s}_ms" for s in STAGES),
                  "cbs_budget_ms", "deadline_cut", "cbs_nodes_expanded", "conflicts_found", "fallbacks",
-                 "publish_ms")
+                 "phase", "publish_ms")
 
 
 class Prewarm:
@@ -92,6 +93,9 @@ class PlannerStats:
         self.phase_switches = 0
         self.phase_preemptions = 0
         self._phase = -1
+        # each phase's movements ("incoming lane->outgoing lane"), indexed as planner_queries.csv's
+        # "phase" column (the active phase of that query; -1: none)
+        self.phase_movements: list[list[str]] = []
         self.free_goal_holds = 0
         self.free_goal_samples = 0
         self.trajectories = 0
@@ -162,7 +166,7 @@ class PlannerStats:
         row = (report.plan_id, report.step, report.vehicles_planned, _ms(report.latency_ms),
                _ms(report.cpu_ms), *(_ms(stages.get(s, math.nan)) for s in STAGES), _ms(report.cbs_budget_ms),
                int(report.deadline_cut), report.cbs_nodes_expanded, report.conflicts_found,
-               report.fallbacks, "")
+               report.fallbacks, report.phase, "")
         self._query_rows.append([str(v) for v in row])
 
     def note_publish_ms(self, publish_ms: float) -> None:
@@ -184,6 +188,7 @@ class PlannerStats:
             "phase_switches": self.phase_switches,
             # of them, made for a starving movement before the phase's own end (phase_starving_preempts)
             "phase_preemptions": self.phase_preemptions,
+            "phase_movements": self.phase_movements,
             "hold_free_goals": self.free_goal_holds,
             "hold_free_goal_samples": self.free_goal_samples,
             "planner_latency_ms": latency_percentiles(self.latencies_ms),
@@ -317,6 +322,7 @@ def make_node(low_level=None):
                 self.stats.bad_messages += 1
                 self.get_logger().error(f"rejected map message: {exc}")
                 return
+            self.stats.phase_movements = self.planner.phase_movements()
             self.get_logger().info(f"map {msg.network_id!r}: {len(msg.lanes)} lanes")
 
         def on_states(self, data: bytes) -> None:

@@ -24,6 +24,12 @@ next by movement groups instead of by arrival alone.
   active phase's own end (gap-out or max-out): the starving movement decides which phase comes
   next. With ``starving_preempts`` (the default until session 29) it ends the active phase at
   once, after ``min_green_s``; at saturation that cut most phases short.
+- An option, off by default (session 33): ``green_from_crossing`` starts the maximum green of
+  a phase only once every movement it newly serves (with demand at the switch) has a vehicle past
+  its stop line, at most ``max_clearance_s`` after the switch: a movement whose first vehicles
+  hold for the slow left turns of the phase before loses that time from its green otherwise (at
+  6 lanes, in a closed loop without CBS, the same 20 s green passed a third fewer of its vehicles
+  than of the others'). It adds at most ``max_clearance_s`` to every movement's wait bound.
 - The reservations then admit an arriving vehicle only when its movement is in the active phase,
   unless it can no longer stop before its first zone at the holds' deceleration (it is admitted
   anyway: counted in ``Reservations.forced``); when a phase ends they withdraw the admissions of
@@ -53,9 +59,14 @@ class PhaseSettings:
     # own end (gap-out or max-out), so it waits at most max_wait_s + max_green_s; True (until
     # session 29): it ends the active phase at once (after min_green_s)
     starving_preempts: bool = False
+    # True: the maximum green counts from when every movement the phase newly serves (with demand at
+    # the switch) has a vehicle past its stop line, or from max_clearance_s after the switch, if
+    # sooner; False (the default): from the switch (session 33)
+    green_from_crossing: bool = False
+    max_clearance_s: float = 10.0
 
     def __post_init__(self) -> None:
-        for name in ("min_green_s", "max_green_s", "demand_range_m", "max_wait_s"):
+        for name in ("min_green_s", "max_green_s", "demand_range_m", "max_wait_s", "max_clearance_s"):
             v = getattr(self, name)
             if not (v > 0 and math.isfinite(v)):
                 raise ValueError(f"PhaseSettings.{name} must be positive and finite, got {v}")
@@ -115,6 +126,10 @@ class PhaseScheduler:
         self.settings = settings or PhaseSettings()
         self.active: int | None = None      # index into phases
         self.started_s = -math.inf
+        # green_from_crossing: when the maximum green counts from (None: a movement the active
+        # phase newly serves has no vehicle past its stop line yet), and those still without one
+        self.green_from_s: float | None = -math.inf
+        self._pending = np.zeros(n_movements, dtype=bool)
         self.switches = 0
         # of them, switches made for a starving movement before the active phase's own end (only
         # with ``starving_preempts``): where this stays 0, turning it off plans the same
@@ -129,9 +144,11 @@ class PhaseScheduler:
             return np.zeros(self.n_movements, dtype=bool)
         return self._members[self.active].copy()
 
-    def update(self, now_s: float, demand: np.ndarray, wait_s: np.ndarray) -> np.ndarray:
+    def update(self, now_s: float, demand: np.ndarray, wait_s: np.ndarray,
+               crossing: np.ndarray | None = None) -> np.ndarray:
         """Advance to ``now_s`` given each movement's demand (vehicles) and longest wait (s);
-        returns ``allowed()``."""
+        returns ``allowed()``. ``crossing`` (bool per movement: a vehicle of it is past its stop line,
+        not yet clear of the junction) is needed only with ``green_from_crossing``."""
         if not math.isfinite(now_s):
             raise ValueError(f"now_s must be finite, got {now_s}")
         demand = np.asarray(demand, dtype=float)
@@ -140,27 +157,40 @@ class PhaseScheduler:
             raise ValueError(f"demand and wait_s must have shape ({self.n_movements},), "
                              f"got {demand.shape} and {wait_s.shape}")
         s = self.settings
+        if s.green_from_crossing:
+            if crossing is None:
+                raise ValueError("green_from_crossing needs each movement's crossing flags")
+            crossing = np.asarray(crossing, dtype=bool)
+            if crossing.shape != (self.n_movements,):
+                raise ValueError(f"crossing must have shape ({self.n_movements},), got {crossing.shape}")
         if now_s < self.started_s:
             self.started_s = now_s          # the clock went back (a replay restarted): restart the green
+            if self.green_from_s is not None:
+                self.green_from_s = min(self.green_from_s, now_s)
         has = demand > 0
         if self.active is None:
             if has.any():
-                self._switch(self._best(has, demand, wait_s, has), now_s)
+                self._switch(self._best(has, demand, wait_s, has), now_s, has)
             return self.allowed()
+        if self.green_from_s is None:
+            self._pending &= ~crossing
+            if not self._pending.any() or now_s - self.started_s >= s.max_clearance_s:
+                self.green_from_s = now_s
         green = now_s - self.started_s
         mine = self._members[self.active]
         outside = has & ~mine
         if green < s.min_green_s or not outside.any():
             return self.allowed()
         starving = outside & (wait_s >= s.max_wait_s)
-        due = not (has & mine).any() or green >= s.max_green_s     # gap-out or max-out
+        maxed = self.green_from_s is not None and now_s - self.green_from_s >= s.max_green_s
+        due = not (has & mine).any() or maxed     # gap-out or max-out
         if starving.any() and (due or s.starving_preempts):
             # the longest-waiting starving movement is served next
             k = int(np.argmax(np.where(starving, wait_s, -np.inf)))
             self.preemptions += int(not due)
-            self._switch(self._best(has, demand, wait_s, np.arange(self.n_movements) == k), now_s)
+            self._switch(self._best(has, demand, wait_s, np.arange(self.n_movements) == k), now_s, has)
         elif due:
-            self._switch(self._best(has, demand, wait_s, outside), now_s)
+            self._switch(self._best(has, demand, wait_s, outside), now_s, has)
         return self.allowed()
 
     def _best(self, has: np.ndarray, demand: np.ndarray, wait_s: np.ndarray, serve: np.ndarray) -> int:
@@ -171,8 +201,14 @@ class PhaseScheduler:
         waited = (self._members[rows] * np.where(has, wait_s, 0.0)).sum(axis=1)
         return int(rows[np.lexsort((rows, -waited, -score))[0]])
 
-    def _switch(self, phase: int, now_s: float) -> None:
+    def _switch(self, phase: int, now_s: float, has: np.ndarray) -> None:
+        before = self.allowed()
         if phase != self.active:
             self.switches += int(self.active is not None)
             self.active = phase
         self.started_s = now_s
+        self.green_from_s = now_s
+        if self.settings.green_from_crossing:
+            self._pending = self._members[phase] & ~before & has
+            if self._pending.any():
+                self.green_from_s = None

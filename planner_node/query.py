@@ -284,6 +284,15 @@ class Planner:
             out.append(v)
         return dataclasses.replace(snapshot, vehicles=tuple(out))
 
+    def phase_movements(self) -> list[list[str]]:
+        """Each phase's movements as "incoming lane->outgoing lane", in the order of
+        ``QueryReport.phase``; empty without a map or without phases."""
+        res = self._reservations
+        if res is None or res.phases is None:
+            return []
+        names = [f"{m.lanes[0]}->{m.lanes[-1]}" for m in res.table.movements]
+        return [sorted(names[k] for k in phase) for phase in res.phases.phases]
+
     def set_map(self, imap: t.IntersectionMap) -> None:
         self.index = MapIndex(imap)
         # each lane's limit: where lead_steps predicts a vehicle SUMO drives freely (planner_node/lead.py)

@@ -435,18 +435,23 @@ class Reservations:
         their zones, admitted or not (an admitted vehicle that has not entered still needs its
         phase: counting only the others ended a phase as soon as its platoons were admitted, and
         withdrew their admissions, in session 5's first try). Wait: since a vehicle not admitted
-        became demand."""
+        became demand. Crossing: a vehicle of the movement is past its stop line (by more than
+        ``hold_margin_m``) and not yet wholly past the junction."""
         table, scheduler = self.table, self.phases
         n_mov = len(table.movements)
         demand = np.zeros(n_mov)
         wait = np.zeros(n_mov)
+        crossing = np.zeros(n_mov, dtype=bool)
         since: dict[str, float] = {}
         for b, task in enumerate(tasks):
             k = movement[b]
             if k < 0:
                 continue
             to_line = table.stop_u_m[k] - u[b]
-            if not (-table.settings.hold_margin_m < to_line <= scheduler.settings.demand_range_m):
+            if to_line <= -table.settings.hold_margin_m:
+                crossing[k] = True
+                continue
+            if to_line > scheduler.settings.demand_range_m:
                 continue
             demand[k] += 1
             vid = task.state.id
@@ -455,7 +460,7 @@ class Reservations:
             since[vid] = self._waiting_since.get(vid, now_s)
             wait[k] = max(wait[k], now_s - since[vid])
         self._waiting_since = since
-        return scheduler.update(now_s, demand, wait)
+        return scheduler.update(now_s, demand, wait, crossing)
 
     def _let_through(self, tasks: list[VehicleTask], movement: np.ndarray, u: np.ndarray,
                      leader: np.ndarray) -> int:

@@ -120,6 +120,9 @@ def test_planner_node_plans_reports_and_restarts(tmp_path: Path, spawn) -> None:
         counted = {"phase_switches", "phase_preemptions", "reservation_forced_admissions",
                    "reservation_revoked_admissions"}
         assert counted <= set(first)
+        # each phase by name (the crossing map: one movement each), indexed by the query log's column
+        assert sorted(len(ph) for ph in first["phase_movements"]) == [1, 1]
+        assert {row.split(",")[-2] for row in queries[1:]} <= {"-1", "0", "1"}
         proc = spawn(_planner_argv(ckpt, tmp_path))
         assert spin_until(lambda: states_pub.get_subscription_count() >= 1)
         time.sleep(0.5)

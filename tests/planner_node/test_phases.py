@@ -140,14 +140,16 @@ def test_the_setting_changes_nothing_until_the_first_preemption():
     assert reached >= 10 and diverged == reached     # preemptions are reached, each changes the outcome
 
 
-@pytest.mark.parametrize("preempts", [True, False])
-def test_the_busier_phase_is_chosen_and_every_movement_is_served_within_a_bound(preempts):
+@pytest.mark.parametrize(("preempts", "from_crossing"), [(True, False), (False, False), (False, True)])
+def test_the_busier_phase_is_chosen_and_every_movement_is_served_within_a_bound(preempts, from_crossing):
     # three mutually conflicting movements and one compatible with all: 3 phases
     phases = maximal_phases(compatibility(_zone_in(4, [(0, 1), (1, 2), (0, 2)])))
     assert len(phases) == 3
-    s = PhaseSettings(min_green_s=4.0, max_green_s=20.0, starving_preempts=preempts)
+    s = PhaseSettings(min_green_s=4.0, max_green_s=20.0, starving_preempts=preempts,
+                      green_from_crossing=from_crossing)
     sched = PhaseScheduler(phases, 4, s)
-    sched.update(0.0, np.array([1.0, 5.0, 2.0, 0.0]), np.zeros(4))
+    never = np.zeros(4, dtype=bool)        # nobody crosses: the clearance bound starts every green
+    sched.update(0.0, np.array([1.0, 5.0, 2.0, 0.0]), np.zeros(4), never)
     assert sched.allowed().tolist() == [False, True, False, True]      # the most demand first
     # with demand everywhere, all the time (each movement's wait: since it was last allowed), the
     # two busiest phases would alternate for ever; the wait bound serves the third in time
@@ -156,12 +158,63 @@ def test_the_busier_phase_is_chosen_and_every_movement_is_served_within_a_bound(
     for k in range(1, 600):
         now = k * 0.4
         wait = now - last
-        allowed = sched.update(now, np.array([3.0, 3.0, 3.0, 1.0]), wait)
+        allowed = sched.update(now, np.array([3.0, 3.0, 3.0, 1.0]), wait, never)
         longest = np.maximum(longest, np.where(allowed, wait, 0.0))
         last = np.where(allowed, now, last)
     assert (longest > 0).all()
     bound = s.max_wait_s + (s.min_green_s if preempts else s.max_green_s) + 0.4
+    if from_crossing:
+        bound += s.max_clearance_s
     assert longest.max() <= bound + 1e-9
+
+
+def test_from_crossing_the_maximum_green_counts_from_the_first_vehicle_past_the_line():
+    sched = _scheduler(min_green_s=4.0, max_green_s=20.0, green_from_crossing=True, max_clearance_s=10.0)
+    none = [False, False, False]
+
+    def run(now_s, demand, crossing):
+        return sched.update(now_s, np.array(demand, dtype=float), np.zeros(3),
+                            np.array(crossing, dtype=bool)).tolist()
+
+    assert run(0.0, [3, 2, 0], none) == [True, False, True]
+    assert sched.green_from_s is None                       # 0 has no vehicle past its line yet
+    assert run(6.0, [3, 2, 0], [False, True, False]) == [True, False, True]    # 1 does not count
+    assert run(6.4, [3, 2, 0], [True, False, False]) == [True, False, True]
+    assert sched.green_from_s == 6.4
+    # 20 s from the switch would have ended it; 20 s from 6.4 s does
+    assert run(20.0, [3, 2, 0], [True, False, False]) == [True, False, True]
+    assert run(26.0, [3, 2, 0], [True, False, False]) == [True, False, True]
+    assert run(26.4, [3, 2, 0], [True, False, False]) == [False, True, True]
+    # the next phase's movement never crosses: the clearance bound starts its green 10 s on
+    assert sched.green_from_s is None
+    assert run(36.0, [3, 2, 0], none) == [False, True, True] and sched.green_from_s is None
+    assert run(36.4, [3, 2, 0], none) == [False, True, True] and sched.green_from_s == 36.4
+    assert run(56.4, [3, 2, 0], none) == [True, False, True]
+    # gap-out is unchanged: no demand left on the active phase after the minimum green
+    assert run(60.8, [0, 2, 0], none) == [False, True, True]
+    assert sched.switches == 3
+
+
+def test_from_crossing_only_the_newly_served_movements_with_demand_are_waited_for():
+    phases = maximal_phases(compatibility(_zone_in(4, [(0, 3), (1, 2)])))     # {0,1} {0,2} {1,3} {2,3}
+    sched = PhaseScheduler(phases, 4, PhaseSettings(min_green_s=4.0, max_green_s=20.0,
+                                                    green_from_crossing=True))
+    flags = np.array
+    sched.update(0.0, flags([3.0, 1.0, 0.0, 0.0]), np.zeros(4), np.zeros(4, dtype=bool))
+    sched.update(0.4, flags([3.0, 1.0, 0.0, 0.0]), np.zeros(4), flags([True, True, False, False]))
+    assert sched.green_from_s == 0.4
+    # at max-out {0,2} follows {0,1}: 0 keeps flowing, so only 2 is waited for
+    demand = flags([3.0, 0.0, 1.0, 0.0])
+    allowed = sched.update(20.4, demand, np.zeros(4), flags([True, False, False, False]))
+    assert allowed.tolist() == [True, False, True, False] and sched.green_from_s is None
+    sched.update(20.8, demand, np.zeros(4), flags([True, False, False, False]))
+    assert sched.green_from_s is None
+    sched.update(21.2, demand, np.zeros(4), flags([True, False, True, False]))
+    assert sched.green_from_s == 21.2
+    with pytest.raises(ValueError, match="crossing"):
+        sched.update(21.6, demand, np.zeros(4))
+    with pytest.raises(ValueError, match="crossing must have shape"):
+        sched.update(21.6, demand, np.zeros(4), np.zeros(3, dtype=bool))
 
 
 def test_scheduler_input_is_checked():

@@ -286,6 +286,12 @@ def test_with_phases_only_one_of_two_crossing_movements_is_admitted_and_planner_
     d = stats.to_json_dict(p.config)
     assert d["phases"] is True and d["phase_switches"] == 1 and d["reservation_revoked_admissions"] == 2
     assert r.phase_preemptions == 0 and d["phase_preemptions"] == 1
+    # the phases by name, in the order the reports index them: one per movement on the crossing map
+    names = p.phase_movements()
+    assert len(names) == 2 and all(len(ph) == 1 for ph in names)
+    assert {ph[0].split("->")[0] for ph in names} == {"s_0", "w_0"}
+    # the active phase is the admitted vehicle's (a drives on w_0, b on s_0)
+    assert names[r.phase][0].startswith("w_0" if waiting.vehicle_id == "b" else "s_0")
 
 
 @pytest.mark.parametrize(("protect", "expected"), [(True, math.inf), (False, 2.0)])

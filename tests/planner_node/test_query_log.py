@@ -16,7 +16,7 @@ def _report(plan_id: int, latency_ms: float, cbs_ms: float = 100.0, budget_ms: f
         excluded=(), conflicts_found=3, conflicts_resolved=2, cbs_nodes_expanded=5, low_level_calls=6,
         fallback_ids=("a",), fallbacks_total=plan_id, budget_exceeded=False, verified_conflicts=0,
         stage_ms=(("confirm", 10.0), ("root_sample", 50.0), ("cbs", cbs_ms), ("fallback_verify", 60.0)),
-        cbs_budget_ms=budget_ms, deadline_cut=cut, cpu_ms=cpu_ms)
+        cbs_budget_ms=budget_ms, deadline_cut=cut, cpu_ms=cpu_ms, phase=plan_id % 3 - 1)
 
 
 def _rows(path):
@@ -47,6 +47,7 @@ def test_every_query_gets_a_row_with_its_stages_and_the_file_grows_with_each_wri
     assert first["vehicles_planned"] == "10" and first["fallbacks"] == "1" and first["deadline_cut"] == "0"
     assert cut["deadline_cut"] == "1" and cut["cbs_budget_ms"] == "-3.0" and cut["publish_ms"] == ""
     assert unbounded["cbs_budget_ms"] == ""
+    assert [r["phase"] for r in rows] == ["0", "1", "-1"]        # -1: no active phase
 
 
 def test_a_restarted_planner_goes_on_with_the_file_and_a_foreign_file_is_replaced(tmp_path):
