@@ -26,10 +26,11 @@ next by movement groups instead of by arrival alone.
   once, after ``min_green_s``; at saturation that cut most phases short.
 - An option, off by default (session 33): ``green_from_crossing`` starts the maximum green of
   a phase only once every movement it newly serves (with demand at the switch) has a vehicle past
-  its stop line, at most ``max_clearance_s`` after the switch: a movement whose first vehicles
-  hold for the slow left turns of the phase before loses that time from its green otherwise (at
-  6 lanes, in a closed loop without CBS, the same 20 s green passed a third fewer of its vehicles
-  than of the others'). It adds at most ``max_clearance_s`` to every movement's wait bound.
+  its stop line, at most ``max_clearance_s`` after the switch: a movement whose first vehicle
+  holds for the last vehicles of the phase before loses that time from its green otherwise (at
+  6 lanes, in a closed loop without CBS, a left turn started 7.4 s into its 20 s green and passed
+  a third fewer vehicles than the other left turns; docs/planner.md, session 33). It adds at
+  most ``max_clearance_s`` to every movement's wait bound.
 - The reservations then admit an arriving vehicle only when its movement is in the active phase,
   unless it can no longer stop before its first zone at the holds' deceleration (it is admitted
   anyway: counted in ``Reservations.forced``); when a phase ends they withdraw the admissions of

@@ -17,8 +17,9 @@ its directories hold ``phases.json`` and ``tripinfo.xml`` instead of ``closed_lo
     .venv/bin/python docs/results/closed-loops-s33.py [RUNS_DIR]
 
 prints the markdown table of docs/planner.md ("Measured figures of session 33"): the run's
-figures, and per movement that crosses another the vehicles arrived, fewest to most, over the
-four left turns and over the four straights (SUMO's tripinfo, by departure lane).
+figures, and the vehicles arrived per lane, fewest to most, over the four left-turn lanes and
+over the straight lanes (one an approach at 6 lanes, two at 8; SUMO's tripinfo, by departure
+lane).
 """
 
 from __future__ import annotations
@@ -61,7 +62,7 @@ def spread(counts: collections.Counter, index: str) -> str:
 
 
 print("| setting (seed 0) | planner | arrived | mean time loss s | mean depart delay s | mean total delay s "
-      "| mean speed m/s | veh/h | left turns arrived | straights arrived | gap violations |")
+      "| mean speed m/s | veh/h | left-turn lanes arrived | straight lanes arrived | gap violations |")
 print("|---|---|---|---|---|---|---|---|---|---|---|")
 missing = []
 for setting, variant, sub in ROWS:

@@ -14,7 +14,8 @@ and session 31 (runs/s31) in the order 4:MaxD 4:HigD 4:MedD 4:LowD 4:MinD 6:MinD
         --out runs/s3N/exp-LD
 
 Later seeds, each with its own fixed-time row (L:D:seed): session 31 6:HigD:1 6:MedD:1, session
-32 6:HigD:2 6:LowD:1 6:MaxD:1 8:MedD:1:
+32 6:HigD:2 6:LowD:1 6:MaxD:1 8:MedD:1, session 33 8:MaxD:1 6:MinD:1 (at b6f62a5, whose new
+setting is off by default):
 
     dsip experiments --duration 1000 --seeds S --layouts L --densities D --out runs/s3N/exp-LD-sS
 
@@ -24,7 +25,7 @@ and, after them, session 32's signal-only seed-0 rerun (fixed-time-rerun.py):
 
 Then, from the checkout's root:
 
-    .venv/bin/python docs/results/rows-new-default.py [RUNS_DIR ...]    # default: runs/s28 ... runs/s32
+    .venv/bin/python docs/results/rows-new-default.py [RUNS_DIR ...]    # default: runs/s28 ... runs/s33
 
 prints the rows in the columns of docs/results/history.md, the planner's and SUMO's counts, each
 setting's README cell beside the old default's cell (the README's before session 30), and the
@@ -112,7 +113,7 @@ def cell(share: float, dtl: float, ddd: float, dtot: float, commit: str) -> str:
 
 
 def main(argv: list[str]) -> int:
-    dirs = [Path(a) for a in argv[1:]] or [Path(f"runs/s{n}") for n in range(28, 33)]
+    dirs = [Path(a) for a in argv[1:]] or [Path(f"runs/s{n}") for n in range(28, 34)]
     settings = [(layout, density) for layout in (4, 6, 8) for density in DENSITIES]
     order = {key: i for i, key in enumerate(settings)}
     found = sorted((row for runs in dirs for row in load(runs, dirs)), key=lambda r: (r[2], order[r[:2]]))

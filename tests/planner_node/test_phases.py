@@ -229,6 +229,8 @@ def test_scheduler_input_is_checked():
         PhaseSettings(min_green_s=30.0, max_green_s=20.0)
     with pytest.raises(ValueError, match="max_wait_s"):
         PhaseSettings(max_wait_s=0.0)
+    with pytest.raises(ValueError, match="max_clearance_s"):
+        PhaseSettings(max_clearance_s=float("inf"))
 
 
 def test_the_clock_going_back_restarts_the_green_instead_of_ending_it():
