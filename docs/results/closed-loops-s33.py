@@ -12,7 +12,8 @@ and ``runs/s33/wait-6HigD-s0`` with ``docs/results/phase-rank-by-wait-s33.patch`
 that also recorded the phase switches (``docs/results/phase-start-s33.py`` is its final form):
 its directories hold ``phases.json`` and ``tripinfo.xml`` instead of ``closed_loop.json`` and
 ``sumo/tripinfo.xml``; this script reads either. The default's runs are session 29's
-``runs/s29/np-LD-s0`` (the wrapper's run of the default at 6-lane HigD gave its figures exactly).
+``runs/s29/np-LD-s0`` (the wrapper's run of the default at 6-lane HigD gave its figures exactly,
+SUMO's warning count aside: session 29's counter missed the log's last block).
 
     .venv/bin/python docs/results/closed-loops-s33.py [RUNS_DIR]
 
