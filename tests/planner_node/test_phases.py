@@ -199,17 +199,16 @@ def test_from_crossing_only_the_newly_served_movements_with_demand_are_waited_fo
     phases = maximal_phases(compatibility(_zone_in(4, [(0, 3), (1, 2)])))     # {0,1} {0,2} {1,3} {2,3}
     sched = PhaseScheduler(phases, 4, PhaseSettings(min_green_s=4.0, max_green_s=20.0,
                                                     green_from_crossing=True))
-    flags = np.array
-    sched.update(0.0, flags([3.0, 1.0, 0.0, 0.0]), np.zeros(4), np.zeros(4, dtype=bool))
-    sched.update(0.4, flags([3.0, 1.0, 0.0, 0.0]), np.zeros(4), flags([True, True, False, False]))
+    sched.update(0.0, np.array([3.0, 1.0, 0.0, 0.0]), np.zeros(4), np.zeros(4, dtype=bool))
+    sched.update(0.4, np.array([3.0, 1.0, 0.0, 0.0]), np.zeros(4), np.array([True, True, False, False]))
     assert sched.green_from_s == 0.4
     # at max-out {0,2} follows {0,1}: 0 keeps flowing, so only 2 is waited for
-    demand = flags([3.0, 0.0, 1.0, 0.0])
-    allowed = sched.update(20.4, demand, np.zeros(4), flags([True, False, False, False]))
+    demand = np.array([3.0, 0.0, 1.0, 0.0])
+    allowed = sched.update(20.4, demand, np.zeros(4), np.array([True, False, False, False]))
     assert allowed.tolist() == [True, False, True, False] and sched.green_from_s is None
-    sched.update(20.8, demand, np.zeros(4), flags([True, False, False, False]))
+    sched.update(20.8, demand, np.zeros(4), np.array([True, False, False, False]))
     assert sched.green_from_s is None
-    sched.update(21.2, demand, np.zeros(4), flags([True, False, True, False]))
+    sched.update(21.2, demand, np.zeros(4), np.array([True, False, True, False]))
     assert sched.green_from_s == 21.2
     with pytest.raises(ValueError, match="crossing"):
         sched.update(21.6, demand, np.zeros(4))
