@@ -15,7 +15,8 @@ and session 31 (runs/s31) in the order 4:MaxD 4:HigD 4:MedD 4:LowD 4:MinD 6:MinD
 
 Later seeds, each with its own fixed-time row (L:D:seed): session 31 6:HigD:1 6:MedD:1, session
 32 6:HigD:2 6:LowD:1 6:MaxD:1 8:MedD:1, session 33 8:MaxD:1 6:MinD:1 (at b6f62a5, whose new
-setting is off by default):
+setting is off by default), session 34 8:HigD:1 8:LowD:1 8:MinD:1 4:MaxD:1 4:HigD:1 4:MedD:1 (at
+34a41ce, which differs from b6f62a5 in docs, tests and a docstring):
 
     dsip experiments --duration 1000 --seeds S --layouts L --densities D --out runs/s3N/exp-LD-sS
 
@@ -25,17 +26,18 @@ and, after them, session 32's signal-only seed-0 rerun (fixed-time-rerun.py):
 
 Then, from the checkout's root:
 
-    .venv/bin/python docs/results/rows-new-default.py [RUNS_DIR ...]    # default: runs/s28 ... runs/s33
+    .venv/bin/python docs/results/rows-new-default.py [RUNS_DIR ...]    # default: runs/s28 ... runs/s34
 
 prints the rows in the columns of docs/results/history.md, the planner's and SUMO's counts, each
-setting's README cell beside the old default's cell (the README's before session 30), and the
-depart delay both ways: over the departed vehicles (the cells) and over every vehicle due by the
-end, those still waiting to enter included, which is the same set of vehicles under both
-controllers. The fixed-time figures are the row beside the DSIP row where the run has one, else
-one of the same setting and seed under the given directories, else (seed 0) the 1000 s seed-0
-rows of docs/results/history.md (fixed_time_1000s.py; they do not depend on the planner). Rows
-are ordered by seed, then setting; one found in more than one directory is printed once for
-each.
+setting's README cell beside the old default's cell (the README's before session 30), the
+depart delay both ways, and the README's grids of cells, one per seed, each with how many of its
+settings are better than the signal on all four. The depart delay both ways: over the departed
+vehicles (the cells) and over every vehicle due by the end, those still waiting to enter
+included, which is the same set of vehicles under both controllers. The fixed-time figures are
+the row beside the DSIP row where the run has one, else one of the same setting and seed under
+the given directories, else (seed 0) the 1000 s seed-0 rows of docs/results/history.md
+(fixed_time_1000s.py; they do not depend on the planner). Rows are ordered by seed, then
+setting; one found in more than one directory is printed once for each.
 """
 
 from __future__ import annotations
@@ -107,13 +109,19 @@ def fixed_time_path(run: Path, dirs: list[Path], layout: int, density: str, seed
 
 
 def cell(share: float, dtl: float, ddd: float, dtot: float, commit: str) -> str:
-    text = f"{share:.0f} %, {dtl:.1f} / {ddd:.1f} / {dtot:.1f}"
+    text = f"{share:.0f} %, {dtl:+.1f} / {ddd:+.1f} / {dtot:+.1f}"
     better = share > 100 and dtl < 0 and ddd < 0 and dtot < 0
     return f"{'**' + text + '**' if better else text} ({commit})"
 
 
+def readme_cell(m: dict, ft: tuple, commit: str) -> str:
+    """A DSIP row's README cell against the fixed-time figures ``ft`` (KEYS' order)."""
+    dsip = tuple(m[k] for k in KEYS)
+    return cell(100 * dsip[4] / ft[4], dsip[0] - ft[0], dsip[1] - ft[1], dsip[2] - ft[2], commit + "\\*")
+
+
 def main(argv: list[str]) -> int:
-    dirs = [Path(a) for a in argv[1:]] or [Path(f"runs/s{n}") for n in range(28, 34)]
+    dirs = [Path(a) for a in argv[1:]] or [Path(f"runs/s{n}") for n in range(28, 35)]
     settings = [(layout, density) for layout in (4, 6, 8) for density in DENSITIES]
     order = {key: i for i, key in enumerate(settings)}
     found = sorted((row for runs in dirs for row in load(runs, dirs)), key=lambda r: (r[2], order[r[:2]]))
@@ -143,8 +151,7 @@ def main(argv: list[str]) -> int:
     print("| setting | new default's README cell | old default's cell |")
     print("|---|---|---|")
     for layout, density, seed, m, commit, ft, _, _ in found:
-        dsip = tuple(m[k] for k in KEYS)
-        new = cell(100 * dsip[4] / ft[4], dsip[0] - ft[0], dsip[1] - ft[1], dsip[2] - ft[2], commit + "\\*")
+        new = readme_cell(m, ft, commit)
         old = OLD_DEFAULT_CELLS.get((layout, density)) if seed == 0 else None
         print(f"| {setting(layout, density, seed)} | {new} | {old or '-'} |")
     print()
@@ -169,7 +176,32 @@ def main(argv: list[str]) -> int:
         dsip_w, ft_w = m["mean_depart_delay_incl_waiting_s"], ft_m["mean_depart_delay_incl_waiting_s"]
         print(f"| {setting(layout, density, seed)} | {due} | {m['vehicles_departed']} / "
               f"{ft_m['vehicles_departed']} | {only} | {dsip_w:.2f} / {ft_w:.2f} / {dsip_w - ft_w:+.1f} |")
+    print_seed_grids(found)
     return 0
+
+
+def print_seed_grids(found: list[tuple]) -> None:
+    """One layout x density grid of README cells per seed, '-' where that seed has no row (the
+    last row found where a setting and seed have more than one)."""
+    cells, better = {}, {}
+    for layout, density, seed, m, commit, ft, _, _ in found:
+        cells[(seed, layout, density)] = readme_cell(m, ft, commit)
+        better[(seed, layout, density)] = cells[(seed, layout, density)].startswith("**")
+    for seed in sorted({key[0] for key in cells}):
+        print()
+        print(f"seed {seed}:")
+        print()
+        print("| layout | " + " | ".join(DENSITIES) + " |")
+        print("|---|" + "---|" * len(DENSITIES))
+        for layout in (4, 6, 8):
+            row = (cells.get((seed, layout, density), "-") for density in DENSITIES)
+            print(f"| {layout} | " + " | ".join(row) + " |")
+        rows = [key for key in better if key[0] == seed]
+        behind = [setting(layout, density, 0) for _, layout, density in rows
+                  if not better[(seed, layout, density)]]
+        print()
+        print(f"seed {seed}: better than the signal on all four in {len(rows) - len(behind)} of {len(rows)} "
+              f"settings" + (f"; not at {', '.join(behind)}" if behind else ""))
 
 
 def setting(layout: int, density: str, seed: int) -> str:
