@@ -196,11 +196,10 @@ def print_seed_grids(found: list[tuple]) -> None:
         for layout in (4, 6, 8):
             row = (cells.get((seed, layout, density), "-") for density in DENSITIES)
             print(f"| {layout} | " + " | ".join(row) + " |")
-        rows = [key for key in better if key[0] == seed]
-        behind = [setting(layout, density, 0) for _, layout, density in rows
-                  if not better[(seed, layout, density)]]
+        keys = [key for key in better if key[0] == seed]
+        behind = [f"{layout} {density}" for _, layout, density in keys if not better[(seed, layout, density)]]
         print()
-        print(f"seed {seed}: better than the signal on all four in {len(rows) - len(behind)} of {len(rows)} "
+        print(f"seed {seed}: better than the signal on all four in {len(keys) - len(behind)} of {len(keys)} "
               f"settings" + (f"; not at {', '.join(behind)}" if behind else ""))
 
 
