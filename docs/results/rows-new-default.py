@@ -183,10 +183,8 @@ def main(argv: list[str]) -> int:
 def print_seed_grids(found: list[tuple]) -> None:
     """One layout x density grid of README cells per seed, '-' where that seed has no row (the
     last row found where a setting and seed have more than one)."""
-    cells, better = {}, {}
-    for layout, density, seed, m, commit, ft, _, _ in found:
-        cells[(seed, layout, density)] = readme_cell(m, ft, commit)
-        better[(seed, layout, density)] = cells[(seed, layout, density)].startswith("**")
+    cells = {(seed, layout, density): readme_cell(m, ft, commit)
+             for layout, density, seed, m, commit, ft, _, _ in found}
     for seed in sorted({key[0] for key in cells}):
         print()
         print(f"seed {seed}:")
@@ -196,8 +194,8 @@ def print_seed_grids(found: list[tuple]) -> None:
         for layout in (4, 6, 8):
             row = (cells.get((seed, layout, density), "-") for density in DENSITIES)
             print(f"| {layout} | " + " | ".join(row) + " |")
-        keys = [key for key in better if key[0] == seed]
-        behind = [f"{layout} {density}" for _, layout, density in keys if not better[(seed, layout, density)]]
+        keys = [key for key in cells if key[0] == seed]
+        behind = [f"{key[1]} {key[2]}" for key in keys if not cells[key].startswith("**")]   # bold: better
         print()
         print(f"seed {seed}: better than the signal on all four in {len(keys) - len(behind)} of {len(keys)} "
               f"settings" + (f"; not at {', '.join(behind)}" if behind else ""))
