@@ -16,7 +16,8 @@ and session 31 (runs/s31) in the order 4:MaxD 4:HigD 4:MedD 4:LowD 4:MinD 6:MinD
 Later seeds, each with its own fixed-time row (L:D:seed): session 31 6:HigD:1 6:MedD:1, session
 32 6:HigD:2 6:LowD:1 6:MaxD:1 8:MedD:1, session 33 8:MaxD:1 6:MinD:1 (at b6f62a5, whose new
 setting is off by default), session 34 8:HigD:1 8:LowD:1 8:MinD:1 4:MaxD:1 4:HigD:1 4:MedD:1 (at
-34a41ce, which differs from b6f62a5 in docs, tests and a docstring):
+34a41ce, which differs from b6f62a5 in docs, tests and a docstring), session 35 4:MinD:1 4:LowD:1
+6:HigD:3 6:MedD:2 6:HigD:4 (at dae5930, which plans as 34a41ce does):
 
     dsip experiments --duration 1000 --seeds S --layouts L --densities D --out runs/s3N/exp-LD-sS
 
@@ -26,12 +27,13 @@ and, after them, session 32's signal-only seed-0 rerun (fixed-time-rerun.py):
 
 Then, from the checkout's root:
 
-    .venv/bin/python docs/results/rows-new-default.py [RUNS_DIR ...]    # default: runs/s28 ... runs/s34
+    .venv/bin/python docs/results/rows-new-default.py [RUNS_DIR ...]    # default: runs/s28 ... runs/s35
 
 prints the rows in the columns of docs/results/history.md, the planner's and SUMO's counts, each
 setting's README cell beside the old default's cell (the README's before session 30), the
 depart delay both ways, and the README's grids of cells, one per seed, each with how many of its
-settings are better than the signal on all four. The depart delay both ways: over the departed
+settings are better than the signal on all four, and, for each setting with rows at more than
+two seeds, its cells side by side. The depart delay both ways: over the departed
 vehicles (the cells) and over every vehicle due by the end, those still waiting to enter
 included, which is the same set of vehicles under both controllers. The fixed-time figures are
 the row beside the DSIP row where the run has one, else one of the same setting and seed under
@@ -45,6 +47,7 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
+from statistics import fmean
 
 from fixed_time_1000s import DENSITIES, FIXED_TIME, KEYS  # beside this script
 
@@ -114,14 +117,20 @@ def cell(share: float, dtl: float, ddd: float, dtot: float, commit: str) -> str:
     return f"{'**' + text + '**' if better else text} ({commit})"
 
 
+def differences(m: dict, ft: tuple) -> tuple[float, float, float, float]:
+    """A DSIP row against the fixed-time figures ``ft`` (KEYS' order): throughput as a share of
+    the signal's (%), then DSIP minus the signal in time loss, depart delay and total delay (s)."""
+    dsip = tuple(m[k] for k in KEYS)
+    return 100 * dsip[4] / ft[4], dsip[0] - ft[0], dsip[1] - ft[1], dsip[2] - ft[2]
+
+
 def readme_cell(m: dict, ft: tuple, commit: str) -> str:
     """A DSIP row's README cell against the fixed-time figures ``ft`` (KEYS' order)."""
-    dsip = tuple(m[k] for k in KEYS)
-    return cell(100 * dsip[4] / ft[4], dsip[0] - ft[0], dsip[1] - ft[1], dsip[2] - ft[2], commit + "\\*")
+    return cell(*differences(m, ft), commit + "\\*")
 
 
 def main(argv: list[str]) -> int:
-    dirs = [Path(a) for a in argv[1:]] or [Path(f"runs/s{n}") for n in range(28, 35)]
+    dirs = [Path(a) for a in argv[1:]] or [Path(f"runs/s{n}") for n in range(28, 36)]
     settings = [(layout, density) for layout in (4, 6, 8) for density in DENSITIES]
     order = {key: i for i, key in enumerate(settings)}
     found = sorted((row for runs in dirs for row in load(runs, dirs)), key=lambda r: (r[2], order[r[:2]]))
@@ -177,6 +186,7 @@ def main(argv: list[str]) -> int:
         print(f"| {setting(layout, density, seed)} | {due} | {m['vehicles_departed']} / "
               f"{ft_m['vehicles_departed']} | {only} | {dsip_w:.2f} / {ft_w:.2f} / {dsip_w - ft_w:+.1f} |")
     print_seed_grids(found)
+    print_settings_over_seeds(found)
     return 0
 
 
@@ -199,6 +209,33 @@ def print_seed_grids(found: list[tuple]) -> None:
         print()
         print(f"seed {seed}: better than the signal on all four in {len(keys) - len(behind)} of {len(keys)} "
               f"settings" + (f"; not at {', '.join(behind)}" if behind else ""))
+
+
+def print_settings_over_seeds(found: list[tuple]) -> None:
+    """Every setting with rows at more than two seeds: its README cell at each seed, side by side
+    ('-' where that seed has no row; the last row found where a setting and seed have more than
+    one), at how many of its seeds DSIP is better than the signal on all four, and the mean of
+    the four figures over its seeds."""
+    cells = {(layout, density, seed): readme_cell(m, ft, commit)
+             for layout, density, seed, m, commit, ft, _, _ in found}
+    diffs = {(layout, density, seed): differences(m, ft) for layout, density, seed, m, _, ft, _, _ in found}
+    seeds = sorted({key[2] for key in cells})
+    wide = [key for key in dict.fromkeys(key[:2] for key in cells)
+            if sum(1 for s in seeds if (*key, s) in cells) > 2]
+    if not wide:
+        return
+    print()
+    print("| setting | " + " | ".join(f"seed {s}" for s in seeds)
+          + " | better on all four | mean over its seeds |")
+    print("|---|" + "---|" * (len(seeds) + 2))
+    for layout, density in wide:
+        row = [cells.get((layout, density, s), "-") for s in seeds]
+        ran = [c for c in row if c != "-"]
+        better = sum(1 for c in ran if c.startswith("**"))   # bold: better on all four
+        own = [d for key, d in diffs.items() if key[:2] == (layout, density)]
+        share, dtl, ddd, dtot = (fmean(column) for column in zip(*own, strict=True))
+        print(f"| {layout} {density} | " + " | ".join(row) + f" | {better} of {len(ran)} seeds | "
+              f"{share:.0f} %, {dtl:+.1f} / {ddd:+.1f} / {dtot:+.1f} |")
 
 
 def setting(layout: int, density: str, seed: int) -> str:
