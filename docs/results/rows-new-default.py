@@ -124,9 +124,9 @@ def differences(m: dict, ft: tuple) -> tuple[float, float, float, float]:
     return 100 * dsip[4] / ft[4], dsip[0] - ft[0], dsip[1] - ft[1], dsip[2] - ft[2]
 
 
-def readme_cell(m: dict, ft: tuple, commit: str) -> str:
-    """A DSIP row's README cell against the fixed-time figures ``ft`` (KEYS' order)."""
-    return cell(*differences(m, ft), commit + "\\*")
+def readme_cell(diffs: tuple[float, float, float, float], commit: str) -> str:
+    """A DSIP row's README cell from its ``differences`` against the signal."""
+    return cell(*diffs, commit + "\\*")
 
 
 def main(argv: list[str]) -> int:
@@ -160,7 +160,7 @@ def main(argv: list[str]) -> int:
     print("| setting | new default's README cell | old default's cell |")
     print("|---|---|---|")
     for layout, density, seed, m, commit, ft, _, _ in found:
-        new = readme_cell(m, ft, commit)
+        new = readme_cell(differences(m, ft), commit)
         old = OLD_DEFAULT_CELLS.get((layout, density)) if seed == 0 else None
         print(f"| {setting(layout, density, seed)} | {new} | {old or '-'} |")
     print()
@@ -185,40 +185,48 @@ def main(argv: list[str]) -> int:
         dsip_w, ft_w = m["mean_depart_delay_incl_waiting_s"], ft_m["mean_depart_delay_incl_waiting_s"]
         print(f"| {setting(layout, density, seed)} | {due} | {m['vehicles_departed']} / "
               f"{ft_m['vehicles_departed']} | {only} | {dsip_w:.2f} / {ft_w:.2f} / {dsip_w - ft_w:+.1f} |")
-    print_seed_grids(found)
-    print_settings_over_seeds(found)
+    # the last row found where a setting and seed have more than one
+    latest = {(layout, density, seed): (differences(m, ft), commit)
+              for layout, density, seed, m, commit, ft, _, _ in found}
+    print_seed_grids(latest)
+    print_settings_over_seeds(latest)
     return 0
 
 
-def print_seed_grids(found: list[tuple]) -> None:
-    """One layout x density grid of README cells per seed, '-' where that seed has no row (the
-    last row found where a setting and seed have more than one)."""
-    cells = {(seed, layout, density): readme_cell(m, ft, commit)
-             for layout, density, seed, m, commit, ft, _, _ in found}
-    for seed in sorted({key[0] for key in cells}):
+Latest = dict[tuple[int, str, int], tuple[tuple[float, float, float, float], str]]
+
+
+def readme_cells(latest: Latest) -> dict[tuple[int, str, int], str]:
+    """(layout, density, seed) -> the README cell of that row."""
+    return {key: readme_cell(diffs, commit) for key, (diffs, commit) in latest.items()}
+
+
+def print_seed_grids(latest: Latest) -> None:
+    """One layout x density grid of README cells per seed, '-' where that seed has no row;
+    ``latest``: (layout, density, seed) -> (``differences``, commit) of one row each."""
+    cells = readme_cells(latest)
+    for seed in sorted({key[2] for key in cells}):
         print()
         print(f"seed {seed}:")
         print()
         print("| layout | " + " | ".join(DENSITIES) + " |")
         print("|---|" + "---|" * len(DENSITIES))
         for layout in (4, 6, 8):
-            row = (cells.get((seed, layout, density), "-") for density in DENSITIES)
+            row = (cells.get((layout, density, seed), "-") for density in DENSITIES)
             print(f"| {layout} | " + " | ".join(row) + " |")
-        keys = [key for key in cells if key[0] == seed]
-        behind = [f"{key[1]} {key[2]}" for key in keys if not cells[key].startswith("**")]   # bold: better
+        keys = [key for key in cells if key[2] == seed]
+        behind = [f"{key[0]} {key[1]}" for key in keys if not cells[key].startswith("**")]   # bold: better
         print()
         print(f"seed {seed}: better than the signal on all four in {len(keys) - len(behind)} of {len(keys)} "
               f"settings" + (f"; not at {', '.join(behind)}" if behind else ""))
 
 
-def print_settings_over_seeds(found: list[tuple]) -> None:
+def print_settings_over_seeds(latest: Latest) -> None:
     """Every setting with rows at more than two seeds: its README cell at each seed, side by side
-    ('-' where that seed has no row; the last row found where a setting and seed have more than
-    one), at how many of its seeds DSIP is better than the signal on all four, and the mean of
-    the four figures over its seeds."""
-    cells = {(layout, density, seed): readme_cell(m, ft, commit)
-             for layout, density, seed, m, commit, ft, _, _ in found}
-    diffs = {(layout, density, seed): differences(m, ft) for layout, density, seed, m, _, ft, _, _ in found}
+    ('-' where that seed has no row), at how many of its seeds DSIP is better than the signal on
+    all four, and the mean of the four figures over its seeds (``latest`` as for
+    ``print_seed_grids``)."""
+    cells = readme_cells(latest)
     seeds = sorted({key[2] for key in cells})
     wide = [key for key in dict.fromkeys(key[:2] for key in cells)
             if sum(1 for s in seeds if (*key, s) in cells) > 2]
@@ -232,7 +240,7 @@ def print_settings_over_seeds(found: list[tuple]) -> None:
         row = [cells.get((layout, density, s), "-") for s in seeds]
         ran = [c for c in row if c != "-"]
         better = sum(1 for c in ran if c.startswith("**"))   # bold: better on all four
-        own = [d for key, d in diffs.items() if key[:2] == (layout, density)]
+        own = [diffs for key, (diffs, _) in latest.items() if key[:2] == (layout, density)]
         share, dtl, ddd, dtot = (fmean(column) for column in zip(*own, strict=True))
         print(f"| {layout} {density} | " + " | ".join(row) + f" | {better} of {len(ran)} seeds | "
               f"{share:.0f} %, {dtl:+.1f} / {ddd:+.1f} / {dtot:+.1f} |")
