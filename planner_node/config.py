@@ -19,9 +19,11 @@ from planner_node.fallback import FallbackProfiles
 from planner_node.holds import SpliceSettings
 from planner_node.phases import PhaseSettings
 from planner_node.reservation import ReservationSettings
+from planner_node.windows.booking import WindowSettings
 from planner_node.yielding import FollowLimits
 
 LOW_LEVEL_KINDS = ("diffusion", "guidance_only")
+COORDINATIONS = ("windows", "phases")
 _KIND_TEXT = {bool: "true or false", int: "an integer", float: "a number", str: "a string"}
 
 
@@ -35,7 +37,13 @@ class PlannerConfig:
     lead_steps: int = 0
     horizon_points: int = 64           # points per trajectory incl. point 0 (64 x 0.1 s = 6.3 s ahead)
     time_step_s: float = 0.1
-    # coordination
+    # coordination: "windows" (space-time windows on the conflict zones, booked upstream:
+    # planner_node/windows) or "phases" (stop-line admissions batched by phases: reservation.py,
+    # phases.py; the dsip-phases variant)
+    coordination: str = "windows"
+    window_margin_s: float = 0.6       # windows: free time between two windows on one zone
+    window_headway_s: float = 1.2      # windows: a lane follower enters this long after its leader
+    window_policy: str = "batch"       # windows: "batch" (platoons of a movement together) or "fcfs"
     use_cbs: bool = True
     cbs_budget_s: float = 0.25
     query_deadline_s: float = 0.35     # CBS stops early enough for the walk to end by then (0: off)
@@ -129,6 +137,9 @@ class PlannerConfig:
         if not (math.isfinite(self.query_deadline_s) and self.query_deadline_s >= 0):
             raise ValueError(f"query_deadline_s must be >= 0 (0 turns the deadline off), got "
                              f"{self.query_deadline_s!r}")
+        if self.coordination not in COORDINATIONS:
+            raise ValueError(f"coordination must be one of {', '.join(COORDINATIONS)}, "
+                             f"got {self.coordination!r}")
         if self.low_level not in LOW_LEVEL_KINDS:
             raise ValueError(f"low_level must be one of {LOW_LEVEL_KINDS}, got {self.low_level!r}")
         if self.denoise_steps < 1 or self.warm_start_steps < 0 or self.torch_threads < 1:
@@ -147,6 +158,7 @@ class PlannerConfig:
         self.confirmation()
         self.reservation_settings()
         self.phase_settings()
+        self.window_settings()
 
     @property
     def horizon_s(self) -> float:
@@ -185,6 +197,10 @@ class PlannerConfig:
                              starving_preempts=self.phase_starving_preempts,
                              green_from_crossing=self.phase_green_from_crossing,
                              max_clearance_s=self.phase_max_clearance_s)
+
+    def window_settings(self) -> WindowSettings:
+        return WindowSettings(margin_s=self.window_margin_s, headway_s=self.window_headway_s,
+                              policy=self.window_policy)
 
     def max_total_promotions(self, n_vehicles: int) -> int:
         return max(12, round(self.promotions_per_vehicle * n_vehicles))

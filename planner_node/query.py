@@ -35,6 +35,7 @@ from planner_node.lowlevel import LowLevelError, LowLevelPlanner, PlanningBatch,
 from planner_node.phases import PhaseScheduler, compatibility, maximal_phases
 from planner_node.refine import refine
 from planner_node.reservation import Reservations, ReservationView, ZoneTable
+from planner_node.windows.booking import Approach, SlotBook, SlotView
 
 REFERENCE_POINTS = 64          # reference path points passed to the low-level planner
 REFERENCE_SPACING_M = 2.0
@@ -77,6 +78,10 @@ class QueryReport:
     forced_admissions: int = 0      # admitted outside the active phase (they could not stop)
     revoked_admissions: int = 0     # admissions withdrawn because their phase ended
     phase_preemptions: int = 0      # 1: the phase switched for a starving movement before its own end
+    window_booked: int = 0          # windows: vehicles holding a booking
+    window_rebooked: int = 0        # windows: bookings (re)made by this query
+    window_kept: int = 0            # windows: bookings kept as they were
+    window_stopping: int = 0        # windows: booked profiles that stop at the line
     stage_ms: tuple[tuple[str, float], ...] = field(default_factory=tuple)
     cbs_budget_ms: float = math.inf  # what the CBS search was given (inf: no wall-clock budget, or no CBS)
     deadline_cut: bool = False       # query_deadline_s shortened it (PlannerConfig)
@@ -255,6 +260,8 @@ class Planner:
         self._splice = config.splice_settings()
         self._last_positions: tuple[int, dict[str, tuple[float, float]]] | None = None
         self._reservations: Reservations | None = None
+        self._table: ZoneTable | None = None
+        self._slots: SlotBook | None = None
         self._tail_s_per_vehicle: collections.deque[float] = collections.deque(maxlen=TAIL_HISTORY)
         self._expansion_s: collections.deque[float] = collections.deque(maxlen=EXPANSION_HISTORY)
         walk_kernel.warm_up()   # compile (or load) the walk's kernels now, not in the first query
@@ -298,7 +305,14 @@ class Planner:
         # each lane's limit: where lead_steps predicts a vehicle SUMO drives freely (planner_node/lead.py)
         self._lane_limits = {lid: float(ln.speed_limit_mps) for lid, ln in self.index.lanes.items()}
         self._reservations = None
-        if self.config.reservation:
+        self._slots = None
+        if self.config.coordination == "windows":
+            table = ZoneTable(self.index, self.config.reservation_settings())
+            self._table = table
+            exit_u = np.array([m.exit_u_m for m in table.movements])
+            self._slots = SlotBook(table.zone_in, table.zone_out, table.stop_u_m, table.clear_u_m,
+                                   table.cruise_mps, exit_u, self.config.window_settings())
+        elif self.config.reservation:
             table = ZoneTable(self.index, self.config.reservation_settings())
             scheduler = None
             if self.config.phases:
@@ -401,6 +415,8 @@ class Planner:
     def plan(self, snapshot: t.StateSnapshot) -> QueryOutcome:
         if self.index is None:
             raise PlannerError("no intersection map received yet: the planner needs /dsip/map first")
+        if self._slots is not None:
+            return self._plan_windows(snapshot)
         cfg = self.config
         t_start = self.clock()
         self._cpu_start = self.cpu_clock()
@@ -540,6 +556,103 @@ class Planner:
         self._tail_s_per_vehicle.append((self.clock() - t_tail) / n)
         return outcome
 
+    def _approaches(self, tasks: list[VehicleTask], leader: np.ndarray) -> list[Approach]:
+        table = self._table
+        out = []
+        for b, task in enumerate(tasks):
+            k = table.movement_for(task.lanes)
+            xy = np.array([task.state.x_m, task.state.y_m])
+            u = -task.along_m if k is None else table.movements[k].progress_m(xy)
+            lead = int(leader[b])
+            out.append(Approach(task.state.id, -1 if k is None else k, float(u),
+                                max(task.state.speed_mps, 0.0),
+                                task.speed_limit_mps, task.state.lane_id, lead,
+                                tasks[lead].state.length_m if lead >= 0 else 5.0))
+        return out
+
+    def _plan_windows(self, snapshot: t.StateSnapshot) -> QueryOutcome:
+        """One query with space-time windows (``planner_node.windows``): every vehicle's crossing is
+        booked upstream; its trajectory follows the booked profile; the walk makes the set safe."""
+        cfg = self.config
+        t_start = self.clock()
+        self._cpu_start = self.cpu_clock()
+        stages: list[tuple[str, float]] = []
+        snapshot = self._displacement_speeds(snapshot)
+        lead = predict_at_start(snapshot, self._published, cfg.lead_steps, cfg.time_step_s,
+                                lane_limits_mps=self._lane_limits,
+                                never_planned=frozenset(st.id for st in snapshot.vehicles
+                                                        if st.id not in self._ever_planned)
+                                if cfg.lead_steps else frozenset())
+        ahead = {st.id: st for st in lead.snapshot.vehicles} if cfg.lead_steps else None
+        confirmed = confirm(snapshot, self.index, cfg.confirmation(), released_before=self._released,
+                            planned_from=ahead)
+        snapshot = lead.snapshot
+        lead_counts = {"lead_on_plan": len(lead.on_plan), "lead_straight": len(lead.straight)}
+        self._released = frozenset(s.id for s in confirmed.released)
+        tasks, excluded = confirmed.tasks, confirmed.excluded
+        n, n_pts, dt = len(tasks), cfg.horizon_points, cfg.time_step_s
+        unplanned = [e.state for e in excluded if e.state is not None] + confirmed.released
+        if ahead is not None:
+            unplanned = [ahead.get(s.id, s) for s in unplanned]
+        obstacles = self._obstacles(unplanned, braking=confirmed.released_braking)
+        stages.append(("confirm", (self.clock() - t_start) * 1e3))
+        plan_id = self._next_plan_id
+        self._next_plan_id += 1
+        self.queries += 1
+        if n == 0:
+            self._slots.update(snapshot.time_s, [])
+            return self._outcome(snapshot, plan_id, [], np.zeros((0, n_pts, 2)), np.zeros(0, int),
+                                 excluded, 0, 0, 0, 0, False, 0, np.zeros(0, bool), stages, t_start,
+                                 handover=confirmed, **lead_counts)
+        t0 = self.clock()
+        leader = lane_leaders(tasks)
+        approaches = self._approaches(tasks, leader)
+        view = self._slots.update(snapshot.time_s, approaches)
+        stages.append(("windows", (self.clock() - t0) * 1e3))
+        t0 = self.clock()
+        tt = np.arange(n_pts) * dt
+        s_m = np.stack([prof.u_at(tt) - prof.u_at(0.0) for prof in view.profiles])
+        s_m = np.maximum.accumulate(np.maximum(s_m, 0.0), axis=1)
+        cand = fb.points_along_each([task.path_xy_m for task in tasks], s_m)
+        ok = self._valid(cand, tasks, self.index)
+        stages.append(("sample", (self.clock() - t0) * 1e3))
+        t0 = self.clock()
+        heading0 = np.array([task.state.heading_rad for task in tasks])
+        length = np.array([task.state.length_m for task in tasks])
+        width = np.array([task.state.width_m for task in tasks])
+        hold = np.full(n, np.inf)
+        table = self._table
+        for b, a in enumerate(approaches):
+            if view.booked[b] and view.first_in_s[b] > cfg.horizon_s:
+                hold[b] = max(table.stop_u_m[a.movement] - a.u_m, -fb.HOLD_TOLERANCE_M)
+        key = view.order_key_s.copy()
+        for b in np.argsort([task.along_m for task in tasks], kind="stable"):
+            lead = leader[b]
+            if lead >= 0 and key[b] <= key[lead]:
+                key[b] = key[lead] + 1e-3
+        # followers whose leader comes later in the along order: one more pass keeps the lane monotone
+        for b in np.argsort([task.along_m for task in tasks], kind="stable"):
+            lead = leader[b]
+            if lead >= 0 and key[b] <= key[lead]:
+                key[b] = key[lead] + 1e-3
+        order = np.lexsort((np.arange(n), key))
+        res = fb.resolve(cand, ok, [task.path_xy_m for task in tasks],
+                         np.array([task.state.speed_mps for task in tasks]),
+                         np.array([task.speed_limit_mps for task in tasks]), heading0, length, width,
+                         order, self._footprint, dt, self._profiles, obstacles=obstacles,
+                         max_total_promotions=cfg.max_total_promotions(n),
+                         ref_paths=[task.path_xy_m for task in tasks], follow=self._follow,
+                         slow_obstacle_mps=math.inf if cfg.protect_uncommitted else cfg.slow_obstacle_mps,
+                         box_free_speed_mps=cfg.box_free_speed_mps, hold_m=hold, assist=None,
+                         leader=leader if cfg.leader_stop_check else None,
+                         replan_steps=cfg.plan_every_steps)
+        verified = fb.verify(res.xy, heading0, length, width, self._footprint, obstacles=obstacles)
+        stages.append(("fallback_verify", (self.clock() - t0) * 1e3))
+        outcome = self._outcome(snapshot, plan_id, tasks, res.xy, res.source, excluded, 0, 0, 0, 0, False,
+                                verified, res.unresolved, stages, t_start, handover=confirmed,
+                                slots=view, hold=hold, **lead_counts)
+        return outcome
+
     def _expansion_estimate_s(self) -> float:
         """What the first CBS expansion of a query is expected to take: the median of the last
         ``EXPANSION_HISTORY`` expansions, 0 before any (an unbounded budget,
@@ -592,7 +705,8 @@ class Planner:
                  view: ReservationView | None = None, free_goal: np.ndarray | None = None,
                  cbs_budget_s: float = math.inf, deadline_cut: bool = False,
                  handover: Confirmation | None = None, lead_on_plan: int = 0,
-                 lead_straight: int = 0) -> QueryOutcome:
+                 lead_straight: int = 0, slots: SlotView | None = None,
+                 hold: np.ndarray | None = None) -> QueryOutcome:
         cfg = self.config
         trajs = []
         prev: dict[str, tuple[float, np.ndarray]] = {}
@@ -639,7 +753,12 @@ class Planner:
                 free_goal & (np.asarray(source) == fb.SOURCE_SAMPLE))),
             admitted=0 if view is None else view.admitted,
             admissions=0 if view is None else view.admitted_now,
-            holding=0 if view is None else view.holding,
+            holding=(0 if view is None else view.holding) + (
+                0 if hold is None else int(np.count_nonzero(np.isfinite(hold)))),
+            window_booked=0 if slots is None else int(np.count_nonzero(slots.booked)),
+            window_rebooked=0 if slots is None else slots.rebooked_now,
+            window_kept=0 if slots is None else slots.kept_now,
+            window_stopping=0 if slots is None else int(np.count_nonzero(slots.stopping)),
             phase=-1 if view is None else view.phase,
             forced_admissions=0 if view is None else view.forced_now,
             revoked_admissions=0 if view is None else view.revoked_now,

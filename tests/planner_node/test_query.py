@@ -1,4 +1,5 @@
 import dataclasses
+import functools
 import math
 
 import numpy as np
@@ -18,9 +19,12 @@ from tests.planner_node.planner_doubles import (
     west,
 )
 
+# the stop-line reservations and phases of the dsip-phases variant, which these tests exercise
+PhasesConfig = functools.partial(PlannerConfig, coordination="phases")
+
 
 def _planner(**cfg):
-    p = Planner(PlannerConfig(**cfg), SpeedScaleDouble())
+    p = Planner(PhasesConfig(**cfg), SpeedScaleDouble())
     p.set_map(crossing_map())
     return p
 
@@ -34,7 +38,7 @@ def _verify(plan):
 
 def test_query_before_the_map_is_a_clear_error():
     with pytest.raises(PlannerError, match="map"):
-        Planner(PlannerConfig(), SpeedScaleDouble()).plan(snapshot(west("a", -40)))
+        Planner(PhasesConfig(), SpeedScaleDouble()).plan(snapshot(west("a", -40)))
 
 
 def test_crossing_conflict_is_resolved_by_cbs_without_fallback():
@@ -93,7 +97,7 @@ def test_departed_vehicles_drop_out_and_warm_starts_follow_the_previous_plan():
             calls.append(batch)
             return super().plan(batch)
 
-    p = Planner(PlannerConfig(), Spy())
+    p = Planner(PhasesConfig(), Spy())
     p.set_map(crossing_map())
     first = p.plan(snapshot(west("a", -30.0), west("b", -60.0)))
     a1 = first.plan.trajectories[0]
@@ -143,7 +147,7 @@ def test_speeds_come_from_the_executed_displacement_when_the_previous_step_is_kn
             calls.append(batch)
             return super().plan(batch)
 
-    p = Planner(PlannerConfig(), Spy())
+    p = Planner(PhasesConfig(), Spy())
     p.set_map(crossing_map())
     # SUMO reports 6.6 m/s (lane speed clamp) but the vehicle moved 1.3 m in the last 0.1 s step
     p.note_positions(7, {"a": (-31.3, -1.6)})
@@ -160,14 +164,14 @@ def test_an_invalid_sample_is_never_executed():
             out[:, 10:, 1] += 6.0          # leaves its lane sideways: must not be executed
             return out
 
-    p = Planner(PlannerConfig(refine_samples=False), Wild())
+    p = Planner(PhasesConfig(refine_samples=False), Wild())
     p.set_map(crossing_map())
     out = p.plan(snapshot(west("a", -30.0)))
     (tr,) = out.plan.trajectories
     assert tr.source == t.SOURCE_FALLBACK and out.report.fallback_ids == ("a",)
     assert np.allclose(tr.points_xy_m[:, 1], -1.6)    # the fallback follows the lane
     # with refinement (the default) the sample's progress is kept and put back on the lane
-    p = Planner(PlannerConfig(), Wild())
+    p = Planner(PhasesConfig(), Wild())
     p.set_map(crossing_map())
     (tr,) = p.plan(snapshot(west("a", -30.0))).plan.trajectories
     assert tr.source == t.SOURCE_DIFFUSION
@@ -187,14 +191,14 @@ def test_deterministic_cbs_does_not_depend_on_the_machine_speed():
     states = snapshot(west("a", -30.0), south("b", -32.0), step=8)
     plans = []
     for clock in (Slow(), __import__("time").perf_counter):
-        p = Planner(PlannerConfig(cbs_deterministic=True), SpeedScaleDouble(), clock=clock)
+        p = Planner(PhasesConfig(cbs_deterministic=True), SpeedScaleDouble(), clock=clock)
         p.set_map(crossing_map())
         out = p.plan(states)
         assert out.report.conflicts_resolved == 1 and not out.report.budget_exceeded
         plans.append(np.stack([tr.points_xy_m for tr in out.plan.trajectories]))
     assert np.array_equal(plans[0], plans[1])
     # with the wall-clock budget, the slow machine runs out of it before the first expansion
-    p = Planner(PlannerConfig(), SpeedScaleDouble(), clock=Slow())
+    p = Planner(PhasesConfig(), SpeedScaleDouble(), clock=Slow())
     p.set_map(crossing_map())
     assert p.plan(states).report.budget_exceeded
 
@@ -203,7 +207,7 @@ def test_the_report_has_the_query_cpu_time_from_the_cpu_clock():
     """cpu_ms is the CPU clock's difference over the query, apart from the wall clock's latency
     (a planner that waits for a CPU has the first well below the second)."""
     ticks = iter(np.arange(1000) * 0.001)          # 1 ms of CPU per read
-    p = Planner(PlannerConfig(use_cbs=False), SpeedScaleDouble(), cpu_clock=lambda: float(next(ticks)))
+    p = Planner(PhasesConfig(use_cbs=False), SpeedScaleDouble(), cpu_clock=lambda: float(next(ticks)))
     p.set_map(crossing_map())
     report = p.plan(snapshot(west("a", -30.0), south("b", -32.0))).report
     assert report.cpu_ms == pytest.approx(1.0)     # two reads: at the start and at the end
@@ -405,7 +409,7 @@ def test_on_a_movement_that_crosses_nothing_the_faster_start_replaces_a_crawling
     # car-following profile gets off at 2.6 m/s^2, 1.15 m further in the first second. No
     # reservation admits the vehicle (its movement crosses nothing) and it is faster than 2 m/s,
     # so before assist_free_movements it executed the crawling sample
-    cfg = PlannerConfig(use_cbs=False, assist_free_movements=assist_free_movements)
+    cfg = PhasesConfig(use_cbs=False, assist_free_movements=assist_free_movements)
     p = Planner(cfg, SpeedScaleDouble(accels=(0.3,)))
     p.set_map(apart_map())
     state = t.VehicleState(id="a", x_m=-12.0, y_m=-5.0, heading_rad=0.0, speed_mps=5.0, accel_mps2=0.0,

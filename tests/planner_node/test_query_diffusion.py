@@ -1,14 +1,20 @@
 """The real low-level adapter over helper C's sampler, with a small untrained prior (fast, no checkpoint)."""
 
+import functools
+
 import numpy as np
 import pytest
 
 torch = pytest.importorskip("torch")
 
+
 from planner_node.config import PlannerConfig  # noqa: E402
 from planner_node.lowlevel import DiffusionLowLevelPlanner, PlanningBatch, pad_disks  # noqa: E402
 from planner_node.query import Planner  # noqa: E402
 from tests.planner_node.planner_doubles import crossing_map, snapshot, south, west  # noqa: E402
+
+# the stop-line reservations and phases of the dsip-phases variant, which these tests exercise
+PhasesConfig = functools.partial(PlannerConfig, coordination="phases")
 
 
 def _sampler(use_prior=True):
@@ -69,7 +75,7 @@ def test_adapter_isolates_an_invalid_row():
 
 
 def test_planner_with_the_diffusion_adapter_yields_a_verified_plan():
-    p = Planner(PlannerConfig(cbs_budget_s=0.5), DiffusionLowLevelPlanner(_sampler()))
+    p = Planner(PhasesConfig(cbs_budget_s=0.5), DiffusionLowLevelPlanner(_sampler()))
     p.set_map(crossing_map())
     out = p.plan(snapshot(west("a", -30.0), south("b", -32.0)))
     assert len(out.plan.trajectories) == 2

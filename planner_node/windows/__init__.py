@@ -1,0 +1,1 @@
+"""Space-time windows on the conflict zones (booking, profiles)."""

@@ -1,0 +1,448 @@
+"""Space-time windows on the conflict zones: who crosses each zone when, booked upstream.
+
+A vehicle gets its crossing as soon as the planner sees it on an incoming lane, not at the stop
+line: for every conflict zone on its movement (``ZoneTable``: the stretch of the movement where a
+body comes within the footprint gap of another movement) a time window ``[t_in, t_out]`` during
+which its front is inside the zone. Windows of two vehicles on the same zone are disjoint with a
+margin ``margin_s``; vehicles of one movement, or of movements that share no zone, cross together.
+The window comes from an analytic speed profile (``planner_node.windows.profiles``): the earliest
+arrival at the first zone whose windows are all free, reached by slowing upstream so that the
+vehicle arrives at speed; only a delay no cruise speed above ``MIN_CRUISE_MPS`` can absorb makes
+the profile stop at the line (counted: ``SlotView.stopping``).
+
+Bookings are kept across queries and only redone when needed (incremental): a new vehicle, a
+vehicle that no longer makes its booked arrival from where it is now, a vehicle whose updated
+windows now overlap another's, and the vehicles behind each of these on their lane. A vehicle
+that can no longer stop comfortably before its first zone (``committed``) keeps the profile it can
+drive and evicts the uncommitted bookings it overlaps; they are booked again after it.
+
+Order and batching: bookings are made in the order of ``order_key``: committed vehicles first,
+then every vehicle after the vehicle ahead of it on its lane, then by the policy:
+``fcfs`` books by free-flow arrival time (first come, first served);
+``batch`` books, among the vehicles to book, the platoons of a movement together: a vehicle
+whose movement already has a booking in the last ``batch_window_s`` before its own free arrival
+(its platoon is crossing) is booked before vehicles of other movements, unless one of those has
+waited (been delayed by its booking) more than ``max_delay_s``.
+
+Why the junction cannot lock up: every booked vehicle holds a profile it can drive from its
+current state that enters and leaves every zone of its movement inside its own windows, and
+windows on a zone are disjoint. A vehicle never waits inside a zone (a stop profile stops at the
+line, before every zone), so whatever it waits for is a vehicle whose window on that zone comes
+earlier, and windows are ordered in time: a cycle of waits would need a window earlier than
+itself. A vehicle that falls behind its booking is booked again later, which only moves it after
+windows that exist; vehicles behind it on its lane follow it. The walk
+(``planner_node.fallback``) is the safety layer: whatever this module books, every executed
+trajectory is checked against everything committed before it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from planner_node.windows.profiles import (
+    MIN_CRUISE_MPS,
+    Limits,
+    Profile,
+    cruise_arrival_s,
+    cruise_profile,
+    stop_distance_m,
+    stop_profile,
+)
+
+POLICIES = ("batch", "fcfs")
+
+
+@dataclass(frozen=True)
+class WindowSettings:
+    margin_s: float = 0.6          # free time between two windows on one zone
+    headway_s: float = 1.2         # lane followers: entry at least this long after the vehicle ahead
+    follow_gap_m: float = 2.5      # lane followers: bumper gap the profiles keep (besides the headway)
+    arrive_tolerance_s: float = 0.3  # a vehicle keeps its booking while it can arrive this close to it
+    on_profile_m: float = 0.3       # a vehicle this close to its booked profile (and ...
+    on_profile_mps: float = 0.3     # ... this close in speed) keeps the profile as it is
+    max_book_ahead_s: float = 300.0  # no window further than this ahead (then it stops and waits)
+    policy: str = "batch"
+    batch_window_s: float = 4.0
+    max_delay_s: float = 30.0
+    limits: Limits = field(default_factory=Limits)
+
+    def __post_init__(self) -> None:
+        for name in ("margin_s", "headway_s", "follow_gap_m", "arrive_tolerance_s", "batch_window_s",
+                     "max_delay_s", "on_profile_m", "on_profile_mps"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"WindowSettings.{name} must be >= 0 and finite, got {v}")
+        if not (math.isfinite(self.max_book_ahead_s) and self.max_book_ahead_s > 0):
+            raise ValueError(f"WindowSettings.max_book_ahead_s must be > 0, got {self.max_book_ahead_s}")
+        if self.policy not in POLICIES:
+            raise ValueError(f"WindowSettings.policy must be one of {', '.join(POLICIES)}, "
+                             f"got {self.policy!r}")
+
+
+@dataclass(frozen=True)
+class Approach:
+    """One vehicle as the booking sees it (from the query's intake)."""
+
+    vehicle_id: str
+    movement: int          # index in the ZoneTable, -1: no movement ahead (past the junction)
+    u_m: float             # front's progress along the movement, from the junction entry
+    v_mps: float
+    v_limit_mps: float
+    lane_id: str
+    leader: int = -1       # index (in the same list) of the vehicle ahead on its lane, -1: none
+    leader_length_m: float = 5.0
+
+
+@dataclass(eq=False)
+class Booking:
+    vehicle_id: str
+    movement: int
+    t0_s: float                       # the absolute time the profile's t = 0 is
+    profile: Profile
+    arrival_s: float                  # absolute time at the first zone
+    windows: dict[int, tuple[float, float]]   # other movement -> absolute (t_in, t_out) on that zone
+    free_arrival_s: float             # when it would have arrived unhindered (the delay it was given)
+    committed: bool = False
+
+    @property
+    def stops(self) -> bool:
+        return self.profile.stops
+
+    def u_at(self, t_abs_s: np.ndarray | float) -> np.ndarray:
+        return self.profile.u_at(np.asarray(t_abs_s, dtype=float) - self.t0_s)
+
+
+@dataclass(frozen=True, eq=False)
+class SlotView:
+    """What one query's vehicles get (arrays in the order of the query's approaches)."""
+
+    profiles: tuple[Profile | None, ...]   # the booked (or free) profile, t = 0 at the query
+    order_key_s: np.ndarray    # (n,) the walk's order: vehicles past the junction first, then by arrival
+    first_in_s: np.ndarray     # (n,) seconds from now to the first window's start (inf: no zone ahead)
+    booked: np.ndarray         # (n,) bool
+    stopping: np.ndarray       # (n,) bool: the booked profile stops at the line
+    rebooked_now: int          # bookings (re)made by this query
+    kept_now: int              # bookings kept as they were
+    evicted_now: int           # uncommitted bookings evicted by a committed vehicle
+
+
+class SlotBook:
+    """The bookings across queries. ``update(now_s, approaches)`` once per query."""
+
+    def __init__(self, zone_in: np.ndarray, zone_out: np.ndarray, stop_u_m: np.ndarray,
+                 clear_u_m: np.ndarray, cruise_mps: np.ndarray, exit_u_m: np.ndarray,
+                 settings: WindowSettings) -> None:
+        self.zone_in, self.zone_out = np.asarray(zone_in, float), np.asarray(zone_out, float)
+        self.stop_u_m, self.clear_u_m = np.asarray(stop_u_m, float), np.asarray(clear_u_m, float)
+        self.cruise_mps, self.exit_u_m = np.asarray(cruise_mps, float), np.asarray(exit_u_m, float)
+        self.settings = settings
+        n = len(self.zone_in)
+        self._others = [np.nonzero(np.isfinite(self.zone_in[k]))[0] for k in range(n)]
+        self._first_u = np.array([self.zone_in[k][self._others[k]].min() if len(self._others[k]) else np.inf
+                                  for k in range(n)])
+        self.bookings: dict[str, Booking] = {}
+        self.rebooked_total = 0
+        self.stopping_total = 0
+        self.evicted_total = 0
+
+    # --- profiles -------------------------------------------------------------------------
+    def _free(self, a: Approach) -> Profile:
+        k = a.movement
+        go = self._first_u[k] if k >= 0 and np.isfinite(self._first_u[k]) else 0.0
+        exit_u = self.exit_u_m[k] if k >= 0 else a.u_m
+        v_x = self.cruise_mps[k] if k >= 0 else a.v_limit_mps
+        return cruise_profile(a.u_m, a.v_mps, a.v_limit_mps, go, exit_u, v_x, a.v_limit_mps,
+                              self.settings.limits)
+
+    def _committed(self, a: Approach) -> bool:
+        k = a.movement
+        room = self.stop_u_m[k] - a.u_m
+        return bool(room < stop_distance_m(a.v_mps, self.settings.limits.stop_decel_mps2))
+
+    def _profile_arriving(self, a: Approach, tau_s: float) -> Profile:
+        """The profile from ``a``'s state whose front reaches its first zone ``tau_s`` from now (or as
+        close after it as the family allows; never before the fastest)."""
+        k, lim = a.movement, self.settings.limits
+        go, exit_u, v_x = self._first_u[k], self.exit_u_m[k], self.cruise_mps[k]
+
+        def arrival(v_c: float) -> float:
+            return cruise_arrival_s(a.u_m, a.v_mps, v_c, go, v_x, a.v_limit_mps, lim)
+
+        def cruise(v_c: float) -> Profile:
+            return cruise_profile(a.u_m, a.v_mps, v_c, go, exit_u, v_x, a.v_limit_mps, lim)
+
+        if arrival(a.v_limit_mps) >= tau_s - 1e-6:
+            return cruise(a.v_limit_mps)
+        t_slow = arrival(MIN_CRUISE_MPS)
+        if t_slow >= tau_s or self._committed(a):
+            if t_slow < tau_s:
+                return cruise(MIN_CRUISE_MPS)
+            lo, hi = MIN_CRUISE_MPS, a.v_limit_mps
+            while hi - lo > 0.02:
+                mid = 0.5 * (lo + hi)
+                if arrival(mid) > tau_s:
+                    lo = mid
+                else:
+                    hi = mid
+            return cruise(hi)
+        u_stop = self.stop_u_m[k]
+        base = stop_profile(a.u_m, a.v_mps, u_stop, 0.0, exit_u, v_x, a.v_limit_mps, lim)
+        t_stop = float(base.t_at(u_stop - 1e-3))
+        t_go = max(t_stop, tau_s - (float(base.t_at(go)) - t_stop))
+        return stop_profile(a.u_m, a.v_mps, u_stop, t_go, exit_u, v_x, a.v_limit_mps, lim)
+
+    def _windows(self, k: int, prof: Profile, t0: float) -> dict[int, tuple[float, float]]:
+        js = self._others[k]
+        if len(js) == 0:
+            return {}
+        t_in = prof.t_at(self.zone_in[k, js]) + t0
+        t_out = prof.t_at(self.zone_out[k, js]) + t0
+        return {int(j): (float(a), float(b)) for j, a, b in zip(js, t_in, t_out, strict=True)}
+
+    # --- conflicts ------------------------------------------------------------------------
+    def _needed_shift(self, k: int, windows: dict[int, tuple[float, float]], skip: set[str]) -> float:
+        """How much later the first of ``windows`` that overlaps a booked window must start (0: none)."""
+        m = self.settings.margin_s
+        shift = 0.0
+        for other in self.bookings.values():
+            if other.vehicle_id in skip:
+                continue
+            w = other.windows.get(k)
+            if w is None:
+                continue
+            mine = windows.get(other.movement)
+            if mine is None:
+                continue
+            if mine[0] < w[1] + m and w[0] < mine[1] + m:
+                shift = max(shift, w[1] + m - mine[0])
+        return shift
+
+    def _overlaps(self, b: Booking, skip: set[str]) -> list[Booking]:
+        m = self.settings.margin_s
+        out = []
+        for other in self.bookings.values():
+            if other.vehicle_id in skip or other.vehicle_id == b.vehicle_id:
+                continue
+            w = other.windows.get(b.movement)
+            mine = b.windows.get(other.movement)
+            if w is not None and mine is not None and mine[0] < w[1] + m and w[0] < mine[1] + m:
+                out.append(other)
+        return out
+
+    def _behind_leader_s(self, a: Approach, prof: Profile, t0: float, lead: Profile | None,
+                         lead_t0: float) -> float:
+        """How much later ``prof`` must be to stay behind its lane leader's profile (0: it does)."""
+        if lead is None:
+            return 0.0
+        s = self.settings
+        gap = a.leader_length_m + s.follow_gap_m
+        # headway at the junction entry, and the bumper gap over the approach
+        t_me = float(prof.t_at(0.0)) + t0
+        t_lead = float(lead.t_at(0.0)) + lead_t0
+        need = max(0.0, t_lead + s.headway_s - t_me) if math.isfinite(t_lead) else 0.0
+        tt = np.arange(0.0, max(t_me - t0, 0.0) + 2.0, 0.5)
+        u_me = prof.u_at(tt)
+        u_lead = lead.u_at(tt + t0 - lead_t0)
+        bad = u_me > u_lead - gap
+        if bad.any():
+            need = max(need, 0.3)
+        return need
+
+    # --- the query ------------------------------------------------------------------------
+    def update(self, now_s: float, approaches: list[Approach]) -> SlotView:
+        if not math.isfinite(now_s):
+            raise ValueError(f"SlotBook.update needs a finite time, got {now_s!r}")
+        s = self.settings
+        present = {a.vehicle_id: i for i, a in enumerate(approaches)}
+        # forget bookings of vehicles gone or wholly past their movement's zones
+        for vid in list(self.bookings):
+            i = present.get(vid)
+            if i is None:
+                del self.bookings[vid]
+                continue
+            a = approaches[i]
+            if a.movement != self.bookings[vid].movement or a.u_m > self.clear_u_m[a.movement]:
+                del self.bookings[vid]
+        needs: set[int] = set()
+        for i, a in enumerate(approaches):
+            k = a.movement
+            if k < 0 or not np.isfinite(self._first_u[k]) or a.u_m > self.clear_u_m[k]:
+                continue
+            b = self.bookings.get(a.vehicle_id)
+            if b is None:
+                needs.add(i)
+                continue
+            # can it still make its arrival from where it is?
+            if a.u_m >= self._first_u[k]:
+                continue                    # inside its zones already: nothing to change
+            dt_b = now_s - b.t0_s
+            if (abs(float(b.profile.u_at(dt_b)) - a.u_m) <= s.on_profile_m
+                    and abs(float(b.profile.v_at(dt_b)) - a.v_mps) <= s.on_profile_mps):
+                continue                    # on its profile: the booking stands as it is
+            prof = self._profile_arriving(a, b.arrival_s - now_s)
+            arrive = float(prof.t_at(self._first_u[k])) + now_s
+            if abs(arrive - b.arrival_s) > s.arrive_tolerance_s:
+                needs.add(i)
+                continue
+            b.t0_s, b.profile, b.windows = now_s, prof, self._windows(k, prof, now_s)
+        # a vehicle whose updated windows overlap another's is booked again (the later of the two)
+        for i, a in enumerate(approaches):
+            b = self.bookings.get(a.vehicle_id)
+            if b is None or i in needs:
+                continue
+            for other in self._overlaps(b, set()):
+                j = present.get(other.vehicle_id)
+                later = i if b.arrival_s >= other.arrival_s else j
+                if later is not None and not self.bookings[approaches[later].vehicle_id].committed:
+                    needs.add(later)
+        # followers of every vehicle booked again are booked again after it
+        followers: dict[int, list[int]] = {}
+        for i, a in enumerate(approaches):
+            if a.leader >= 0:
+                followers.setdefault(a.leader, []).append(i)
+        stack = list(needs)
+        while stack:
+            i = stack.pop()
+            for f in followers.get(i, ()):
+                if (f not in needs and approaches[f].movement >= 0
+                        and approaches[f].vehicle_id in self.bookings):
+                    needs.add(f)
+                    stack.append(f)
+        for i in needs:
+            self.bookings.pop(approaches[i].vehicle_id, None)
+        kept = sum(1 for a in approaches if a.vehicle_id in self.bookings)
+        evicted = self._book(now_s, approaches, needs)
+        rebooked = len(needs) + evicted
+        self.rebooked_total += rebooked
+        self.evicted_total += evicted
+        return self._view(now_s, approaches, rebooked, kept - evicted, evicted)
+
+    def _free_profiles(self, now_s: float, approaches: list[Approach]) -> list[Profile]:
+        return [self._free(a) for a in approaches]
+
+    def _book(self, now_s: float, approaches: list[Approach], needs: set[int]) -> int:
+        s = self.settings
+        free = {i: self._free(approaches[i]) for i in needs}
+        free_arr = {i: float(free[i].t_at(self._first_u[approaches[i].movement])) + now_s for i in needs}
+        committed = {i: self._committed(approaches[i]) for i in needs}
+        pending = set(needs)
+        done: set[int] = set()
+        evicted = 0
+        present = {a.vehicle_id: i for i, a in enumerate(approaches)}
+        while pending:
+            i = self._next(approaches, pending, done, free_arr, committed, now_s)
+            pending.discard(i)
+            a = approaches[i]
+            k = a.movement
+            lead_prof, lead_t0 = None, now_s
+            if a.leader >= 0:
+                lb = self.bookings.get(approaches[a.leader].vehicle_id)
+                if lb is not None:
+                    lead_prof, lead_t0 = lb.profile, lb.t0_s
+                elif a.leader not in pending:
+                    lead_prof = self._free(approaches[a.leader])
+            tau = free_arr[i] - now_s
+            prof = free[i]
+            for _ in range(200):
+                prof = self._profile_arriving(a, tau)
+                if committed[i]:
+                    break
+                wins = self._windows(k, prof, now_s)
+                shift = max(self._needed_shift(k, wins, set()),
+                            self._behind_leader_s(a, prof, now_s, lead_prof, lead_t0))
+                if shift <= 0:
+                    break
+                arrive = float(prof.t_at(self._first_u[k]))
+                tau = max(tau, arrive) + max(shift, 0.05)
+                if tau > s.max_book_ahead_s:
+                    break
+            wins = self._windows(k, prof, now_s)
+            booking = Booking(a.vehicle_id, k, now_s, prof, float(prof.t_at(self._first_u[k])) + now_s, wins,
+                              free_arr[i], committed[i])
+            self.bookings[a.vehicle_id] = booking
+            done.add(i)
+            if prof.stops:
+                self.stopping_total += 1
+            if committed[i]:
+                for other in self._overlaps(booking, set()):
+                    if other.committed:
+                        continue
+                    j = present.get(other.vehicle_id)
+                    del self.bookings[other.vehicle_id]
+                    evicted += 1
+                    if j is not None:
+                        pending.add(j)
+                        if j not in free:
+                            free[j] = self._free(approaches[j])
+                            free_arr[j] = float(free[j].t_at(self._first_u[approaches[j].movement])) + now_s
+                            committed[j] = self._committed(approaches[j])
+        return evicted
+
+    def _next(self, approaches: list[Approach], pending: set[int], done: set[int], free_arr: dict[int, float],
+              committed: dict[int, bool], now_s: float) -> int:
+        """The next vehicle to book: committed first; never before the vehicle ahead on its lane;
+        then by the policy (see the module docstring)."""
+        ready = [i for i in pending if approaches[i].leader not in pending]
+        if not ready:
+            ready = list(pending)
+        forced = [i for i in ready if committed[i]]
+        if forced:
+            return min(forced, key=lambda i: free_arr[i])
+        first = min(ready, key=lambda i: free_arr[i])
+        if self.settings.policy == "fcfs":
+            return first
+        s = self.settings
+        # a movement whose platoon is crossing: it has a booking whose arrival lies just before
+        latest: dict[int, float] = {}
+        for b in self.bookings.values():
+            latest[b.movement] = max(latest.get(b.movement, -math.inf), b.arrival_s)
+        in_platoon = [i for i in ready
+                      if free_arr[i] - latest.get(approaches[i].movement, -math.inf) <= s.batch_window_s
+                      and free_arr[i] - free_arr[first] <= s.batch_window_s]
+        starving = [i for i in ready if now_s - free_arr[i] > s.max_delay_s]
+        if in_platoon and not starving:
+            return min(in_platoon, key=lambda i: free_arr[i])
+        return first
+
+    def _view(self, now_s: float, approaches: list[Approach], rebooked: int, kept: int,
+              evicted: int) -> SlotView:
+        n = len(approaches)
+        profiles: list[Profile | None] = []
+        key = np.zeros(n)
+        first_in = np.full(n, np.inf)
+        booked = np.zeros(n, dtype=bool)
+        stopping = np.zeros(n, dtype=bool)
+        for i, a in enumerate(approaches):
+            b = self.bookings.get(a.vehicle_id)
+            if b is None:
+                prof = self._free(a)
+                profiles.append(prof)
+                # past the junction (or crossing nothing): before every booked vehicle, furthest first
+                key[i] = -1e6 - a.u_m if a.movement < 0 else float(prof.t_at(0.0))
+                continue
+            if b.t0_s != now_s:
+                b.profile = _shifted(b.profile, now_s - b.t0_s)
+                b.t0_s = now_s
+            profiles.append(b.profile)
+            booked[i] = True
+            stopping[i] = b.stops
+            key[i] = b.arrival_s - now_s
+            if b.windows:
+                first_in[i] = min(w[0] for w in b.windows.values()) - now_s
+        return SlotView(tuple(profiles), key, first_in, booked, stopping, rebooked, kept, evicted)
+
+
+def _shifted(prof: Profile, dt_s: float) -> Profile:
+    """The same motion with t = 0 moved ``dt_s`` later."""
+    if dt_s == 0:
+        return prof
+    t = prof.t_s - dt_s
+    k = int(np.clip(np.searchsorted(t, 0.0, side="right") - 1, 0, len(t) - 1))
+    u0, v0 = float(prof.u_at(dt_s)), float(prof.v_at(dt_s))
+    ts = np.concatenate([[0.0], t[k + 1:]])
+    us = np.concatenate([[u0], prof.u_m[k + 1:]])
+    vs = np.concatenate([[v0], prof.v_mps[k + 1:]])
+    return Profile(ts, us, vs, prof.a_mps2[k:].copy(), prof.stops)

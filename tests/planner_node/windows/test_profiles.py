@@ -1,0 +1,56 @@
+import numpy as np
+import pytest
+
+from planner_node.windows.profiles import Limits, cruise_arrival_s, cruise_profile, stop_profile
+
+LIM = Limits()
+
+
+def test_a_cruise_profile_reaches_its_zone_later_the_slower_it_approaches_and_at_that_speed():
+    arrivals = []
+    for v_c in (13.89, 10.0, 6.0, 3.0):
+        prof = cruise_profile(-120.0, 13.89, v_c, 0.0, 20.0, 13.89, 13.89, LIM)
+        t_go = float(prof.t_at(0.0))
+        arrivals.append(t_go)
+        assert float(prof.u_at(t_go)) == pytest.approx(0.0, abs=1e-6)
+        assert float(prof.v_at(t_go)) == pytest.approx(v_c, abs=1e-6)     # it arrives at speed
+        assert cruise_arrival_s(-120.0, 13.89, v_c, 0.0, 13.89, 13.89, LIM) == pytest.approx(t_go)
+    assert np.all(np.diff(arrivals) > 0)
+
+
+def test_profiles_keep_their_bounds_and_never_go_backwards():
+    tt = np.arange(0, 60, 0.1)
+    for prof in (cruise_profile(-80.0, 2.0, 13.89, 0.0, 20.0, 6.6, 13.89, LIM),
+                 cruise_profile(-30.0, 13.89, 13.89, 0.0, 20.0, 6.6, 13.89, LIM),
+                 stop_profile(-60.0, 12.0, -1.0, 15.0, 20.0, 13.89, 13.89, LIM)):
+        u, v = prof.u_at(tt), prof.v_at(tt)
+        assert np.all(np.diff(u) >= -1e-9)
+        assert np.all(v >= -1e-9) and np.all(v <= 13.89 + 1e-6)
+        assert np.all(np.abs(prof.a_mps2) <= LIM.stop_decel_mps2 + 1e-9)
+
+
+def test_a_turn_is_entered_at_its_curve_speed():
+    prof = cruise_profile(-100.0, 13.89, 13.89, 0.0, 15.0, 6.6, 13.89, LIM)
+    assert float(prof.v_at(prof.t_at(0.0))) == pytest.approx(6.6, abs=1e-6)
+    assert float(prof.v_at(prof.t_at(15.0))) <= 6.6 + 1e-6
+
+
+def test_a_stop_profile_stands_at_its_line_until_it_may_go():
+    prof = stop_profile(-60.0, 12.0, -1.0, 15.0, 20.0, 13.89, 13.89, LIM)
+    assert prof.stops
+    assert float(prof.u_at(10.0)) == pytest.approx(-1.0, abs=1e-6)
+    assert float(prof.v_at(14.9)) == pytest.approx(0.0, abs=1e-9)
+    assert float(prof.v_at(16.0)) > 0
+    assert float(prof.t_at(0.0)) > 15.0
+
+
+def test_t_at_inverts_u_at():
+    prof = cruise_profile(-100.0, 5.0, 9.0, 0.0, 15.0, 6.6, 13.89, LIM)
+    for t in (0.5, 3.0, 8.0, 20.0):
+        assert float(prof.t_at(prof.u_at(t))) == pytest.approx(t, abs=1e-6)
+    assert float(prof.t_at(-200.0)) == 0.0
+
+
+def test_bad_limits_are_refused():
+    with pytest.raises(ValueError, match="accel_mps2"):
+        Limits(accel_mps2=0.0)
