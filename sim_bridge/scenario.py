@@ -34,6 +34,7 @@ MOVEMENTS = ("L", "S", "R")
 CONTROLLERS = ("fixed-time", "sumo-unregulated", "dsip")
 LAYOUT_PRESETS = {4: 2, 6: 3, 8: 4}  # two-way lanes -> lanes per direction
 DEMAND_SCALINGS = ("lanes-per-direction", "lanes-per-movement")
+DEMAND_SCALE_RANGE = (0.05, 2.0)     # multiplier on Table I's density, so demand can be swept
 JUNCTION_ID = "C"
 VTYPE_ID = "cav"
 FIXED_PROGRAM_ID = "dsip_fixed"
@@ -104,6 +105,8 @@ class ScenarioSpec:
     # "lanes-per-movement" gives each movement (its own approach lanes) * d, so every lane carries
     # its Table I per-lane rate (L:S:R is then 1:2:1 only with one straight lane)
     demand_scaling: str = "lanes-per-direction"
+    # multiplies every movement's rate: Table I's level times this (1 = the table itself)
+    demand_scale: float = 1.0
 
     def __post_init__(self) -> None:
         if not (isinstance(self.lanes_per_direction, int) and 1 <= self.lanes_per_direction <= 5):
@@ -130,6 +133,12 @@ class ScenarioSpec:
             raise ValueError(
                 f"demand_scaling must be one of {', '.join(DEMAND_SCALINGS)}, got {self.demand_scaling!r}"
             )
+        lo, hi = DEMAND_SCALE_RANGE
+        scale = self.demand_scale
+        if not (isinstance(scale, int | float) and not isinstance(scale, bool) and math.isfinite(scale)
+                and lo <= scale <= hi):
+            raise ValueError(f"demand_scale must be a finite number within {lo:g}..{hi:g}, got {scale!r}")
+        object.__setattr__(self, "demand_scale", float(scale))   # 1 and 1.0: one cache key
 
     @classmethod
     def from_layout(cls, layout: int, **kwargs) -> ScenarioSpec:
@@ -154,12 +163,13 @@ class ScenarioSpec:
         return DENSITIES[self.density]
 
     def movement_rate_veh_per_h(self, movement: str) -> float:
-        """Demand of one movement of one approach, n * d of eq. 1 (see ``demand_scaling`` for n)."""
+        """Demand of one movement of one approach, n * d of eq. 1 (see ``demand_scaling`` for n),
+        times ``demand_scale``."""
         if self.demand_scaling == "lanes-per-direction":
             n = self.lanes_per_direction
         else:
             n = len(movement_lanes(self.lanes_per_direction, movement))
-        return n * self.demand.per_lane_rate(movement)
+        return n * self.demand.per_lane_rate(movement) * self.demand_scale
 
     def cache_key(self) -> str:
         payload = {"generator": GENERATOR_VERSION, "spec": asdict(self)}

@@ -67,7 +67,7 @@ def test_cache_key_depends_on_every_parameter():
     base = ScenarioSpec()
     variants = [ScenarioSpec(seed=1), ScenarioSpec(density="MaxD"), ScenarioSpec(controller="dsip"),
                 ScenarioSpec(approach_length_m=150.0), ScenarioSpec(lanes_per_direction=3),
-                ScenarioSpec(signal_plan=SignalPlan(amber_s=4.0))]
+                ScenarioSpec(signal_plan=SignalPlan(amber_s=4.0)), ScenarioSpec(demand_scale=0.5)]
     keys = {v.cache_key() for v in variants}
     assert base.cache_key() not in keys and len(keys) == len(variants)
     assert ScenarioSpec().cache_key() == base.cache_key()
@@ -152,6 +152,35 @@ def test_demand_scaling_per_movement_gives_table_one_per_lane():
     assert spec.cache_key() != default.cache_key()
     with pytest.raises(ValueError, match="demand_scaling"):
         ScenarioSpec(demand_scaling="per-vibes")
+
+
+@pytest.mark.parametrize("scale", [0.04, 2.1, float("nan"), float("inf"), -1.0, True, "1"])
+def test_demand_scale_outside_its_range_is_refused_naming_value_and_range(scale):
+    with pytest.raises(ValueError, match=r"demand_scale .*0\.05\.\.2.*got") as info:
+        ScenarioSpec(demand_scale=scale)
+    assert repr(scale) in str(info.value)
+
+
+def test_demand_scale_multiplies_every_movement_rate():
+    for reading in sc.DEMAND_SCALINGS:
+        table = ScenarioSpec(lanes_per_direction=3, density="HigD", demand_scaling=reading)
+        for scale in (sc.DEMAND_SCALE_RANGE[0], 0.25, 1.5, sc.DEMAND_SCALE_RANGE[1]):
+            scaled = ScenarioSpec(lanes_per_direction=3, density="HigD", demand_scaling=reading,
+                                  demand_scale=scale)
+            for m in MOVEMENTS:
+                assert scaled.movement_rate_veh_per_h(m) == pytest.approx(
+                    scale * table.movement_rate_veh_per_h(m))
+    # an integer scale is the same scenario as its float (one cache entry)
+    assert ScenarioSpec(demand_scale=1).cache_key() == ScenarioSpec().cache_key()
+    assert isinstance(ScenarioSpec(demand_scale=1).demand_scale, float)
+
+
+def test_a_quarter_of_the_demand_plans_a_quarter_of_the_departures():
+    full = plan_departures(ScenarioSpec(density="MedD", duration_s=1000.0))
+    quarter = plan_departures(ScenarioSpec(density="MedD", duration_s=1000.0, demand_scale=0.25))
+    assert len(full) > 3000       # 4 approaches x (768 + 1536 + 768) veh/h over 1000 s
+    assert len(quarter) / len(full) == pytest.approx(0.25, abs=0.05)
+    assert {(d.approach, d.movement) for d in quarter} == {(a, m) for a in ARMS for m in MOVEMENTS}
 
 
 def test_left_straight_right_is_one_two_one():
