@@ -17,6 +17,10 @@ from typing import Any
 
 LAYOUTS = {4: 2, 6: 3, 8: 4}            # two-way lanes -> lanes per direction
 DENSITIES = ("MinD", "LowD", "MedD", "HigD", "MaxD")
+# the demand: Table I's density times demand_scale, with eq. 1's n read as demand_reading
+# (sim_bridge.scenario's DEMAND_SCALE_RANGE and DEMAND_SCALINGS, tested equal)
+DEMAND_SCALE_RANGE = (0.05, 2.0)
+DEMAND_READINGS = ("lanes-per-direction", "lanes-per-movement")
 CONTROLLERS = ("fixed-time", "sumo-unregulated", "dsip")
 PLANNER_CONTROLLERS = ("dsip",)          # controllers driven by the roadside planner
 SYNC_MODES = ("lockstep", "realtime")
@@ -59,6 +63,32 @@ def _positive(name: str, value: float) -> None:
         raise ValueError(f"{name} must be a positive finite number, got {value!r}")
 
 
+def check_demand_scale(value: Any, name: str = "demand_scale") -> float:
+    """``value`` as a float when it is a finite number within ``DEMAND_SCALE_RANGE``, else
+    ValueError naming it and the range."""
+    lo, hi = DEMAND_SCALE_RANGE
+    if not (isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+            and lo <= value <= hi):
+        raise ValueError(f"{name} must be a finite number within {lo:g}..{hi:g} (a multiplier on "
+                         f"Table I's density), got {value!r}")
+    return float(value)
+
+
+def demand_scale_text(demand_scale: float) -> str:
+    """The shortest text of a scale that still tells it from every other: "0.25", "2"."""
+    short = f"{demand_scale:g}"
+    return short if float(short) == demand_scale else repr(float(demand_scale))
+
+
+def demand_suffix(demand_scale: float, demand_reading: str, sep: str = "-") -> str:
+    """What a run's name adds for a demand other than Table I's as it stands: "" at scale 1 read
+    lanes-per-direction, else "-x<scale>" and/or "-per-movement" (``sep`` before each)."""
+    text = f"{sep}x{demand_scale_text(demand_scale)}" if demand_scale != 1.0 else ""
+    if demand_reading != DEMAND_READINGS[0]:
+        text += f"{sep}per-movement"
+    return text
+
+
 def _int_range(name: str, value: int, lo: int, hi: int) -> None:
     if not (isinstance(value, int) and not isinstance(value, bool) and lo <= value <= hi):
         raise ValueError(f"{name} must be an integer in [{lo}, {hi}], got {value!r}")
@@ -73,10 +103,14 @@ class ScenarioChoice:
     controller: str = "fixed-time"
     seed: int = 0
     duration_s: float = 300.0
+    demand_scale: float = 1.0                       # multiplier on Table I's density
+    demand_reading: str = "lanes-per-direction"     # eq. 1's n (ScenarioSpec.demand_scaling)
 
     def __post_init__(self) -> None:
         _choice("layout", self.layout, LAYOUTS)
         _choice("density", self.density, DENSITIES)
+        object.__setattr__(self, "demand_scale", check_demand_scale(self.demand_scale))
+        _choice("demand_reading", self.demand_reading, DEMAND_READINGS)
         _choice("controller", self.controller, CONTROLLERS)
         _int_range("seed", self.seed, 0, 2**31 - 1)
         _positive("duration_s", self.duration_s)
@@ -98,7 +132,8 @@ class ScenarioChoice:
         return round(self.duration_s / STEP_LENGTH_S)
 
     def label(self) -> str:
-        return f"layout{self.layout}-{self.density}-{self.controller}-seed{self.seed}"
+        return (f"layout{self.layout}-{self.density}-{self.controller}-seed{self.seed}"
+                f"{demand_suffix(self.demand_scale, self.demand_reading)}")
 
 
 @dataclass(frozen=True)
@@ -340,6 +375,7 @@ def bridge_param_values(config: BridgeConfig) -> dict[str, Any]:
     """The flat parameter values of a bridge config (inverse of ``BridgeConfig.from_mapping``)."""
     values: dict[str, Any] = dataclasses.asdict(config.scenario)
     values["duration_s"] = float(values["duration_s"])
+    values["demand_scale"] = float(values["demand_scale"])
     for f in dataclasses.fields(BridgeConfig):
         if f.name == "scenario":
             continue

@@ -45,6 +45,8 @@ SUMMARY_FIELDS = (
     ("controller", "controller", "{}"),
     ("layout", "layout", "{}"),
     ("density", "density", "{}"),
+    ("demand scale", "demand_scale", "{:g}"),
+    ("demand reading", "demand_reading", "{}"),
     ("seed", "seed", "{}"),
     ("simulated", "duration_s", "{:.1f} s"),
     ("vehicles departed", "vehicles_departed", "{}"),

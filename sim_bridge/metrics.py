@@ -196,11 +196,14 @@ class RunMetadata:
     density: str
     seed: int
     duration_s: float
+    demand_scale: float = 1.0                  # ScenarioSpec.demand_scale
+    demand_reading: str = "lanes-per-direction"   # ScenarioSpec.demand_scaling
 
     @classmethod
     def from_spec(cls, spec) -> RunMetadata:
         return cls(controller=spec.controller, layout=spec.layout, density=spec.density, seed=spec.seed,
-                   duration_s=float(spec.duration_s))
+                   duration_s=float(spec.duration_s), demand_scale=float(spec.demand_scale),
+                   demand_reading=spec.demand_scaling)
 
 
 @dataclass(frozen=True)
@@ -218,6 +221,8 @@ class RunMetrics:
     controller: str
     layout: int
     density: str
+    demand_scale: float
+    demand_reading: str
     seed: int
     duration_s: float
     simulated_s: float
@@ -504,8 +509,8 @@ class MetricsCollector:
         due = len(self._depart_delay) + len(waiting_delays)
         total = (float(loss.sum()) + float(depart_delays.sum())) / due if known and due else math.nan
         return RunMetrics(
-            controller=m.controller, layout=m.layout, density=m.density, seed=m.seed,
-            duration_s=m.duration_s, simulated_s=simulated,
+            controller=m.controller, layout=m.layout, density=m.density, demand_scale=m.demand_scale,
+            demand_reading=m.demand_reading, seed=m.seed, duration_s=m.duration_s, simulated_s=simulated,
             vehicles_departed=self._departed, vehicles_arrived=self._arrived,
             vehicles_active_at_end=self._active, vehicles_waiting_to_enter=self._waiting,
             mean_time_loss_s=_nanmean(loss), mean_time_loss_arrived_s=_nanmean(loss[arrived]),

@@ -62,7 +62,7 @@ def build_bridge_node(sumo=None):
             s = c.scenario
             self.spec = ScenarioSpec.from_layout(
                 s.layout, density=s.density, seed=s.seed, duration_s=float(s.duration_s),
-                controller=s.controller,
+                controller=s.controller, demand_scale=s.demand_scale, demand_scaling=s.demand_reading,
             )
             self.get_logger().info(f"scenario {s.label()}: generating/loading the network")
             self.files = generate_scenario(self.spec)

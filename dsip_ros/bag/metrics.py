@@ -3,8 +3,8 @@
 What the bag provides: every ``VehicleStateArray`` (-> ``StateSnapshot`` via
 ``conversions.snapshot_from_msg``), the ``IntersectionMap`` (per-lane speed limits, so time loss
 uses the same v_allowed as the live run) and the run's custom data (controller, layout, density,
-seed, duration_s). Departures and arrivals are the ids that appear in / vanish from consecutive
-snapshots (teleports are off, so a vanished vehicle arrived).
+demand_scale, demand_reading, seed, duration_s). Departures and arrivals are the ids that appear
+in / vanish from consecutive snapshots (teleports are off, so a vanished vehicle arrived).
 Not in a bag: planned departure times (so ``mean_depart_delay_s``, its incl.-waiting form and
 ``mean_total_delay_s`` are NaN), vehicles still waiting to enter (0) and SUMO's own warning
 counts (0).
@@ -77,7 +77,8 @@ def transitions(
 
 
 def run_metadata(custom: Mapping[str, str], simulated_s: float):
-    """RunMetadata from the bag's custom data (what is missing becomes 'unknown' / -1)."""
+    """RunMetadata from the bag's custom data (what is missing becomes 'unknown' / -1; the demand
+    Table I's as it stands)."""
     from sim_bridge.metrics import RunMetadata
 
     def number(key: str, default: float) -> float:
@@ -90,6 +91,9 @@ def run_metadata(custom: Mapping[str, str], simulated_s: float):
         controller=custom.get("controller", "unknown"), layout=int(number("layout", -1)),
         density=custom.get("density", "unknown"), seed=int(number("seed", -1)),
         duration_s=number("duration_s", simulated_s),
+        # a bag from before the demand scale ran Table I as it stands
+        demand_scale=number("demand_scale", 1.0),
+        demand_reading=custom.get("demand_reading", "lanes-per-direction"),
     )
 
 

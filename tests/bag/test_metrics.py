@@ -82,3 +82,13 @@ def test_bag_without_states(tmp_path: Path) -> None:
         w.add_topic(TopicInfo("/chat", "std_msgs/msg/String"))
     with pytest.raises(MetricsUnavailableError, match="has no /dsip/vehicle_states"):
         metrics_from_bag(tmp_path / "empty")
+
+
+def test_run_metadata_reads_the_demand_and_takes_table_one_for_an_older_bag() -> None:
+    from dsip_ros.bag.metrics import run_metadata
+
+    meta = run_metadata({"density": "LowD", "demand_scale": "0.5", "demand_reading": "lanes-per-movement"},
+                        10.0)
+    assert (meta.density, meta.demand_scale, meta.demand_reading) == ("LowD", 0.5, "lanes-per-movement")
+    older = run_metadata({"density": "LowD"}, 10.0)
+    assert (older.demand_scale, older.demand_reading) == (1.0, "lanes-per-direction")

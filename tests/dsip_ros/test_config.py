@@ -28,6 +28,11 @@ def test_defaults_are_valid_and_derived_values() -> None:
         ({"duration_s": 0.0}, "duration_s"),
         ({"duration_s": float("nan")}, "duration_s"),
         ({"duration_s": 0.01}, "step"),
+        ({"demand_scale": 0.04}, r"demand_scale .*0\.05\.\.2.*got 0\.04"),
+        ({"demand_scale": 2.1}, r"demand_scale .*0\.05\.\.2.*got 2\.1"),
+        ({"demand_scale": float("nan")}, r"demand_scale .*got nan"),
+        ({"demand_scale": "1"}, "demand_scale"),
+        ({"demand_reading": "per-lane"}, "demand_reading"),
     ],
 )
 def test_bad_scenarios_name_the_field(kwargs, match) -> None:
@@ -68,6 +73,29 @@ def test_bridge_config_round_trips_through_flat_parameters() -> None:
     assert c.BridgeConfig.from_mapping(values) == cfg
     with pytest.raises(ValueError, match="unknown bridge settings: bogus"):
         c.BridgeConfig.from_mapping({**values, "bogus": 1})
+
+
+def test_demand_reaches_the_bridge_as_parameters_and_names_the_run() -> None:
+    from sim_bridge import scenario
+
+    assert c.DEMAND_SCALE_RANGE == scenario.DEMAND_SCALE_RANGE
+    assert c.DEMAND_READINGS == scenario.DEMAND_SCALINGS
+    s = c.ScenarioChoice(density="LowD", demand_scale=0.25, demand_reading="lanes-per-movement")
+    run = c.RunConfig(scenario=s, out_dir=Path("o"))
+    values = c.bridge_param_values(run.bridge_config())
+    assert (values["demand_scale"], values["demand_reading"]) == (0.25, "lanes-per-movement")
+    assert c.BridgeConfig.from_mapping(values).scenario == s
+    # ROS hands an integer parameter over as an int: the same scenario as its float
+    assert c.BridgeConfig.from_mapping({**values, "demand_scale": 1}).scenario.demand_scale == 1.0
+    args = c.ros_param_args(values)
+    assert "demand_scale:=0.25" in args and "demand_reading:=lanes-per-movement" in args
+    assert s.label() == "layout4-LowD-fixed-time-seed0-x0.25-per-movement"
+    assert c.ScenarioChoice().label() == "layout4-MedD-fixed-time-seed0"
+    assert c.demand_suffix(0.1 + 0.2, "lanes-per-direction") != c.demand_suffix(0.3, "lanes-per-direction")
+    recorded = run.to_json_dict()
+    assert (recorded["demand_scale"], recorded["demand_reading"]) == (0.25, "lanes-per-movement")
+    assert (c.RunConfig(scenario=c.ScenarioChoice(), out_dir=Path("o")).to_json_dict()["demand_scale"]
+            == 1.0)
 
 
 def test_ros_param_args_types() -> None:

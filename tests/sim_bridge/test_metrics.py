@@ -275,6 +275,15 @@ def test_json_has_the_issue_fields_and_nulls_for_nan():
                 "abrupt_decelerations", "wall_time_s", "real_time_factor"):
         assert key in d
     assert d["mean_time_loss_s"] is None and d["wall_time_s"] == 2.0
+    assert (d["demand_scale"], d["demand_reading"]) == (1.0, "lanes-per-direction")
+
+
+def test_json_names_the_demand_of_the_scenario():
+    from sim_bridge.scenario import ScenarioSpec
+
+    spec = ScenarioSpec(demand_scale=0.5, demand_scaling="lanes-per-movement")
+    d = MetricsCollector(spec, 13.89, DT).result().to_json_dict()
+    assert (d["density"], d["demand_scale"], d["demand_reading"]) == ("MedD", 0.5, "lanes-per-movement")
 
 
 def test_bad_collector_arguments():
