@@ -1,10 +1,11 @@
 """``dsip bench planner [--json]``: planning-query latency against the number of active vehicles.
 
-Traffic is generated per (layout, density): the scenario runs in SUMO (libsumo, SUMO driving every
-vehicle at the unregulated junction) for ``--warmup`` simulated seconds, then the states of every
-planning step (each 0.4 s) of the next ``--queries`` steps are planned one after another by the
-real planner (CBS over the diffusion sampler, warm-started from the previous query's plan, exactly
-the code the node runs). Only the query is timed (wall clock, ``time.perf_counter``), never SUMO.
+Traffic is generated per (layout, density, demand scale): the scenario runs in SUMO (libsumo, SUMO
+driving every vehicle at the unregulated junction) for ``--warmup`` simulated seconds, then the
+states of every planning step (each 0.4 s) of the next ``--queries`` steps are planned one after
+another by the real planner (CBS over the diffusion sampler, warm-started from the previous query's
+plan, exactly the code the node runs). Only the query is timed (wall clock, ``time.perf_counter``),
+never SUMO.
 
 ``--bag BAG`` plans recorded traffic instead: the states of a ``dsip run --record`` bag (every
 planning step after ``--warmup`` simulated seconds, ``--queries`` of them) with the bag's map, so the
@@ -34,6 +35,8 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from dsip_ros.commands.run import add_demand_arguments
+from dsip_ros.config import DEMAND_READINGS
 from dsip_ros.stats import latency_percentiles
 
 LAYOUTS = (4, 6, 8)
@@ -46,6 +49,7 @@ def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
                    help="layouts of generated traffic (default: all)")
     p.add_argument("--densities", nargs="+", default=None, choices=DENSITIES,
                    help="densities of generated traffic (default: all)")
+    add_demand_arguments(p, several=True)
     p.add_argument("--bag", type=Path, default=None, metavar="BAG",
                    help="plan the vehicle states recorded in this bag (dsip run --record) instead")
     p.add_argument("--warmup", type=float, default=150.0, metavar="S",
@@ -74,13 +78,15 @@ def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
 
 
 def bench_setting(layout: int, density: str, *, warmup_s: float, queries: int, seed: int, planner,
-                  freeze_heap: bool = False, idle_s: float = 0.0) -> dict:
+                  freeze_heap: bool = False, idle_s: float = 0.0, demand_scale: float = 1.0,
+                  demand_reading: str = DEMAND_READINGS[0]) -> dict:
     from planner_node.closed_loop import run_closed_loop
     from sim_bridge.scenario import ScenarioSpec, generate_scenario
 
     every = planner.config.plan_every_steps
     spec = ScenarioSpec.from_layout(layout, density=density, seed=seed, controller="dsip",
-                                    duration_s=warmup_s + queries * every * 0.1 + 1.0)
+                                    duration_s=warmup_s + queries * every * 0.1 + 1.0,
+                                    demand_scale=demand_scale, demand_scaling=demand_reading)
     files = generate_scenario(spec)
     rec = run_closed_loop(files, None, spec.duration_s, keep_snapshots_every=every)
     first = round(warmup_s / spec.step_length_s)
@@ -93,7 +99,8 @@ def bench_setting(layout: int, density: str, *, warmup_s: float, queries: int, s
         imap = session.intersection_map()
     finally:
         session.close()
-    return {"layout": layout, "density": density, "source": "generated",
+    return {"layout": layout, "density": density, "demand_scale": spec.demand_scale,
+            "demand_reading": demand_reading, "source": "generated",
             **plan_snapshots(planner, imap, snaps, freeze_heap=freeze_heap, idle_s=idle_s)}
 
 
@@ -189,6 +196,17 @@ def bag_traffic(path: Path, *, every: int, warmup_s: float, queries: int):
     return imap, snaps, custom
 
 
+def bag_demand(custom) -> dict:
+    """The demand a bag's run had, from its custom data: a bag recorded before the demand scale
+    (a density but no demand_scale) ran Table I as it stands; one without either, None."""
+    try:
+        scale = float(custom["demand_scale"])
+    except (KeyError, ValueError):
+        scale = 1.0 if "density" in custom else None
+    reading = custom.get("demand_reading", DEMAND_READINGS[0] if scale is not None else None)
+    return {"demand_scale": scale, "demand_reading": reading}
+
+
 def bench_bag(path: Path, *, warmup_s: float, queries: int, planner, freeze_heap: bool = False,
               idle_s: float = 0.0) -> dict:
     """One result row planned on a bag's recorded states (``bag_traffic``)."""
@@ -196,7 +214,7 @@ def bench_bag(path: Path, *, warmup_s: float, queries: int, planner, freeze_heap
                                       queries=queries)
     layout = custom.get("layout")
     return {"layout": int(layout) if layout and layout.isdigit() else None,
-            "density": custom.get("density"), "source": f"bag:{path}",
+            "density": custom.get("density"), **bag_demand(custom), "source": f"bag:{path}",
             **plan_snapshots(planner, imap, snaps, freeze_heap=freeze_heap, idle_s=idle_s)}
 
 
@@ -204,13 +222,17 @@ def run_bench(args: argparse.Namespace) -> int:
     import os
 
     from dsip_ros.cli import CliError
-    from dsip_ros.commands.run import planner_params_from
+    from dsip_ros.commands.run import demand_scales_from_args, planner_params_from
     from planner_node.config import PlannerConfig
     from planner_node.node import build_low_level
     from planner_node.query import Planner
 
-    if args.bag is not None and (args.layouts or args.densities):
-        raise CliError("--bag plans the bag's own traffic: leave out --layouts and --densities")
+    generated_only = (args.layouts or args.densities or args.demand_scales != [1.0]
+                      or args.demand_reading != DEMAND_READINGS[0])
+    if args.bag is not None and generated_only:
+        raise CliError("--bag plans the bag's own traffic: leave out --layouts and --densities (and "
+                       "--demand-scales, --demand-reading)")
+    scales = demand_scales_from_args(args)
     if args.queries < 1:
         raise CliError(f"--queries must be >= 1, got {args.queries}")
     if not (args.idle >= 0 and math.isfinite(args.idle)):
@@ -218,7 +240,8 @@ def run_bench(args: argparse.Namespace) -> int:
     if args.bag is not None:
         settings = [None]
     else:
-        settings = [(lay, den) for lay in args.layouts or LAYOUTS for den in args.densities or DENSITIES]
+        settings = [(lay, den, x) for lay in args.layouts or LAYOUTS for den in args.densities or DENSITIES
+                    for x in scales]
     changes = {"low_level": args.low_level, "use_cbs": not args.no_cbs, "torch_threads": args.threads,
                "checkpoint": args.checkpoint, "cbs_deterministic": args.deterministic}
     if args.budget is not None:
@@ -244,12 +267,16 @@ def run_bench(args: argparse.Namespace) -> int:
             except BagTrafficError as exc:
                 raise CliError(f"cannot bench on the bag: {exc}") from exc
         else:
-            r = bench_setting(*setting, warmup_s=args.warmup, queries=args.queries, seed=args.seed,
-                              planner=planner, freeze_heap=True, idle_s=args.idle)
+            layout, density, scale = setting
+            r = bench_setting(layout, density, warmup_s=args.warmup, queries=args.queries, seed=args.seed,
+                              planner=planner, freeze_heap=True, idle_s=args.idle, demand_scale=scale,
+                              demand_reading=args.demand_reading)
         results.append(r)
         if not args.json:
             lat = r["latency_ms"]
-            print(f"layout {r['layout']} {r['density'] or '-':5s}: {r['active_vehicles_mean']:6.1f} vehicles "
+            scale = "" if r["demand_scale"] in (None, 1.0) else f" x{r['demand_scale']:g}"
+            print(f"layout {r['layout']} {r['density'] or '-':5s}{scale}: "
+                  f"{r['active_vehicles_mean']:6.1f} vehicles "
                   f"(max {r['active_vehicles_max']}), latency ms p50 {lat['p50']:.1f} "
                   f"p95 {lat['p95']:.1f} "
                   f"p99 {lat['p99']:.1f} max {lat['max']:.1f}, fallbacks {r['fallbacks']}",

@@ -20,11 +20,14 @@ import tempfile
 import time
 from pathlib import Path
 
+from dsip_ros.commands.run import add_demand_arguments
+
 
 def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
     p = bench_subparsers.add_parser("record", help="recorder overhead and drops during `dsip run`")
     p.add_argument("--layout", default="8", choices=("4", "6", "8"))
     p.add_argument("--density", default="MaxD")
+    add_demand_arguments(p)
     p.add_argument("--controller", default="fixed-time")
     p.add_argument("--duration", type=float, default=120.0, metavar="S", help="simulated s per run")
     p.add_argument("--repeats", type=int, default=3)
@@ -38,6 +41,7 @@ def _one(args: argparse.Namespace, out: Path, record: bool) -> dict:
 
     argv = [sys.executable, "-c", "import sys; from dsip_ros.cli import main; sys.exit(main())", "run",
             "--layout", args.layout, "--density", args.density, "--controller", args.controller,
+            "--demand-scale", repr(args.demand_scale), "--demand-reading", args.demand_reading,
             "--duration", str(args.duration), "--out", str(out), "--no-progress"]
     if record:
         argv.append("--record")
@@ -76,9 +80,12 @@ def _one(args: argparse.Namespace, out: Path, record: bool) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     from dsip_ros.cli import CliError
+    from dsip_ros.commands.run import demand_scales_from_args
+    from dsip_ros.config import demand_suffix
 
     if args.repeats < 1:
         raise CliError(f"--repeats must be >= 1, got {args.repeats}")
+    demand_scales_from_args(args)     # refused here, not by the first `dsip run`
     rows = []
     with tempfile.TemporaryDirectory(prefix="dsip_bench_record_") as tmp:
         base = args.keep or Path(tmp)
@@ -89,7 +96,9 @@ def run(args: argparse.Namespace) -> int:
     rec = [r for r in rows if r["record"]]
     med = statistics.median
     summary = {
-        "setting": f"{args.layout}:{args.density}:{args.controller}", "duration_s": args.duration,
+        "setting": f"{args.layout}:{args.density}{demand_suffix(args.demand_scale, args.demand_reading)}"
+                   f":{args.controller}", "duration_s": args.duration,
+        "demand_scale": args.demand_scale, "demand_reading": args.demand_reading,
         "repeats": args.repeats,
         "wall_time_s_plain": med(r["wall_time_s"] for r in plain),
         "wall_time_s_record": med(r["wall_time_s"] for r in rec),

@@ -16,6 +16,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from dsip_ros.commands.run import add_demand_arguments
+
 SETTINGS = (("4", "MedD", 10.0), ("8", "MaxD", 2.0))   # (layout, density, RTF goal on 2 cores)
 
 
@@ -28,6 +30,7 @@ def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--controller", default="fixed-time", choices=("fixed-time", "sumo-unregulated", "dsip"))
     p.add_argument("--settings", nargs="*", default=None, metavar="LAYOUT:DENSITY",
                    help="e.g. 4:MedD 8:MaxD (default: both)")
+    add_demand_arguments(p)
     p.add_argument("--executor-hosts", type=int, default=1)
     p.add_argument("--no-vehicle-nodes", action="store_true", help="hosts without per-vehicle nodes")
     p.add_argument("--keep", type=Path, default=None, metavar="DIR", help="keep run outputs under DIR")
@@ -61,21 +64,27 @@ def _children_cpu_s() -> float:
 
 def run(args: argparse.Namespace) -> int:
     from dsip_ros.cli import CliError
-    from dsip_ros.commands.run import check_components, launch
-    from dsip_ros.config import RunConfig, ScenarioChoice
+    from dsip_ros.commands.run import check_components, demand_scales_from_args, launch
+    from dsip_ros.config import RunConfig, ScenarioChoice, demand_suffix
 
     if args.repeats < 1:
         raise CliError(f"--repeats must be >= 1, got {args.repeats}")
+    (scale,) = demand_scales_from_args(args)
+    reading = args.demand_reading
+    suffix = demand_suffix(scale, reading)
     root = args.keep or Path(tempfile.mkdtemp(prefix="dsip-bench-run-"))
     results = []
     for layout, density, goal in _settings(args):
+        if suffix:      # the RTF goals are those of Table I's settings as they stand
+            goal = None
         rtfs, walls, totals, rss, active, misses, cpus = [], [], [], [], [], [], []
         for rep in range(args.repeats):
             try:
                 cfg = RunConfig(
                     scenario=ScenarioChoice(layout=layout, density=density, controller=args.controller,
-                                            seed=rep, duration_s=args.duration),
-                    out_dir=(root / f"layout{layout}-{density}-rep{rep}").resolve(),
+                                            seed=rep, duration_s=args.duration, demand_scale=scale,
+                                            demand_reading=reading),
+                    out_dir=(root / f"layout{layout}-{density}{suffix}-rep{rep}").resolve(),
                     executor_hosts=args.executor_hosts, vehicle_nodes=not args.no_vehicle_nodes,
                     progress=False,
                 )
@@ -96,12 +105,14 @@ def run(args: argparse.Namespace) -> int:
             ls = m["lockstep"]
             misses.append(int(ls["host_misses_total"]) + int(ls["plan_misses"]))
             if not args.json:
-                print(f"layout {layout} {density} rep {rep}: RTF {rtfs[-1]:.2f} (stepping {walls[-1]:.1f} s, "
+                print(f"layout {layout} {density}{demand_suffix(scale, reading, ' ')} rep {rep}: "
+                      f"RTF {rtfs[-1]:.2f} (stepping {walls[-1]:.1f} s, "
                       f"total {totals[-1]:.1f} s), CPU {cpus[-1]:.1f} s, peak RSS {rss[-1]:.0f} MiB",
                       file=sys.stderr, flush=True)
         rtf = statistics.median(rtfs)
         results.append({
-            "layout": layout, "density": density, "controller": args.controller,
+            "layout": layout, "density": density, "demand_scale": scale, "demand_reading": reading,
+            "controller": args.controller,
             "duration_s": args.duration, "repeats": args.repeats, "executor_hosts": args.executor_hosts,
             "vehicle_nodes": not args.no_vehicle_nodes,
             "real_time_factor": {"median": rtf, "min": min(rtfs), "max": max(rtfs)},

@@ -19,6 +19,7 @@ import statistics
 from pathlib import Path
 
 from dsip_ros.commands.experiments import DENSITIES, LAYOUTS
+from dsip_ros.commands.run import add_demand_arguments, demand_scales_from_args
 
 METRIC_KEYS = ("vehicles_departed", "vehicles_arrived", "mean_time_loss_s", "mean_depart_delay_s",
                "mean_total_delay_s",
@@ -31,6 +32,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                               help="one DSIP run in one process, without ROS (quick experiments)")
     p.add_argument("--layout", type=int, choices=LAYOUTS, default=4)
     p.add_argument("--density", choices=DENSITIES, default="MedD")
+    add_demand_arguments(p)
     p.add_argument("--duration", type=float, default=60.0, metavar="S", help="simulated seconds (default 60)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
@@ -89,6 +91,7 @@ def run_closed_loop_verb(args: argparse.Namespace) -> int:
 
     if not args.duration > 0:
         raise CliError(f"--duration must be positive, got {args.duration}")
+    (demand_scale,) = demand_scales_from_args(args)
     out_dir = args.out
     if out_dir is not None and out_dir.exists() and (not out_dir.is_dir() or any(out_dir.iterdir())):
         raise CliError(f"--out {out_dir}: already exists and is not an empty folder; "
@@ -99,7 +102,8 @@ def run_closed_loop_verb(args: argparse.Namespace) -> int:
     except (ValueError, RuntimeError, OSError) as exc:
         raise CliError(f"cannot build the planner: {exc}") from exc
     spec = ScenarioSpec.from_layout(args.layout, density=args.density, seed=args.seed, controller="dsip",
-                                    duration_s=args.duration)
+                                    duration_s=args.duration, demand_scale=demand_scale,
+                                    demand_scaling=args.demand_reading)
     result = run_closed_loop(generate_scenario(spec), Planner(cfg, low_level), args.duration,
                              keep_snapshots_every=10,
                              output_dir=None if out_dir is None else out_dir / "sumo")
@@ -110,7 +114,8 @@ def run_closed_loop_verb(args: argparse.Namespace) -> int:
         stats.add(r)
     summary = stats.to_json_dict(cfg)
     out = {
-        "layout": args.layout, "density": args.density, "seed": args.seed, "duration_s": args.duration,
+        "layout": args.layout, "density": args.density, "demand_scale": demand_scale,
+        "demand_reading": args.demand_reading, "seed": args.seed, "duration_s": args.duration,
         "params": args.param,
         "metrics": {k: result.metrics.get(k) for k in METRIC_KEYS},
         "past_junction": past_junction(result.snapshots),

@@ -6,8 +6,11 @@ Settings: layouts x densities x seeds for ``dsip`` and ``fixed-time``; with ``--
 ``dsip`` without CBS (independent diffusion + the safety fallback) and ``dsip`` with guidance only
 (no learned prior, lambda_p = 0) at 4-lane MedD and 8-lane MaxD. Results go to
 ``OUT/<row>/metrics.json``; the table (markdown) to stdout and ``OUT/table.md``, all rows to
-``OUT/results.json``. Rows whose ``metrics.json`` already exists are reused (``--force`` reruns),
-so a long sweep can be resumed. The seed's setting is ``--duration 1000`` (the default).
+``OUT/results.json``. ``--demand-scales`` runs every row at each multiplier of Table I's density
+(``--demand-reading`` says how eq. 1's n is read); a row's directory names its demand when it is
+not Table I's as it stands (``L4-MedD-s0-dsip-1000s-x0.5``). Rows whose ``metrics.json`` already
+exists are reused (``--force`` reruns), so a long sweep can be resumed. The seed's setting is
+``--duration 1000`` (the default).
 """
 
 from __future__ import annotations
@@ -17,6 +20,9 @@ import json
 import sys
 from dataclasses import dataclass
 from pathlib import Path
+
+from dsip_ros.commands.run import add_demand_arguments
+from dsip_ros.config import demand_scale_text, demand_suffix
 
 LAYOUTS = (4, 6, 8)
 DENSITIES = ("MinD", "LowD", "MedD", "HigD", "MaxD")
@@ -36,12 +42,16 @@ NO_CBS = Variant("dsip-no-cbs", "dsip", ("use_cbs:=false",))
 GUIDANCE_ONLY = Variant("dsip-guidance-only", "dsip", ("low_level:=guidance_only",))
 
 
+Row = tuple[int, str, float, int, Variant]     # layout, density, demand scale, seed, variant
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("experiments",
                               help="DSIP vs fixed-time (and ablations) over DDS: the README table")
     p.add_argument("--layouts", type=int, nargs="+", default=list(LAYOUTS), choices=LAYOUTS)
     p.add_argument("--densities", nargs="+", default=list(DENSITIES), choices=DENSITIES)
     p.add_argument("--seeds", type=int, nargs="+", default=[1])
+    add_demand_arguments(p, several=True)
     p.add_argument("--duration", type=float, default=1000.0, metavar="S",
                    help="simulated seconds (default 1000)")
     p.add_argument("--controllers", nargs="+", default=["dsip", "fixed-time"], choices=["dsip", "fixed-time"])
@@ -65,14 +75,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def plan_rows(args: argparse.Namespace) -> list[tuple[int, str, int, Variant]]:
+def plan_rows(args: argparse.Namespace) -> list[Row]:
     variants = [v for v in (DSIP, FIXED) if v.controller in args.controllers or v.name in args.controllers]
+    scales = getattr(args, "demand_scales", [1.0])
     rows = []
     if not args.only_ablations:
         for layout in args.layouts:
             for density in args.densities:
-                for seed in args.seeds:
-                    rows.extend((layout, density, seed, v) for v in variants)
+                for scale in scales:
+                    for seed in args.seeds:
+                        rows.extend((layout, density, scale, seed, v) for v in variants)
     settings = ABLATION_SETTINGS
     if args.ablation_at:
         try:
@@ -85,13 +97,22 @@ def plan_rows(args: argparse.Namespace) -> list[tuple[int, str, int, Variant]]:
             ) from exc
     if args.ablations or args.only_ablations:
         for layout, density in settings:
-            for seed in args.seeds:
-                rows.extend((layout, density, seed, v) for v in (NO_CBS, GUIDANCE_ONLY))
+            for scale in scales:
+                for seed in args.seeds:
+                    rows.extend((layout, density, scale, seed, v) for v in (NO_CBS, GUIDANCE_ONLY))
     return rows
 
 
+def row_name(layout: int, density: str, scale: float, seed: int, variant: Variant, duration_s: float,
+             reading: str) -> str:
+    """A row's directory: ``L4-MedD-s0-dsip-1000s``, with ``-x<scale>`` and ``-per-movement`` after
+    it for another demand (so scales never share a directory)."""
+    return f"L{layout}-{density}-s{seed}-{variant.name}-{duration_s:g}s{demand_suffix(scale, reading)}"
+
+
 COLUMNS = (
-    ("layout", "layout"), ("density", "density"), ("controller", "controller"), ("seed", "seed"),
+    ("layout", "layout"), ("density", "density"), ("demand scale", "demand_scale"),
+    ("demand reading", "demand_reading"), ("controller", "controller"), ("seed", "seed"),
     ("mean time loss s", "mean_time_loss_s"), ("mean depart delay s", "mean_depart_delay_s"),
     ("mean total delay s", "mean_total_delay_s"),
     ("mean speed m/s", "mean_speed_mps"), ("throughput veh/h", "throughput_veh_per_h"),
@@ -100,11 +121,17 @@ COLUMNS = (
 )
 
 
-def table_row(layout: int, density: str, seed: int, variant: Variant, metrics: dict) -> dict:
+METRIC_COLUMNS = ("mean_time_loss_s", "mean_depart_delay_s", "mean_total_delay_s", "mean_speed_mps",
+                  "throughput_veh_per_h", "gap_violations", "abrupt_decelerations")
+
+
+def table_row(layout: int, density: str, seed: int, variant: Variant, metrics: dict, *,
+              demand_scale: float = 1.0, demand_reading: str = "lanes-per-direction") -> dict:
     planner = metrics.get("planner") or {}
     lat = planner.get("planner_latency_ms") or metrics.get("planner_latency_ms")
-    row = {"layout": layout, "density": density, "controller": variant.name, "seed": seed}
-    for _, key in COLUMNS[4:11]:
+    row = {"layout": layout, "density": density, "demand_scale": demand_scale,
+           "demand_reading": demand_reading, "controller": variant.name, "seed": seed}
+    for key in METRIC_COLUMNS:
         row[key] = metrics.get(key)
     row["planner_latency"] = f"{lat['p50']:.0f}/{lat['p99']:.0f}" if lat else "-"
     dsip = variant.controller == "dsip"
@@ -132,21 +159,31 @@ def revisions_line(rows: list[dict]) -> str:
 
 
 def markdown(rows: list[dict]) -> str:
-    def fmt(v) -> str:
+    def fmt(key: str, v) -> str:
+        if key == "demand_scale" and isinstance(v, int | float):
+            return demand_scale_text(v)
         if isinstance(v, float):
             return f"{v:.2f}"
         return "-" if v is None else str(v)
 
     lines = ["| " + " | ".join(h for h, _ in COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
-    lines += ["| " + " | ".join(fmt(r.get(k)) for _, k in COLUMNS) + " |" for r in rows]
+    lines += ["| " + " | ".join(fmt(k, r.get(k)) for _, k in COLUMNS) + " |" for r in rows]
     return "\n".join(lines)
 
 
 def run(args: argparse.Namespace) -> int:
     from dsip_ros.cli import CliError
-    from dsip_ros.commands.run import check_components, check_planner_params, launch, planner_params_from
+    from dsip_ros.commands.run import (
+        check_components,
+        check_planner_params,
+        demand_scales_from_args,
+        launch,
+        planner_params_from,
+    )
     from dsip_ros.config import RunConfig, ScenarioChoice
 
+    args.demand_scales = demand_scales_from_args(args)   # every scale checked before the first row
+    reading = args.demand_reading
     rows = plan_rows(args)
     params = {}
     for v in {v for *_, v in rows if v.controller == "dsip"}:
@@ -156,15 +193,16 @@ def run(args: argparse.Namespace) -> int:
             raise CliError(f"bad --planner-param: {exc}") from exc
         check_planner_params(params[v])
     if args.dry_run:
-        for layout, density, seed, v in rows:
-            print(f"layout {layout} {density} seed {seed} {v.name} {' '.join(v.planner_params)}")
+        for layout, density, scale, seed, v in rows:
+            print(f"layout {layout} {density}{demand_suffix(scale, reading, ' ')} seed {seed} {v.name} "
+                  f"{' '.join(v.planner_params)}")
         return 0
     out_root = args.out.resolve()
     out_root.mkdir(parents=True, exist_ok=True)
     results = []
     not_run: list[str] = []
-    for layout, density, seed, variant in rows:
-        out = out_root / f"L{layout}-{density}-s{seed}-{variant.name}-{args.duration:g}s"
+    for layout, density, scale, seed, variant in rows:
+        out = out_root / row_name(layout, density, scale, seed, variant, args.duration, reading)
         metrics_file = out / "metrics.json"
         if args.table_only and not metrics_file.exists():
             not_run.append(out.name)
@@ -173,7 +211,8 @@ def run(args: argparse.Namespace) -> int:
             try:
                 cfg = RunConfig(
                     scenario=ScenarioChoice(layout=layout, density=density, controller=variant.controller,
-                                            seed=seed, duration_s=args.duration),
+                                            seed=seed, duration_s=args.duration, demand_scale=scale,
+                                            demand_reading=reading),
                     out_dir=out, lockstep_timeout_s=args.lockstep_timeout, progress=True,
                     planner_params=params.get(variant, ()),
                 )
@@ -183,7 +222,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"running {out.name} ({args.duration:.0f} s simulated)", file=sys.stderr, flush=True)
             launch(cfg)
         metrics = json.loads(metrics_file.read_text())
-        row = table_row(layout, density, seed, variant, metrics)
+        row = table_row(layout, density, seed, variant, metrics, demand_scale=scale,
+                        demand_reading=reading)
         row["source_revision"] = row_revision(out)
         results.append(row)
         (out_root / "results.json").write_text(json.dumps(results, indent=2) + "\n")

@@ -13,11 +13,13 @@ from pathlib import Path
 
 from dsip_ros.config import (
     CONTROLLERS,
+    DEMAND_READINGS,
     DENSITIES,
     LAYOUTS,
     SYNC_MODES,
     RunConfig,
     ScenarioChoice,
+    check_demand_scale,
     parse_param_assignment,
 )
 
@@ -60,10 +62,39 @@ def best_controller() -> str:
     return "dsip" if planner_ready() else "fixed-time"
 
 
+def add_demand_arguments(p: argparse.ArgumentParser, *, several: bool = False) -> None:
+    """``--demand-scale X`` (``several``: ``--demand-scales X [X ...]``) and ``--demand-reading``;
+    check the scales with ``demand_scales_from_args`` before anything starts."""
+    if several:
+        p.add_argument("--demand-scales", "--demand-scale", dest="demand_scales", type=float, nargs="+",
+                       default=[1.0], metavar="X",
+                       help="multipliers on Table I's density, 0.05..2, one set of rows each; default 1")
+    else:
+        p.add_argument("--demand-scale", type=float, default=1.0, metavar="X",
+                       help="multiplier on Table I's density, 0.05..2; default 1")
+    p.add_argument("--demand-reading", choices=DEMAND_READINGS, default=DEMAND_READINGS[0],
+                   help="eq. 1's n: the approach's lanes per direction (default) or the movement's own "
+                        "lanes (every lane at its Table I rate)")
+
+
+def demand_scales_from_args(args: argparse.Namespace) -> list[float]:
+    """The demand scale(s) the flags ask for, each checked; CliError naming the flag, the value and
+    the range for one outside 0.05..2 or not finite."""
+    from dsip_ros.cli import CliError
+
+    several = hasattr(args, "demand_scales")
+    flag = "--demand-scales" if several else "--demand-scale"
+    try:
+        return [check_demand_scale(x, flag) for x in (args.demand_scales if several else [args.demand_scale])]
+    except ValueError as exc:
+        raise CliError(str(exc)) from exc
+
+
 def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--layout", type=int, choices=sorted(LAYOUTS), default=4,
                    help="two-way lanes: 4, 6 or 8 (2, 3, 4 lanes per direction); default 4")
     p.add_argument("--density", choices=DENSITIES, default="MedD", help="demand of Table I; default MedD")
+    add_demand_arguments(p)
     p.add_argument("--controller", choices=CONTROLLERS, default=None,
                    help="default: the best that exists (dsip once the planner exists, else fixed-time)")
     p.add_argument("--seed", type=int, default=0)
@@ -99,10 +130,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def config_from_args(args: argparse.Namespace) -> RunConfig:
     from dsip_ros.cli import CliError
 
+    (demand_scale,) = demand_scales_from_args(args)
     controller = args.controller or best_controller()
     try:
         scenario = ScenarioChoice(layout=args.layout, density=args.density, controller=controller,
-                                  seed=args.seed, duration_s=float(args.duration))
+                                  seed=args.seed, duration_s=float(args.duration),
+                                  demand_scale=demand_scale, demand_reading=args.demand_reading)
         out = args.out or RUNS_DIR / f"{scenario.label()}-{time.strftime('%Y%m%d-%H%M%S')}"
         cfg = RunConfig(
             scenario=scenario, out_dir=out.resolve(), sync=args.sync, record=args.record,
@@ -215,6 +248,7 @@ def _child_specs(cfg: RunConfig, python: str, planner_argv: tuple[str, ...] | No
     if cfg.record:
         s = cfg.scenario
         custom = [f"scenario={s.label()}", f"layout={s.layout}", f"density={s.density}",
+                  f"demand_scale={s.demand_scale!r}", f"demand_reading={s.demand_reading}",
                   f"controller={s.controller}", f"seed={s.seed}", f"duration_s={s.duration_s}",
                   f"sync={cfg.sync}", f"executor_hosts={cfg.executor_hosts}",
                   f"planner={'planner_node' if s.planner_driven else 'none'}", f"version={__version__}"]
@@ -223,6 +257,16 @@ def _child_specs(cfg: RunConfig, python: str, planner_argv: tuple[str, ...] | No
                 "--custom", *custom)
         recorder = ChildSpec("recorder", argv, ready_marker="RECORDER READY")
     return bridge, hosts, planner, recorder
+
+
+def write_run_config(cfg: RunConfig) -> dict:
+    """``DIR/run_config.json``: the run's settings (the scenario's demand scale and reading among
+    them) and the commit it runs from."""
+    from dsip_ros.provenance import source_revision
+
+    run_config = {**cfg.to_json_dict(), "source_revision": source_revision()}
+    (cfg.out_dir / "run_config.json").write_text(json.dumps(run_config, indent=2) + "\n")
+    return run_config
 
 
 def launch(cfg: RunConfig, *, planner_argv: tuple[str, ...] | None = None) -> RunResult:
@@ -243,10 +287,7 @@ def launch(cfg: RunConfig, *, planner_argv: tuple[str, ...] | None = None) -> Ru
         (cfg.out_dir / stale).unlink(missing_ok=True)
     for stale_host in cfg.out_dir.glob("executor_host_*.json"):
         stale_host.unlink()
-    from dsip_ros.provenance import source_revision
-
-    run_config = {**cfg.to_json_dict(), "source_revision": source_revision()}
-    (cfg.out_dir / "run_config.json").write_text(json.dumps(run_config, indent=2) + "\n")
+    write_run_config(cfg)
     show = cfg.progress and sys.stderr.isatty()
     last_print = [0.0]
 

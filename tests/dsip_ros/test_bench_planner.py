@@ -91,8 +91,18 @@ def test_bench_on_a_bag_plans_its_recorded_states_as_the_generated_bench_does(tm
     assert r["queries"] == 5 and r["plans_sha256"] == want["plans_sha256"]
     assert r["active_vehicles_mean"] == 3.0 and r["layout"] == 4 and r["density"] == "MedD"
     assert r["source"] == f"bag:{tmp_path / 'run'}"
+    assert (r["demand_scale"], r["demand_reading"]) == (1.0, "lanes-per-direction")   # recorded before
     other = plan_snapshots(Planner(config, SpeedScaleDouble()), imap, chosen[1:])
     assert other["plans_sha256"] != r["plans_sha256"]                 # the digest sees the states
+
+
+def test_bag_demand_comes_from_the_custom_data():
+    from dsip_ros.commands.bench_planner import bag_demand
+
+    assert bag_demand({"density": "LowD", "demand_scale": "0.5", "demand_reading": "lanes-per-movement"}) == {
+        "demand_scale": 0.5, "demand_reading": "lanes-per-movement"}
+    assert bag_demand({"density": "LowD"}) == {"demand_scale": 1.0, "demand_reading": "lanes-per-direction"}
+    assert bag_demand({}) == {"demand_scale": None, "demand_reading": None}
 
 
 def test_bench_on_a_bag_without_map_or_states_or_at_all_is_a_clear_error(tmp_path):
@@ -114,6 +124,8 @@ def test_bench_cli_refuses_a_bag_with_generated_settings(tmp_path, capsys):
 
     assert main(["bench", "planner", "--bag", str(tmp_path / "b"), "--layouts", "4"]) != 0
     assert "leave out --layouts and --densities" in capsys.readouterr().err
+    assert main(["bench", "planner", "--bag", str(tmp_path / "b"), "--demand-scales", "0.5"]) != 0
+    assert "--demand-scales" in capsys.readouterr().err
     assert main(["bench", "planner", "--bag", str(tmp_path / "missing"), "--queries", "2"]) != 0
     err = capsys.readouterr().err
     assert "cannot bench on the bag" in err and "no bag at" in err

@@ -63,3 +63,32 @@ def test_a_reader_that_stops_early_is_not_a_traceback(tmp_path) -> None:
     err = proc.stderr.read()
     assert proc.wait(timeout=60) == cli.EXIT_BROKEN_PIPE, err
     assert err == ""
+
+
+@pytest.mark.parametrize("value", ["0.04", "2.1", "nan"])
+@pytest.mark.parametrize("argv", [
+    ["run", "--controller", "fixed-time", "--demand-scale"],
+    ["closed-loop", "--demand-scale"],
+    ["experiments", "--layouts", "4", "--densities", "MedD", "--seeds", "0", "--demand-scales", "0.5"],
+    ["bench", "planner", "--layouts", "4", "--densities", "MedD", "--demand-scales"],
+    ["bench", "run", "--demand-scale"],
+    ["bench", "record", "--demand-scale"],
+])
+def test_every_verb_that_builds_a_scenario_refuses_a_demand_scale_outside_its_range(
+        argv, value, tmp_path, capsys) -> None:
+    out = ["--keep" if argv[0] == "bench" and argv[1] != "planner" else "--out", str(tmp_path / "out")]
+    if argv[:2] == ["bench", "planner"]:
+        out = []
+    assert cli.main([*argv, value, *out]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("dsip: --demand-scale") and "within 0.05..2" in err and f"got {value}" in err
+    assert not (tmp_path / "out").exists(), "nothing may start"
+
+
+def test_demand_flags_are_documented(capsys) -> None:
+    for argv in (["run"], ["experiments"], ["closed-loop"], ["bench", "planner"], ["bench", "run"]):
+        with pytest.raises(SystemExit):
+            cli.main([*argv, "--help"])
+        text = " ".join(capsys.readouterr().out.split())
+        assert "multiplier" in text and "Table I's density, 0.05..2" in text, argv
+        assert "--demand-reading {lanes-per-direction,lanes-per-movement}" in text, argv

@@ -41,7 +41,7 @@ def test_table_only_uses_existing_rows_and_names_the_missing(tmp_path: Path, cap
     assert cli.main(["experiments", "--layouts", "4", "--densities", "MedD", "--seeds", "0",
                      "--duration", "60", "--out", str(tmp_path), "--table-only"]) == 0
     out = capsys.readouterr().out
-    assert "| 4 | MedD | dsip | 0 | 12.50 |" in out
+    assert "| 4 | MedD | 1 | lanes-per-direction | dsip | 0 | 12.50 |" in out
     assert "Not run: L4-MedD-s0-fixed-time-60s" in out
     assert not (tmp_path / "L4-MedD-s0-fixed-time-60s").exists(), "--table-only must not start a run"
     assert "Not run" in (tmp_path / "table.md").read_text()
@@ -66,3 +66,26 @@ def test_table_names_the_commit_of_each_row(tmp_path: Path) -> None:
     (tmp_path / "L4-MedD-s0-fixed-time-60s" / "run_config.json").write_text("{not json")
     assert cli.main(args) == 0
     assert json.loads((tmp_path / "results.json").read_text())[1]["source_revision"] is None
+
+
+def test_demand_scales_multiply_the_rows_and_name_their_directories(tmp_path: Path, capsys) -> None:
+    """Each --demand-scales value is a set of rows of its own; its directory, its results.json row
+    and its table row name the scale and the reading (Table I's rows keep their names)."""
+    base = ["experiments", "--layouts", "4", "--densities", "MedD", "--seeds", "0", "--duration", "60",
+            "--controllers", "dsip"]
+    assert cli.main([*base, "--demand-scales", "0.5", "1", "--ablations", "--dry-run"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[:2] == ["layout 4 MedD x0.5 seed 0 dsip ", "layout 4 MedD seed 0 dsip "]
+    assert "layout 8 MaxD x0.5 seed 0 dsip-no-cbs use_cbs:=false" in lines and len(lines) == 2 + 2 * 2 * 2
+    for name in ("L4-MedD-s0-dsip-60s-x0.5-per-movement", "L4-MedD-s0-dsip-60s-per-movement"):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "metrics.json").write_text(json.dumps(_metrics(12.5)))
+    assert cli.main([*base, "--demand-scales", "0.5", "1", "0.25", "--demand-reading", "lanes-per-movement",
+                     "--out", str(tmp_path), "--table-only"]) == 0
+    out = capsys.readouterr().out
+    assert "| 4 | MedD | 0.5 | lanes-per-movement | dsip | 0 | 12.50 |" in out
+    assert "| 4 | MedD | 1 | lanes-per-movement | dsip | 0 | 12.50 |" in out
+    assert "Not run: L4-MedD-s0-dsip-60s-x0.25-per-movement" in out
+    results = json.loads((tmp_path / "results.json").read_text())
+    assert [(r["demand_scale"], r["demand_reading"]) for r in results] == [
+        (0.5, "lanes-per-movement"), (1.0, "lanes-per-movement")]

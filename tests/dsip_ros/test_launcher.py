@@ -177,6 +177,38 @@ def test_run_arguments_become_a_validated_config(tmp_path: Path) -> None:
         run_cmd.config_from_args(p.parse_args(["--executor-hosts", "0", "--controller", "fixed-time"]))
 
 
+def test_run_config_records_the_demand_and_the_bridge_gets_it(tmp_path: Path) -> None:
+    import argparse
+    import json
+
+    from dsip_ros.cli import CliError
+    from dsip_ros.commands import run as run_cmd
+
+    p = argparse.ArgumentParser()
+    run_cmd.add_run_arguments(p)
+    base = ["--controller", "fixed-time", "--out", str(tmp_path)]
+    plain = run_cmd.config_from_args(p.parse_args(base))
+    recorded = run_cmd.write_run_config(plain)
+    assert (recorded["demand_scale"], recorded["demand_reading"]) == (1.0, "lanes-per-direction")
+    cfg = run_cmd.config_from_args(p.parse_args(
+        [*base, "--demand-scale", "0.25", "--demand-reading", "lanes-per-movement", "--record"]))
+    assert (cfg.scenario.demand_scale, cfg.scenario.demand_reading) == (0.25, "lanes-per-movement")
+    run_cmd.write_run_config(cfg)
+    on_disk = json.loads((tmp_path / "run_config.json").read_text())
+    assert (on_disk["demand_scale"], on_disk["demand_reading"]) == (0.25, "lanes-per-movement")
+    assert on_disk["density"] == "MedD" and "source_revision" in on_disk
+    bridge, _, _, recorder = run_cmd._child_specs(cfg, "python")
+    rules = [bridge.argv[i + 1] for i, a in enumerate(bridge.argv) if a == "-p"]
+    assert "demand_scale:=0.25" in rules and "demand_reading:=lanes-per-movement" in rules
+    assert "demand_scale=0.25" in recorder.argv and "demand_reading=lanes-per-movement" in recorder.argv
+    default_out = run_cmd.config_from_args(
+        p.parse_args(["--controller", "fixed-time", "--demand-scale", "0.5"]))
+    assert default_out.out_dir.name.startswith("layout4-MedD-fixed-time-seed0-x0.5-")
+    for value in ("0.04", "2.1", "nan", "inf"):
+        with pytest.raises(CliError, match=rf"--demand-scale must be .*within 0\.05\.\.2.*got {value}"):
+            run_cmd.config_from_args(p.parse_args([*base, "--demand-scale", value]))
+
+
 def test_planner_params_reach_the_planner_command_line_and_bad_ones_stop_the_run_first(tmp_path) -> None:
     import argparse
 
