@@ -70,6 +70,19 @@ def test_run_per_non_planner_controller(tmp_path: Path, controller: str) -> None
     assert rows[0].startswith("time_s,") and len(rows) == 1 + 4
 
 
+def test_the_demand_scale_reaches_the_bridge_and_is_recorded(tmp_path: Path) -> None:
+    out = tmp_path / "half"
+    proc = dsip_run(out, "--controller", "fixed-time", "--duration", "40", "--demand-scale", "0.5",
+                    "--demand-reading", "lanes-per-movement", "--json")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    m = json.loads(proc.stdout)
+    assert (m["demand_scale"], m["demand_reading"]) == (0.5, "lanes-per-movement")
+    config = json.loads((out / "run_config.json").read_text())
+    assert (config["demand_scale"], config["demand_reading"]) == (0.5, "lanes-per-movement")
+    # 4-lane MedD read per movement, halved: 4 x (384 + 768 + 384) / 2 veh/h, about 34 in 40 s
+    assert 15 <= m["vehicles_departed"] <= 50
+
+
 def test_dsip_path_with_fake_planner_moves_vehicles_by_trajectory(tmp_path: Path) -> None:
     cfg = RunConfig(scenario=ScenarioChoice(controller="dsip", duration_s=30.0), out_dir=tmp_path / "d",
                     progress=False)
