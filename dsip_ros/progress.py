@@ -58,6 +58,8 @@ SUMMARY_FIELDS = (
     ("gap violations (<1.5 m)", "gap_violations", "{}"),
     ("min gap", "min_gap_m", "{:.2f} m"),
     ("abrupt decelerations", "abrupt_decelerations", "{}"),
+    ("stops per vehicle", "stops_per_vehicle", "{:.2f}"),
+    ("never stopped", "never_stopped_share", "{:.1%}"),
     ("command rejections", "command_rejections_total", "{}"),
     ("lockstep misses", "lockstep_misses", "{}"),
     ("late plan switches", "late_plan_switches", "{}"),

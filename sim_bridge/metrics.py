@@ -32,6 +32,16 @@ Definitions (docs/scenarios-and-metrics.md has the reasoning):
   A sideways jump of more than ``LANE_CHANGE_JUMP_M`` in one step (SUMO's instantaneous lane
   change) counts only its part along the heading. SUMO-driven cars whose displacement differs at a
   lane transition (up to ~0.34 m/s) count as placed too: their displacement is their motion.
+- stops: per vehicle, from the same executed speed as the decelerations. A stop is counted when it
+  falls below ``STOP_SPEED_MPS`` (0.1 m/s) after having been above ``STOP_RESUME_MPS`` (1 m/s) since
+  the vehicle's last stop or since it entered. The hysteresis makes standing for many steps, or
+  creeping forward in a queue below 1 m/s, one stop; a vehicle inserted at rest has not moved yet,
+  so its wait before it first drives is no stop (it counts once it has driven above 1 m/s and
+  fallen below 0.1 m/s again). This mirrors SUMO's tripinfo ``waitingCount`` (which counts every
+  fall to 0.1 m/s, also a vehicle inserted at rest) but is computed alike for vehicles that SUMO
+  drives and vehicles placed by moveToXY. ``stops_per_vehicle``, ``never_stopped_share`` and
+  ``stopped_vehicles`` are over every vehicle that entered the network (the population of
+  ``mean_time_loss_s``; vehicles still active at the end count with their stops so far).
 """
 
 from __future__ import annotations
@@ -54,6 +64,8 @@ MAX_EVENTS = 100           # abrupt-deceleration episodes listed by vehicle and 
 # displacement is their motion. Vehicles moved by moveToXY differ by ~0.3 m/s in the first step of a
 # new plan, which 0.5 m/s missed (a 6 m/s^2 planned brake then read as 9 m/s^2).
 DISPLACEMENT_NOISE_MPS = 0.2
+STOP_SPEED_MPS = 0.1      # executed speed below this is a stop (SUMO's halting speed)...
+STOP_RESUME_MPS = 1.0     # ...counted only after the vehicle was above this since its last stop / entry
 LANE_CHANGE_JUMP_M = 1.0   # sideways per step: SUMO's instantaneous lane change (lanes are >= 3 m apart)
 _BROAD_MARGIN_M = 3.0   # pairs are examined exactly when their footprints may be within this
 
@@ -231,6 +243,9 @@ class RunMetrics:
     mean_depart_delay_incl_waiting_s: float   # plus the vehicles still waiting (delay so far)
     mean_total_delay_s: float          # depart delay + time loss, every vehicle due by now (see below)
     mean_speed_mps: float              # over all vehicle-steps (time average of eq. 4, weighted)
+    stops_per_vehicle: float           # mean stop count over every vehicle that entered (see the module doc)
+    never_stopped_share: float         # share (0..1) of every vehicle that entered with no stop
+    stopped_vehicles: int              # vehicles that entered with at least one stop
     throughput_veh_per_h: float
     gap_violations: int
     gap_violations_in_junction: int    # of those, episodes starting inside the junction polygon
@@ -292,6 +307,8 @@ class MetricsCollector:
         self._placed = np.zeros(cap, dtype=bool)
         self._prev_moved = np.full(cap, np.nan)
         self._abrupt = np.zeros(cap, dtype=bool)
+        self._stops = np.zeros(cap, dtype=np.int64)
+        self._moving = np.zeros(cap, dtype=bool)    # above STOP_RESUME_MPS since the last stop / entry
         self._arrived_flag = np.zeros(cap, dtype=bool)
         self._depart_delay: list[float] = []
         self._speed_sum = 0.0
@@ -347,6 +364,8 @@ class MetricsCollector:
             self._placed = np.concatenate([self._placed, np.zeros(grow, dtype=bool)])
             self._prev_moved = np.concatenate([self._prev_moved, np.full(grow, np.nan)])
             self._abrupt = np.concatenate([self._abrupt, np.zeros(grow, dtype=bool)])
+            self._stops = np.concatenate([self._stops, np.zeros(grow, dtype=np.int64)])
+            self._moving = np.concatenate([self._moving, np.zeros(grow, dtype=bool)])
             self._arrived_flag = np.concatenate([self._arrived_flag, np.zeros(grow, dtype=bool)])
         return np.fromiter((self._slot[v] for v in ids), dtype=np.int64, count=len(ids))
 
@@ -433,6 +452,12 @@ class MetricsCollector:
             if np.isfinite(decel).any():
                 self.max_decel_mps2 = max(self.max_decel_mps2, float(np.nanmax(decel)))
             self._abrupt[slots] = abrupt_now
+            # stops, with hysteresis: a fall below STOP_SPEED_MPS counts only after the vehicle was
+            # above STOP_RESUME_MPS since its last stop (or since it entered)
+            moving = self._moving[slots] | (executed > STOP_RESUME_MPS)
+            stopped_now = moving & (executed < STOP_SPEED_MPS)
+            self._stops[slots] += stopped_now
+            self._moving[slots] = moving & ~stopped_now
             self._prev_speed[slots] = executed
             self._prev_xy[slots] = xy
             self._update_gaps(vehicles, ids)
@@ -482,6 +507,9 @@ class MetricsCollector:
     def time_loss_of(self, vehicle_id: str) -> float:
         return float(self._time_loss[self._slot[vehicle_id]])
 
+    def stops_of(self, vehicle_id: str) -> int:
+        return int(self._stops[self._slot[vehicle_id]])
+
     def timeseries_rows(self) -> list[TimeseriesRow]:
         return list(self._rows)
 
@@ -489,6 +517,7 @@ class MetricsCollector:
         n = len(self._slot)
         loss = self._time_loss[:n]
         arrived = self._arrived_flag[:n]
+        stops = self._stops[:n]
         m = self.metadata
         simulated = self._time_s
         waiting_delays = [max(0.0, simulated - self.planned[p])
@@ -513,6 +542,9 @@ class MetricsCollector:
             mean_depart_delay_incl_waiting_s=_nanmean(depart_delays) if known else math.nan,
             mean_total_delay_s=total,
             mean_speed_mps=self._speed_sum / self._speed_count if self._speed_count else math.nan,
+            stops_per_vehicle=_nanmean(stops),
+            never_stopped_share=_nanmean(stops == 0),
+            stopped_vehicles=int((stops > 0).sum()),
             throughput_veh_per_h=self._arrived * 3600.0 / simulated if simulated > 0 else math.nan,
             gap_violations=self.gap_violations,
             gap_violations_in_junction=self.gap_violations_in_junction,

@@ -23,7 +23,8 @@ from dsip_ros.commands.experiments import DENSITIES, LAYOUTS
 METRIC_KEYS = ("vehicles_departed", "vehicles_arrived", "mean_time_loss_s", "mean_depart_delay_s",
                "mean_total_delay_s",
                "mean_speed_mps", "throughput_veh_per_h", "gap_violations", "min_gap_m", "max_decel_mps2",
-               "abrupt_decelerations", "sumo_collisions", "sumo_emergency_braking_warnings")
+               "abrupt_decelerations", "stops_per_vehicle", "never_stopped_share", "stopped_vehicles",
+               "sumo_collisions", "sumo_emergency_braking_warnings")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

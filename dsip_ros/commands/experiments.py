@@ -96,6 +96,7 @@ COLUMNS = (
     ("mean total delay s", "mean_total_delay_s"),
     ("mean speed m/s", "mean_speed_mps"), ("throughput veh/h", "throughput_veh_per_h"),
     ("gap violations", "gap_violations"), ("abrupt decel.", "abrupt_decelerations"),
+    ("stops/veh", "stops_per_vehicle"), ("never stopped", "never_stopped_share"),
     ("planner p50/p99 ms", "planner_latency"), ("fallbacks", "fallbacks"),
 )
 
@@ -104,7 +105,7 @@ def table_row(layout: int, density: str, seed: int, variant: Variant, metrics: d
     planner = metrics.get("planner") or {}
     lat = planner.get("planner_latency_ms") or metrics.get("planner_latency_ms")
     row = {"layout": layout, "density": density, "controller": variant.name, "seed": seed}
-    for _, key in COLUMNS[4:11]:
+    for _, key in COLUMNS[4:-2]:          # the metrics.json figures (not the planner's two)
         row[key] = metrics.get(key)
     row["planner_latency"] = f"{lat['p50']:.0f}/{lat['p99']:.0f}" if lat else "-"
     dsip = variant.controller == "dsip"

@@ -6,7 +6,7 @@ import pytest
 
 from dsip_ros import cli
 from dsip_ros import types as t
-from dsip_ros.commands.closed_loop import past_junction, planner_config
+from dsip_ros.commands.closed_loop import METRIC_KEYS, past_junction, planner_config
 
 
 def test_params_become_typed_planner_settings() -> None:
@@ -52,3 +52,12 @@ def test_out_that_holds_files_is_refused_before_any_run(tmp_path, capsys) -> Non
     assert cli.main(["closed-loop", "--out", str(tmp_path)]) != 0
     assert "never overwritten" in capsys.readouterr().err
     assert (tmp_path / "closed_loop.json").read_text() == "{}\n"
+
+
+def test_printed_metrics_are_run_metrics_fields_with_the_stops() -> None:
+    import dataclasses
+
+    from sim_bridge.metrics import RunMetrics
+
+    assert set(METRIC_KEYS) <= {f.name for f in dataclasses.fields(RunMetrics)}
+    assert {"stops_per_vehicle", "never_stopped_share", "stopped_vehicles"} <= set(METRIC_KEYS)

@@ -12,6 +12,7 @@ def _metrics(time_loss: float) -> dict:
     return {
         "mean_time_loss_s": time_loss, "mean_depart_delay_s": 1.0, "mean_speed_mps": 9.5,
         "throughput_veh_per_h": 1200.0, "gap_violations": 0, "abrupt_decelerations": 0,
+        "stops_per_vehicle": 1.25, "never_stopped_share": 0.4,
         "planner_latency_ms": {"p50": 10.0, "p95": 20.0, "p99": 30.0, "max": 40.0}, "fallbacks": 3,
         "planner_queries": 10,
     }
@@ -42,6 +43,8 @@ def test_table_only_uses_existing_rows_and_names_the_missing(tmp_path: Path, cap
                      "--duration", "60", "--out", str(tmp_path), "--table-only"]) == 0
     out = capsys.readouterr().out
     assert "| 4 | MedD | dsip | 0 | 12.50 |" in out
+    assert "| abrupt decel. | stops/veh | never stopped | planner p50/p99 ms |" in out
+    assert "| 0 | 0 | 1.25 | 0.40 | 10/30 | 3 |" in out
     assert "Not run: L4-MedD-s0-fixed-time-60s" in out
     assert not (tmp_path / "L4-MedD-s0-fixed-time-60s").exists(), "--table-only must not start a run"
     assert "Not run" in (tmp_path / "table.md").read_text()

@@ -102,8 +102,10 @@ def test_progress_lines_and_summary() -> None:
     bar = render_bar(p, width=10)
     assert bar.startswith("[#####-----]") and "RTF  10.0" in bar
     table = summary_table({"controller": "fixed-time", "mean_time_loss_s": 12.345, "gap_violations": 0,
+                           "stops_per_vehicle": 0.834, "never_stopped_share": 0.3125,
                            "lockstep": {"host_misses_total": 2, "plan_misses": 1}})
     assert "12.35 s" in table and "fixed-time" in table
+    assert "0.83" in table and "31.2%" in table
     assert any("lockstep misses" in line and line.rstrip("| ").endswith("3") for line in table.splitlines())
     assert "late plan switches" not in table
     # in realtime nothing waits for a plan: the table shows the executors' late switches instead

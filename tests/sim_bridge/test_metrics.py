@@ -237,6 +237,94 @@ def test_abrupt_deceleration_seen_in_displacement_even_if_reported_speed_lags():
     assert mc.result().abrupt_decelerations == 1
 
 
+def drive(mc, profiles, first_step=1, departed=(), arrived_after=None):
+    """Feed ``profiles`` (vehicle id -> executed speeds per step) with positions following the speeds;
+    a vehicle's profile ending early is its arrival. Vehicles are 50 m apart sideways (no gaps)."""
+    x = dict.fromkeys(profiles, 0.0)
+    steps = max(len(v) for v in profiles.values())
+    for k in range(steps):
+        vehicles = []
+        for n, (vid, speeds) in enumerate(profiles.items()):
+            if k < len(speeds):
+                x[vid] += speeds[k] * DT
+                vehicles.append(veh(vid, x[vid], 50.0 * n, speed=speeds[k]))
+        gone = [vid for vid, speeds in profiles.items() if k == len(speeds)]
+        mc.update(snap(first_step + k, *vehicles), departed_ids=list(profiles) if k == 0 else (),
+                  arrived_ids=gone)
+    return mc
+
+
+def brake_wait_go(v=10.0, wait=20):
+    """10 m/s, braking at 5 m/s^2 to rest, ``wait`` steps at rest, accelerating back to 10 m/s."""
+    down = [v - 0.5 * k for k in range(int(v / 0.5) + 1)]          # ends at exactly 0
+    return [v] * 5 + down + [0.0] * wait + down[::-1] + [v] * 5
+
+
+def test_a_vehicle_that_never_slows_has_no_stop():
+    mc = drive(collector(), {"a": [10.0] * 100})
+    r = mc.result()
+    assert mc.stops_of("a") == 0
+    assert r.stops_per_vehicle == 0.0 and r.never_stopped_share == 1.0 and r.stopped_vehicles == 0
+
+
+def test_braking_to_rest_waiting_and_going_is_one_stop():
+    mc = drive(collector(), {"a": brake_wait_go(wait=20)})
+    assert mc.stops_of("a") == 1
+    assert mc.result().stops_per_vehicle == 1.0
+
+
+def test_two_stops_count_two():
+    mc = drive(collector(), {"a": brake_wait_go() + brake_wait_go(wait=3)})
+    assert mc.stops_of("a") == 2
+
+
+def test_creeping_forward_in_a_queue_below_1_mps_is_the_same_stop():
+    """0 -> 0.8 -> 0 m/s, as a car moves up in a queue: no new stop until it drove above 1 m/s."""
+    creep = [0.0] * 5 + [0.4, 0.8, 0.8, 0.4] + [0.0] * 5
+    mc = drive(collector(), {"a": [10.0, 5.0, 0.0] + creep * 3 + [0.5, 1.5, 3.0, 0.05]})
+    assert mc.stops_of("a") == 2            # the stop from 10 m/s and the one after 3 m/s
+
+
+def test_a_vehicle_inserted_at_rest_counts_no_stop_until_it_has_driven():
+    """Inserted at rest (a queue reaching the entry), it waits, then drives: no stop; once it has
+    driven above 1 m/s, coming to rest again is a stop."""
+    mc = drive(collector(), {"a": [0.0] * 30 + [0.5 * k for k in range(1, 21)] + [10.0] * 10})
+    assert mc.stops_of("a") == 0
+    mc2 = drive(collector(), {"a": [0.0] * 30 + [0.5, 1.0, 1.5, 1.0, 0.5, 0.0, 0.0]})
+    assert mc2.stops_of("a") == 1
+
+
+def test_a_placed_vehicle_stops_by_its_displacement():
+    """moveToXY: the placements stop the car while SUMO's reported speed still falls at 9 m/s^2."""
+    mc = collector()
+    xs = [0.0, 1.3, 2.6, 2.6, 2.6, 2.6]
+    reported = [13.0, 13.0, 13.0, 12.1, 11.2, 10.3]
+    for k, (x, v) in enumerate(zip(xs, reported, strict=True), start=1):
+        mc.update(snap(k, veh("a", x, 0, speed=v)))
+    assert mc.stops_of("a") == 1
+
+
+def test_stop_figures_are_over_every_vehicle_that_entered():
+    """Arrived and still-active vehicles alike: a arrives after one stop, b is still in the network
+    with two, c never stopped."""
+    mc = drive(collector(), {"a": brake_wait_go(),
+                             "b": brake_wait_go() + brake_wait_go() + [10.0] * 20,
+                             "c": [10.0] * 30})
+    r = mc.result()
+    assert r.vehicles_arrived == 2 and r.vehicles_active_at_end == 1
+    assert [mc.stops_of(v) for v in "abc"] == [1, 2, 0]
+    assert r.stops_per_vehicle == pytest.approx(1.0)
+    assert r.never_stopped_share == pytest.approx(1 / 3)
+    assert r.stopped_vehicles == 2
+
+
+def test_stop_figures_before_any_vehicle_are_nan_and_null_in_json():
+    r = collector().result()
+    assert math.isnan(r.stops_per_vehicle) and math.isnan(r.never_stopped_share) and r.stopped_vehicles == 0
+    d = r.to_json_dict()
+    assert d["stops_per_vehicle"] is None and d["never_stopped_share"] is None
+
+
 def test_gap_violations_count_pair_episodes_and_min_gap():
     mc = collector()
     for k, g in enumerate([2.0, 1.4, 1.2, 2.0, 1.0], start=1):
@@ -272,7 +360,8 @@ def test_json_has_the_issue_fields_and_nulls_for_nan():
                 "vehicles_arrived", "vehicles_waiting_to_enter", "mean_time_loss_s", "mean_depart_delay_s",
                 "mean_depart_delay_incl_waiting_s", "mean_total_delay_s",
                 "mean_speed_mps", "throughput_veh_per_h", "gap_violations", "min_gap_m",
-                "abrupt_decelerations", "wall_time_s", "real_time_factor"):
+                "abrupt_decelerations", "stops_per_vehicle", "never_stopped_share", "stopped_vehicles",
+                "wall_time_s", "real_time_factor"):
         assert key in d
     assert d["mean_time_loss_s"] is None and d["wall_time_s"] == 2.0
 
