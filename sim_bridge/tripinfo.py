@@ -9,6 +9,13 @@ free right turns passed all of their demand.
 A movement is ``"<depart edge>-><arrival edge>"``, the edges taken from ``departLane`` and
 ``arrivalLane`` (a lane id is its edge id, ``_``, its index). Vehicles not arrived by the end
 (``arrival`` < 0) are counted per depart edge only: where they were headed is not in the file.
+
+``sumo_waiting_count_mean`` is SUMO's ``waitingCount`` (how often a vehicle fell to 0.1 m/s) averaged
+over every vehicle in the file, arrived or not: every vehicle that entered the network (those still
+waiting to enter are not in it), the population of ``metrics.json``'s ``stops_per_vehicle``, which
+it cross-checks. The two differ by rule: SUMO counts every fall to 0.1 m/s, a vehicle inserted at rest
+too, where the run metrics count a stop only after the vehicle was above 1 m/s since its last one
+(``sim_bridge.metrics``). A file without ``waitingCount`` gives NaN.
 """
 
 from __future__ import annotations
@@ -31,12 +38,15 @@ class MovementFigures:
     mean_depart_delay_s: float
     mean_duration_s: float
     mean_waiting_time_s: float
+    mean_waiting_count: float        # SUMO's waitingCount, NaN if the file lacks it
 
 
 @dataclass(frozen=True)
 class TripinfoSummary:
     movements: tuple[MovementFigures, ...]      # sorted by movement
     unfinished_by_depart_edge: dict[str, int]
+    vehicles: int = 0                             # every vehicle in the file, arrived or not
+    sumo_waiting_count_mean: float = math.nan     # over those (see the module doc)
 
     def by_movement(self) -> dict[str, MovementFigures]:
         return {m.movement: m for m in self.movements}
@@ -59,6 +69,11 @@ def _float(trip: ET.Element, name: str, path: Path) -> float:
     return value
 
 
+def _optional_float(trip: ET.Element, name: str, path: Path) -> float:
+    """NaN where the attribute is absent; a value that is there must be a number."""
+    return math.nan if trip.get(name) is None else _float(trip, name, path)
+
+
 def summarize_tripinfo(path: Path | str) -> TripinfoSummary:
     """Figures per movement of the arrived vehicles, and the unfinished ones per depart edge."""
     path = Path(path)
@@ -73,21 +88,29 @@ def summarize_tripinfo(path: Path | str) -> TripinfoSummary:
         raise TripinfoError(f"{path}: root element is <{root.tag}>, expected <tripinfos>")
     sums: dict[str, list[float]] = {}
     unfinished: dict[str, int] = {}
+    vehicles = 0
+    waiting_counts = 0.0
     for trip in root.iter("tripinfo"):
         depart_edge = _edge(trip.get("departLane", ""))
+        waiting_count = _optional_float(trip, "waitingCount", path)
+        vehicles += 1
+        waiting_counts += waiting_count
         if _float(trip, "arrival", path) < 0:
             unfinished[depart_edge] = unfinished.get(depart_edge, 0) + 1
             continue
         key = f"{depart_edge}->{_edge(trip.get('arrivalLane', ''))}"
-        acc = sums.setdefault(key, [0, 0.0, 0.0, 0.0, 0.0])
+        acc = sums.setdefault(key, [0, 0.0, 0.0, 0.0, 0.0, 0.0])
         acc[0] += 1
         acc[1] += _float(trip, "timeLoss", path)
         acc[2] += _float(trip, "departDelay", path)
         acc[3] += _float(trip, "duration", path)
         acc[4] += _float(trip, "waitingTime", path)
+        acc[5] += waiting_count
     movements = tuple(
         MovementFigures(movement=k, arrived=int(a[0]), mean_time_loss_s=a[1] / a[0],
                         mean_depart_delay_s=a[2] / a[0], mean_duration_s=a[3] / a[0],
-                        mean_waiting_time_s=a[4] / a[0])
+                        mean_waiting_time_s=a[4] / a[0], mean_waiting_count=a[5] / a[0])
         for k, a in sorted(sums.items()))
-    return TripinfoSummary(movements=movements, unfinished_by_depart_edge=dict(sorted(unfinished.items())))
+    return TripinfoSummary(movements=movements, unfinished_by_depart_edge=dict(sorted(unfinished.items())),
+                           vehicles=vehicles,
+                           sumo_waiting_count_mean=waiting_counts / vehicles if vehicles else math.nan)

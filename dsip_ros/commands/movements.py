@@ -4,12 +4,15 @@ Reads each run's ``sumo/tripinfo.xml`` (``sim_bridge.tripinfo``) and prints one 
 a row per movement (depart edge -> arrival edge) and, per run, the arrived vehicles, their mean
 time loss and their mean depart delay; then the vehicles not arrived, per depart edge. Give a DSIP
 row and the fixed-time row of the same setting to see which movements the difference comes from.
+Per run it also gives SUMO's ``waitingCount`` per vehicle over every vehicle in the file (arrived or
+not), beside ``metrics.json``'s ``stops_per_vehicle`` as a cross-check.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 from dataclasses import asdict
 from pathlib import Path
 
@@ -42,8 +45,9 @@ def run_movements(args: argparse.Namespace) -> int:
         labels = [str(r) for r in args.runs]        # two runs of the same name: show the paths
     if args.json:
         print(json.dumps({"runs": [
-            {"run": run, "movements": [asdict(m) for m in s.movements],
-             "unfinished_by_depart_edge": s.unfinished_by_depart_edge}
+            {"run": run, "movements": [_finite(asdict(m)) for m in s.movements],
+             "unfinished_by_depart_edge": s.unfinished_by_depart_edge, "vehicles": s.vehicles,
+             "sumo_waiting_count_mean": _finite_or_none(s.sumo_waiting_count_mean)}
             for run, s in zip(args.runs, summaries, strict=True)]}, indent=2))
         return 0
     names = sorted({m.movement for s in summaries for m in s.movements})
@@ -68,4 +72,16 @@ def run_movements(args: argparse.Namespace) -> int:
     for label, s in zip(labels, summaries, strict=True):
         left = ", ".join(f"{edge} {n}" for edge, n in s.unfinished_by_depart_edge.items()) or "none"
         print(f"\n{label}: not arrived by the end, per depart edge: {left}")
+        count = s.sumo_waiting_count_mean
+        print(f"{label}: SUMO waitingCount per vehicle, over the {s.vehicles} in the file: "
+              f"{f'{count:.2f}' if math.isfinite(count) else '- (not in the file)'}")
     return 0
+
+
+def _finite_or_none(value):
+    return None if isinstance(value, float) and not math.isfinite(value) else value
+
+
+def _finite(d: dict) -> dict:
+    """JSON has no NaN: a figure the file lacks is null."""
+    return {k: _finite_or_none(v) for k, v in d.items()}

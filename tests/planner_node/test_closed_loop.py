@@ -20,6 +20,9 @@ def test_output_dir_keeps_sumos_tripinfo_for_dsip_movements(tmp_path) -> None:
     summary = summarize_tripinfo(out / "tripinfo.xml")
     arrived = sum(m.arrived for m in summary.movements)
     assert arrived == result.metrics["vehicles_arrived"] > 0
+    # the file has every vehicle that entered, with SUMO's waitingCount: stops_per_vehicle's population
+    assert summary.vehicles == result.metrics["vehicles_departed"]
+    assert summary.sumo_waiting_count_mean >= 0 and result.metrics["stops_per_vehicle"] >= 0
     # 4-lane MaxD: vehicles still wait to enter at 40 s, and their delay so far is in the total
     assert result.metrics["vehicles_waiting_to_enter"] > 0
     assert result.metrics["mean_total_delay_s"] > result.metrics["mean_depart_delay_s"]
