@@ -117,12 +117,12 @@ COLUMNS = (
     ("mean total delay s", "mean_total_delay_s"),
     ("mean speed m/s", "mean_speed_mps"), ("throughput veh/h", "throughput_veh_per_h"),
     ("gap violations", "gap_violations"), ("abrupt decel.", "abrupt_decelerations"),
+    ("stops/veh", "stops_per_vehicle"), ("never stopped", "never_stopped_share"),
     ("planner p50/p99 ms", "planner_latency"), ("fallbacks", "fallbacks"),
 )
 
 
-METRIC_COLUMNS = ("mean_time_loss_s", "mean_depart_delay_s", "mean_total_delay_s", "mean_speed_mps",
-                  "throughput_veh_per_h", "gap_violations", "abrupt_decelerations")
+METRIC_COLUMNS = tuple(key for _, key in COLUMNS[6:-2])   # the metrics.json figures (not the planner's)
 
 
 def table_row(layout: int, density: str, seed: int, variant: Variant, metrics: dict, *,
