@@ -23,6 +23,11 @@ DEMAND_SCALE_RANGE = (0.05, 2.0)
 DEMAND_READINGS = ("lanes-per-direction", "lanes-per-movement")
 CONTROLLERS = ("fixed-time", "sumo-unregulated", "dsip")
 PLANNER_CONTROLLERS = ("dsip",)          # controllers driven by the roadside planner
+# named variants of the planner: `--controller NAME` runs dsip with these planner parameters first
+PLANNER_VARIANTS: dict[str, tuple[str, ...]] = {
+    "dsip-fcfs": ("window_policy:=fcfs",),          # windows booked first come, first served
+    "dsip-phases": ("coordination:=phases",),       # stop-line admissions batched by phases
+}
 SYNC_MODES = ("lockstep", "realtime")
 RUN_OWNED_PLANNER_PARAMS = ("out_dir", "use_sim_time")   # what dsip run gives the planner itself
 # realtime: the planner plans from where the vehicles will be this many steps on, one planning

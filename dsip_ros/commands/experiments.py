@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from dsip_ros.commands.run import add_demand_arguments
-from dsip_ros.config import demand_scale_text, demand_suffix
+from dsip_ros.config import PLANNER_VARIANTS, demand_scale_text, demand_suffix
 
 LAYOUTS = (4, 6, 8)
 DENSITIES = ("MinD", "LowD", "MedD", "HigD", "MaxD")
@@ -38,8 +38,11 @@ class Variant:
 
 DSIP = Variant("dsip", "dsip")
 FIXED = Variant("fixed-time", "fixed-time")
+DSIP_FCFS = Variant("dsip-fcfs", "dsip", PLANNER_VARIANTS["dsip-fcfs"])
+DSIP_PHASES = Variant("dsip-phases", "dsip", PLANNER_VARIANTS["dsip-phases"])
 NO_CBS = Variant("dsip-no-cbs", "dsip", ("use_cbs:=false",))
 GUIDANCE_ONLY = Variant("dsip-guidance-only", "dsip", ("low_level:=guidance_only",))
+CONTROLLER_VARIANTS = (DSIP, DSIP_FCFS, DSIP_PHASES, FIXED)
 
 
 Row = tuple[int, str, float, int, Variant]     # layout, density, demand scale, seed, variant
@@ -54,7 +57,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_demand_arguments(p, several=True)
     p.add_argument("--duration", type=float, default=1000.0, metavar="S",
                    help="simulated seconds (default 1000)")
-    p.add_argument("--controllers", nargs="+", default=["dsip", "fixed-time"], choices=["dsip", "fixed-time"])
+    p.add_argument("--controllers", nargs="+", default=["dsip", "fixed-time"],
+                   choices=[v.name for v in CONTROLLER_VARIANTS],
+                   help="default: dsip fixed-time")
     p.add_argument("--ablations", action="store_true",
                    help="add dsip-no-cbs and dsip-guidance-only at 4-lane MedD and 8-lane MaxD")
     p.add_argument("--only-ablations", action="store_true", help="run the ablation rows only")
@@ -76,7 +81,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def plan_rows(args: argparse.Namespace) -> list[Row]:
-    variants = [v for v in (DSIP, FIXED) if v.controller in args.controllers or v.name in args.controllers]
+    variants = [v for v in CONTROLLER_VARIANTS if v.name in args.controllers]
     scales = getattr(args, "demand_scales", [1.0])
     rows = []
     if not args.only_ablations:

@@ -16,6 +16,7 @@ from dsip_ros.config import (
     DEMAND_READINGS,
     DENSITIES,
     LAYOUTS,
+    PLANNER_VARIANTS,
     SYNC_MODES,
     RunConfig,
     ScenarioChoice,
@@ -95,8 +96,9 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
                    help="two-way lanes: 4, 6 or 8 (2, 3, 4 lanes per direction); default 4")
     p.add_argument("--density", choices=DENSITIES, default="MedD", help="demand of Table I; default MedD")
     add_demand_arguments(p)
-    p.add_argument("--controller", choices=CONTROLLERS, default=None,
-                   help="default: the best that exists (dsip once the planner exists, else fixed-time)")
+    p.add_argument("--controller", choices=(*CONTROLLERS, *PLANNER_VARIANTS), default=None,
+                   help="default: the best that exists (dsip once the planner exists, else fixed-time); "
+                        f"{', '.join(PLANNER_VARIANTS)}: dsip with the variant's planner parameters")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--duration", type=float, default=DEFAULT_DURATION_S, metavar="S",
                    help=f"simulated seconds; default {DEFAULT_DURATION_S:.0f}")
@@ -132,6 +134,9 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
 
     (demand_scale,) = demand_scales_from_args(args)
     controller = args.controller or best_controller()
+    variant_params: tuple[str, ...] = ()
+    if controller in PLANNER_VARIANTS:
+        variant_params, controller = PLANNER_VARIANTS[controller], "dsip"
     try:
         scenario = ScenarioChoice(layout=args.layout, density=args.density, controller=controller,
                                   seed=args.seed, duration_s=float(args.duration),
@@ -144,7 +149,7 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
                 PLANNER_LOCKSTEP_TIMEOUT_S if scenario.planner_driven else LOCKSTEP_TIMEOUT_S),
             realtime_factor=args.rtf, startup_timeout_s=args.startup_timeout,
             vehicle_nodes=not args.no_vehicle_nodes, progress=not args.no_progress,
-            planner_params=planner_params_from(args.planner_param),
+            planner_params=planner_params_from([*variant_params, *args.planner_param]),
         )
     except ValueError as exc:
         raise CliError(f"bad run settings: {exc}") from exc

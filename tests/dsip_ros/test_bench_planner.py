@@ -15,7 +15,7 @@ def test_bench_setting_times_real_queries_on_generated_traffic_and_reports_their
     lat = r["latency_ms"]
     assert set(lat) == {"p50", "p95", "p99", "max"}
     assert 0 < lat["p50"] <= lat["p95"] <= lat["p99"] <= lat["max"]
-    assert {"confirm", "root_sample", "cbs", "fallback_verify"} == set(r["stage_ms_p50"])
+    assert {"confirm", "windows", "sample", "cbs", "fallback_verify"} == set(r["stage_ms_p50"])
     # each stage is part of a query: no stage's median can exceed the slowest query
     assert all(0 <= ms <= lat["max"] for ms in r["stage_ms_p50"].values())
     # the queries' CPU time: positive, and no query used more CPU than its wall time (plus the
@@ -169,10 +169,10 @@ def test_bench_cli_takes_planner_params_and_refuses_bad_ones(tmp_path, capsys):
     assert "unknown planner parameter phase (did you mean phases" in capsys.readouterr().err
     _write_traffic_bag(tmp_path / "run", _steps(40), crossing_map(), {"layout": "4", "density": "MedD"})
     digests = {}
-    for rule in ("refine_samples:=true", "refine_samples:=false"):
+    for rule in ("window_margin_s:=0.6", "window_margin_s:=3.0"):
         assert main(["bench", "planner", "--bag", str(tmp_path / "run"), "--warmup", "1", "--queries", "2",
                      "--no-cbs", "--deterministic", "--planner-param", rule, "--json"]) == 0
         out = json.loads(capsys.readouterr().out)
-        assert out["config"]["planner_params"] == {"refine_samples": rule.endswith("true")}
+        assert out["config"]["planner_params"] == {"window_margin_s": float(rule.split(":=")[1])}
         digests[rule] = out["results"][0]["plans_sha256"]
-    assert digests["refine_samples:=true"] != digests["refine_samples:=false"]
+    assert digests["window_margin_s:=0.6"] != digests["window_margin_s:=3.0"]
