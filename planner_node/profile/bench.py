@@ -12,13 +12,17 @@ Quality, on held-out queries of the training generator (seeds disjoint from trai
   and valid, with and without guidance.
 
 Speed: the median wall time of one ``sample()`` call (validation, denoising, decoding, flags) over
-``repeats`` calls after 3 warm-up calls, B queries x S = 1 sample, ``torch.set_num_threads(threads)``.
+``repeats`` calls after 3 warm-up calls, B queries x S = 1 sample, ``torch.set_num_threads(threads)``
+(``latency_ms``; ``latency_ms_with_boxes``: every query with one box), with the median CPU time of
+the process per call beside it (``cpu_ms``) and the 1-minute load average before and after: on a
+machine shared with other work the wall time grows with the load, the CPU time much less.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import statistics
 import sys
@@ -119,18 +123,24 @@ def quality(samples: ProfileSamples, queries: list[ProfileQuery], spec: ProfileS
     }
 
 
-def latency_ms(sampler: ProfileSampler, queries: list[ProfileQuery], batch_sizes, repeats: int) -> dict:
+def latency_ms(sampler: ProfileSampler, queries: list[ProfileQuery], batch_sizes, repeats: int,
+               cpu: dict | None = None) -> dict:
+    """Median wall time per call (ms) per batch size; ``cpu`` (if given) gets the median CPU time of
+    this process per call, which a machine shared with other work does not inflate as much."""
     out = {}
     for b in batch_sizes:
         sub = (queries * (b // len(queries) + 1))[:b]
         for _ in range(3):
             sampler.sample(sub)
-        ts = []
+        ts, cs = [], []
         for _ in range(repeats):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             sampler.sample(sub)
             ts.append(time.perf_counter() - t0)
+            cs.append(time.process_time() - c0)
         out[str(b)] = round(statistics.median(ts) * 1000.0, 2)
+        if cpu is not None:
+            cpu[str(b)] = round(statistics.median(cs) * 1000.0, 2)
     return out
 
 
@@ -144,6 +154,7 @@ def run_benchmark(prior: ProfilePrior, config: ProfileSamplerConfig | None = Non
     eight = ProfileSampler(prior, replace(config, samples_per_query=8))
     result = {
         "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
+        "cpus": os.cpu_count(),
         "torch": torch.__version__,
         "threads": threads,
         "checkpoint": str(prior.path) if prior.path else None,
@@ -166,8 +177,13 @@ def run_benchmark(prior: ProfilePrior, config: ProfileSamplerConfig | None = Non
         "best_of_8_in_box_or_invalid_share": round(float(
             (guided8.box_violation | ~guided8.valid_raw)[np.arange(n_boxes), guided8.best].mean()), 4),
     }
-    result["latency_ms"] = latency_ms(one, queries, batch_sizes, repeats)
-    result["latency_ms_with_boxes"] = latency_ms(one, bq, (512,), repeats)
+    result["load_average_1min"] = round(os.getloadavg()[0], 2)
+    cpu, cpu_boxes = {}, {}
+    result["latency_ms"] = latency_ms(one, queries, batch_sizes, repeats, cpu)
+    result["latency_ms_with_boxes"] = latency_ms(one, bq, (512,), repeats, cpu_boxes)
+    result["cpu_ms"] = cpu
+    result["cpu_ms_with_boxes"] = cpu_boxes
+    result["load_average_1min_after"] = round(os.getloadavg()[0], 2)
     return result
 
 

@@ -110,11 +110,11 @@ class InvalidProfileQueryError(ValueError):
 
 @dataclass(frozen=True)
 class ProfileSamplerConfig:
-    num_steps: int = 4
-    scheduler: str = "ddim"            # "ddim" | "ddpm"
+    num_steps: int = 3
+    scheduler: str = "ddpm"            # "ddpm" | "ddim"
     samples_per_query: int = 1
     seed: int | None = 0               # None: nondeterministic
-    max_timestep: int | None = 89      # first timestep from noise (None: M - 1)
+    max_timestep: int | None = 79      # first timestep from noise (None: M - 1)
     min_timestep: int | None = 0       # last timestep (None: trailing spacing)
     ddim_eta: float = 0.0
     clamp_x0: bool = True              # clamp x0 estimates (and the result) to 0 <= c <= v_max

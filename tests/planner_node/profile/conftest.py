@@ -10,7 +10,7 @@ from planner_node.profile.model import ProfileDenoiser, ProfileDenoiserConfig
 from planner_node.profile.representation import ControlNormaliser, ProfileSpec
 
 
-@pytest.fixture
+@pytest.fixture(scope="session")
 def tiny_profile_prior() -> ProfilePrior:
     torch.manual_seed(0)
     spec = ProfileSpec()

@@ -12,7 +12,7 @@ from planner_node.profile.train import ProfileTrainConfig, main, train_profile_p
 
 
 def small(seed: int, steps: int) -> ProfileTrainConfig:
-    return ProfileTrainConfig(seed=seed, steps=steps, batch_size=128, n_samples=4000, width=64, depth=2,
+    return ProfileTrainConfig(seed=seed, steps=steps, batch_size=64, n_samples=1500, width=32, depth=1,
                               warmup_steps=20, num_train_timesteps=50)
 
 
