@@ -44,6 +44,10 @@ class PlannerConfig:
     window_margin_s: float = 0.6       # windows: free time between two windows on one zone
     window_headway_s: float = 1.2      # windows: a lane follower enters this long after its leader
     window_policy: str = "batch"       # windows: "batch" (platoons of a movement together) or "fcfs"
+    retry_samples: int = 4             # windows: samples per vehicle when its first one is not valid
+    keep_max_queries: int = 3          # windows: a verified trajectory is kept (shifted) this many queries
+    keep_tolerance_m: float = 0.05     # windows: ... while the vehicle is this close to it
+    profile_checkpoint: str = ""       # windows: "" = the shipped planner_node/models/profile_prior.pt
     use_cbs: bool = True
     cbs_budget_s: float = 0.25
     query_deadline_s: float = 0.35     # CBS stops early enough for the walk to end by then (0: off)

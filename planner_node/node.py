@@ -270,7 +270,12 @@ def _ms(value: float) -> str:
 
 
 def build_low_level(config: PlannerConfig):
+    """The waypoint sampler of ``coordination=phases``; None with windows, whose profile sampler the
+    ``Planner`` loads itself."""
     from planner_node.lowlevel import DiffusionLowLevelPlanner
+
+    if config.coordination == "windows":
+        return None
 
     return DiffusionLowLevelPlanner.create(
         checkpoint=config.checkpoint, use_prior=config.low_level == "diffusion", scheduler=config.sampler,

@@ -27,7 +27,15 @@ from planner_node import cbs as cbs_mod
 from planner_node import fallback as fb
 from planner_node import holds, kernels, walk_kernel
 from planner_node.config import PlannerConfig
-from planner_node.confirmation import Confirmation, Exclusion, MapIndex, VehicleTask, confirm, lane_leaders
+from planner_node.confirmation import (
+    Confirmation,
+    Exclusion,
+    MapIndex,
+    VehicleTask,
+    confirm,
+    lane_leaders,
+    project,
+)
 from planner_node.conflicts import Bodies, body_disks, detect_conflicts, trajectory_headings
 from planner_node.handover import SUMO_DECEL_MPS2
 from planner_node.lead import predict_at_start
@@ -35,6 +43,7 @@ from planner_node.lowlevel import LowLevelError, LowLevelPlanner, PlanningBatch,
 from planner_node.phases import PhaseScheduler, compatibility, maximal_phases
 from planner_node.refine import refine
 from planner_node.reservation import Reservations, ReservationView, ZoneTable
+from planner_node.windows import conditioning as cond
 from planner_node.windows.booking import Approach, SlotBook, SlotView
 
 REFERENCE_POINTS = 64          # reference path points passed to the low-level planner
@@ -45,6 +54,17 @@ TAIL_S_PER_VEHICLE = 1.0e-3    # ... and before the first (8-lane MaxD on the 2-
 EXPANSION_HISTORY = 8          # CBS: the first expansion of a query is expected to take the median
                                # of the last 8 expansions (earlier queries'; 0 before any)
 PUBLISHED_HISTORY = 6          # lead_steps: the published plans kept (a lead of up to 5 planning periods)
+
+
+def build_profile_sampler(config: PlannerConfig):
+    """The window-conditioned profile sampler of the shipped (or configured) checkpoint."""
+    from planner_node.profile.checkpoint import load_default_profile_prior, load_profile_prior
+    from planner_node.profile.sampler import ProfileSampler, ProfileSamplerConfig
+
+    prior = (load_profile_prior(config.profile_checkpoint) if config.profile_checkpoint
+             else load_default_profile_prior())
+    return ProfileSampler(prior, ProfileSamplerConfig(num_steps=config.denoise_steps, seed=config.seed,
+                                                      threads=config.torch_threads))
 
 
 class PlannerError(RuntimeError):
@@ -82,6 +102,10 @@ class QueryReport:
     window_rebooked: int = 0        # windows: bookings (re)made by this query
     window_kept: int = 0            # windows: bookings kept as they were
     window_stopping: int = 0        # windows: booked profiles that stop at the line
+    kept_trajectories: int = 0      # windows: verified trajectories kept from the last query (shifted)
+    sampled_trajectories: int = 0   # windows: vehicles whose trajectory was (re)sampled by this query
+    raw_valid_samples: int = 0      # windows: of the sampled, raw samples within the kinematic bounds
+    window_misses: int = 0          # windows: trajectories entering or leaving a zone outside its window
     stage_ms: tuple[tuple[str, float], ...] = field(default_factory=tuple)
     cbs_budget_ms: float = math.inf  # what the CBS search was given (inf: no wall-clock budget, or no CBS)
     deadline_cut: bool = False       # query_deadline_s shortened it (PlannerConfig)
@@ -233,11 +257,19 @@ def cbs_time_left_s(cbs_budget_s: float, query_deadline_s: float, elapsed_s: flo
 class Planner:
     """Stateful planning across queries; ``plan(snapshot)`` is one query."""
 
-    def __init__(self, config: PlannerConfig, low_level: LowLevelPlanner,
+    def __init__(self, config: PlannerConfig, low_level: LowLevelPlanner | None = None,
                  clock: Callable[[], float] = time.perf_counter,
-                 cpu_clock: Callable[[], float] = time.thread_time) -> None:
+                 cpu_clock: Callable[[], float] = time.thread_time, profile_sampler=None) -> None:
         self.config = config
         self.low_level = low_level
+        # windows: the window-conditioned profile sampler (planner_node.profile), loaded with the map
+        self.profile_sampler = profile_sampler
+        self._retry_sampler = None
+        if config.coordination == "windows" and profile_sampler is None:
+            self.profile_sampler = build_profile_sampler(config)
+        # id -> (start time, (T, 2) points, age in queries, (T,) progress along its path)
+        self._kept: dict[str, tuple[float, np.ndarray, int, np.ndarray]] = {}
+        self._drawn: dict[int, list[tuple[np.ndarray, np.ndarray]]] = {}
         self.clock = clock
         self.cpu_clock = cpu_clock      # the query runs in the calling thread (torch with one thread too)
         self._cpu_start = 0.0           # cpu_clock() when the current query started
@@ -312,6 +344,7 @@ class Planner:
             exit_u = np.array([m.exit_u_m for m in table.movements])
             self._slots = SlotBook(table.zone_in, table.zone_out, table.stop_u_m, table.clear_u_m,
                                    table.cruise_mps, exit_u, self.config.window_settings())
+            self._kept = {}
         elif self.config.reservation:
             table = ZoneTable(self.index, self.config.reservation_settings())
             scheduler = None
@@ -608,33 +641,73 @@ class Planner:
         leader = lane_leaders(tasks)
         approaches = self._approaches(tasks, leader)
         view = self._slots.update(snapshot.time_s, approaches)
+        self._slots_now = snapshot.time_s
         stages.append(("windows", (self.clock() - t0) * 1e3))
         t0 = self.clock()
-        tt = np.arange(n_pts) * dt
-        s_m = np.stack([prof.u_at(tt) - prof.u_at(0.0) for prof in view.profiles])
-        s_m = np.maximum.accumulate(np.maximum(s_m, 0.0), axis=1)
-        cand = fb.points_along_each([task.path_xy_m for task in tasks], s_m)
-        ok = self._valid(cand, tasks, self.index)
+        table = self._table
+        conds = [self._conditioning(a, view, b) for b, a in enumerate(approaches)]
+        self._drawn = {}        # row -> [(xy, s)] of every trajectory this query drew for it
+        cand, keep = self._kept_trajectories(tasks, view, snapshot.time_s)
+        fresh = np.nonzero(~keep)[0]
+        paths = [task.path_xy_m for task in tasks]
+        if fresh.size:
+            cand[fresh] = self._sample_profiles(fresh, tasks, conds, [()] * len(fresh))
+        resampled = set(int(b) for b in fresh)
+        # a kept trajectory whose extension misses its window, or a sample outside the bounds or its
+        # window, is drawn again with several samples per vehicle (the best valid one is taken)
+        in_window = self._in_windows(self._occupancy(self._progress(cand), approaches, view), approaches)
+        bad = np.nonzero(~(self._raw_ok(self._progress(cand), tasks) & in_window))[0]
+        if bad.size and cfg.retry_samples > 1:
+            cand[bad] = self._sample_profiles(bad, tasks, conds, [()] * len(bad), retry=True)
+            resampled.update(int(b) for b in bad)
         stages.append(("sample", (self.clock() - t0) * 1e3))
-        t0 = self.clock()
         heading0 = np.array([task.state.heading_rad for task in tasks])
         length = np.array([task.state.length_m for task in tasks])
         width = np.array([task.state.width_m for task in tasks])
+        key = view.order_key_s.copy()
+        for _ in range(2):      # lane order: a follower never before its leader
+            for b in np.argsort([task.along_m for task in tasks], kind="stable"):
+                lead = leader[b]
+                if lead >= 0 and key[b] <= key[lead]:
+                    key[b] = key[lead] + 1e-3
+        t0 = self.clock()
+        found = expanded = 0
+        calls = 1 if fresh.size else 0
+        footprint = self._footprint
+        if cfg.use_cbs:
+            def detect(xy: np.ndarray):
+                heads = trajectory_headings(xy, heading0, length)
+                return detect_conflicts(body_disks(xy, heads, length, width, footprint.disks_per_vehicle),
+                                        footprint)
+
+            def centers(xy: np.ndarray) -> np.ndarray:
+                h = trajectory_headings(xy, heading0, length)
+                return xy - np.stack([np.cos(h), np.sin(h)], axis=-1) * (length / 2)[:, None, None]
+
+            def sample(sel: np.ndarray, disks: list[np.ndarray], warm_rows: np.ndarray,
+                       it: int) -> np.ndarray:
+                sel = np.asarray(sel, dtype=int)
+                resampled.update(int(b) for b in sel)
+                boxes = [cond.boxes_from_disks(paths[b], d, dt) for b, d in zip(sel, disks, strict=True)]
+                return self._sample_profiles(sel, tasks, conds, boxes, retry=True)
+
+            half_diag = np.hypot(length / 2, width / 2)
+            rho = half_diag[None, :] + footprint.gap_m + width[:, None] / 2
+            result = cbs_mod.search(cand, key, sample, detect, centers, rho, cfg.cbs(), clock=self.clock)
+            cand, best_conflicts = result.best.xy, result.best.conflicts
+            found, expanded, calls = result.root_conflicts, result.expansions, calls + result.low_level_calls
+        else:
+            best_conflicts = None
+        stages.append(("cbs", (self.clock() - t0) * 1e3))
+        t0 = self.clock()
+        cand_s = self._progress(cand)
+        raw_ok = self._raw_ok(cand_s, tasks)
+        in_window = self._in_windows(self._occupancy(cand_s, approaches, view), approaches)
+        ok = raw_ok & in_window & self._valid(cand, tasks, self.index)
         hold = np.full(n, np.inf)
-        table = self._table
         for b, a in enumerate(approaches):
             if view.booked[b] and view.first_in_s[b] > cfg.horizon_s:
                 hold[b] = max(table.stop_u_m[a.movement] - a.u_m, -fb.HOLD_TOLERANCE_M)
-        key = view.order_key_s.copy()
-        for b in np.argsort([task.along_m for task in tasks], kind="stable"):
-            lead = leader[b]
-            if lead >= 0 and key[b] <= key[lead]:
-                key[b] = key[lead] + 1e-3
-        # followers whose leader comes later in the along order: one more pass keeps the lane monotone
-        for b in np.argsort([task.along_m for task in tasks], kind="stable"):
-            lead = leader[b]
-            if lead >= 0 and key[b] <= key[lead]:
-                key[b] = key[lead] + 1e-3
         order = np.lexsort((np.arange(n), key))
         res = fb.resolve(cand, ok, [task.path_xy_m for task in tasks],
                          np.array([task.state.speed_mps for task in tasks]),
@@ -645,13 +718,176 @@ class Planner:
                          slow_obstacle_mps=math.inf if cfg.protect_uncommitted else cfg.slow_obstacle_mps,
                          box_free_speed_mps=cfg.box_free_speed_mps, hold_m=hold, assist=None,
                          leader=leader if cfg.leader_stop_check else None,
-                         replan_steps=cfg.plan_every_steps)
+                         replan_steps=cfg.plan_every_steps, candidate_conflicts=best_conflicts)
         verified = fb.verify(res.xy, heading0, length, width, self._footprint, obstacles=obstacles)
         stages.append(("fallback_verify", (self.clock() - t0) * 1e3))
-        outcome = self._outcome(snapshot, plan_id, tasks, res.xy, res.source, excluded, 0, 0, 0, 0, False,
-                                verified, res.unresolved, stages, t_start, handover=confirmed,
-                                slots=view, hold=hold, **lead_counts)
+        is_sample = np.asarray(res.source) == fb.SOURCE_SAMPLE
+        is_sample &= (np.abs(res.xy - cand) < 1e-9).all(axis=(1, 2))   # a sample is taken as it is
+        res_s = np.where(is_sample[:, None], cand_s, cond.progress_of(res.xy)) if n else cand_s
+        for a, occ in zip(approaches, self._occupancy(res_s, approaches, view), strict=True):
+            if occ:
+                self._slots.commit_occupancy(a.vehicle_id, occ)
+        sampled = np.zeros(n, dtype=bool)
+        sampled[list(resampled)] = True
+        ages = {vid: kept[2] for vid, kept in self._kept.items()}
+        self._kept = {task.state.id: (snapshot.time_s, res.xy[b].copy(),
+                                      0 if sampled[b] else ages.get(task.state.id, 0) + 1, res_s[b].copy())
+                      for b, task in enumerate(tasks) if is_sample[b]}
+        outcome = self._outcome(snapshot, plan_id, tasks, res.xy, res.source, excluded, found,
+                                max(0, found - verified), expanded, calls, False, verified, res.unresolved,
+                                stages, t_start, handover=confirmed, slots=view, hold=hold,
+                                windows_counts={"kept_trajectories": int(np.count_nonzero(~sampled)),
+                                                "sampled_trajectories": int(np.count_nonzero(sampled)),
+                                                "raw_valid_samples": int(np.count_nonzero(raw_ok & sampled)),
+                                                "window_misses": int(np.count_nonzero(~in_window))},
+                                **lead_counts)
         return outcome
+
+    # --- windows: conditioning, samples, kept trajectories ----------------------------------------
+    def _conditioning(self, a: Approach, view: SlotView, b: int) -> cond.Conditioning:
+        table, cfg = self._table, self.config
+        k = a.movement
+        curve, v_curve = None, a.v_limit_mps
+        if k >= 0 and table.cruise_mps[k] < a.v_limit_mps - 0.1:
+            curve, v_curve = (0.0, float(table.movements[k].exit_u_m)), float(table.cruise_mps[k])
+        arrival = float(view.order_key_s[b]) if view.booked[b] else math.inf
+        return cond.conditioning(view.profiles[b], arrival, cfg.horizon_s, a.u_m, curve, v_curve)
+
+    def _sample_profiles(self, rows: np.ndarray, tasks: list[VehicleTask], conds: list[cond.Conditioning],
+                         boxes: list[tuple], retry: bool = False) -> np.ndarray:
+        """(m, T, 2): one window-conditioned diffusion sample per row, placed on its path (with
+        ``retry``, the best of ``retry_samples`` samples)."""
+        from planner_node.profile.sampler import ProfileQuery, ProfileSampler
+
+        queries = []
+        for b, bx in zip(rows, boxes, strict=True):
+            task, c = tasks[int(b)], conds[int(b)]
+            a0 = self._accel_now(task)
+            queries.append(ProfileQuery(max(task.state.speed_mps, 0.0), a0, (c.t_w_s, c.s_w_m, c.v_w_mps),
+                                        task.speed_limit_mps, c.curve, bx))
+        sampler = self.profile_sampler
+        if retry:
+            if self._retry_sampler is None:
+                self._retry_sampler = ProfileSampler(sampler.prior, dataclasses.replace(
+                    sampler.config, samples_per_query=self.config.retry_samples))
+            sampler = self._retry_sampler
+        out = sampler.sample(queries)
+        s = np.maximum.accumulate(np.maximum(out.best_s_m, 0.0), axis=1)
+        xy = fb.points_along_each([tasks[int(b)].path_xy_m for b in rows], s)
+        for r, b in enumerate(rows):
+            self._drawn.setdefault(int(b), []).append((xy[r], s[r]))
+        return xy
+
+    def _progress(self, xy: np.ndarray) -> np.ndarray:
+        """(n, T) progress along the path of each row's trajectory: the drawn (or kept) profile it
+        was placed from, so that its kinematics are the sample's own, not the chords between the
+        placed points."""
+        s = cond.progress_of(xy)
+        for b, drawn in self._drawn.items():
+            for pts, prog in drawn:
+                if np.array_equal(pts, xy[b]):
+                    s[b] = prog
+                    break
+        return s
+
+    def _accel_now(self, task: VehicleTask) -> float:
+        """The acceleration the vehicle's last trajectory had at this time (0 without one), so that a
+        new sample starts where the executed motion is (no jump in acceleration)."""
+        kept = self._kept.get(task.state.id)
+        if kept is None:
+            return 0.0
+        start, _, _, s = kept
+        v = np.diff(s) / self.config.time_step_s
+        k = max(1, min(len(v) - 1, round((self._slots_now - start) / self.config.time_step_s)))
+        return float(np.clip((v[k] - v[k - 1]) / self.config.time_step_s, -4.5, 2.5))
+
+    def _kept_trajectories(self, tasks: list[VehicleTask], view: SlotView,
+                           now_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Incremental re-planning: (n, T, 2) trajectories and (n,) bool kept. A vehicle whose
+        booking did not change keeps its last verified diffusion trajectory, shifted by the time
+        since and extended at its end at its last speed, while it is on it and for at most
+        ``keep_max_queries`` queries in a row (the extension stays a short tail); the rest are
+        sampled anew."""
+        cfg = self.config
+        n, n_pts, dt = len(tasks), cfg.horizon_points, cfg.time_step_s
+        out = np.zeros((n, n_pts, 2))
+        keep = np.zeros(n, dtype=bool)
+        for b, task in enumerate(tasks):
+            prev = self._kept.get(task.state.id)
+            if prev is None or view.changed[b] or prev[2] >= cfg.keep_max_queries:
+                continue
+            start, xy, _, s_prev = prev
+            k = round((now_s - start) / dt)
+            if not 0 < k < n_pts - 2:
+                continue
+            if np.hypot(xy[k, 0] - task.state.x_m, xy[k, 1] - task.state.y_m) > cfg.keep_tolerance_m:
+                continue
+            part = xy[k:]
+            s = s_prev[k:] - s_prev[k]
+            v_end = (s[-1] - s[-2]) / dt
+            a_end = (s[-1] - 2 * s[-2] + s[-3]) / (dt * dt)
+            # the tail goes on at the trajectory's last acceleration (no jump in acceleration),
+            # within 0 and the speed limit
+            v_ext = np.clip(v_end + a_end * dt * np.arange(1, k + 1), 0.0, task.speed_limit_mps)
+            end_m = project(task.path_xy_m, part[-1])[0]      # where the kept part ends on the path
+            tail = fb.points_along(task.path_xy_m, end_m + np.cumsum(v_ext) * dt)
+            out[b] = np.concatenate([part, tail])[:n_pts]
+            self._drawn.setdefault(b, []).append((out[b], np.concatenate([s, s[-1] + np.cumsum(v_ext) * dt])))
+            keep[b] = True
+        return out, keep
+
+    def _raw_ok(self, s: np.ndarray, tasks: list[VehicleTask]) -> np.ndarray:
+        """(n,) bool: each trajectory's progress ``s`` (n, T) is within the kinematic bounds of a raw
+        sample (``planner_node.profile.representation.SAMPLE_BOUNDS``), from its start speed on."""
+        from planner_node.profile.representation import SAMPLE_BOUNDS
+
+        dt = self.config.time_step_s
+        v0 = np.array([max(task.state.speed_mps, 0.0) for task in tasks])
+        v = np.concatenate([v0[:, None], np.diff(s, axis=1) / dt], axis=1)
+        a = np.diff(v, axis=1) / dt
+        j = np.diff(a[:, 1:], axis=1) / dt
+        v_lim = np.array([task.speed_limit_mps for task in tasks])
+        b = SAMPLE_BOUNDS
+        return (np.isfinite(s).all(axis=1) & (v >= -1e-6).all(axis=1)
+                & (v <= v_lim[:, None] + b.v_tol_mps).all(axis=1)
+                & (a[:, 1:] >= b.a_min_mps2).all(axis=1) & (a[:, 1:] <= b.a_max_mps2).all(axis=1)
+                & (np.abs(j) <= b.jerk_max_mps3).all(axis=1))
+
+    def _occupancy(self, s: np.ndarray, approaches: list[Approach],
+                   view: SlotView) -> list[dict[int, tuple[float, float]] | None]:
+        """Each booked vehicle's zone occupancy along its trajectory (other movement -> absolute
+        (t_in, t_out)); zones it has left are not in it, nor zones it does not reach in the horizon;
+        a zone it is still inside at the horizon's end lasts at least until then."""
+        table, cfg = self._table, self.config
+        now, horizon = self._slots_now, cfg.horizon_s
+        out: list[dict[int, tuple[float, float]] | None] = []
+        for b, a in enumerate(approaches):
+            booking = self._slots.bookings.get(a.vehicle_id) if view.booked[b] else None
+            if booking is None or not booking.windows:
+                out.append(None)
+                continue
+            js = np.fromiter(booking.windows, dtype=int)
+            zin = table.zone_in[a.movement, js] - a.u_m
+            zout = table.zone_out[a.movement, js] - a.u_m
+            t = cond.first_time_at(s[b:b + 1].repeat(2, axis=0), np.stack([zin, zout]), cfg.time_step_s)
+            occ = {}
+            for z, j in enumerate(js):
+                if zout[z] <= 0 or not np.isfinite(t[0, z]):
+                    continue
+                t_in = booking.windows[int(j)][0] if zin[z] <= 0 else now + t[0, z]
+                t_out = (now + t[1, z] if np.isfinite(t[1, z])
+                         else max(booking.windows[int(j)][1], now + horizon))
+                occ[int(j)] = (float(t_in), float(t_out))
+            out.append(occ)
+        return out
+
+    def _in_windows(self, occupancy: list[dict[int, tuple[float, float]] | None],
+                    approaches: list[Approach]) -> np.ndarray:
+        """(n,) bool: no trajectory occupies a zone inside another vehicle's window there (with half
+        the booking margin: the walk checks the exact footprints)."""
+        margin = self.config.window_margin_s / 2
+        return np.array([occ is None or self._slots.occupancy_clear(a.vehicle_id, occ, margin)
+                         for occ, a in zip(occupancy, approaches, strict=True)], dtype=bool)
 
     def _expansion_estimate_s(self) -> float:
         """What the first CBS expansion of a query is expected to take: the median of the last
@@ -706,7 +942,8 @@ class Planner:
                  cbs_budget_s: float = math.inf, deadline_cut: bool = False,
                  handover: Confirmation | None = None, lead_on_plan: int = 0,
                  lead_straight: int = 0, slots: SlotView | None = None,
-                 hold: np.ndarray | None = None) -> QueryOutcome:
+                 hold: np.ndarray | None = None,
+                 windows_counts: dict[str, int] | None = None) -> QueryOutcome:
         cfg = self.config
         trajs = []
         prev: dict[str, tuple[float, np.ndarray]] = {}
@@ -769,6 +1006,7 @@ class Planner:
             release_holds=0 if handover is None else len(handover.held),
             close_releases=0 if handover is None else len(handover.close_releases),
             lead_on_plan=lead_on_plan, lead_straight=lead_straight, cpu_ms=cpu_ms,
+            **(windows_counts or {}),
         )
         plan = t.Plan(plan_id=plan_id, step=snapshot.step, time_s=snapshot.time_s, trajectories=tuple(trajs))
         return QueryOutcome(plan=plan, report=report)

@@ -61,8 +61,8 @@ class WindowSettings:
     headway_s: float = 1.2         # lane followers: entry at least this long after the vehicle ahead
     follow_gap_m: float = 2.5      # lane followers: bumper gap the profiles keep (besides the headway)
     arrive_tolerance_s: float = 0.3  # a vehicle keeps its booking while it can arrive this close to it
-    on_profile_m: float = 0.3       # a vehicle this close to its booked profile (and ...
-    on_profile_mps: float = 0.3     # ... this close in speed) keeps the profile as it is
+    on_profile_m: float = 1.0       # a vehicle this close to its booked profile (and ...
+    on_profile_mps: float = 0.5     # ... this close in speed) keeps the profile as it is
     max_book_ahead_s: float = 300.0  # no window further than this ahead (then it stops and waits)
     policy: str = "batch"
     batch_window_s: float = 4.0
@@ -124,6 +124,7 @@ class SlotView:
     first_in_s: np.ndarray     # (n,) seconds from now to the first window's start (inf: no zone ahead)
     booked: np.ndarray         # (n,) bool
     stopping: np.ndarray       # (n,) bool: the booked profile stops at the line
+    changed: np.ndarray        # (n,) bool: booked (again) by this query
     rebooked_now: int          # bookings (re)made by this query
     kept_now: int              # bookings kept as they were
     evicted_now: int           # uncommitted bookings evicted by a committed vehicle
@@ -144,6 +145,8 @@ class SlotBook:
         self._first_u = np.array([self.zone_in[k][self._others[k]].min() if len(self._others[k]) else np.inf
                                   for k in range(n)])
         self.bookings: dict[str, Booking] = {}
+        self._fresh: set[str] = set()         # ids booked (again) by the current query
+        self._index: dict[int, list[Booking]] | None = None   # bookings by movement (occupancy checks)
         self.rebooked_total = 0
         self.stopping_total = 0
         self.evicted_total = 0
@@ -181,16 +184,16 @@ class SlotBook:
             if t_slow < tau_s:
                 return cruise(MIN_CRUISE_MPS)
             lo, hi = MIN_CRUISE_MPS, a.v_limit_mps
-            while hi - lo > 0.02:
+            while hi - lo > 0.01:
                 mid = 0.5 * (lo + hi)
                 if arrival(mid) > tau_s:
                     lo = mid
                 else:
                     hi = mid
-            return cruise(hi)
+            return cruise(lo)       # the slower end: never before tau_s
         u_stop = self.stop_u_m[k]
         base = stop_profile(a.u_m, a.v_mps, u_stop, 0.0, exit_u, v_x, a.v_limit_mps, lim)
-        t_stop = float(base.t_at(u_stop - 1e-3))
+        t_stop = float(base.t_s[np.nonzero(base.v_mps <= 1e-9)[0][-1]]) if (base.v_mps <= 1e-9).any() else 0.0
         t_go = max(t_stop, tau_s - (float(base.t_at(go)) - t_stop))
         return stop_profile(a.u_m, a.v_mps, u_stop, t_go, exit_u, v_x, a.v_limit_mps, lim)
 
@@ -203,33 +206,57 @@ class SlotBook:
         return {int(j): (float(a), float(b)) for j, a, b in zip(js, t_in, t_out, strict=True)}
 
     # --- conflicts ------------------------------------------------------------------------
-    def _needed_shift(self, k: int, windows: dict[int, tuple[float, float]], skip: set[str]) -> float:
-        """How much later the first of ``windows`` that overlaps a booked window must start (0: none)."""
-        m = self.settings.margin_s
-        shift = 0.0
-        for other in self.bookings.values():
-            if other.vehicle_id in skip:
-                continue
-            w = other.windows.get(k)
-            if w is None:
-                continue
-            mine = windows.get(other.movement)
-            if mine is None:
-                continue
-            if mine[0] < w[1] + m and w[0] < mine[1] + m:
-                shift = max(shift, w[1] + m - mine[0])
-        return shift
+    def _earliest(self, a: Approach, tau_s: float, now_s: float, lead: Profile | None,
+                  lead_t0: float) -> Profile:
+        """The earliest profile from ``tau_s`` on whose windows are all free.
+
+        With the windows of a profile written as offsets from its arrival T at the first zone,
+        every booked window on a shared zone forbids an open interval of T; one sweep over them,
+        sorted, gives the earliest free T. The offsets change a little with T (a later arrival is
+        a slower one), so the profile of that T is checked again, a few rounds at most."""
+        k, s = a.movement, self.settings
+        m = s.margin_s
+        by_mov = self._by_movement()
+        go = self._first_u[k]
+        prof = self._profile_arriving(a, tau_s)
+        for _ in range(16):
+            base = now_s + float(prof.t_at(go))
+            forbidden = []
+            for j, (t_in, t_out) in self._windows(k, prof, now_s).items():
+                a_z, b_z = t_in - base, t_out - base
+                for other in by_mov.get(j, ()):
+                    w = other.windows.get(k)
+                    if w is None or other.vehicle_id == a.vehicle_id:
+                        continue
+                    hi = w[1] + m - a_z
+                    if hi > base:
+                        forbidden.append((w[0] - m - b_z, hi))
+            t_free = base
+            for lo, hi in sorted(forbidden):
+                if lo < t_free < hi:
+                    t_free = hi
+            behind = self._behind_leader_s(a, prof, now_s, lead, lead_t0)
+            if t_free <= base + 1e-6 and behind <= 0:
+                return prof
+            # ask for the arrival that much later than the one asked for this round (the family
+            # may arrive a little before what it is asked for)
+            tau_s += max(t_free, base + behind) - base + 1e-3
+            if tau_s > s.max_book_ahead_s:
+                return prof
+            prof = self._profile_arriving(a, tau_s)
+        return prof
 
     def _overlaps(self, b: Booking, skip: set[str]) -> list[Booking]:
         m = self.settings.margin_s
         out = []
-        for other in self.bookings.values():
-            if other.vehicle_id in skip or other.vehicle_id == b.vehicle_id:
-                continue
-            w = other.windows.get(b.movement)
-            mine = b.windows.get(other.movement)
-            if w is not None and mine is not None and mine[0] < w[1] + m and w[0] < mine[1] + m:
-                out.append(other)
+        by_mov = self._by_movement()
+        for j, mine in b.windows.items():
+            for other in by_mov.get(j, ()):
+                if other.vehicle_id in skip or other.vehicle_id == b.vehicle_id:
+                    continue
+                w = other.windows.get(b.movement)
+                if w is not None and mine[0] < w[1] + m and w[0] < mine[1] + m:
+                    out.append(other)
         return out
 
     def _behind_leader_s(self, a: Approach, prof: Profile, t0: float, lead: Profile | None,
@@ -256,6 +283,8 @@ class SlotBook:
         if not math.isfinite(now_s):
             raise ValueError(f"SlotBook.update needs a finite time, got {now_s!r}")
         s = self.settings
+        self._fresh: set[str] = set()
+        self._index = None
         present = {a.vehicle_id: i for i, a in enumerate(approaches)}
         # forget bookings of vehicles gone or wholly past their movement's zones
         for vid in list(self.bookings):
@@ -289,6 +318,7 @@ class SlotBook:
                 continue
             b.t0_s, b.profile, b.windows = now_s, prof, self._windows(k, prof, now_s)
         # a vehicle whose updated windows overlap another's is booked again (the later of the two)
+        self._index = None
         for i, a in enumerate(approaches):
             b = self.bookings.get(a.vehicle_id)
             if b is None or i in needs:
@@ -313,18 +343,49 @@ class SlotBook:
                     stack.append(f)
         for i in needs:
             self.bookings.pop(approaches[i].vehicle_id, None)
+        self._index = None
         kept = sum(1 for a in approaches if a.vehicle_id in self.bookings)
         evicted = self._book(now_s, approaches, needs)
         rebooked = len(needs) + evicted
         self.rebooked_total += rebooked
         self.evicted_total += evicted
+        self._index = None
         return self._view(now_s, approaches, rebooked, kept - evicted, evicted)
 
-    def _free_profiles(self, now_s: float, approaches: list[Approach]) -> list[Profile]:
-        return [self._free(a) for a in approaches]
+    # --- what the vehicles really drive ---------------------------------------------------
+    def occupancy_clear(self, vehicle_id: str, occupancy: dict[int, tuple[float, float]],
+                        margin_s: float) -> bool:
+        """Whether a trajectory's zone occupancy (other movement -> absolute (t_in, t_out)) keeps
+        ``margin_s`` from every other booked vehicle's window on the same zones."""
+        b = self.bookings.get(vehicle_id)
+        if b is None:
+            return True
+        by_mov = self._by_movement()
+        for j, (t_in, t_out) in occupancy.items():
+            for other in by_mov.get(j, ()):
+                w = other.windows.get(b.movement)
+                if other.vehicle_id != vehicle_id and w is not None and t_in < w[1] + margin_s \
+                        and w[0] < t_out + margin_s:
+                    return False
+        return True
+
+    def commit_occupancy(self, vehicle_id: str, occupancy: dict[int, tuple[float, float]]) -> None:
+        """The vehicle drives this occupancy: its windows become it (others book around what is
+        executed, not around the profile it was booked with)."""
+        b = self.bookings.get(vehicle_id)
+        if b is not None:
+            b.windows.update(occupancy)
+            self._index = None
+
+    def _by_movement(self) -> dict[int, list[Booking]]:
+        if self._index is None:
+            idx: dict[int, list[Booking]] = {}
+            for b in self.bookings.values():
+                idx.setdefault(b.movement, []).append(b)
+            self._index = idx
+        return self._index
 
     def _book(self, now_s: float, approaches: list[Approach], needs: set[int]) -> int:
-        s = self.settings
         free = {i: self._free(approaches[i]) for i in needs}
         free_arr = {i: float(free[i].t_at(self._first_u[approaches[i].movement])) + now_s for i in needs}
         committed = {i: self._committed(approaches[i]) for i in needs}
@@ -345,24 +406,16 @@ class SlotBook:
                 elif a.leader not in pending:
                     lead_prof = self._free(approaches[a.leader])
             tau = free_arr[i] - now_s
-            prof = free[i]
-            for _ in range(200):
+            if committed[i]:
                 prof = self._profile_arriving(a, tau)
-                if committed[i]:
-                    break
-                wins = self._windows(k, prof, now_s)
-                shift = max(self._needed_shift(k, wins, set()),
-                            self._behind_leader_s(a, prof, now_s, lead_prof, lead_t0))
-                if shift <= 0:
-                    break
-                arrive = float(prof.t_at(self._first_u[k]))
-                tau = max(tau, arrive) + max(shift, 0.05)
-                if tau > s.max_book_ahead_s:
-                    break
+            else:
+                prof = self._earliest(a, tau, now_s, lead_prof, lead_t0)
             wins = self._windows(k, prof, now_s)
             booking = Booking(a.vehicle_id, k, now_s, prof, float(prof.t_at(self._first_u[k])) + now_s, wins,
                               free_arr[i], committed[i])
             self.bookings[a.vehicle_id] = booking
+            self._index = None
+            self._fresh.add(a.vehicle_id)
             done.add(i)
             if prof.stops:
                 self.stopping_total += 1
@@ -372,6 +425,7 @@ class SlotBook:
                         continue
                     j = present.get(other.vehicle_id)
                     del self.bookings[other.vehicle_id]
+                    self._index = None
                     evicted += 1
                     if j is not None:
                         pending.add(j)
@@ -415,6 +469,7 @@ class SlotBook:
         first_in = np.full(n, np.inf)
         booked = np.zeros(n, dtype=bool)
         stopping = np.zeros(n, dtype=bool)
+        changed = np.array([a.vehicle_id in self._fresh for a in approaches], dtype=bool)
         for i, a in enumerate(approaches):
             b = self.bookings.get(a.vehicle_id)
             if b is None:
@@ -432,7 +487,7 @@ class SlotBook:
             key[i] = b.arrival_s - now_s
             if b.windows:
                 first_in[i] = min(w[0] for w in b.windows.values()) - now_s
-        return SlotView(tuple(profiles), key, first_in, booked, stopping, rebooked, kept, evicted)
+        return SlotView(tuple(profiles), key, first_in, booked, stopping, changed, rebooked, kept, evicted)
 
 
 def _shifted(prof: Profile, dt_s: float) -> Profile:
