@@ -41,7 +41,7 @@ class PlannerConfig:
     # planner_node/windows) or "phases" (stop-line admissions batched by phases: reservation.py,
     # phases.py; the dsip-phases variant)
     coordination: str = "windows"
-    window_margin_s: float = 0.6       # windows: free time between two windows on one zone
+    window_margin_s: float = 0.15      # windows: free time between two windows on one zone
     window_headway_s: float = 1.2      # windows: a lane follower enters this long after its leader
     window_policy: str = "batch"       # windows: "batch" (platoons of a movement together) or "fcfs"
     retry_samples: int = 4             # windows: samples per vehicle when its first one is not valid

@@ -57,7 +57,7 @@ POLICIES = ("batch", "fcfs")
 
 @dataclass(frozen=True)
 class WindowSettings:
-    margin_s: float = 0.6          # free time between two windows on one zone
+    margin_s: float = 0.15         # free time between two windows on one zone
     headway_s: float = 1.2         # lane followers: entry at least this long after the vehicle ahead
     follow_gap_m: float = 2.5      # lane followers: bumper gap the profiles keep (besides the headway)
     arrive_tolerance_s: float = 0.3  # a vehicle keeps its booking while it can arrive this close to it
@@ -65,18 +65,23 @@ class WindowSettings:
     on_profile_mps: float = 0.5     # ... this close in speed) keeps the profile as it is
     max_book_ahead_s: float = 300.0  # no window further than this ahead (then it stops and waits)
     policy: str = "batch"
-    batch_window_s: float = 4.0
-    max_delay_s: float = 30.0
+    batch_window_s: float = 4.0     # batch: a platoon crosses while its bookings are this close
+    batch_gain_s: float = 1.0       # batch: going first must gain at least this much
+    max_delay_s: float = 30.0       # batch: a vehicle delayed this much is not moved back any more ...
+    max_evictions: int = 2          # ... nor one moved back this often (a bounded wait)
     limits: Limits = field(default_factory=Limits)
 
     def __post_init__(self) -> None:
         for name in ("margin_s", "headway_s", "follow_gap_m", "arrive_tolerance_s", "batch_window_s",
-                     "max_delay_s", "on_profile_m", "on_profile_mps"):
+                     "max_delay_s", "on_profile_m", "on_profile_mps", "batch_gain_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"WindowSettings.{name} must be >= 0 and finite, got {v}")
         if not (math.isfinite(self.max_book_ahead_s) and self.max_book_ahead_s > 0):
             raise ValueError(f"WindowSettings.max_book_ahead_s must be > 0, got {self.max_book_ahead_s}")
+        if not (isinstance(self.max_evictions, int) and self.max_evictions >= 0):
+            raise ValueError(f"WindowSettings.max_evictions must be an integer >= 0, "
+                             f"got {self.max_evictions!r}")
         if self.policy not in POLICIES:
             raise ValueError(f"WindowSettings.policy must be one of {', '.join(POLICIES)}, "
                              f"got {self.policy!r}")
@@ -147,6 +152,7 @@ class SlotBook:
         self.bookings: dict[str, Booking] = {}
         self._fresh: set[str] = set()         # ids booked (again) by the current query
         self._index: dict[int, list[Booking]] | None = None   # bookings by movement (occupancy checks)
+        self._evictions: dict[str, int] = {}    # how often each vehicle was moved back
         self.rebooked_total = 0
         self.stopping_total = 0
         self.evicted_total = 0
@@ -207,7 +213,7 @@ class SlotBook:
 
     # --- conflicts ------------------------------------------------------------------------
     def _earliest(self, a: Approach, tau_s: float, now_s: float, lead: Profile | None,
-                  lead_t0: float) -> Profile:
+                  lead_t0: float, skip: set[str] = frozenset()) -> Profile:
         """The earliest profile from ``tau_s`` on whose windows are all free.
 
         With the windows of a profile written as offsets from its arrival T at the first zone,
@@ -226,7 +232,7 @@ class SlotBook:
                 a_z, b_z = t_in - base, t_out - base
                 for other in by_mov.get(j, ()):
                     w = other.windows.get(k)
-                    if w is None or other.vehicle_id == a.vehicle_id:
+                    if w is None or other.vehicle_id == a.vehicle_id or other.vehicle_id in skip:
                         continue
                     hi = w[1] + m - a_z
                     if hi > base:
@@ -291,6 +297,7 @@ class SlotBook:
             i = present.get(vid)
             if i is None:
                 del self.bookings[vid]
+                self._evictions.pop(vid, None)
                 continue
             a = approaches[i]
             if a.movement != self.bookings[vid].movement or a.u_m > self.clear_u_m[a.movement]:
@@ -386,13 +393,43 @@ class SlotBook:
         return self._index
 
     def _book(self, now_s: float, approaches: list[Approach], needs: set[int]) -> int:
-        free = {i: self._free(approaches[i]) for i in needs}
-        free_arr = {i: float(free[i].t_at(self._first_u[approaches[i].movement])) + now_s for i in needs}
-        committed = {i: self._committed(approaches[i]) for i in needs}
-        pending = set(needs)
+        free_arr: dict[int, float] = {}
+        committed: dict[int, bool] = {}
+        pending: set[int] = set()
+        present = {a.vehicle_id: i for i, a in enumerate(approaches)}
+        followers: dict[int, list[int]] = {}
+        for i, a in enumerate(approaches):
+            if a.leader >= 0:
+                followers.setdefault(a.leader, []).append(i)
+
+        def add(i: int, first_free_s: float | None = None) -> None:
+            a = approaches[i]
+            pending.add(i)
+            free_arr[i] = (first_free_s if first_free_s is not None
+                           else float(self._free(a).t_at(self._first_u[a.movement])) + now_s)
+            committed[i] = self._committed(a)
+
+        def evict(other: Booking) -> int:
+            """Take ``other`` (and the vehicles behind it on its lane) out: booked again after."""
+            out = 0
+            stack = [other.vehicle_id]
+            while stack:
+                vid = stack.pop()
+                b = self.bookings.pop(vid, None)
+                j = present.get(vid)
+                if b is None or j is None:
+                    continue
+                self._index = None
+                self._evictions[vid] = self._evictions.get(vid, 0) + 1
+                out += 1
+                add(j, b.free_arrival_s)
+                stack.extend(approaches[f].vehicle_id for f in followers.get(j, ()))
+            return out
+
+        for i in needs:
+            add(i)
         done: set[int] = set()
         evicted = 0
-        present = {a.vehicle_id: i for i, a in enumerate(approaches)}
         while pending:
             i = self._next(approaches, pending, done, free_arr, committed, now_s)
             pending.discard(i)
@@ -405,14 +442,26 @@ class SlotBook:
                     lead_prof, lead_t0 = lb.profile, lb.t0_s
                 elif a.leader not in pending:
                     lead_prof = self._free(approaches[a.leader])
-            tau = free_arr[i] - now_s
+            tau = max(free_arr[i] - now_s, 0.0)
+            yield_to: list[Booking] = []
             if committed[i]:
                 prof = self._profile_arriving(a, tau)
             else:
                 prof = self._earliest(a, tau, now_s, lead_prof, lead_t0)
+                movable = self._movable(a, free_arr[i], done, approaches)
+                if movable:
+                    # batching: a vehicle of the platoon that is crossing goes before vehicles of
+                    # other movements booked after its own free arrival that can still wait
+                    first = self._earliest(a, tau, now_s, lead_prof, lead_t0, skip=movable)
+                    go = self._first_u[k]
+                    if float(first.t_at(go)) < float(prof.t_at(go)) - self.settings.batch_gain_s:
+                        prof = first
+                        yield_to = [b for b in self._overlaps_profile(k, prof, now_s, movable)]
             wins = self._windows(k, prof, now_s)
             booking = Booking(a.vehicle_id, k, now_s, prof, float(prof.t_at(self._first_u[k])) + now_s, wins,
                               free_arr[i], committed[i])
+            for other in yield_to:
+                evicted += evict(other)
             self.bookings[a.vehicle_id] = booking
             self._index = None
             self._fresh.add(a.vehicle_id)
@@ -421,19 +470,39 @@ class SlotBook:
                 self.stopping_total += 1
             if committed[i]:
                 for other in self._overlaps(booking, set()):
-                    if other.committed:
-                        continue
-                    j = present.get(other.vehicle_id)
-                    del self.bookings[other.vehicle_id]
-                    self._index = None
-                    evicted += 1
-                    if j is not None:
-                        pending.add(j)
-                        if j not in free:
-                            free[j] = self._free(approaches[j])
-                            free_arr[j] = float(free[j].t_at(self._first_u[approaches[j].movement])) + now_s
-                            committed[j] = self._committed(approaches[j])
+                    if not other.committed:
+                        evicted += evict(other)
         return evicted
+
+    def _movable(self, a: Approach, free_arrival_s: float, done: set[int],
+                 approaches: list[Approach]) -> set[str]:
+        """With the batch policy: the bookings ``a`` may go before, when ``a``'s movement has a
+        platoon crossing (one of its bookings arrives within ``batch_window_s`` before ``a``'s free
+        arrival): uncommitted vehicles of other movements whose free arrival is later than ``a``'s,
+        whose delay so far is below ``max_delay_s`` and that were moved fewer than
+        ``max_evictions`` times, and not booked by this query already."""
+        s = self.settings
+        if s.policy != "batch":
+            return set()
+        by_mov = self._by_movement()
+        platoon = any(free_arrival_s - s.batch_window_s <= b.arrival_s <= free_arrival_s + 1e-6
+                      for b in by_mov.get(a.movement, ()))
+        if not platoon:
+            return set()
+        booked_now = {approaches[i].vehicle_id for i in done}
+        out = set()
+        for j in self._others[a.movement]:
+            for b in by_mov.get(int(j), ()):
+                if (not b.committed and b.free_arrival_s > free_arrival_s
+                        and b.arrival_s - b.free_arrival_s < s.max_delay_s
+                        and self._evictions.get(b.vehicle_id, 0) < s.max_evictions
+                        and b.vehicle_id not in booked_now):
+                    out.add(b.vehicle_id)
+        return out
+
+    def _overlaps_profile(self, k: int, prof: Profile, now_s: float, among: set[str]) -> list[Booking]:
+        probe = Booking("", k, now_s, prof, 0.0, self._windows(k, prof, now_s), 0.0)
+        return [b for b in self._overlaps(probe, set()) if b.vehicle_id in among]
 
     def _next(self, approaches: list[Approach], pending: set[int], done: set[int], free_arr: dict[int, float],
               committed: dict[int, bool], now_s: float) -> int:
