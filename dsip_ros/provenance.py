@@ -32,3 +32,59 @@ def source_revision(root: Path = PACKAGE_ROOT) -> str | None:
         return None
     status = _git(root, "status", "--porcelain", "--untracked-files=no")
     return f"{commit}+dirty" if status else commit
+
+
+# the packages whose versions decide what a run computes (distribution names)
+KEY_PACKAGES = ("dsip-ros", "numpy", "torch", "numba", "libsumo", "eclipse-sumo", "ros-jazzy-rclpy",
+                "ros-jazzy-rmw-fastrtps-cpp")
+
+
+def package_versions(names: tuple[str, ...] = KEY_PACKAGES) -> dict[str, str | None]:
+    """Installed version of each distribution (``None`` where it is not installed); read from the
+    package metadata, nothing is imported."""
+    from importlib import metadata
+
+    versions: dict[str, str | None] = {}
+    for name in names:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            versions[name] = None
+    return versions
+
+
+def _cpu_model() -> str | None:
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return None
+
+
+def machine() -> dict[str, object]:
+    """The machine a run ran on: host name, OS, architecture, CPU model and count."""
+    import os
+    import platform
+
+    return {"hostname": platform.node(), "platform": platform.platform(), "arch": platform.machine(),
+            "cpu_model": _cpu_model(), "cpus": os.cpu_count()}
+
+
+def provenance(root: Path = PACKAGE_ROOT) -> dict[str, object]:
+    """What a run came from and ran on: the commit (``None`` outside a checkout), whether the tree
+    was dirty, the full ``source_revision``, the Python version, the key packages' versions and
+    the machine. ``run_config.json`` records it; results tables carry it per row."""
+    import platform
+
+    revision = source_revision(root)
+    return {
+        "commit": revision.removesuffix("+dirty") if revision else None,
+        "dirty": revision.endswith("+dirty") if revision else None,
+        "source_revision": revision,
+        "python": platform.python_version(),
+        "packages": package_versions(),
+        "machine": machine(),
+    }

@@ -266,10 +266,12 @@ def _child_specs(cfg: RunConfig, python: str, planner_argv: tuple[str, ...] | No
 
 def write_run_config(cfg: RunConfig) -> dict:
     """``DIR/run_config.json``: the run's settings (the scenario's demand scale and reading among
-    them) and the commit it runs from."""
-    from dsip_ros.provenance import source_revision
+    them), the commit it runs from (``source_revision``) and its ``provenance`` (commit, dirty
+    tree, Python and key package versions, machine)."""
+    from dsip_ros.provenance import provenance
 
-    run_config = {**cfg.to_json_dict(), "source_revision": source_revision()}
+    prov = provenance()
+    run_config = {**cfg.to_json_dict(), "source_revision": prov["source_revision"], "provenance": prov}
     (cfg.out_dir / "run_config.json").write_text(json.dumps(run_config, indent=2) + "\n")
     return run_config
 

@@ -47,3 +47,18 @@ def test_outside_a_checkout_or_without_git_there_is_none(tmp_path: Path, monkeyp
     root = _repo(tmp_path / "repo")
     monkeypatch.setenv("PATH", "")                                  # git not found at all
     assert source_revision(root) is None
+
+
+def test_provenance_names_commit_dirty_python_packages_and_machine(tmp_path: Path) -> None:
+    import platform
+
+    from dsip_ros.provenance import provenance
+
+    root = _repo(tmp_path)
+    (root / "a.txt").write_text("two\n")
+    prov = provenance(root)
+    commit = _git(root, "rev-parse", "--short", "HEAD")
+    assert (prov["commit"], prov["dirty"], prov["source_revision"]) == (commit, True, commit + "+dirty")
+    assert prov["python"] == platform.python_version()
+    assert prov["packages"]["numpy"] and "torch" in prov["packages"]
+    assert prov["machine"]["cpus"] >= 1 and prov["machine"]["hostname"] == platform.node()
