@@ -1,118 +1,171 @@
-"""``dsip experiments``: the README table of issue 5 (DSIP vs fixed-time over DDS, plus ablations).
+"""``dsip experiments``: a grid of real ``dsip run`` rows (DSIP vs fixed-time, its variants and
+ablations), run as Ray tasks; docs/evaluation.md.
 
 Every row is one real ``dsip run`` (bridge, executor host(s) and, for DSIP, the planner as separate
 processes over DDS, lockstep), so the numbers are those of the deployment, not of an offline loop.
-Settings: layouts x densities x seeds for ``dsip`` and ``fixed-time``; with ``--ablations`` also
-``dsip`` without CBS (independent diffusion + the safety fallback) and ``dsip`` with guidance only
-(no learned prior, lambda_p = 0) at 4-lane MedD and 8-lane MaxD. Results go to
-``OUT/<row>/metrics.json``; the table (markdown) to stdout and ``OUT/table.md``, all rows to
-``OUT/results.json``. ``--demand-scales`` runs every row at each multiplier of Table I's density
-(``--demand-reading`` says how eq. 1's n is read); a row's directory names its demand when it is
-not Table I's as it stands (``L4-MedD-s0-dsip-1000s-x0.5``). Rows whose ``metrics.json`` already
-exists are reused (``--force`` reruns), so a long sweep can be resumed. The seed's setting is
-``--duration 1000`` (the default).
+The grid comes from a campaign file (``dsip experiments campaigns/paper.toml``; dsip_ros.campaign.spec
+says its keys) or from flags (layouts x densities x demand scales x seeds x controllers), or both:
+each flag given replaces that key of the file. ``--ablations`` adds ``dsip`` without CBS and with
+guidance only (no learned prior) at 4-lane MedD and 8-lane MaxD.
+
+The rows run as Ray tasks (dsip_ros.campaign.engine): a local Ray instance sized to the CPUs
+(``--workers N`` caps it) or a cluster (``--address``). A row whose ``metrics.json`` exists and
+whose ``run_config.json`` matches is skipped (``--force`` reruns), a failed row is retried once
+and then reported with the tail of its ``run.log``. Outputs under OUT: each row's directory
+(``L4-MedD-s0-dsip-1000s``, ``-x0.5`` for another demand scale), ``results.parquet`` and
+``results.csv`` (one tidy row per run, dsip_ros.campaign.results), ``timeseries.parquet``,
+``results.json`` and ``table.md`` (the per-row table). ``dsip report OUT`` summarises them.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
-from dataclasses import dataclass
 from pathlib import Path
 
+from dsip_ros.campaign.spec import (
+    CONTROLLER_VARIANTS,
+    DSIP,
+    DSIP_FCFS,
+    DSIP_PHASES,
+    FIXED,
+    GUIDANCE_ONLY,
+    NO_CBS,
+    Campaign,
+    CampaignError,
+    Row,
+    Variant,
+    load_campaign,
+)
 from dsip_ros.commands.run import add_demand_arguments
-from dsip_ros.config import PLANNER_VARIANTS, demand_scale_text, demand_suffix
+from dsip_ros.config import DEMAND_READINGS, demand_scale_text, demand_suffix
+
+__all__ = ["CONTROLLER_VARIANTS", "DSIP", "DSIP_FCFS", "DSIP_PHASES", "FIXED", "GUIDANCE_ONLY", "NO_CBS",
+           "Variant"]
 
 LAYOUTS = (4, 6, 8)
 DENSITIES = ("MinD", "LowD", "MedD", "HigD", "MaxD")
 ABLATION_SETTINGS = ((4, "MedD"), (8, "MaxD"))
-
-
-@dataclass(frozen=True)
-class Variant:
-    name: str
-    controller: str
-    planner_params: tuple[str, ...] = ()
-
-
-DSIP = Variant("dsip", "dsip")
-FIXED = Variant("fixed-time", "fixed-time")
-DSIP_FCFS = Variant("dsip-fcfs", "dsip", PLANNER_VARIANTS["dsip-fcfs"])
-DSIP_PHASES = Variant("dsip-phases", "dsip", PLANNER_VARIANTS["dsip-phases"])
-NO_CBS = Variant("dsip-no-cbs", "dsip", ("use_cbs:=false",))
-GUIDANCE_ONLY = Variant("dsip-guidance-only", "dsip", ("low_level:=guidance_only",))
-CONTROLLER_VARIANTS = (DSIP, DSIP_FCFS, DSIP_PHASES, FIXED)
-
-
-Row = tuple[int, str, float, int, Variant]     # layout, density, demand scale, seed, variant
+DEFAULT_OUT = Path("runs/experiments")
+LOCKSTEP_TIMEOUT_S = 30.0
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser("experiments",
-                              help="DSIP vs fixed-time (and ablations) over DDS: the README table")
-    p.add_argument("--layouts", type=int, nargs="+", default=list(LAYOUTS), choices=LAYOUTS)
-    p.add_argument("--densities", nargs="+", default=list(DENSITIES), choices=DENSITIES)
-    p.add_argument("--seeds", type=int, nargs="+", default=[1])
+    p = subparsers.add_parser(
+        "experiments", help="a grid of dsip runs (a campaign file and/or flags) as Ray tasks",
+        description="Run a grid of dsip run rows as Ray tasks. CAMPAIGN is a TOML file (campaigns/*.toml; "
+                    "docs/evaluation.md); the grid flags build or change it: a flag given overrides that "
+                    "key of the campaign file (--layouts: layouts, --seeds: seeds, --duration: duration_s, "
+                    "--out: out, ...). Finished rows are skipped, so a stopped campaign resumes.")
+    p.add_argument("campaign", nargs="?", type=Path, metavar="CAMPAIGN.toml",
+                   help="campaign file (keys: layouts, densities, demand_scales, demand_reading, "
+                        "controllers, [variants.NAME], seeds, duration_s, out)")
+    p.add_argument("--layouts", type=int, nargs="+", default=None, metavar="L",
+                   help="4 6 8 (default all; overrides the file's layouts)")
+    p.add_argument("--densities", nargs="+", default=None, metavar="D",
+                   help="MinD LowD MedD HigD MaxD (default all; overrides densities)")
+    p.add_argument("--seeds", type=int, nargs="+", default=None, metavar="S",
+                   help="default 1 (overrides seeds)")
     add_demand_arguments(p, several=True)
-    p.add_argument("--duration", type=float, default=1000.0, metavar="S",
-                   help="simulated seconds (default 1000)")
-    p.add_argument("--controllers", nargs="+", default=["dsip", "fixed-time"],
-                   choices=[v.name for v in CONTROLLER_VARIANTS],
-                   help="default: dsip fixed-time")
+    p.set_defaults(demand_scales=None, demand_reading=None)
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="simulated seconds (default 1000; overrides duration_s)")
+    p.add_argument("--controllers", nargs="+", default=None, metavar="NAME",
+                   help=f"{', '.join(v.name for v in CONTROLLER_VARIANTS)} or a variant of the campaign file "
+                        "(default: dsip fixed-time; overrides controllers)")
     p.add_argument("--ablations", action="store_true",
                    help="add dsip-no-cbs and dsip-guidance-only at 4-lane MedD and 8-lane MaxD")
     p.add_argument("--only-ablations", action="store_true", help="run the ablation rows only")
     p.add_argument("--ablation-at", action="append", default=None, metavar="LAYOUT:DENSITY",
                    help="where the ablations run (repeatable; default 4:MedD and 8:MaxD)")
-    p.add_argument("--out", type=Path, default=Path("runs/experiments"), metavar="DIR")
-    p.add_argument("--lockstep-timeout", type=float, default=30.0, metavar="S",
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="output directory (default: the file's out, else runs/<campaign name>, else "
+                        "runs/experiments)")
+    p.add_argument("--lockstep-timeout", type=float, default=LOCKSTEP_TIMEOUT_S, metavar="S",
                    help="wall seconds a step may wait for plans/commands (default 30: a slow query is "
                         "not a miss)")
-    p.add_argument("--force", action="store_true", help="rerun rows whose metrics.json exists")
+    p.add_argument("--force", action="store_true", help="rerun rows that have finished")
     p.add_argument("--planner-param", action="append", default=[], metavar="NAME:=VALUE",
                    help="extra dsip-planner ROS parameter for every DSIP row (repeatable), e.g. "
                         "checkpoint:=/path/prior.pt")
+    p.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="rows at a time (default: the CPUs of the local Ray instance, or of the cluster)")
+    p.add_argument("--address", default=None, metavar="ADDR",
+                   help="join a Ray cluster instead of starting a local instance: auto, or "
+                        "ray://HOST:10001 (OUT must then be a path every node sees)")
     p.add_argument("--dry-run", action="store_true", help="list the rows, run nothing")
     p.add_argument("--table-only", action="store_true",
-                   help="run nothing: build the table from the rows that have a metrics.json and list "
+                   help="run nothing: build the tables from the rows that have a metrics.json and list "
                         "the others as not run")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (a line per row instead)")
     p.set_defaults(func=run)
 
 
-def plan_rows(args: argparse.Namespace) -> list[Row]:
-    variants = [v for v in CONTROLLER_VARIANTS if v.name in args.controllers]
-    scales = getattr(args, "demand_scales", [1.0])
-    rows = []
-    if not args.only_ablations:
-        for layout in args.layouts:
-            for density in args.densities:
-                for scale in scales:
-                    for seed in args.seeds:
-                        rows.extend((layout, density, scale, seed, v) for v in variants)
+FLAG_KEYS = (("layouts", "layouts"), ("densities", "densities"), ("demand_scales", "demand_scales"),
+             ("demand_reading", "demand_reading"), ("controllers", "controllers"), ("seeds", "seeds"),
+             ("duration", "duration_s"))
+
+
+def campaign_from_args(args: argparse.Namespace) -> Campaign:
+    """The campaign file (if any) with each given flag replacing its key; CliError naming the key."""
+    from dsip_ros.cli import CliError
+    from dsip_ros.commands.run import demand_scales_from_args
+
+    if args.demand_scales is not None:     # each flag's scale checked as every verb checks it
+        args.demand_scales = demand_scales_from_args(args)
+    try:
+        base = load_campaign(args.campaign) if args.campaign else Campaign()
+        changes = {key: (tuple(v) if isinstance(v, list) else v)
+                   for flag, key in FLAG_KEYS if (v := getattr(args, flag, None)) is not None}
+        if changes:
+            source = f"{args.campaign} with flags" if args.campaign else "flags"
+            if "controllers" in changes:       # variants the flags no longer name stay defined, unused
+                changes["variants"] = {k: v for k, v in base.variants.items() if k in changes["controllers"]}
+            base = base.replace(source=source, **changes)
+        return base
+    except CampaignError as exc:
+        raise CliError(str(exc)) from exc
+
+
+def ablation_rows(args: argparse.Namespace, c: Campaign) -> list[Row]:
+    from dsip_ros.cli import CliError
+
     settings = ABLATION_SETTINGS
     if args.ablation_at:
         try:
             settings = tuple((int(a.split(":")[0]), a.split(":")[1]) for a in args.ablation_at)
         except (IndexError, ValueError) as exc:
-            from dsip_ros.cli import CliError
-
             raise CliError(
                 f"--ablation-at wants LAYOUT:DENSITY such as 4:MedD, got {args.ablation_at}"
             ) from exc
-    if args.ablations or args.only_ablations:
-        for layout, density in settings:
-            for scale in scales:
-                for seed in args.seeds:
-                    rows.extend((layout, density, scale, seed, v) for v in (NO_CBS, GUIDANCE_ONLY))
-    return rows
+    if not (args.ablations or args.only_ablations):
+        return []
+    return [Row(layout, density, scale, c.demand_reading, seed, v, c.duration_s)
+            for layout, density in settings for scale in c.demand_scales for seed in c.seeds
+            for v in (NO_CBS, GUIDANCE_ONLY)]
+
+
+def plan_rows(args: argparse.Namespace, campaign: Campaign | None = None) -> list[Row]:
+    c = campaign or campaign_from_args(args)
+    rows = [] if args.only_ablations else c.rows()
+    return rows + ablation_rows(args, c)
+
+
+def out_dir(args: argparse.Namespace, c: Campaign) -> Path:
+    if args.out is not None:
+        return args.out
+    if c.out is not None:
+        return c.out
+    return Path("runs") / args.campaign.stem if args.campaign else DEFAULT_OUT
 
 
 def row_name(layout: int, density: str, scale: float, seed: int, variant: Variant, duration_s: float,
              reading: str) -> str:
     """A row's directory: ``L4-MedD-s0-dsip-1000s``, with ``-x<scale>`` and ``-per-movement`` after
     it for another demand (so scales never share a directory)."""
-    return f"L{layout}-{density}-s{seed}-{variant.name}-{duration_s:g}s{demand_suffix(scale, reading)}"
+    return Row(layout, density, scale, reading, seed, variant, duration_s).name
 
 
 COLUMNS = (
@@ -177,66 +230,132 @@ def markdown(rows: list[dict]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    from dsip_ros.campaign import engine
     from dsip_ros.cli import CliError
-    from dsip_ros.commands.run import (
-        check_components,
-        check_planner_params,
-        demand_scales_from_args,
-        launch,
-        planner_params_from,
-    )
-    from dsip_ros.config import RunConfig, ScenarioChoice
 
-    args.demand_scales = demand_scales_from_args(args)   # every scale checked before the first row
-    reading = args.demand_reading
-    rows = plan_rows(args)
-    params = {}
-    for v in {v for *_, v in rows if v.controller == "dsip"}:
+    if args.workers is not None and args.workers < 1:
+        raise CliError(f"--workers must be at least 1, got {args.workers}")
+    campaign = campaign_from_args(args)
+    rows = plan_rows(args, campaign)
+    reading = campaign.demand_reading or DEMAND_READINGS[0]
+    for v in {r.variant for r in rows if r.variant.controller == "dsip"}:
         try:      # every DSIP variant's parameters checked before the first row starts
-            params[v] = planner_params_from([*v.planner_params, *args.planner_param])
+            check_planner_params([*v.planner_params, *args.planner_param])
         except ValueError as exc:
             raise CliError(f"bad --planner-param: {exc}") from exc
-        check_planner_params(params[v])
     if args.dry_run:
-        for layout, density, scale, seed, v in rows:
-            print(f"layout {layout} {density}{demand_suffix(scale, reading, ' ')} seed {seed} {v.name} "
-                  f"{' '.join(v.planner_params)}")
+        for r in rows:
+            print(f"layout {r.layout} {r.density}{demand_suffix(r.demand_scale, reading, ' ')} seed {r.seed} "
+                  f"{r.variant.name} {' '.join(r.variant.planner_params)}")
+        print(f"{len(rows)} rows", file=sys.stderr)
         return 0
-    out_root = args.out.resolve()
+    if not args.table_only:
+        _check_components(rows)
+    out_root = out_dir(args, campaign).resolve()
+    tasks = [engine.RowTask.of(r, out_root, lockstep_timeout_s=args.lockstep_timeout,
+                               extra_planner_params=args.planner_param) for r in rows]
+    by_name = {t.name: (t, r) for t, r in zip(tasks, rows, strict=True)}
+    if args.table_only:
+        return _write_tables(args, out_root, by_name)
     out_root.mkdir(parents=True, exist_ok=True)
-    results = []
-    not_run: list[str] = []
-    for layout, density, scale, seed, variant in rows:
-        out = out_root / row_name(layout, density, scale, seed, variant, args.duration, reading)
-        metrics_file = out / "metrics.json"
-        if args.table_only and not metrics_file.exists():
-            not_run.append(out.name)
+
+    previous_term = signal.getsignal(signal.SIGTERM)
+
+    def on_term(signum, frame):  # SIGTERM stops the campaign like Ctrl-C
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, on_term)
+    backend = engine.RayBackend(workers=args.workers, address=args.address)
+    eng = engine.Engine(backend, progress=engine.Progress(enabled=True))
+    if args.no_progress:
+        eng.progress.stream = _NoTty(sys.stderr)
+    print(f"{len(tasks)} rows into {out_root}", file=sys.stderr, flush=True)
+    try:
+        outcome = eng.run(tasks, force=args.force,
+                          on_finished=lambda t, _: _write_tables(args, out_root, by_name, quiet=True))
+    finally:
+        signal.signal(signal.SIGTERM, previous_term)
+    _write_tables(args, out_root, by_name)
+    print(f"rows: {len(outcome.finished)} run, {len(outcome.skipped)} skipped (finished before), "
+          f"{len(outcome.failed)} failed; {outcome.wall_s:.0f} s", file=sys.stderr)
+    if outcome.failed:
+        report = engine.failure_report(outcome.failed, out_root)
+        (out_root / "failed.txt").write_text(report + "\n")
+        print(f"failed rows (each run twice; also in {out_root / 'failed.txt'}):\n{report}", file=sys.stderr)
+    if outcome.interrupted:
+        raise KeyboardInterrupt
+    return 1 if outcome.failed else 0
+
+
+class _NoTty:
+    """A stream that says it is no terminal (plain progress lines)."""
+
+    def __init__(self, stream) -> None:
+        self._stream = stream
+
+    def isatty(self) -> bool:
+        return False
+
+    def write(self, text: str) -> int:
+        return self._stream.write(text)
+
+    def flush(self) -> None:
+        self._stream.flush()
+
+
+def check_planner_params(items: list[str]) -> None:
+    from dsip_ros.campaign.spec import check_planner_params as check
+
+    check(items)
+
+
+def _check_components(rows: list[Row]) -> None:
+    from dsip_ros.commands.run import check_components
+    from dsip_ros.config import RunConfig, ScenarioChoice
+
+    seen = set()
+    for r in rows:
+        if r.variant.controller in seen:
             continue
-        if not args.table_only and (args.force or not metrics_file.exists()):
-            try:
-                cfg = RunConfig(
-                    scenario=ScenarioChoice(layout=layout, density=density, controller=variant.controller,
-                                            seed=seed, duration_s=args.duration, demand_scale=scale,
-                                            demand_reading=reading),
-                    out_dir=out, lockstep_timeout_s=args.lockstep_timeout, progress=True,
-                    planner_params=params.get(variant, ()),
-                )
-            except ValueError as exc:
-                raise CliError(f"bad experiment settings: {exc}") from exc
-            check_components(cfg)
-            print(f"running {out.name} ({args.duration:.0f} s simulated)", file=sys.stderr, flush=True)
-            launch(cfg)
-        metrics = json.loads(metrics_file.read_text())
-        row = table_row(layout, density, seed, variant, metrics, demand_scale=scale,
-                        demand_reading=reading)
-        row["source_revision"] = row_revision(out)
-        results.append(row)
-        (out_root / "results.json").write_text(json.dumps(results, indent=2) + "\n")
-    table = markdown(results)
+        seen.add(r.variant.controller)
+        scenario = ScenarioChoice(controller=r.variant.controller)
+        check_components(RunConfig(scenario=scenario, out_dir=Path(".")))
+
+
+def _write_tables(args: argparse.Namespace, out_root: Path, by_name: dict, *, quiet: bool = False) -> int:
+    """results.parquet/.csv, timeseries.parquet, results.json and table.md from every row that has
+    a metrics.json; the others listed as not run."""
+    from dsip_ros.campaign import results
+
+    records, series, legacy, not_run = [], [], [], []
+    for name, (task, r) in by_name.items():
+        metrics_file = task.path / "metrics.json"
+        if not metrics_file.exists():
+            not_run.append(name)
+            continue
+        try:
+            metrics = json.loads(metrics_file.read_text())
+        except ValueError:
+            not_run.append(name)
+            continue
+        record = results.result_record(task)
+        if record is not None:
+            records.append(record)
+            series += results.timeseries_records(task)
+        row = table_row(r.layout, r.density, r.seed, r.variant, metrics, demand_scale=r.demand_scale,
+                        demand_reading=r.demand_reading)
+        row["source_revision"] = row_revision(task.path)
+        legacy.append(row)
+    out_root.mkdir(parents=True, exist_ok=True)
+    if records:
+        results.write_results(records, out_root, series)
+    (out_root / "results.json").write_text(json.dumps(legacy, indent=2) + "\n")
+    table = markdown(legacy)
     if not_run:
         table += "\n\nNot run: " + ", ".join(not_run)
     (out_root / "table.md").write_text(
-        f"Command: dsip experiments {' '.join(sys.argv[2:])}\n\n{table}\n\n{revisions_line(results)}\n"
+        f"Command: dsip experiments {' '.join(sys.argv[2:])}\n\n{table}\n\n{revisions_line(legacy)}\n"
     )
-    print(table)
+    if not quiet:
+        print(table)
     return 0
