@@ -40,6 +40,7 @@ from dsip_ros.campaign.spec import Row, planner_param_pairs
 LOG_NAME = "run.log"
 LOG_TAIL_LINES = 30
 ATTEMPTS = 2                      # a failed row runs once more, then is reported
+POLL_S = 0.2
 STOP_GRACE_S = 60.0               # a dsip run asked to stop gets this long before SIGKILL
 CANCEL_WAIT_S = 90.0              # the driver waits this long for cancelled rows to stop
 OBJECT_STORE_BYTES = 200 * 1024**2   # results are small: keep Ray's shared memory small
@@ -123,6 +124,15 @@ def _read_json(path: Path) -> Any:
         return None
 
 
+# what a run_config.json from before a setting existed ran with
+LEGACY_DEFAULTS = {"demand_scale": 1.0, "demand_reading": "lanes-per-direction", "planner_params": {}}
+
+
+def _differences(expected: dict, config: dict, *, present_only: bool = False) -> list[str]:
+    keys = [k for k in MATCHED_CONFIG_KEYS if not present_only or k in config]
+    return [k for k in keys if config.get(k, LEGACY_DEFAULTS.get(k)) != expected[k]]
+
+
 def row_status(task: RowTask) -> str | None:
     """None when the row has finished with these settings (keep it); else why it must run."""
     metrics = _read_json(task.path / "metrics.json")
@@ -134,11 +144,23 @@ def row_status(task: RowTask) -> str | None:
     if not isinstance(config, dict):
         return "no readable run_config.json"
     expected = task.expected_config()
-    differs = [k for k in MATCHED_CONFIG_KEYS if config.get(k) != expected[k]]
+    differs = _differences(expected, config)
     if differs:
         return "run_config.json differs in " + ", ".join(
-            f"{k} ({config.get(k)!r}, not {expected[k]!r})" for k in differs)
+            f"{k} ({config.get(k, LEGACY_DEFAULTS.get(k))!r}, not {expected[k]!r})" for k in differs)
     return None
+
+
+def row_usable(task: RowTask) -> bool:
+    """Whether the row's figures go into the tables: a metrics.json of a run that completed and,
+    where its run_config.json can be read, of these settings (rows from before run_config.json
+    are kept; they show as of no recorded commit)."""
+    metrics = _read_json(task.path / "metrics.json")
+    if not isinstance(metrics, dict) or metrics.get("completed") is False:
+        return False
+    config = _read_json(task.path / "run_config.json")
+    return not isinstance(config, dict) or not _differences(task.expected_config(), config,
+                                                             present_only=True)
 
 
 def log_tail(path: Path, lines: int = LOG_TAIL_LINES) -> str:
@@ -186,7 +208,9 @@ def run_row(task: RowTask) -> RowOutcome:
         proc = subprocess.Popen(task.argv(), stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                 env=env, cwd=root, start_new_session=True, preexec_fn=die_with_parent())
         try:
-            code = proc.wait()
+            # polled, not a blocking wait: Ray's cancel raises KeyboardInterrupt between bytecodes
+            while (code := proc.poll()) is None:
+                time.sleep(POLL_S)
         except BaseException:
             _stop(proc)
             raise
@@ -264,8 +288,10 @@ class RayBackend:
         common = {"logging_level": logging.WARNING, "log_to_driver": False}
         if self.address is None:
             cpus = self.workers or os.cpu_count() or 1
-            # workers import this checkout (a worktree's, not only what is installed)
-            ray.init(num_cpus=cpus, include_dashboard=False, object_store_memory=OBJECT_STORE_BYTES,
+            # "local": a new instance of our own, never one another campaign started on this machine;
+            # its workers import this checkout (a worktree's, not only what is installed)
+            ray.init(address="local", num_cpus=cpus, include_dashboard=False,
+                     object_store_memory=OBJECT_STORE_BYTES,
                      runtime_env={"env_vars": {"PYTHONPATH": str(PACKAGE_ROOT)}}, **common)
             self.capacity = cpus
         else:
@@ -450,7 +476,11 @@ class Engine:
                         tally.walls.append(result.wall_s)
                         outcome.finished.append(result)
                         if on_finished is not None:
-                            on_finished(t, result)
+                            try:
+                                on_finished(t, result)
+                            except Exception as exc:     # the tables are rebuilt at the end
+                                print(f"could not update the results after {t.name}: {exc!r}",
+                                      file=sys.stderr, flush=True)
                         event = f"done {t.name} ({_duration(result.wall_s)})"
                     elif attempts[t.name] < ATTEMPTS:
                         tally.retried += 1

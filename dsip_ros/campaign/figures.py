@@ -33,6 +33,8 @@ def _plt():
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    plt.rcParams["figure.constrained_layout.use"] = True     # titles and labels never overlap
+
     return plt
 
 
@@ -40,7 +42,7 @@ def _save(fig, path: Path) -> list[Path]:
     path.parent.mkdir(parents=True, exist_ok=True)
     out = []
     for ext in ("png", "svg"):
-        p = path.with_suffix(f".{ext}")
+        p = path.parent / f"{path.name}.{ext}"      # names hold dots (x0.5): no with_suffix
         fig.savefig(p, dpi=120, bbox_inches="tight")
         out.append(p)
     _plt().close(fig)
@@ -63,6 +65,11 @@ def _demand(scale: float, reading: str, duration: float) -> str:
             + f"-{duration:g}s")
 
 
+def _title(scale: float, reading: str, duration: float) -> str:
+    per = " per movement" if reading == "lanes-per-movement" else ""
+    return f"demand x{demand_scale_text(scale)}{per}, {duration:g} s"
+
+
 def _lines(long, metric: str):
     return long[long["metric"] == metric]
 
@@ -80,7 +87,8 @@ def bars(long, controllers, colors, out: Path) -> list[Path]:
             if m.empty:
                 continue
             plt = _plt()
-            fig, axes = plt.subplots(1, len(layouts), figsize=(4.2 * len(layouts), 3.4), squeeze=False)
+            fig, axes = plt.subplots(1, len(layouts), figsize=(max(5.5, 4.2 * len(layouts)), 3.4),
+                                     squeeze=False)
             for ax, layout in zip(axes[0], layouts, strict=True):
                 lm = m[m["layout"] == layout]
                 dens = [d for d in DENSITIES if d in set(lm["density"])]
@@ -97,7 +105,7 @@ def bars(long, controllers, colors, out: Path) -> list[Path]:
                 ax.set_title(f"{layout}-lane")
                 ax.set_ylabel(LABELS[metric])
             axes[0][0].legend(fontsize=8)
-            fig.suptitle(f"{LABELS[metric]}, demand {_demand(scale, reading, duration)} "
+            fig.suptitle(f"{LABELS[metric]}, {_title(scale, reading, duration)} "
                          "(mean over seeds, 95 % CI)", fontsize=10)
             files += _save(fig, out / f"bars-{metric}-{_demand(scale, reading, duration)}")
     return files
@@ -110,7 +118,7 @@ def demand_curves(long, controllers, colors, saturation_points, out: Path) -> li
             continue
         layouts = sorted(set(g["layout"]))
         plt = _plt()
-        fig, axes = plt.subplots(2, len(layouts), figsize=(4.2 * len(layouts), 6.2), squeeze=False)
+        fig, axes = plt.subplots(2, len(layouts), figsize=(max(5.5, 4.2 * len(layouts)), 6.2), squeeze=False)
         for row, metric in enumerate(BAR_METRICS):
             m = _lines(g, metric)
             for ax, layout in zip(axes[row], layouts, strict=True):
@@ -122,7 +130,8 @@ def demand_curves(long, controllers, colors, saturation_points, out: Path) -> li
                                 color=colors[c],
                                 marker="o", ms=3, capsize=3, label=c)
                     sat = saturation_points.get((layout, density, reading, duration, c))
-                    if sat is not None:
+                    # a point only where a larger scale ran (and saturated)
+                    if sat is not None and sat < cm["demand_scale"].max():
                         ax.axvline(sat, color=colors[c], ls=":", lw=1)
                         at = cm[cm["demand_scale"] == sat]
                         if not at.empty:
@@ -131,8 +140,8 @@ def demand_curves(long, controllers, colors, saturation_points, out: Path) -> li
                 ax.set_xlabel(f"demand scale (x {density})")
                 ax.set_ylabel(LABELS[metric])
         axes[0][0].legend(fontsize=8)
-        fig.suptitle(f"against demand, {duration:g} s (dotted: saturation point, fewer than 2 % of the "
-                     "vehicles due still waiting to enter up to it)", fontsize=10)
+        fig.suptitle(f"against demand, {duration:g} s; dotted: saturation point (the largest scale with\n"
+                     "fewer than 2 % of the vehicles due still waiting to enter)", fontsize=10)
         per_movement = "-per-movement" if reading == "lanes-per-movement" else ""
         name = f"demand-{density}{per_movement}-{duration:g}s"
         files += _save(fig, out / name)
@@ -164,7 +173,7 @@ def safety(long, controllers, colors, out: Path) -> list[Path]:
                           fontsize=7)
             ax.set_title(LABELS[metric])
         axes[0][0].legend(fontsize=8)
-        fig.suptitle(f"safety counts per run, demand {_demand(scale, reading, duration)}", fontsize=10)
+        fig.suptitle(f"safety counts per run, {_title(scale, reading, duration)}", fontsize=10)
         files += _save(fig, out / f"safety-{_demand(scale, reading, duration)}")
     return files
 
@@ -177,7 +186,7 @@ def timeseries_plots(ts, controllers, colors, out: Path) -> list[Path]:
                                                               "duration_s"]):
         dens = [d for d in DENSITIES if d in set(g["density"])]
         plt = _plt()
-        fig, axes = plt.subplots(2, len(dens), figsize=(3.6 * len(dens), 5.6), squeeze=False)
+        fig, axes = plt.subplots(2, len(dens), figsize=(max(5.5, 3.6 * len(dens)), 5.6), squeeze=False)
         for col, density in enumerate(dens):
             for row, metric in enumerate(("mean_time_loss_s", "mean_speed_mps")):
                 ax = axes[row][col]
@@ -191,7 +200,7 @@ def timeseries_plots(ts, controllers, colors, out: Path) -> list[Path]:
                 ax.set_xlabel("simulated time (s)")
                 ax.set_ylabel(LABELS[metric] + (" so far" if metric == "mean_time_loss_s" else ""))
         axes[0][0].legend(fontsize=8)
-        fig.suptitle(f"vehicles in the network every 10 s, demand {_demand(scale, reading, duration)} "
+        fig.suptitle(f"vehicles in the network every 10 s, {_title(scale, reading, duration)} "
                      "(mean over seeds)", fontsize=10)
         files += _save(fig, out / f"timeseries-L{layout}-{_demand(scale, reading, duration)}")
     return files

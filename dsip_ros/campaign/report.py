@@ -56,6 +56,9 @@ PLANNER = (
     Metric("fallbacks", "fallbacks", "{:.0f}"),
     Metric("planner.unresolved_vehicles", "unresolved vehicles", "{:.0f}"),
     Metric("planner.deadline_cut_queries", "deadline-cut queries", "{:.0f}"),
+    Metric("planner.period_overruns", "queries past the period", "{:.0f}"),
+    Metric("planner.diffusion_share", "diffusion share", "{:.2f}"),
+    Metric("planner.phase_switches", "phase switches", "{:.0f}"),
     Metric("wall_time_s", "wall time s", "{:.0f}"),
 )
 # the four figures of the README's cells: better on all four is bold
@@ -303,8 +306,8 @@ def markdown(df, long, commit_counts: dict[str, int], *, sources: Sequence[str] 
     safety = wide_table(long, SAFETY)
     if safety:
         lines += ["## Safety counts (per run)", "", *safety, ""]
-    planner_controllers = sorted(set(df.loc[df.get("base_controller", df["controller"]) == "dsip",
-                                            "controller"])) if "base_controller" in df else None
+    planner_controllers = (sorted(set(df.loc[df["base_controller"] == "dsip", "controller"]))
+                           if "base_controller" in df else None)
     planner = wide_table(long, PLANNER, planner_controllers)
     if planner:
         lines += ["## Planner", "", *planner, ""]
@@ -313,9 +316,11 @@ def markdown(df, long, commit_counts: dict[str, int], *, sources: Sequence[str] 
         lines += [f"## Against {BASELINE}", *grid, ""]
     sat = saturation(df)
     if sat and len(set(df["demand_scale"])) > 1:
-        rows = [[str(k[0]), k[1], k[4],
-                 "saturated at every scale" if v is None else f"x{demand_scale_text(v)}"]
-                for k, v in sat.items()]
+        largest = df.groupby(["layout", "density", "demand_reading", "duration_s", "controller"])[
+            "demand_scale"].max()
+        rows = [[str(k[0]), k[1], k[4], "saturated at every scale run" if v is None else (
+            f"x{demand_scale_text(v)}" + (" (not saturated up to the largest scale run)"
+                                         if v >= largest[k] else ""))] for k, v in sat.items()]
         lines += ["## Saturation points", "",
                   "The largest demand scale at which fewer than 2 % of the vehicles due are still waiting "
                   "to enter at the end (mean over seeds).", "",

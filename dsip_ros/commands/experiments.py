@@ -325,12 +325,12 @@ def _check_components(rows: list[Row]) -> None:
 def _write_tables(args: argparse.Namespace, out_root: Path, by_name: dict, *, quiet: bool = False) -> int:
     """results.parquet/.csv, timeseries.parquet, results.json and table.md from every row that has
     a metrics.json; the others listed as not run."""
-    from dsip_ros.campaign import results
+    from dsip_ros.campaign import engine, results
 
     records, series, legacy, not_run = [], [], [], []
     for name, (task, r) in by_name.items():
         metrics_file = task.path / "metrics.json"
-        if not metrics_file.exists():
+        if not engine.row_usable(task):
             not_run.append(name)
             continue
         try:
