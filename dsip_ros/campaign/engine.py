@@ -288,11 +288,16 @@ class RayBackend:
         common = {"logging_level": logging.WARNING, "log_to_driver": False}
         if self.address is None:
             cpus = self.workers or os.cpu_count() or 1
-            # "local": a new instance of our own, never one another campaign started on this machine;
-            # its workers import this checkout (a worktree's, not only what is installed)
+            # its workers import this checkout (a worktree's, not only what is installed): through
+            # the environment they inherit, not a runtime_env, so the workers Ray starts with the
+            # instance take the first rows (a runtime_env's are started on the first row, late)
+            root = str(PACKAGE_ROOT)
+            paths = os.environ.get("PYTHONPATH", "").split(os.pathsep)
+            if root not in paths:
+                os.environ["PYTHONPATH"] = os.pathsep.join(p for p in (root, *paths) if p)
+            # "local": a new instance of our own, never one another campaign started on this machine
             ray.init(address="local", num_cpus=cpus, include_dashboard=False,
-                     object_store_memory=OBJECT_STORE_BYTES,
-                     runtime_env={"env_vars": {"PYTHONPATH": str(PACKAGE_ROOT)}}, **common)
+                     object_store_memory=OBJECT_STORE_BYTES, **common)
             self.capacity = cpus
         else:
             ray.init(address=self.address, **common)
