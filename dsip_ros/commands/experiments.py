@@ -252,9 +252,12 @@ def run(args: argparse.Namespace) -> int:
     if not args.table_only:
         _check_components(rows)
     out_root = out_dir(args, campaign).resolve()
-    tasks = [engine.RowTask.of(r, out_root, lockstep_timeout_s=args.lockstep_timeout,
-                               extra_planner_params=args.planner_param) for r in rows]
-    by_name = {t.name: (t, r) for t, r in zip(tasks, rows, strict=True)}
+    by_name: dict[str, tuple[engine.RowTask, Row]] = {}
+    for r in rows:            # a row asked for twice (overlapping ablation settings) runs once
+        t = engine.RowTask.of(r, out_root, lockstep_timeout_s=args.lockstep_timeout,
+                              extra_planner_params=args.planner_param)
+        by_name.setdefault(t.name, (t, r))
+    tasks = [t for t, _ in by_name.values()]
     if args.table_only:
         return _write_tables(args, out_root, by_name)
     out_root.mkdir(parents=True, exist_ok=True)
@@ -322,6 +325,24 @@ def _check_components(rows: list[Row]) -> None:
         check_components(RunConfig(scenario=scenario, out_dir=Path(".")))
 
 
+_ROWS: dict[Path, tuple] = {}
+
+
+def _row_entry(task, r: Row, engine, results) -> tuple | None:
+    """A row's tidy record, its timeseries and its results.json row; None when it is not usable."""
+    if not engine.row_usable(task):
+        return None
+    try:
+        metrics = json.loads((task.path / "metrics.json").read_text())
+    except (OSError, ValueError):
+        return None
+    record = results.result_record(task)
+    row = table_row(r.layout, r.density, r.seed, r.variant, metrics, demand_scale=r.demand_scale,
+                    demand_reading=r.demand_reading)
+    row["source_revision"] = row_revision(task.path)
+    return record, (results.timeseries_records(task) if record is not None else []), row
+
+
 def _write_tables(args: argparse.Namespace, out_root: Path, by_name: dict, *, quiet: bool = False) -> int:
     """results.parquet/.csv, timeseries.parquet, results.json and table.md from every row that has
     a metrics.json; the others listed as not run."""
@@ -330,21 +351,24 @@ def _write_tables(args: argparse.Namespace, out_root: Path, by_name: dict, *, qu
     records, series, legacy, not_run = [], [], [], []
     for name, (task, r) in by_name.items():
         metrics_file = task.path / "metrics.json"
-        if not engine.row_usable(task):
-            not_run.append(name)
-            continue
         try:
-            metrics = json.loads(metrics_file.read_text())
-        except ValueError:
+            stamp = (metrics_file.stat().st_mtime_ns, (task.path / "run_config.json").stat().st_mtime_ns)
+        except OSError:
+            stamp = None
+        cached = _ROWS.get(metrics_file)
+        if stamp is not None and cached is not None and cached[0] == stamp:
+            entry = cached[1]          # read once per version of the row (tables rebuilt after each row)
+        else:
+            entry = _row_entry(task, r, engine, results)
+            if stamp is not None:
+                _ROWS[metrics_file] = (stamp, entry)
+        if entry is None:
             not_run.append(name)
             continue
-        record = results.result_record(task)
+        record, row_series, row = entry
         if record is not None:
             records.append(record)
-            series += results.timeseries_records(task)
-        row = table_row(r.layout, r.density, r.seed, r.variant, metrics, demand_scale=r.demand_scale,
-                        demand_reading=r.demand_reading)
-        row["source_revision"] = row_revision(task.path)
+            series += row_series
         legacy.append(row)
     out_root.mkdir(parents=True, exist_ok=True)
     if records:
