@@ -21,7 +21,7 @@ def test_the_shipped_campaigns_are_the_grids_they_say() -> None:
     quick = load_campaign(REPO / "campaigns" / "quick.toml")
     assert [r.name for r in quick.rows()][:2] == ["L4-MinD-s0-dsip-300s-x0.25",
                                                   "L4-MinD-s0-fixed-time-300s-x0.25"]
-    assert len(quick.rows()) == 8
+    assert len(quick.rows()) == 12
     curve = load_campaign(REPO / "campaigns" / "demand-curve.toml")
     assert curve.demand_scales == (0.1, 0.25, 0.5, 0.75, 1.0) and len(curve.rows()) == 3 * 5 * 3 * 3
 
