@@ -25,7 +25,7 @@ CONTROLLERS = ("fixed-time", "sumo-unregulated", "dsip")
 PLANNER_CONTROLLERS = ("dsip",)          # controllers driven by the roadside planner
 # named variants of the planner: `--controller NAME` runs dsip with these planner parameters first
 PLANNER_VARIANTS: dict[str, tuple[str, ...]] = {
-    "dsip-fcfs": ("window_policy:=fcfs",),          # windows booked first come, first served
+    "dsip-batch": ("window_policy:=batch",),        # windows with platoon precedence
     "dsip-phases": ("coordination:=phases",),       # stop-line admissions batched by phases
 }
 SYNC_MODES = ("lockstep", "realtime")

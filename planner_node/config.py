@@ -43,7 +43,7 @@ class PlannerConfig:
     coordination: str = "windows"
     window_margin_s: float = 0.15      # windows: free time between two windows on one zone
     window_headway_s: float = 1.2      # windows: a lane follower enters this long after its leader
-    window_policy: str = "batch"       # windows: "batch" (platoons of a movement together) or "fcfs"
+    window_policy: str = "fcfs"        # windows: "fcfs" (first come, first served) or "batch" (platoons first)
     retry_samples: int = 4             # windows: samples per vehicle when its first one is not valid
     keep_max_queries: int = 3          # windows: a verified trajectory is kept (shifted) this many queries
     keep_tolerance_m: float = 0.05     # windows: ... while the vehicle is this close to it

@@ -60,7 +60,7 @@ class RowTask:
     demand_scale: float
     demand_reading: str
     seed: int
-    variant: str                       # the rows' controller column (dsip-fcfs, ...)
+    variant: str                       # the rows' controller column (dsip-batch, ...)
     controller: str                    # what dsip run starts (dsip, fixed-time, ...)
     planner_params: tuple[str, ...]
     duration_s: float

@@ -28,7 +28,7 @@ from pathlib import Path
 from dsip_ros.campaign.spec import (
     CONTROLLER_VARIANTS,
     DSIP,
-    DSIP_FCFS,
+    DSIP_BATCH,
     DSIP_PHASES,
     FIXED,
     GUIDANCE_ONLY,
@@ -42,7 +42,7 @@ from dsip_ros.campaign.spec import (
 from dsip_ros.commands.run import add_demand_arguments
 from dsip_ros.config import DEMAND_READINGS, demand_scale_text, demand_suffix
 
-__all__ = ["CONTROLLER_VARIANTS", "DSIP", "DSIP_FCFS", "DSIP_PHASES", "FIXED", "GUIDANCE_ONLY", "NO_CBS",
+__all__ = ["CONTROLLER_VARIANTS", "DSIP", "DSIP_BATCH", "DSIP_PHASES", "FIXED", "GUIDANCE_ONLY", "NO_CBS",
            "Variant"]
 
 LAYOUTS = (4, 6, 8)

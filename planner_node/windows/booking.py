@@ -64,7 +64,7 @@ class WindowSettings:
     on_profile_m: float = 1.0       # a vehicle this close to its booked profile (and ...
     on_profile_mps: float = 0.5     # ... this close in speed) keeps the profile as it is
     max_book_ahead_s: float = 300.0  # no window further than this ahead (then it stops and waits)
-    policy: str = "batch"
+    policy: str = "fcfs"
     batch_window_s: float = 4.0     # batch: a platoon crosses while its bookings are this close
     batch_gain_s: float = 1.0       # batch: going first must gain at least this much
     max_delay_s: float = 30.0       # batch: a vehicle delayed this much is not moved back any more ...
@@ -455,8 +455,11 @@ class SlotBook:
                     first = self._earliest(a, tau, now_s, lead_prof, lead_t0, skip=movable)
                     go = self._first_u[k]
                     if float(first.t_at(go)) < float(prof.t_at(go)) - self.settings.batch_gain_s:
-                        prof = first
-                        yield_to = [b for b in self._overlaps_profile(k, prof, now_s, movable)]
+                        behind = self._overlaps_profile(k, first, now_s, movable)
+                        wins = self._windows(k, first, now_s)
+                        if all(self._can_wait(approaches[present[b.vehicle_id]], b, wins, now_s)
+                               for b in behind):
+                            prof, yield_to = first, behind
             wins = self._windows(k, prof, now_s)
             booking = Booking(a.vehicle_id, k, now_s, prof, float(prof.t_at(self._first_u[k])) + now_s, wins,
                               free_arr[i], committed[i])
@@ -499,6 +502,20 @@ class SlotBook:
                         and b.vehicle_id not in booked_now):
                     out.add(b.vehicle_id)
         return out
+
+    def _can_wait(self, a: Approach, b: Booking, ahead: dict[int, tuple[float, float]], now_s: float) -> bool:
+        """Whether ``b`` can let windows ``ahead`` go first without stopping: its arrival, later by
+        what it would have to give way, is still one an approach above ``MIN_CRUISE_MPS`` makes."""
+        m = self.settings.margin_s
+        delay = 0.0
+        for j, mine in b.windows.items():
+            w = ahead.get(j)
+            if w is not None and mine[0] < w[1] + m and w[0] < mine[1] + m:
+                delay = max(delay, w[1] + m - mine[0])
+        k, lim = a.movement, self.settings.limits
+        slowest = cruise_arrival_s(a.u_m, a.v_mps, MIN_CRUISE_MPS, self._first_u[k], self.cruise_mps[k],
+                                   a.v_limit_mps, lim)
+        return b.arrival_s - now_s + delay <= slowest
 
     def _overlaps_profile(self, k: int, prof: Profile, now_s: float, among: set[str]) -> list[Booking]:
         probe = Booking("", k, now_s, prof, 0.0, self._windows(k, prof, now_s), 0.0)

@@ -61,7 +61,7 @@ def _tasks(tmp_path: Path, controllers=("dsip", "fixed-time"), seeds=(0, 1)) -> 
 
 
 def test_a_row_task_runs_dsip_run_with_its_settings(tmp_path: Path) -> None:
-    c = parse_campaign({"layouts": [6], "densities": ["HigD"], "controllers": ["dsip-fcfs"], "seeds": [3],
+    c = parse_campaign({"layouts": [6], "densities": ["HigD"], "controllers": ["dsip-batch"], "seeds": [3],
                         "demand_scales": [0.5], "duration_s": 60})
     (task,) = [RowTask.of(r, tmp_path, lockstep_timeout_s=30.0, extra_planner_params=["torch_threads:=1"])
                for r in c.rows()]
@@ -71,8 +71,8 @@ def test_a_row_task_runs_dsip_run_with_its_settings(tmp_path: Path) -> None:
     assert (flags["--layout"], flags["--density"], flags["--controller"], flags["--seed"]) == (
         "6", "HigD", "dsip", "3")
     assert flags["--demand-scale"] == "0.5"
-    assert flags["--out"] == str(tmp_path.resolve() / "L6-HigD-s3-dsip-fcfs-60s-x0.5")
-    assert argv.count("--planner-param") == 2 and "window_policy:=fcfs" in argv
+    assert flags["--out"] == str(tmp_path.resolve() / "L6-HigD-s3-dsip-batch-60s-x0.5")
+    assert argv.count("--planner-param") == 2 and "window_policy:=batch" in argv
     assert task.expected_config()["planner_params"] == {"window_policy": "fcfs", "torch_threads": 1}
 
 

@@ -16,7 +16,7 @@ REPO = Path(__file__).resolve().parents[2]
 def test_the_shipped_campaigns_are_the_grids_they_say() -> None:
     paper = load_campaign(REPO / "campaigns" / "paper.toml")
     assert paper.seeds == tuple(range(30)) and paper.duration_s == 1000
-    assert paper.controllers == ("dsip", "dsip-fcfs", "fixed-time")
+    assert paper.controllers == ("dsip", "dsip-batch", "fixed-time")
     assert len(paper.rows()) == 3 * 5 * 3 * 30
     quick = load_campaign(REPO / "campaigns" / "quick.toml")
     assert [r.name for r in quick.rows()][:2] == ["L4-MinD-s0-dsip-300s-x0.25",
@@ -44,7 +44,7 @@ def test_a_variant_table_gives_typed_planner_params() -> None:
     ({"layout": [4]}, r"unknown key layout \(did you mean layouts"),
     ({"layouts": [5]}, r"layouts: unknown layout 5; the layouts are 4, 6, 8"),
     ({"densities": ["MedD", "MidD"]}, r"densities: unknown density MidD \(did you mean MinD, MedD\?\)"),
-    ({"controllers": ["dsip-fcf"]}, r"controllers: unknown controller dsip-fcf \(did you mean dsip-fcfs"),
+    ({"controllers": ["dsip-batc"]}, r"controllers: unknown controller dsip-batc \(did you mean dsip-batch"),
     ({"demand_reading": "lanes"}, r"demand_reading: unknown demand reading lanes"),
     ({"demand_scales": [3.0]}, r"demand_scales must be a finite number within 0.05..2"),
     ({"seeds": {"ragne": [0, 3]}}, r"seeds: unknown key ragne \(did you mean range\?\)"),
