@@ -73,7 +73,7 @@ def test_a_row_task_runs_dsip_run_with_its_settings(tmp_path: Path) -> None:
     assert flags["--demand-scale"] == "0.5"
     assert flags["--out"] == str(tmp_path.resolve() / "L6-HigD-s3-dsip-batch-60s-x0.5")
     assert argv.count("--planner-param") == 2 and "window_policy:=batch" in argv
-    assert task.expected_config()["planner_params"] == {"window_policy": "fcfs", "torch_threads": 1}
+    assert task.expected_config()["planner_params"] == {"window_policy": "batch", "torch_threads": 1}
 
 
 def test_finished_rows_are_skipped_and_changed_ones_run_again(tmp_path: Path) -> None:
