@@ -103,10 +103,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--controller", choices=[c for c in CONTROLLERS if c != "dsip"], default="fixed-time")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--duration", type=float, default=1000.0)
+    p.add_argument("--demand-scale", type=float, default=1.0,
+                   help="multiplier on Table I's density, 0.05..2; default 1")
     p.add_argument("--out", type=Path, default=None, help="write metrics.json and timeseries.csv here")
     args = p.parse_args(argv)
-    spec = ScenarioSpec.from_layout(args.layout, density=args.density, controller=args.controller,
-                                    seed=args.seed, duration_s=args.duration)
+    try:
+        spec = ScenarioSpec.from_layout(args.layout, density=args.density, controller=args.controller,
+                                        seed=args.seed, duration_s=args.duration,
+                                        demand_scale=args.demand_scale)
+    except ValueError as exc:
+        p.error(str(exc))
     run = run_offline_detailed(generate_scenario(spec))
     if args.out is not None:
         write_outputs(run, args.out)
