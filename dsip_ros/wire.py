@@ -14,6 +14,11 @@ planner_node (moved here from vehicle_agents in session 25).
 Format: XCDR1 (``CDR_LE`` / ``CDR_BE`` encapsulation, as Fast DDS writes for rmw_fastrtps), primitive
 alignment to its size counted from the end of the 4-byte encapsulation header, strings as uint32
 length including the NUL terminator, sequences as uint32 count then elements. Pure; no ROS imports.
+
+Bad input: the decoders raise ``WireError`` (a ValueError) and nothing else on any bytes, whether
+random, cut short, bit-flipped or declaring lengths larger than the message; every declared
+length or count is checked against the bytes left before anything is allocated for it, so the
+work per message is bounded by its size (``tests/dsip_ros/test_wire_fuzz.py``).
 """
 
 from __future__ import annotations
@@ -476,7 +481,7 @@ def decode_plan(data: bytes, wanted) -> PlanTrajectories:
     n = r.count(4 + 8 + 1 + 16 + 4 + 8)
     e = r.e
     u32 = struct.Struct(e + "I").unpack_from
-    q = struct.Struct(e + "Q").unpack_from
+    qb = struct.Struct(e + "QB").unpack_from
     tt = struct.Struct(e + "iIiI").unpack_from
     t2 = struct.Struct(e + "iI").unpack_from
     f8 = np.dtype(e + "f8")
@@ -489,8 +494,9 @@ def decode_plan(data: bytes, wanted) -> PlanTrajectories:
         for _ in range(n):
             vid, off = _read_id(data, off, size, u32)
             off += (-(off - 4)) % 8
-            (tplan,) = q(data, off)
-            source = data[off + 8]
+            # plan id and source in one read: a message cut right after the plan id must fail as
+            # truncated (indexing the source byte would raise IndexError past the end)
+            tplan, source = qb(data, off)
             off += 9
             off += (-(off - 4)) % 4
             s_sec, s_ns, d_sec, d_ns = tt(data, off)
