@@ -147,6 +147,7 @@ class SumoSession:
         self._prev_positions: dict[str, tuple[float, float]] = {}
         self._arrived: set[str] = set()
         self._managed: set[str] = set()
+        self._commanded: set[str] = set()   # vehicles with a command applied for the next step
         self._colliding: set[tuple[str, str]] = set()
         self._pending_ids: tuple[str, ...] = ()
         self._log_handle = None
@@ -295,6 +296,7 @@ class SumoSession:
         except Exception as exc:
             raise SessionError(f"SUMO step {self._step_index + 1} failed: {exc}") from exc
         self._step_index += 1
+        self._commanded = set()
         for vid in arrived:
             self._static.pop(vid, None)
             self._managed.discard(vid)
@@ -348,7 +350,8 @@ class SumoSession:
     def validate(self, cmd: VehicleCommand) -> Verdict:
         self._require_running()
         return validate_command(cmd, expected_step=self.next_step_index, positions_m=self._positions,
-                                departed_ids=self._arrived, limits=self._limits)
+                                departed_ids=self._arrived, limits=self._limits,
+                                commanded_ids=self._commanded)
 
     def apply_command(self, cmd: VehicleCommand) -> CommandOutcome:
         sumo = self._require_running()
@@ -393,6 +396,7 @@ class SumoSession:
                         self.next_step_index, exc)
             return CommandOutcome(vid, False, REASON_SUMO_REFUSED, str(exc))
         self.accepted_commands += 1
+        self._commanded.add(vid)
         return CommandOutcome(vid, True)
 
     # --- summary ------------------------------------------------------------------------------

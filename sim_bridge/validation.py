@@ -3,13 +3,15 @@
 A command names the step it is for: the step about to be simulated (``completed steps + 1``). Its
 target must be finite, for a vehicle that is active now, inside the map bounds plus a margin, and
 reachable from the vehicle's current position within one step (speed limit plus a margin, times a
-tolerance factor). Each rejection has a stable reason code so that callers can count them.
+tolerance factor). A vehicle takes one command per step: once one was applied, any other for it
+in that step is a duplicate. Each rejection has a stable reason code so that callers can count them.
 """
 
 from __future__ import annotations
 
 import math
 from collections import Counter
+from collections.abc import Collection
 from dataclasses import dataclass, field
 
 from dsip_ros.types import MODE_SUMO, MODE_TRAJECTORY, VehicleCommand
@@ -23,8 +25,10 @@ REASON_IMPOSSIBLE_JUMP = "impossible_jump"
 REASON_WRONG_STEP = "wrong_step"
 REASON_BAD_MODE = "bad_mode"
 REASON_SUMO_REFUSED = "sumo_refused"   # passed these checks, but SUMO raised on it
+REASON_DUPLICATE = "duplicate_command"  # the vehicle already got a command applied for this step
 REASONS = (REASON_NONFINITE, REASON_UNKNOWN_VEHICLE, REASON_DEPARTED_VEHICLE, REASON_OFF_MAP,
-           REASON_IMPOSSIBLE_JUMP, REASON_WRONG_STEP, REASON_BAD_MODE, REASON_SUMO_REFUSED)
+           REASON_IMPOSSIBLE_JUMP, REASON_WRONG_STEP, REASON_BAD_MODE, REASON_SUMO_REFUSED,
+           REASON_DUPLICATE)
 
 
 @dataclass(frozen=True)
@@ -71,9 +75,11 @@ def validate_command(
     positions_m: dict[str, tuple[float, float]],
     departed_ids: frozenset[str] | set[str],
     limits: ValidationLimits,
+    commanded_ids: Collection[str] = frozenset(),
 ) -> Verdict:
     """Check ``cmd`` against the current state: ``positions_m`` of the active vehicles, the ids that
-    have already left (``departed_ids``, i.e. arrived), and the step the session will simulate next.
+    have already left (``departed_ids``, i.e. arrived), the step the session will simulate next,
+    and the vehicles that already got a command applied for that step (``commanded_ids``).
     """
     vid = cmd.vehicle_id
     if cmd.mode not in (MODE_TRAJECTORY, MODE_SUMO):
@@ -84,6 +90,8 @@ def validate_command(
         return Verdict(False, REASON_UNKNOWN_VEHICLE, f"vehicle {vid!r} is not active")
     if cmd.step != expected_step:
         return Verdict(False, REASON_WRONG_STEP, f"command for step {cmd.step}, expected {expected_step}")
+    if vid in commanded_ids:
+        return Verdict(False, REASON_DUPLICATE, f"vehicle {vid!r} already has a command for step {cmd.step}")
     if cmd.mode == MODE_SUMO:
         return ACCEPT
     values = (cmd.x_m, cmd.y_m)

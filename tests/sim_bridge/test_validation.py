@@ -82,3 +82,14 @@ def test_rejection_counter_counts_by_reason():
     d = counter.as_dict()
     assert counter.total == 3 and d[v.REASON_OFF_MAP] == 2 and d[v.REASON_NONFINITE] == 1
     assert set(d) == set(v.REASONS)
+
+
+def test_a_vehicle_that_already_got_a_command_this_step_gets_no_second_one():
+    def again(c: VehicleCommand) -> v.Verdict:
+        return v.validate_command(c, expected_step=7, positions_m=POSITIONS, departed_ids={"gone"},
+                                  limits=LIMITS, commanded_ids={"a"})
+
+    assert again(cmd()).reason == v.REASON_DUPLICATE
+    assert again(VehicleCommand("a", 7, MODE_SUMO)).reason == v.REASON_DUPLICATE
+    assert again(cmd(step=6)).reason == v.REASON_WRONG_STEP       # a stale command stays stale
+    assert again(cmd(vid="b", x=-49.0, y=1.75)).accepted            # the others are unaffected
