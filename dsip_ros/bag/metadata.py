@@ -116,7 +116,13 @@ class BagMetadata:
         return yaml.safe_dump(self.to_dict(), sort_keys=False, default_flow_style=False)
 
     @classmethod
-    def from_yaml(cls, text: str, source: str = "metadata.yaml") -> BagMetadata:
+    def from_yaml(cls, text: str | bytes, source: str = "metadata.yaml") -> BagMetadata:
+        """Parse metadata.yaml (text, or the file's bytes); anything malformed -> BagFormatError."""
+        if isinstance(text, bytes):
+            try:
+                text = text.decode("utf-8")
+            except UnicodeDecodeError as exc:
+                raise BagFormatError(f"{source} is not UTF-8 text ({exc})") from exc
         try:
             data = yaml.safe_load(text)
         except yaml.YAMLError as exc:
@@ -168,7 +174,8 @@ class BagMetadata:
                 storage_identifier=str(info.get("storage_identifier", "")),
                 version=version,
             )
-        except (KeyError, TypeError, ValueError) as exc:
+        # AttributeError: e.g. a list where a mapping belongs
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
             raise BagFormatError(
                 f"{source} is not valid rosbag2 metadata ({type(exc).__name__}: {exc})"
             ) from exc

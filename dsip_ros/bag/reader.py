@@ -2,27 +2,27 @@
 
 Errors are specific: ``BagNotFoundError`` (nothing there), ``BagTruncatedError`` (an MCAP file
 whose writer was killed: run ``dsip bag recover``), ``ForeignFileError`` (not MCAP, or MCAP that
-is not a ros2/cdr bag), ``BagFormatError`` (inconsistent metadata).
+is not a ros2/cdr bag), ``BagFormatError`` (inconsistent metadata, or a damaged MCAP file: its
+summary or a chunk fails its CRC, or a record cannot be parsed; see ``mcapfile``). Nothing else
+escapes on bad input.
 """
 
 from __future__ import annotations
 
 import heapq
-from collections.abc import Collection, Iterator
+from collections.abc import Collection, Iterable, Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
 from types import TracebackType
 from typing import BinaryIO
 
-from mcap.exceptions import McapError
-from mcap.reader import SeekingReader
 from mcap.records import Channel, Schema
 
-from dsip_ros.bag import qos_yaml
+from dsip_ros.bag import mcapfile, qos_yaml
 from dsip_ros.bag.errors import BagFormatError, BagNotFoundError, BagTruncatedError, ForeignFileError
 from dsip_ros.bag.metadata import BagMetadata, FileInfo, TopicInfo, TopicStats
 
-MCAP_MAGIC = b"\x89MCAP0\r\n"
+MCAP_MAGIC = mcapfile.MAGIC
 
 
 @dataclass(frozen=True)
@@ -69,17 +69,18 @@ def _mcap_files(directory: Path) -> list[Path]:
 
 
 class _File:
-    """One open, finished MCAP file of the bag."""
+    """One open, finished MCAP file of the bag (read through ``mcapfile``: a damaged file raises
+    BagFormatError, never a library exception, and no damaged length is allocated)."""
 
     def __init__(self, path: Path) -> None:
         check_mcap_file(path)
         self.path = path
         self.stream: BinaryIO = path.open("rb")
+        self.file = mcapfile.BoundedFile(self.stream, path.stat().st_size)
         try:
-            self.reader = SeekingReader(self.stream)
-            header = self.reader.get_header()
-            self.summary = self.reader.get_summary()
-        except (McapError, ValueError, EOFError) as exc:
+            header = mcapfile.read_header(self.file)
+            self.summary = mcapfile.read_summary(self.file)
+        except mcapfile.DAMAGE as exc:
             self.stream.close()
             raise BagFormatError(f"{path} is a damaged MCAP file ({type(exc).__name__}: {exc})") from exc
         if header.profile != "ros2":
@@ -109,13 +110,17 @@ class _File:
                         stats.message_end_time - stats.message_start_time, stats.message_count)
 
     def messages(self, topics: Collection[str] | None, start_ns: int | None) -> Iterator[BagMessage]:
+        """In log-time order. A damaged chunk raises BagFormatError when it is reached: the
+        messages before it (in log-time order) have been yielded, and each was checked whole."""
         try:
-            for _schema, channel, message in self.reader.iter_messages(
-                topics=list(topics) if topics is not None else None, start_time=start_ns, log_time_order=True,
-            ):
+            if self.summary is None or not self.summary.chunk_indexes:
+                found: Iterable = mcapfile.linear_messages(self.file, topics, start_ns)
+            else:
+                found = mcapfile.indexed_messages(self.file, self.summary, topics, start_ns)
+            for channel, message in found:
                 yield BagMessage(channel.topic, message.data, message.log_time, message.publish_time,
                                  message.sequence)
-        except (McapError, ValueError, EOFError) as exc:
+        except mcapfile.DAMAGE as exc:
             raise BagFormatError(f"{self.path}: damaged record ({type(exc).__name__}: {exc})") from exc
 
     def close(self) -> None:
@@ -183,7 +188,7 @@ class BagReader:
         if path.is_dir():
             meta_path = path / "metadata.yaml"
             if meta_path.is_file():
-                yaml_meta = BagMetadata.from_yaml(meta_path.read_text(encoding="utf-8"), str(meta_path))
+                yaml_meta = BagMetadata.from_yaml(meta_path.read_bytes(), str(meta_path))
                 if yaml_meta.storage_identifier != "mcap":
                     raise ForeignFileError(
                         f"{path} is a rosbag2 bag stored as {yaml_meta.storage_identifier!r}; dsip-ros reads "

@@ -1,10 +1,11 @@
 """Recover a bag whose recorder was SIGKILLed: keep every complete chunk, rebuild a valid bag. Pure.
 
 For each ``.mcap`` file of the bag that was never finished, the records are streamed until the
-first incomplete one; schemas, channels (with their QoS metadata) and the messages of every
-complete chunk are rewritten into a finished MCAP file of the same name (the original is kept
-beside it as ``<name>.mcap.truncated``). ``metadata.yaml`` is then rebuilt from all files, keeping
-the custom data of the provisional metadata.yaml the recorder wrote at start.
+first incomplete or damaged one (a chunk is kept whole or not at all, and only when it matches its
+CRC); schemas, channels (with their QoS metadata) and the messages of every complete chunk are
+rewritten into a finished MCAP file of the same name (the original is kept beside it as
+``<name>.mcap.truncated``). ``metadata.yaml`` is then rebuilt from all files, keeping the custom
+data of the provisional metadata.yaml the recorder wrote at start.
 """
 
 from __future__ import annotations
@@ -13,11 +14,10 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from mcap.exceptions import McapError
 from mcap.records import Channel, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
+from dsip_ros.bag import mcapfile
 from dsip_ros.bag.errors import BagError, BagNotFoundError, BagTruncatedError
 from dsip_ros.bag.metadata import BagMetadata
 from dsip_ros.bag.reader import (
@@ -58,8 +58,11 @@ def _salvage(src: Path, dst: Path) -> int:
     with src.open("rb") as fin, dst.open("xb") as fout:
         writer = Writer(fout, compression=CompressionType.ZSTD)
         writer.start(profile="ros2", library=LIBRARY)
+        stream = mcapfile.BoundedFile(fin, os.fstat(fin.fileno()).st_size)
         try:
-            for record in StreamReader(fin, skip_magic=False).records:
+            # each chunk whole or not at all, checked against its CRC: a chunk that was cut or
+            # damaged ends the salvage, and no message after it is kept
+            for record in mcapfile.records(stream, skip_magic=False):
                 if isinstance(record, Schema) and record.id not in schemas:
                     schemas[record.id] = writer.register_schema(record.name, record.encoding, record.data)
                 elif isinstance(record, Channel) and record.id not in channels:
@@ -73,8 +76,8 @@ def _salvage(src: Path, dst: Path) -> int:
                     count += 1
                 elif isinstance(record, Metadata) and record.name != "rosbag2":
                     writer.add_metadata(record.name, dict(record.metadata))
-        except (McapError, ValueError, EOFError, OSError, KeyError):
-            pass  # the first incomplete record: everything before it is kept
+        except (*mcapfile.DAMAGE, OSError):
+            pass  # the first incomplete or damaged record: everything before it is kept
         writer.finish()
     return count
 
@@ -116,7 +119,7 @@ def recover(path: str | Path) -> RecoveryReport:
     meta_path = path / "metadata.yaml" if path.is_dir() else None
     if meta_path is not None and meta_path.is_file():
         try:
-            custom = BagMetadata.from_yaml(meta_path.read_text(encoding="utf-8")).custom_data
+            custom = BagMetadata.from_yaml(meta_path.read_bytes()).custom_data
         except BagError:
             custom = ()
     if meta_path is None:
