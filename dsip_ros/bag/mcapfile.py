@@ -112,21 +112,27 @@ def _decompressed(chunk: Chunk) -> bytes:
     return data
 
 
-def chunk_records(chunk: Chunk) -> list[McapRecord]:
-    """Every record of a chunk, all or nothing (raises McapDamage or one of DAMAGE)."""
+def chunk_records(chunk: Chunk, allow_empty: bool = True) -> list[McapRecord]:
+    """Every record of a chunk, all or nothing (raises McapDamage or one of DAMAGE). No writer
+    writes a chunk without records (the mcap library skips empty ones), but a header overwritten
+    with zeros reads as one (sizes 0, and a CRC of 0 means none was written): ``allow_empty``
+    False refuses it."""
     plain = Chunk(compression="", data=_decompressed(chunk), message_start_time=chunk.message_start_time,
                   message_end_time=chunk.message_end_time, uncompressed_crc=0,
                   uncompressed_size=chunk.uncompressed_size)
-    return breakup_chunk(plain, validate_crc=False)
+    found = breakup_chunk(plain, validate_crc=False)
+    if not found and not allow_empty:
+        raise McapDamage("a chunk holds no records")
+    return found
 
 
-def records(stream: BoundedFile, skip_magic: bool) -> Iterator[McapRecord]:
+def records(stream: BoundedFile, skip_magic: bool, allow_empty_chunks: bool = True) -> Iterator[McapRecord]:
     """The records from the stream's offset on, chunks broken up (each chunk whole or not at all)."""
     reader = StreamReader(stream, skip_magic=skip_magic, emit_chunks=True,  # type: ignore[arg-type]
                           record_size_limit=stream.size)
     for record in reader.records:
         if isinstance(record, Chunk):
-            yield from chunk_records(record)
+            yield from chunk_records(record, allow_empty_chunks)
         else:
             yield record
 
@@ -239,7 +245,13 @@ def indexed_messages(stream: BoundedFile, summary: Summary, topics: Collection[s
         data.read8()
         if opcode != Opcode.CHUNK:
             raise McapDamage(f"the chunk index points at byte {offset}, where no chunk starts")
-        for k, record in enumerate(chunk_records(Chunk.read(data))):
+        chunk = Chunk.read(data)
+        # the index (in the CRC-checked summary) and the chunk's own header must agree on how its
+        # records are stored: a header overwritten with zeros would read as an empty chunk
+        if ((chunk.compression, len(chunk.data), chunk.uncompressed_size)
+                != (item.compression, item.compressed_size, item.uncompressed_size)):  # type: ignore[attr-defined]
+            raise McapDamage(f"the chunk at byte {offset} does not match its index")
+        for k, record in enumerate(chunk_records(chunk)):
             if isinstance(record, Message):
                 channel = summary.channels[record.channel_id]
                 if keep(channel, record):

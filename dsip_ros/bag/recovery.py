@@ -62,7 +62,7 @@ def _salvage(src: Path, dst: Path) -> int:
         try:
             # each chunk whole or not at all, checked against its CRC: a chunk that was cut or
             # damaged ends the salvage, and no message after it is kept
-            for record in mcapfile.records(stream, skip_magic=False):
+            for record in mcapfile.records(stream, skip_magic=False, allow_empty_chunks=False):
                 if isinstance(record, Schema) and record.id not in schemas:
                     schemas[record.id] = writer.register_schema(record.name, record.encoding, record.data)
                 elif isinstance(record, Channel) and record.id not in channels:

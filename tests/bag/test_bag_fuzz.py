@@ -97,10 +97,11 @@ def bases() -> dict[str, Base]:
 class Damage:
     base: str
     target: str          # an MCAP file of the bag, or "metadata.yaml"
-    how: str             # cut | flip | cut+flip | length | zeros | random
+    how: str             # cut | flip | cut+flip | length | zeros | cut+zeros | random
     cut: int             # where the file ends ("cut"), or where the damage starts
     flips: tuple[tuple[int, int], ...] = ()
     value: int = 0       # "length": the 8-byte value written at ``cut``; "zeros": how many bytes
+    zeros_at: int = 0    # "cut+zeros": where the zeros start
     noise: bytes = b""
     single_file: bool = False    # open the damaged .mcap file itself instead of the bag directory
 
@@ -111,7 +112,7 @@ def damages(draw) -> Damage:
     base = bases()[name]
     target = draw(st.sampled_from([*base.files, *base.files, "metadata.yaml"]))
     size = (base.directory / target).stat().st_size
-    how = draw(st.sampled_from(["cut", "cut", "flip", "cut+flip", "length", "zeros", "random"]))
+    how = draw(st.sampled_from(["cut", "cut", "flip", "cut+flip", "length", "zeros", "cut+zeros", "random"]))
     at = draw(st.integers(0, size - 1))
     flip = st.tuples(st.integers(0, size - 1), st.integers(0, 7))
     flips = tuple(draw(st.lists(flip, min_size=1, max_size=4)))
@@ -119,7 +120,8 @@ def damages(draw) -> Damage:
                  | st.integers(0, 2**64 - 1)) if how == "length" else draw(st.integers(1, 64))
     noise = draw(st.binary(max_size=200)) if how == "random" else b""
     single = target != "metadata.yaml" and name != "split" and draw(st.booleans())
-    return Damage(name, target, how, at, flips if "flip" in how else (), value, noise, single)
+    zeros_at = draw(st.integers(0, size - 1)) if how == "cut+zeros" else at
+    return Damage(name, target, how, at, flips if "flip" in how else (), value, zeros_at, noise, single)
 
 
 def _apply(damage: Damage, path: Path) -> None:
@@ -132,8 +134,9 @@ def _apply(damage: Damage, path: Path) -> None:
         data[pos] ^= 1 << bit
     if damage.how == "length":
         data[damage.cut:damage.cut + 8] = damage.value.to_bytes(8, "little")
-    elif damage.how == "zeros":
-        data[damage.cut:damage.cut + damage.value] = bytes(min(damage.value, len(data) - damage.cut))
+    elif "zeros" in damage.how:
+        at = damage.zeros_at
+        data[at:at + damage.value] = bytes(min(damage.value, len(data) - at))
     if "cut" in damage.how:
         data = data[:damage.cut]
     path.write_bytes(bytes(data))
@@ -303,3 +306,24 @@ def test_unreadable_metadata_yaml_is_a_bag_format_error(tmp_path: Path, text: by
     assert isinstance(error, BagFormatError) and "metadata.yaml" in str(error)
     recover(bag)                                     # rebuilt from the MCAP files
     assert _read(bag) == (messages, None)
+
+
+def test_a_chunk_header_overwritten_with_zeros_is_found(tmp_path: Path) -> None:
+    """Zeros over a chunk's header (sizes of 0: an empty chunk, and a CRC of 0 means "none
+    written") read as a chunk without messages: its messages were left out without any error.
+    The reader now checks each chunk's header against its index, and recover() refuses an empty
+    chunk (no writer writes one)."""
+    bag, messages = _bag(tmp_path, compression="none")
+    mcap = bag / "bag_0.mcap"
+    data = bytearray(mcap.read_bytes())
+    second = _chunks(mcap)[1].chunk_start_offset
+    # start and end time (8 + 8), uncompressed size (8), CRC (4), compression (4 + 0), records' length (8)
+    data[second + 9:second + 49] = bytes(40)
+    mcap.write_bytes(bytes(data))
+    got, error = _read(bag)
+    assert isinstance(error, BagFormatError) and "does not match its index" in str(error), error
+    assert got == messages[:len(got)]
+    mcap.write_bytes(bytes(data[:-1]))                     # cut as well: recover salvages it
+    recover(bag)
+    got = _read(bag)[0]
+    assert got == messages[:len(got)] and len(got) < len(messages)
