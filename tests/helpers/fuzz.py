@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import gc
 import signal
 import time
 from collections import Counter
@@ -53,10 +54,26 @@ def ci_settings(max_examples: int) -> settings:
                     print_blob=True)
 
 
+def timed_check(check: Check, value: Any) -> tuple[list[str], float]:
+    """One input under the time limit: its outcomes and the seconds it took. The garbage collector
+    is held off meanwhile: a full collection of the harness's own objects (hypothesis keeps every
+    input it generated) can take seconds on a loaded machine, which is not the input's time; it
+    runs right after, once the time is taken."""
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        t0 = time.perf_counter()
+        with time_limit():
+            outcomes = list(check(value))
+        return outcomes, time.perf_counter() - t0
+    finally:
+        if enabled:
+            gc.enable()
+
+
 def run_check(check: Check, value: Any) -> list[str]:
-    """One input under the time limit; its outcomes."""
-    with time_limit():
-        return list(check(value))
+    """One input under the time limit (see timed_check); its outcomes."""
+    return timed_check(check, value)[0]
 
 
 @dataclasses.dataclass
@@ -90,12 +107,13 @@ def soak(boundary: str, strategy: st.SearchStrategy, check: Check, n: int, seed:
         result.inputs += 1
         t0 = time.perf_counter()
         try:
-            outcomes = run_check(check, value)
+            outcomes, seconds = timed_check(check, value)
         except Exception as exc:
+            seconds = time.perf_counter() - t0
             result.crashes.append(f"{type(exc).__name__}: {exc} <- {value!r:.300}")
         else:
             result.outcomes.update(outcomes)
-        result.max_input_s = max(result.max_input_s, time.perf_counter() - t0)
+        result.max_input_s = max(result.max_input_s, seconds)
 
     t0 = time.perf_counter()
     body()
