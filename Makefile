@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 INSTALLED := $(VENV)/.dsip-installed
 MSGS_STAMP := build/msgs/stamp
-KERNELS := planner_node/kernels.py planner_node/walk_kernel.py planner_node/guide_kernel.py
+KERNELS := planner_node/kernels.py planner_node/walk_kernel.py
 KERNELS_STAMP := $(VENV)/.dsip-kernels-compiled
 
 .PHONY: run test setup msgs lint clean-build
@@ -33,7 +33,7 @@ $(INSTALLED): pyproject.toml | $(PY)
 # the planner's compiled kernels (numba, cached next to their modules), compiled once here: cold,
 # they take about half a minute, which a node's first start or a test would otherwise pay
 $(KERNELS_STAMP): $(INSTALLED) $(KERNELS)
-	$(PY) -c 'from planner_node import guide_kernel, walk_kernel; walk_kernel.warm_up(); guide_kernel.warm_up()'
+	$(PY) -c 'from planner_node import walk_kernel; walk_kernel.warm_up()'
 	touch $@
 
 msgs: $(INSTALLED)

@@ -26,7 +26,6 @@ PLANNER_CONTROLLERS = ("dsip",)          # controllers driven by the roadside pl
 # named variants of the planner: `--controller NAME` runs dsip with these planner parameters first
 PLANNER_VARIANTS: dict[str, tuple[str, ...]] = {
     "dsip-fcfs": ("window_policy:=fcfs",),          # windows booked first come, first served
-    "dsip-phases": ("coordination:=phases",),       # stop-line admissions batched by phases
 }
 SYNC_MODES = ("lockstep", "realtime")
 RUN_OWNED_PLANNER_PARAMS = ("out_dir", "use_sim_time")   # what dsip run gives the planner itself

@@ -628,31 +628,6 @@ def nearest_vertex_distance(xy, paths):
 
 
 @njit(cache=True)
-def project_arc_length(paths, xy):
-    """``refine.project_arc_length``: (n, T) arc length of the nearest point of each path (n, P, 2)
-    to each waypoint (n, T, 2), over all segments (the first of equally near ones)."""
-    n, t, p_n = xy.shape[0], xy.shape[1], paths.shape[1]
-    cum = np.empty(p_n)
-    out = np.empty((n, t))
-    for i in range(n):
-        cum[0] = 0.0
-        for v in range(1, p_n):
-            cum[v] = cum[v - 1] + math.hypot(paths[i, v, 0] - paths[i, v - 1, 0],
-                                             paths[i, v, 1] - paths[i, v - 1, 1])
-        for k in range(t):
-            x, y = xy[i, k, 0], xy[i, k, 1]
-            best, best_s = np.inf, 0.0
-            path = paths[i]
-            for v in range(p_n - 1):
-                u, d2, _ = _on_segment(x, y, path[v, 0], path[v, 1], path[v + 1, 0], path[v + 1, 1])
-                if d2 < best:
-                    best = d2
-                    best_s = cum[v] + u * (cum[v + 1] - cum[v])
-            out[i, k] = best_s
-    return out
-
-
-@njit(cache=True)
 def _closest_disks(a_cen, i, b_cen, j, s):
     """Index (p * D + q) of the closest disk centres of rows i and j at step s (the first of equals)."""
     d = a_cen.shape[2]
@@ -985,7 +960,6 @@ def warm_up() -> None:
     end_arcs(path[None], np.array([[0.0, 1.0]]), np.zeros(1, dtype=np.int64), np.zeros((1, 2)))
     nearest_vertex_distance(xy, path[None])
     project_polyline(path, 0.5, 0.5)
-    project_arc_length(path[None], xy)
     brake_ahead(np.ones(2), np.array([0.0, 1.0]), 2.0)
     arc_lengths_rows(path[None])
     points_along_each(path, np.array([0, 2]), np.zeros((1, t)))

@@ -12,9 +12,7 @@ With ``out_dir`` set, the node writes ``out_dir/planner.json`` (atomically, ever
 exit): ``planner_queries``, ``fallbacks``, ``planner_latency_ms`` {p50, p95, p99, max} and more,
 which ``dsip run`` merges into ``metrics.json``; and appends one row per query to
 ``out_dir/planner_queries.csv`` (``QUERY_COLUMNS``: its latency and CPU time, each stage's time,
-the CBS budget the deadline left, the active phase, the time to convert and publish the plan), so
-a slow query can be read stage by stage, and the phases served over a run (``phase`` indexes
-``planner.json``'s ``phase_movements``).
+the time to convert and publish the plan), so a slow query can be read stage by stage.
 """
 
 from __future__ import annotations
@@ -33,51 +31,10 @@ from dsip_ros.stats import latency_percentiles
 from planner_node.config import PlannerConfig
 
 STATS_EVERY_QUERIES = 25
-STAGES = ("confirm", "root_sample", "cbs", "fallback_verify")     # query.Planner's stage names
+STAGES = ("confirm", "windows", "sample", "cbs", "fallback_verify")     # query.Planner's stage names
 # planner_queries.csv: one row per query, in this order
 QUERY_COLUMNS = ("plan_id", "step", "vehicles_planned", "latency_ms", "cpu_ms", *(f"{s}_ms" for s in STAGES),
-                 "cbs_budget_ms", "deadline_cut", "cbs_nodes_expanded", "conflicts_found", "fallbacks",
-                 "phase", "publish_ms")
-
-
-class Prewarm:
-    """When the node should poll instead of block (pure; the node feeds it the clock).
-
-    A query that starts on a CPU that has just been idle can run slower: on the 2-core dev VM,
-    in one period of session 21, planning after a 0.2-1 s sleep took 15-20 % longer than back to
-    back, and 0.1 s of busy waiting before it took most of that back (in a later period the
-    pause cost nothing). The node knows when its next query comes: the states of the step
-    before a planning step are followed by the planning step's. ``arm(now)`` at those states
-    polls until ``now + prewarm_s``; ``disarm(now)`` when the planning states arrive, and
-    ``timeout_s`` disarms by itself once ``prewarm_s`` has passed."""
-
-    def __init__(self, prewarm_s: float) -> None:
-        if not 0 <= prewarm_s <= 1.0:
-            raise ValueError(f"prewarm_s must be between 0 and 1 s, got {prewarm_s!r}")
-        self.prewarm_s = float(prewarm_s)
-        self._until = -math.inf
-        self.armed = 0              # how often, and for how long in all (s), the node polled
-        self.polled_s = 0.0
-        self._since = 0.0
-
-    def arm(self, now_s: float) -> None:
-        if self.prewarm_s > 0:
-            self._until = now_s + self.prewarm_s
-            self._since = now_s
-            self.armed += 1
-
-    def disarm(self, now_s: float) -> None:
-        if self._until > -math.inf:
-            self.polled_s += max(0.0, min(now_s, self._until) - self._since)
-        self._until = -math.inf
-
-    def timeout_s(self, now_s: float) -> float | None:
-        """The wait for the next callback: 0 (poll) while armed, None (block) otherwise."""
-        if now_s < self._until:
-            return 0.0
-        if self._until > -math.inf:
-            self.disarm(now_s)
-        return None
+                 "cbs_nodes_expanded", "conflicts_found", "fallbacks", "publish_ms")
 
 
 class PlannerStats:
@@ -87,17 +44,6 @@ class PlannerStats:
         self.latencies_ms: list[float] = []
         self.fallbacks = 0
         self.follow_fallbacks = 0
-        self.admissions = 0
-        self.forced_admissions = 0
-        self.revoked_admissions = 0
-        self.phase_switches = 0
-        self.phase_preemptions = 0
-        self._phase = -1
-        # each phase's movements ("incoming lane->outgoing lane"), indexed as planner_queries.csv's
-        # "phase" column (the active phase of that query; -1: none)
-        self.phase_movements: list[list[str]] = []
-        self.free_goal_holds = 0
-        self.free_goal_samples = 0
         self.trajectories = 0
         self.queries = 0
         self.failed_queries = 0
@@ -105,7 +51,6 @@ class PlannerStats:
         self.conflicts_resolved = 0
         self.unresolved = 0
         self.budget_exceeded = 0
-        self.deadline_cuts = 0
         self.release_holds = 0
         self.close_releases = 0
         self.lead_on_plan = 0       # lead_steps: vehicle-queries planned from their trajectory's point
@@ -119,8 +64,6 @@ class PlannerStats:
         self.stage_ms: dict[str, list[float]] = {}
         self._query_rows: list[list[str]] = []    # planner_queries.csv rows not yet written
         self._query_header_written = False
-        self.prewarm_polls = 0          # Prewarm: how often, and how long in all, the node polled
-        self.prewarm_polled_s = 0.0
 
     def note_planning_step(self, step: int, every: int) -> None:
         """A planning step's states arrived: count the planning steps between it and the last one
@@ -137,21 +80,11 @@ class PlannerStats:
         self.latencies_ms.append(report.latency_ms)
         self.fallbacks += report.fallbacks
         self.follow_fallbacks += report.follow_fallbacks
-        self.free_goal_holds += report.free_goal_holds
-        self.free_goal_samples += report.free_goal_samples
-        self.admissions += report.admissions
-        self.forced_admissions += report.forced_admissions
-        self.revoked_admissions += report.revoked_admissions
-        if report.phase >= 0:
-            self.phase_switches += int(self._phase >= 0 and report.phase != self._phase)
-            self._phase = report.phase
-        self.phase_preemptions += report.phase_preemptions
         self.trajectories += report.vehicles_planned
         self.conflicts_found += report.conflicts_found
         self.conflicts_resolved += report.conflicts_resolved
         self.unresolved += len(report.unresolved_ids)
         self.budget_exceeded += int(report.budget_exceeded)
-        self.deadline_cuts += int(report.deadline_cut)
         self.release_holds += report.release_holds
         self.close_releases += report.close_releases
         self.lead_on_plan += report.lead_on_plan
@@ -164,9 +97,8 @@ class PlannerStats:
             self.stage_ms.setdefault(name, []).append(float(ms))
         stages = dict(report.stage_ms)
         row = (report.plan_id, report.step, report.vehicles_planned, _ms(report.latency_ms),
-               _ms(report.cpu_ms), *(_ms(stages.get(s, math.nan)) for s in STAGES), _ms(report.cbs_budget_ms),
-               int(report.deadline_cut), report.cbs_nodes_expanded, report.conflicts_found,
-               report.fallbacks, report.phase, "")
+               _ms(report.cpu_ms), *(_ms(stages.get(s, math.nan)) for s in STAGES),
+               report.cbs_nodes_expanded, report.conflicts_found, report.fallbacks, "")
         self._query_rows.append([str(v) for v in row])
 
     def note_publish_ms(self, publish_ms: float) -> None:
@@ -182,17 +114,8 @@ class PlannerStats:
             "fallbacks_stop_ladder": self.fallbacks - self.follow_fallbacks,
             "trajectories_planned": self.trajectories,
             "diffusion_share": (1.0 - self.fallbacks / self.trajectories) if self.trajectories else None,
-            "reservation_admissions": self.admissions,
-            "reservation_forced_admissions": self.forced_admissions,
-            "reservation_revoked_admissions": self.revoked_admissions,
-            "phase_switches": self.phase_switches,
-            # of them, made for a starving movement before the phase's own end (phase_starving_preempts)
-            "phase_preemptions": self.phase_preemptions,
-            "phase_movements": self.phase_movements,
-            "hold_free_goals": self.free_goal_holds,
-            "hold_free_goal_samples": self.free_goal_samples,
             "planner_latency_ms": latency_percentiles(self.latencies_ms),
-            # where a query's time goes: median ms of each stage (confirm, root_sample, cbs, fallback_verify)
+            # where a query's time goes: median ms of each stage (STAGES)
             "planner_stage_ms_p50": {name: float(np.median(v)) for name, v in sorted(self.stage_ms.items())},
             "planner_stage_ms_p99": {name: float(np.percentile(v, 99))
                                      for name, v in sorted(self.stage_ms.items())},
@@ -208,8 +131,6 @@ class PlannerStats:
             "unresolved_vehicles": self.unresolved,
             "verified_conflicts_executed": self.verified_conflicts,
             "budget_exceeded_queries": self.budget_exceeded,
-            # queries whose CBS search query_deadline_s ended early, to leave the walk its time
-            "deadline_cut_queries": self.deadline_cuts,
             "query_deadline_s": config.query_deadline_s,
             # the handover to SUMO (planner_node.handover): vehicle-queries planned on past the release
             # point because SUMO would have braked them hard, and releases made anyway at the last point
@@ -221,17 +142,8 @@ class PlannerStats:
             "lead_predicted_straight": self.lead_straight,
             "excluded_by_reason": dict(self.excluded),
             "bad_messages": self.bad_messages,
-            "prewarm_s": config.prewarm_s,
-            "prewarm_polls": self.prewarm_polls,
-            "prewarm_polled_s": round(self.prewarm_polled_s, 3),
             "vehicles_planned_mean": float(np.mean(self.vehicles_planned)) if self.vehicles_planned else 0.0,
-            "low_level": config.low_level,
             "use_cbs": config.use_cbs,
-            "reservation": config.reservation,
-            "phases": config.phases and config.reservation,
-            "hold_splice": config.hold_splice and config.reservation,
-            "assist_free_movements": (config.assist_free_movements and config.reservation
-                                      and config.start_assist_mps >= 0),
         }
 
     def write(self, out_dir: str, config: PlannerConfig) -> None:
@@ -269,22 +181,7 @@ def _ms(value: float) -> str:
     return f"{value:.1f}" if math.isfinite(value) else ""
 
 
-def build_low_level(config: PlannerConfig):
-    """The waypoint sampler of ``coordination=phases``; None with windows, whose profile sampler the
-    ``Planner`` loads itself."""
-    from planner_node.lowlevel import DiffusionLowLevelPlanner
-
-    if config.coordination == "windows":
-        return None
-
-    return DiffusionLowLevelPlanner.create(
-        checkpoint=config.checkpoint, use_prior=config.low_level == "diffusion", scheduler=config.sampler,
-        num_steps=config.denoise_steps, warm_steps=config.warm_start_steps, seed=config.seed,
-        threads=config.torch_threads,
-    )
-
-
-def make_node(low_level=None):
+def make_node(profile_sampler=None):
     import rclpy.node
     from dsip_msgs.msg import IntersectionMap, Plan, PlannerStatus, VehicleStateArray
 
@@ -304,9 +201,7 @@ def make_node(low_level=None):
                 if not self.has_parameter(name):
                     self.declare_parameter(name, default)
             self.stats = PlannerStats()
-            self.prewarm = Prewarm(self.config.prewarm_s)
-            ll = low_level if low_level is not None else build_low_level(self.config)
-            self.planner = Planner(self.config, ll)
+            self.planner = Planner(self.config, profile_sampler=profile_sampler)
             self.plan_pub = self.create_publisher(Plan, topics.PLAN, qos.PLAN_QOS)
             self.status_pub = self.create_publisher(PlannerStatus, topics.PLANNER_STATUS, qos.STATUS_QOS)
             self.create_subscription(IntersectionMap, topics.MAP, self.on_map, qos.MAP_QOS)
@@ -315,7 +210,7 @@ def make_node(low_level=None):
             self.create_subscription(VehicleStateArray, topics.VEHICLE_STATES, self.on_states, states_qos,
                                      raw=True)
             self.get_logger().info(
-                f"planner ready: low_level={self.config.low_level} use_cbs={self.config.use_cbs} "
+                f"planner ready: use_cbs={self.config.use_cbs} "
                 f"horizon={self.config.horizon_points}x{self.config.time_step_s}s "
                 f"budget={self.config.cbs_budget_s}s deadline={self.config.query_deadline_s}s"
             )
@@ -327,7 +222,6 @@ def make_node(low_level=None):
                 self.stats.bad_messages += 1
                 self.get_logger().error(f"rejected map message: {exc}")
                 return
-            self.stats.phase_movements = self.planner.phase_movements()
             self.get_logger().info(f"map {msg.network_id!r}: {len(msg.lanes)} lanes")
 
         def on_states(self, data: bytes) -> None:
@@ -351,16 +245,13 @@ def make_node(low_level=None):
                 self.stats.bad_messages += 1
                 self.get_logger().error(f"rejected states message of step {head.step}: {exc}")
                 if planning:
-                    self.prewarm.disarm(time.monotonic())
                     self._publish_empty(head)
                 return
             if before:
                 # the step before a planning step: positions for displacement speeds (eq. 23)
                 self.planner.note_positions(snapshot.step, {v.id: (v.x_m, v.y_m) for v in snapshot.vehicles})
-                self.prewarm.arm(time.monotonic())
             if not planning:
                 return
-            self.prewarm.disarm(time.monotonic())
             if self.planner.index is None:
                 self.get_logger().warning(f"no map yet at step {head.step}: publishing an empty plan",
                                           throttle_duration_sec=5.0)
@@ -421,7 +312,6 @@ def make_node(low_level=None):
                 self.get_logger().error(f"no plan can be sent for step {head.step}: {exc}")
 
         def write_stats(self) -> None:
-            self.stats.prewarm_polls, self.stats.prewarm_polled_s = self.prewarm.armed, self.prewarm.polled_s
             try:
                 self.stats.write(self.config.out_dir, self.config)
             except OSError as exc:
@@ -454,8 +344,7 @@ def main(args: list[str] | None = None) -> int:
     executor.add_node(node)
     try:
         while rclpy.ok():
-            # blocks for the next callback, or polls just before a planning step (Prewarm)
-            executor.spin_once(timeout_sec=node.prewarm.timeout_s(time.monotonic()))
+            executor.spin_once()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -1,8 +1,10 @@
-"""One planning query: states -> path confirmation -> batched low-level plan -> CBS -> fallback ->
-verified Plan + report (Algorithm 1 of the seed, lines "CBS-Diffusion-Plan" and the validity check).
+"""One planning query: states -> path confirmation -> space-time windows booked on the conflict
+zones -> window-conditioned diffusion samples -> CBS -> fallback walk -> verified Plan + report
+(Algorithm 1 of the seed, lines "CBS-Diffusion-Plan" and the validity check).
 
-``Planner`` keeps what lives between queries: the map index, the previous plan (warm starts), plan
-ids and the fallback count. It never imports ROS; ``planner_node.node`` wraps it.
+``Planner`` keeps what lives between queries: the map index, the bookings, the verified
+trajectories kept for the next query, plan ids and the fallback count. It never imports ROS;
+``planner_node.node`` wraps it.
 
 Nothing unverified leaves a query: every trajectory of the returned plan is either a diffusion
 sample that is valid (finite, inside the map, near its path, within speed and acceleration bounds)
@@ -25,7 +27,7 @@ import numpy as np
 from dsip_ros import types as t
 from planner_node import cbs as cbs_mod
 from planner_node import fallback as fb
-from planner_node import holds, kernels, walk_kernel
+from planner_node import kernels, walk_kernel
 from planner_node.config import PlannerConfig
 from planner_node.confirmation import (
     Confirmation,
@@ -39,20 +41,10 @@ from planner_node.confirmation import (
 from planner_node.conflicts import Bodies, body_disks, detect_conflicts, trajectory_headings
 from planner_node.handover import SUMO_DECEL_MPS2
 from planner_node.lead import predict_at_start
-from planner_node.lowlevel import LowLevelError, LowLevelPlanner, PlanningBatch, pad_disks
-from planner_node.phases import PhaseScheduler, compatibility, maximal_phases
-from planner_node.refine import refine
-from planner_node.reservation import Reservations, ReservationView, ZoneTable
+from planner_node.reservation import ZoneTable
 from planner_node.windows import conditioning as cond
 from planner_node.windows.booking import Approach, SlotBook, SlotView
 
-REFERENCE_POINTS = 64          # reference path points passed to the low-level planner
-REFERENCE_SPACING_M = 2.0
-WARM_GOAL_JUMP_M = 5.0         # no warm start when the previous sample ends this far from the new goal
-TAIL_HISTORY = 5               # query_deadline_s: the walk's time per vehicle over the last 5 queries ...
-TAIL_S_PER_VEHICLE = 1.0e-3    # ... and before the first (8-lane MaxD on the 2-core box: about 0.6 ms)
-EXPANSION_HISTORY = 8          # CBS: the first expansion of a query is expected to take the median
-                               # of the last 8 expansions (earlier queries'; 0 before any)
 PUBLISHED_HISTORY = 6          # lead_steps: the published plans kept (a lead of up to 5 planning periods)
 
 
@@ -89,15 +81,7 @@ class QueryReport:
     verified_conflicts: int
     unresolved_ids: tuple[str, ...] = field(default_factory=tuple)
     follow_fallbacks: int = 0       # of the fallbacks: car-following profiles (the rest: the stop ladder)
-    free_goal_holds: int = 0        # hold_splice: held vehicles that kept their free goal ...
-    free_goal_samples: int = 0      # ... and of them, those executing their (spliced) sample
-    admitted: int = 0               # vehicles holding a junction reservation (planner_node.reservation)
-    admissions: int = 0             # of them, admitted by this query
-    holding: int = 0                # vehicles told to hold at a line (not admitted, or an earlier one's zone)
-    phase: int = -1                 # the active phase of the batching (planner_node.phases), -1: none
-    forced_admissions: int = 0      # admitted outside the active phase (they could not stop)
-    revoked_admissions: int = 0     # admissions withdrawn because their phase ended
-    phase_preemptions: int = 0      # 1: the phase switched for a starving movement before its own end
+    holding: int = 0                # vehicles told to hold at their stop line (booked beyond the horizon)
     window_booked: int = 0          # windows: vehicles holding a booking
     window_rebooked: int = 0        # windows: bookings (re)made by this query
     window_kept: int = 0            # windows: bookings kept as they were
@@ -107,8 +91,6 @@ class QueryReport:
     raw_valid_samples: int = 0      # windows: of the sampled, raw samples within the kinematic bounds
     window_misses: int = 0          # windows: trajectories entering or leaving a zone outside its window
     stage_ms: tuple[tuple[str, float], ...] = field(default_factory=tuple)
-    cbs_budget_ms: float = math.inf  # what the CBS search was given (inf: no wall-clock budget, or no CBS)
-    deadline_cut: bool = False       # query_deadline_s shortened it (PlannerConfig)
     release_holds: int = 0          # vehicles planned on past the release point: SUMO would brake them hard
     close_releases: int = 0         # vehicles released at the last point although SUMO will brake them hard
     lead_on_plan: int = 0           # lead_steps: vehicles planned from their last trajectory's point ...
@@ -139,134 +121,15 @@ def _cv_prediction(state: t.VehicleState, n_points: int, dt_s: float, decel_mps2
     return np.stack([state.x_m + k * np.cos(h), state.y_m + k * np.sin(h)], axis=-1)
 
 
-PAST_JUNCTION_KEY = -2.0e6   # priority keys: vehicles past the junction, then the admitted, then the rest
-ADMITTED_KEY = -1.0e6
-
-
-def apply_reservations(tasks: list[VehicleTask], view: ReservationView,
-                       capped: np.ndarray | None = None) -> list[VehicleTask]:
-    """Priority keys from the admission order and horizon goals capped at each vehicle's hold line.
-
-    Vehicles with no junction ahead (past it) first, the furthest along first; then the admitted
-    vehicles in order of admission; then the others by their own key (first come first served).
-    A hold line caps the horizon goal (the sample is drawn towards stopping there); with
-    ``capped`` (n,) bool only for the vehicles marked (``planner_node.holds``: the others keep
-    their free goal and get a stopping tail spliced onto their sample).
-    """
-    out = []
-    travels = None
-    for b, task in enumerate(tasks):
-        if view.rank[b] >= 0:
-            key = ADMITTED_KEY + float(view.rank[b])
-        elif view.movement[b] < 0:
-            key = PAST_JUNCTION_KEY + task.along_m
-        else:
-            key = task.priority_key_m
-        goal = task.goal_xy_m
-        hold = view.hold_m[b]
-        if np.isfinite(hold) and (capped is None or capped[b]):
-            path = task.path_xy_m
-            if travels is None:
-                travels = goal_indices(tasks)
-            travel = int(travels[b])
-            cap = int(np.floor(hold))
-            if cap < travel:
-                goal = path[max(0, min(cap, len(path) - 1))].copy()
-        if key == task.priority_key_m and goal is task.goal_xy_m:
-            out.append(task)            # nothing to change (a frozen dataclass's copy costs microseconds)
-        else:
-            out.append(dataclasses.replace(task, priority_key_m=key, goal_xy_m=goal))
-    return out
-
-
-FOLLOW_SPACING_M = 3.0     # bumper-to-bumper spacing a follower's horizon goal keeps to its leader
-
-
-def goal_indices(tasks: list[VehicleTask]) -> np.ndarray:
-    """(n,) int: each task's path point nearest its horizon goal (the first of equals), in one
-    batch where the paths have one shape (``confirm`` samples them so), else task by task."""
-    if not tasks:
-        return np.zeros(0, dtype=int)
-    shape = tasks[0].path_xy_m.shape
-    if all(task.path_xy_m.shape == shape for task in tasks):
-        paths = np.stack([task.path_xy_m for task in tasks])
-        goals = np.stack([task.goal_xy_m for task in tasks])
-        return np.argmin(((paths - goals[:, None, :]) ** 2).sum(axis=2), axis=1)
-    return np.array([np.argmin(((task.path_xy_m - task.goal_xy_m) ** 2).sum(axis=1)) for task in tasks])
-
-
-def follow_leaders(tasks: list[VehicleTask]) -> list[VehicleTask]:
-    """Cap each vehicle's horizon goal behind the goal of the vehicle ahead on the same lane.
-
-    The leader is the next vehicle on the same lane closer to the junction exit; the follower's
-    travel over the horizon is capped at (distance to the leader) + (leader's travel) - (leader's
-    length + FOLLOW_SPACING_M), so samples are drawn towards car-following instead of through
-    the leader (which CBS would then have to undo). Paths are sampled every metre from the vehicle.
-    """
-    by_lane: dict[str, list[int]] = {}
-    for b, task in enumerate(tasks):
-        by_lane.setdefault(task.state.lane_id, []).append(b)
-    out = list(tasks)
-    travels = None
-    for rows in by_lane.values():
-        if len(rows) < 2:
-            continue
-        if travels is None:
-            travels = goal_indices(tasks)
-        rows.sort(key=lambda b: tasks[b].along_m)
-        travel_prev = None
-        key_prev = -np.inf
-        for pos, b in enumerate(rows):
-            task = out[b]
-            path = task.path_xy_m
-            travel = float(travels[b])
-            if task.priority_key_m <= key_prev:
-                # never ahead of its own leader in the priority order
-                task = dataclasses.replace(task, priority_key_m=key_prev + 1e-3)
-                out[b] = task
-            key_prev = task.priority_key_m
-            if pos > 0 and travel_prev is not None:
-                lead = out[rows[pos - 1]]
-                ahead = task.along_m - lead.along_m
-                cap = ahead + travel_prev - (lead.state.length_m + FOLLOW_SPACING_M)
-                if cap < travel:
-                    travel = max(0.0, cap)
-                    goal = path[min(len(path) - 1, round(travel))].copy()
-                    out[b] = dataclasses.replace(task, goal_xy_m=goal)
-            travel_prev = travel
-    return out
-
-
-def cbs_time_left_s(cbs_budget_s: float, query_deadline_s: float, elapsed_s: float, n_vehicles: int,
-                    tail_s_per_vehicle: tuple[float, ...]) -> tuple[float, bool]:
-    """Seconds the CBS search may still take in a query ``elapsed_s`` old with ``n_vehicles``, and
-    whether the deadline shortened it. The search ends ``cbs_budget_s`` after the query's start, or
-    earlier where the walk and verification that follow it would otherwise end after
-    ``query_deadline_s`` (0: no deadline): their time per vehicle is taken as the largest of
-    ``tail_s_per_vehicle`` (the last queries'), or ``TAIL_S_PER_VEHICLE`` before the first. The
-    walk itself is never cut short: what it commits is what makes the plan safe, so a query can
-    still end after the deadline when its walk takes longer than the estimate."""
-    left = cbs_budget_s - elapsed_s
-    if query_deadline_s <= 0:
-        return left, False
-    rate = max(tail_s_per_vehicle) if tail_s_per_vehicle else TAIL_S_PER_VEHICLE
-    by_deadline = query_deadline_s - elapsed_s - rate * n_vehicles
-    return min(left, by_deadline), by_deadline < left
-
-
 class Planner:
     """Stateful planning across queries; ``plan(snapshot)`` is one query."""
 
-    def __init__(self, config: PlannerConfig, low_level: LowLevelPlanner | None = None,
-                 clock: Callable[[], float] = time.perf_counter,
+    def __init__(self, config: PlannerConfig, clock: Callable[[], float] = time.perf_counter,
                  cpu_clock: Callable[[], float] = time.thread_time, profile_sampler=None) -> None:
         self.config = config
-        self.low_level = low_level
-        # windows: the window-conditioned profile sampler (planner_node.profile), loaded with the map
-        self.profile_sampler = profile_sampler
+        # the window-conditioned profile sampler (planner_node.profile); the shipped one by default
+        self.profile_sampler = build_profile_sampler(config) if profile_sampler is None else profile_sampler
         self._retry_sampler = None
-        if config.coordination == "windows" and profile_sampler is None:
-            self.profile_sampler = build_profile_sampler(config)
         # id -> (start time, (T, 2) points, age in queries, (T,) progress along its path)
         self._kept: dict[str, tuple[float, np.ndarray, int, np.ndarray]] = {}
         self._drawn: dict[int, list[tuple[np.ndarray, np.ndarray]]] = {}
@@ -278,7 +141,6 @@ class Planner:
         # lead_steps: the vehicles in the states that some published plan had (the others SUMO has
         # driven since they entered: planner_node/lead.py predicts them as SUMO drives)
         self._ever_planned: frozenset[str] = frozenset()
-        self._prev: dict[str, tuple[float, np.ndarray]] = {}    # id -> (start time, (T, 2) points)
         # the last plans, oldest first: (start time, trajectories by id), what the executors follow
         self._published: collections.deque[tuple[float, dict[str, t.Trajectory]]] = collections.deque(
             maxlen=PUBLISHED_HISTORY)
@@ -289,13 +151,9 @@ class Planner:
         self._footprint = config.footprint()
         self._profiles = config.fallback_profiles()
         self._follow = config.follow_limits() if config.follow_fallback else None
-        self._splice = config.splice_settings()
         self._last_positions: tuple[int, dict[str, tuple[float, float]]] | None = None
-        self._reservations: Reservations | None = None
         self._table: ZoneTable | None = None
         self._slots: SlotBook | None = None
-        self._tail_s_per_vehicle: collections.deque[float] = collections.deque(maxlen=TAIL_HISTORY)
-        self._expansion_s: collections.deque[float] = collections.deque(maxlen=EXPANSION_HISTORY)
         walk_kernel.warm_up()   # compile (or load) the walk's kernels now, not in the first query
 
     def note_positions(self, step: int, positions: dict[str, tuple[float, float]]) -> None:
@@ -323,100 +181,16 @@ class Planner:
             out.append(v)
         return dataclasses.replace(snapshot, vehicles=tuple(out))
 
-    def phase_movements(self) -> list[list[str]]:
-        """Each phase's movements as "incoming lane->outgoing lane", in the order of
-        ``QueryReport.phase``; empty without a map or without phases."""
-        res = self._reservations
-        if res is None or res.phases is None:
-            return []
-        names = [f"{m.lanes[0]}->{m.lanes[-1]}" for m in res.table.movements]
-        return [sorted(names[k] for k in phase) for phase in res.phases.phases]
-
     def set_map(self, imap: t.IntersectionMap) -> None:
         self.index = MapIndex(imap)
         # each lane's limit: where lead_steps predicts a vehicle SUMO drives freely (planner_node/lead.py)
         self._lane_limits = {lid: float(ln.speed_limit_mps) for lid, ln in self.index.lanes.items()}
-        self._reservations = None
-        self._slots = None
-        if self.config.coordination == "windows":
-            table = ZoneTable(self.index, self.config.reservation_settings())
-            self._table = table
-            exit_u = np.array([m.exit_u_m for m in table.movements])
-            self._slots = SlotBook(table.zone_in, table.zone_out, table.stop_u_m, table.clear_u_m,
-                                   table.cruise_mps, exit_u, self.config.window_settings())
-            self._kept = {}
-        elif self.config.reservation:
-            table = ZoneTable(self.index, self.config.reservation_settings())
-            scheduler = None
-            if self.config.phases:
-                scheduler = PhaseScheduler(maximal_phases(compatibility(table.zone_in)),
-                                           len(table.movements), self.config.phase_settings())
-            self._reservations = Reservations(table, scheduler)
-
-    # --- helpers ---------------------------------------------------------------------------
-    def _warm(self, tasks: list[VehicleTask], time_s: float) -> tuple[np.ndarray, np.ndarray]:
-        cfg = self.config
-        n_pts = cfg.horizon_points
-        warm = np.zeros((len(tasks), n_pts, 2))
-        ok = np.zeros(len(tasks), dtype=bool)
-        if not cfg.warm_start:
-            return warm, ok
-        for b, task in enumerate(tasks):
-            prev = self._prev.get(task.state.id)
-            if prev is None:
-                continue
-            t0, pts = prev
-            k = round((time_s - t0) / cfg.time_step_s)
-            if k < 0 or k > n_pts - 8:
-                continue
-            part = pts[k:]
-            vel = part[-1] - part[-2] if len(part) >= 2 else np.zeros(2)
-            extra = part[-1] + vel * np.arange(1, n_pts - len(part) + 1)[:, None]
-            w = np.concatenate([part, extra])[:n_pts]
-            start = np.array([task.state.x_m, task.state.y_m])
-            if np.hypot(*(w[0] - start)) > 2.0:
-                continue
-            if np.hypot(*(w[-1] + (start - w[0]) - task.goal_xy_m)) > WARM_GOAL_JUMP_M:
-                # the goal moved (a hold line was released): the old sample's decision (stop there)
-                # would survive the partial re-noising and brake a vehicle that may go
-                continue
-            warm[b] = w + (start - w[0])
-            ok[b] = True
-        return warm, ok
-
-    def _batch(self, tasks: list[VehicleTask], rows: np.ndarray, disks: list[np.ndarray],
-               warm: np.ndarray, warm_ok: np.ndarray, seed: int) -> PlanningBatch:
-        cfg = self.config
-        sel = [tasks[int(r)] for r in rows]
-        d_arr, d_mask = pad_disks(disks, cfg.cbs_max_disks_per_vehicle)
-        n_path = len(sel[0].path_xy_m) if sel else 1
-        s_idx = np.minimum(np.arange(REFERENCE_POINTS) * int(REFERENCE_SPACING_M), n_path - 1)
-        return PlanningBatch(
-            vehicle_ids=tuple(task.state.id for task in sel),
-            start_xy_m=np.array([[task.state.x_m, task.state.y_m] for task in sel]).reshape(-1, 2),
-            start_heading_rad=np.array([task.state.heading_rad for task in sel]),
-            start_speed_mps=np.array([task.state.speed_mps for task in sel]),
-            goal_xy_m=np.array([task.goal_xy_m for task in sel]).reshape(-1, 2),
-            reference_xy_m=np.array([task.path_xy_m[s_idx] for task in sel]).reshape(len(sel), -1, 2),
-            disks=d_arr, disk_mask=d_mask, num_points=cfg.horizon_points, time_step_s=cfg.time_step_s,
-            speed_limit_mps=np.array([task.speed_limit_mps for task in sel]),
-            warm_start_xy_m=warm, warm_mask=warm_ok, seed=seed,
-        )
-
-    def _sample(self, batch: PlanningBatch) -> np.ndarray:
-        try:
-            out = np.asarray(self.low_level.plan(batch), dtype=float)
-        except (ValueError, RuntimeError) as exc:
-            raise LowLevelError(f"low-level planner failed on a batch of {batch.size}: {exc}") from exc
-        want = (batch.size, batch.num_points, 2)
-        if out.shape != want:
-            raise LowLevelError(f"low-level planner returned shape {out.shape}, expected {want}")
-        out = out.copy()
-        out[:, 0] = batch.start_xy_m
-        if self.config.refine_samples:
-            out = refine(out, np.asarray(batch.reference_xy_m), batch.start_speed_mps, batch.speed_limit_mps,
-                         batch.time_step_s)
-        return out
+        table = ZoneTable(self.index, self.config.zone_settings())
+        self._table = table
+        exit_u = np.array([m.exit_u_m for m in table.movements])
+        self._slots = SlotBook(table.zone_in, table.zone_out, table.stop_u_m, table.clear_u_m,
+                               table.cruise_mps, exit_u, self.config.window_settings())
+        self._kept = {}
 
     def _valid(self, xy: np.ndarray, tasks: list[VehicleTask], index: MapIndex) -> np.ndarray:
         cfg = self.config
@@ -444,151 +218,6 @@ class Planner:
         lane_ok = (kernels.nearest_vertex_distance(safe, paths) <= cfg.max_lane_deviation_m).all(axis=1)
         return finite & inside & speed_ok & accel_ok & lane_ok
 
-    # --- the query ----------------------------------------------------------------------------
-    def plan(self, snapshot: t.StateSnapshot) -> QueryOutcome:
-        if self.index is None:
-            raise PlannerError("no intersection map received yet: the planner needs /dsip/map first")
-        if self._slots is not None:
-            return self._plan_windows(snapshot)
-        cfg = self.config
-        t_start = self.clock()
-        self._cpu_start = self.cpu_clock()
-        stages: list[tuple[str, float]] = []
-        snapshot = self._displacement_speeds(snapshot)
-        # lead_steps > 0 (realtime): plan from where every vehicle will be when the plan takes
-        # effect (planner_node/lead.py); the checks are made on the measured states
-        lead = predict_at_start(snapshot, self._published, cfg.lead_steps, cfg.time_step_s,
-                                lane_limits_mps=self._lane_limits,
-                                never_planned=frozenset(st.id for st in snapshot.vehicles
-                                                        if st.id not in self._ever_planned)
-                                if cfg.lead_steps else frozenset())
-        ahead = {st.id: st for st in lead.snapshot.vehicles} if cfg.lead_steps else None
-        confirmed = confirm(snapshot, self.index, cfg.confirmation(), released_before=self._released,
-                            planned_from=ahead)
-        snapshot = lead.snapshot
-        lead_counts = {"lead_on_plan": len(lead.on_plan), "lead_straight": len(lead.straight)}
-        # a release is never taken back; ids no longer in the states drop out
-        self._released = frozenset(s.id for s in confirmed.released)
-        tasks, excluded = confirmed.tasks, confirmed.excluded
-        view = None
-        free_hold = None        # hold_splice: the hold lines of the vehicles that keep their free goal
-        if self._reservations is not None:
-            view = self._reservations.update(tasks, now_s=snapshot.time_s)
-            capped = None
-            if cfg.hold_splice:
-                capped = holds.cap_needed(view.hold_m, [task.state.speed_mps for task in tasks],
-                                          self._splice)
-                free_hold = np.where(capped, np.inf, view.hold_m)
-            tasks = apply_reservations(tasks, view, capped=capped)
-        tasks = follow_leaders(tasks)
-        box = cfg.box_rule and view is None
-        n = len(tasks)
-        n_pts = cfg.horizon_points
-        unplanned = [e.state for e in excluded if e.state is not None] + confirmed.released
-        if ahead is not None:
-            unplanned = [ahead.get(s.id, s) for s in unplanned]
-        obstacles = self._obstacles(unplanned, braking=confirmed.released_braking)
-        stages.append(("confirm", (self.clock() - t_start) * 1e3))
-        plan_id = self._next_plan_id
-        self._next_plan_id += 1
-        self.queries += 1
-        if n == 0:
-            self._prev = {}
-            return self._outcome(snapshot, plan_id, [], np.zeros((0, n_pts, 2)), np.zeros(0, int),
-                                 excluded, 0, 0, 0, 0, False, 0, np.zeros(0, bool), stages, t_start,
-                                 handover=confirmed, **lead_counts)
-        heading0 = np.array([task.state.heading_rad for task in tasks])
-        length = np.array([task.state.length_m for task in tasks])
-        width = np.array([task.state.width_m for task in tasks])
-        priority = np.array([task.priority_key_m for task in tasks])
-        warm, warm_ok = self._warm(tasks, snapshot.time_s)
-        rows = np.arange(n)
-        splicing = free_hold is not None and bool(np.isfinite(free_hold).any())
-
-        def spliced(xy: np.ndarray, sel: np.ndarray) -> np.ndarray:
-            """Samples of rows ``sel`` with a stopping tail where a free goal took them past their line."""
-            if not splicing:
-                return xy
-            h = free_hold[sel]
-            if not np.isfinite(h).any():
-                return xy
-            return holds.splice_stops(xy, [tasks[int(b)].path_xy_m for b in sel], h, cfg.time_step_s,
-                                      self._splice)[0]
-
-        t0 = self.clock()
-        root = spliced(self._sample(self._batch(tasks, rows, [np.zeros((0, 5))] * n, warm, warm_ok,
-                                                cfg.seed + snapshot.step)), rows)
-        stages.append(("root_sample", (self.clock() - t0) * 1e3))
-        footprint = self._footprint
-
-        def detect(xy: np.ndarray):
-            heads = trajectory_headings(xy, heading0, length)
-            bodies = body_disks(xy, heads, length, width, footprint.disks_per_vehicle)
-            return detect_conflicts(bodies, footprint)
-
-        def centers(xy: np.ndarray) -> np.ndarray:
-            h = trajectory_headings(xy, heading0, length)
-            return xy - np.stack([np.cos(h), np.sin(h)], axis=-1) * (length / 2)[:, None, None]
-
-        def sample(sel: np.ndarray, disks: list[np.ndarray], warm_rows: np.ndarray, it: int) -> np.ndarray:
-            return spliced(self._sample(self._batch(tasks, sel, disks, warm_rows, np.ones(len(sel), bool),
-                                                    cfg.seed + snapshot.step * 1000 + it)), np.asarray(sel))
-
-        half_diag = np.hypot(length / 2, width / 2)
-        rho = half_diag[None, :] + footprint.gap_m + width[:, None] / 2
-        t0 = self.clock()
-        cbs_budget_s, cut = math.inf, False
-        if cfg.use_cbs and not cfg.cbs_deterministic:     # the budget counts from the start of the query
-            cbs_budget_s, cut = self._cbs_budget_s(self.clock() - t_start, n)
-        if cfg.use_cbs and cbs_budget_s > 0:
-            settings = cfg.cbs()
-            if math.isfinite(cbs_budget_s):
-                settings = dataclasses.replace(settings, budget_s=cbs_budget_s)
-            # a budget that one expansion would overrun (at 8-lane MaxD one took 30-60 ms on the
-            # 2-core box, two conflict detections over all vehicles among it) starts none
-            result = cbs_mod.search(root, priority, sample, detect, centers, rho, settings, clock=self.clock,
-                                    expansion_estimate_s=self._expansion_estimate_s())
-            self._expansion_s.extend(result.expansion_s)
-            best_xy, best_conflicts = result.best.xy, result.best.conflicts
-            found, expanded, calls = result.root_conflicts, result.expansions, 1 + result.low_level_calls
-            budget_exceeded = result.budget_exceeded
-        else:       # no CBS, or no time left for it: the root samples go to the walk as they are
-            best_xy, best_conflicts = root, detect(root)
-            found, expanded, calls = best_conflicts.count, 0, 1
-            budget_exceeded = cfg.use_cbs and found > 0
-        stages.append(("cbs", (self.clock() - t0) * 1e3))
-        t0 = t_tail = self.clock()
-        ok = self._valid(best_xy, tasks, self.index)
-        paths = []
-        for b, task in enumerate(tasks):
-            geom = best_xy[b] if ok[b] and np.hypot(*(best_xy[b, -1] - best_xy[b, 0])) > 1.0 else None
-            paths.append(geom if geom is not None else task.path_xy_m)
-        order = np.lexsort((np.arange(n), priority))
-        res = fb.resolve(best_xy, ok, paths, np.array([task.state.speed_mps for task in tasks]),
-                         np.array([task.speed_limit_mps for task in tasks]), heading0, length, width,
-                         order, footprint, cfg.time_step_s, self._profiles, obstacles=obstacles,
-                         max_total_promotions=cfg.max_total_promotions(n),
-                         ref_paths=[task.path_xy_m for task in tasks],
-                         follow=self._follow,
-                         entry_m=np.array([task.along_m for task in tasks]) if box else None,
-                         exit_m=np.array([task.exit_m for task in tasks]) if box else None,
-                         slow_obstacle_mps=math.inf if cfg.protect_uncommitted else cfg.slow_obstacle_mps,
-                         box_free_speed_mps=cfg.box_free_speed_mps,
-                         hold_m=None if view is None else view.hold_m,
-                         assist=self._assist(tasks, view),
-                         leader=lane_leaders(tasks) if cfg.leader_stop_check else None,
-                         replan_steps=cfg.plan_every_steps, candidate_conflicts=best_conflicts)
-        verified = fb.verify(res.xy, heading0, length, width, footprint, obstacles=obstacles)
-        stages.append(("fallback_verify", (self.clock() - t0) * 1e3))
-        outcome = self._outcome(snapshot, plan_id, tasks, res.xy, res.source, excluded, found,
-                                max(0, found - verified), expanded, calls, budget_exceeded, verified,
-                                res.unresolved, stages, t_start, view,
-                                free_goal=None if free_hold is None else np.isfinite(free_hold),
-                                cbs_budget_s=cbs_budget_s, deadline_cut=cut, handover=confirmed,
-                                **lead_counts)
-        self._tail_s_per_vehicle.append((self.clock() - t_tail) / n)
-        return outcome
-
     def _approaches(self, tasks: list[VehicleTask], leader: np.ndarray) -> list[Approach]:
         table = self._table
         out = []
@@ -603,9 +232,11 @@ class Planner:
                                 tasks[lead].state.length_m if lead >= 0 else 5.0))
         return out
 
-    def _plan_windows(self, snapshot: t.StateSnapshot) -> QueryOutcome:
+    def plan(self, snapshot: t.StateSnapshot) -> QueryOutcome:
         """One query with space-time windows (``planner_node.windows``): every vehicle's crossing is
         booked upstream; its trajectory follows the booked profile; the walk makes the set safe."""
+        if self.index is None:
+            raise PlannerError("no intersection map received yet: the planner needs /dsip/map first")
         cfg = self.config
         t_start = self.clock()
         self._cpu_start = self.cpu_clock()
@@ -716,7 +347,7 @@ class Planner:
                          max_total_promotions=cfg.max_total_promotions(n),
                          ref_paths=[task.path_xy_m for task in tasks], follow=self._follow,
                          slow_obstacle_mps=math.inf if cfg.protect_uncommitted else cfg.slow_obstacle_mps,
-                         box_free_speed_mps=cfg.box_free_speed_mps, hold_m=hold, assist=None,
+                         hold_m=hold,
                          leader=leader if cfg.leader_stop_check else None,
                          replan_steps=cfg.plan_every_steps, candidate_conflicts=best_conflicts)
         verified = fb.verify(res.xy, heading0, length, width, self._footprint, obstacles=obstacles)
@@ -757,7 +388,7 @@ class Planner:
                          boxes: list[tuple], retry: bool = False) -> np.ndarray:
         """(m, T, 2): one window-conditioned diffusion sample per row, placed on its path (with
         ``retry``, the best of ``retry_samples`` samples)."""
-        from planner_node.profile.sampler import ProfileQuery, ProfileSampler
+        from planner_node.profile.sampler import ProfileQuery
 
         queries = []
         for b, bx in zip(rows, boxes, strict=True):
@@ -768,8 +399,7 @@ class Planner:
         sampler = self.profile_sampler
         if retry:
             if self._retry_sampler is None:
-                self._retry_sampler = ProfileSampler(sampler.prior, dataclasses.replace(
-                    sampler.config, samples_per_query=self.config.retry_samples))
+                self._retry_sampler = sampler.with_samples_per_query(self.config.retry_samples)
             sampler = self._retry_sampler
         out = sampler.sample(queries)
         s = np.maximum.accumulate(np.maximum(out.best_s_m, 0.0), axis=1)
@@ -889,37 +519,6 @@ class Planner:
         return np.array([occ is None or self._slots.occupancy_clear(a.vehicle_id, occ, margin)
                          for occ, a in zip(occupancy, approaches, strict=True)], dtype=bool)
 
-    def _expansion_estimate_s(self) -> float:
-        """What the first CBS expansion of a query is expected to take: the median of the last
-        ``EXPANSION_HISTORY`` expansions, 0 before any (an unbounded budget,
-        ``cbs_deterministic``, never runs out, whatever the estimate)."""
-        if not self._expansion_s:
-            return 0.0
-        return float(np.median(self._expansion_s))
-
-    def _cbs_budget_s(self, elapsed_s: float, n: int) -> tuple[float, bool]:
-        cfg = self.config
-        return cbs_time_left_s(cfg.cbs_budget_s, cfg.query_deadline_s, elapsed_s, n,
-                               tuple(self._tail_s_per_vehicle))
-
-    def _assist(self, tasks: list[VehicleTask], view: ReservationView | None) -> np.ndarray | None:
-        """Vehicles whose sample yields to the car-following profile when that gets off faster:
-        the slow ones (``start_assist_mps``), every vehicle holding a reservation (others wait for
-        it) and, with ``assist_free_movements``, every vehicle on a movement that crosses no other
-        (a right turn on its own lane), which no reservation ever admits. Those had only the
-        prior's samples, which accelerate gently (0.3-0.6 m/s^2 on a free lane): at 6 and 8 lanes
-        the right turns crawled through the turn at about 2.5 m/s and passed one vehicle per
-        3.5 s, against the signal's free right turn (session 12, docs/planner.md)."""
-        cfg = self.config
-        if cfg.start_assist_mps < 0:
-            return None
-        mask = np.array([task.state.speed_mps < cfg.start_assist_mps for task in tasks], dtype=bool)
-        if view is not None:
-            mask |= view.rank >= 0
-            if cfg.assist_free_movements and self._reservations is not None:
-                mask |= self._reservations.table.crosses_nothing(view.movement)
-        return mask
-
     def _obstacles(self, candidates: list[t.VehicleState],
                    braking: frozenset[str] = frozenset()) -> Bodies | None:
         states = [s for s in candidates if np.isfinite(s.x_m) and np.isfinite(s.y_m)]
@@ -938,15 +537,12 @@ class Planner:
                  source: np.ndarray, excluded: list[Exclusion], found: int, resolved: int, expanded: int,
                  calls: int, budget_exceeded: bool, verified: int, unresolved: np.ndarray,
                  stages: list[tuple[str, float]], t_start: float,
-                 view: ReservationView | None = None, free_goal: np.ndarray | None = None,
-                 cbs_budget_s: float = math.inf, deadline_cut: bool = False,
                  handover: Confirmation | None = None, lead_on_plan: int = 0,
                  lead_straight: int = 0, slots: SlotView | None = None,
                  hold: np.ndarray | None = None,
                  windows_counts: dict[str, int] | None = None) -> QueryOutcome:
         cfg = self.config
         trajs = []
-        prev: dict[str, tuple[float, np.ndarray]] = {}
         if tasks:
             heading0 = np.array([task.state.heading_rad for task in tasks])
             headings = trajectory_headings(xy, heading0, np.array([task.state.length_m for task in tasks]))
@@ -962,12 +558,6 @@ class Planner:
                 valid_until_s=snapshot.time_s + cfg.horizon_s, source=src,
                 headings_rad=headings[b], speeds_mps=speeds[b],
             ))
-            if kind == fb.SOURCE_SAMPLE:
-                # warm starts re-noise the previous SAMPLE only: re-noising a fallback profile (a
-                # vehicle held at a stop, say) would hand its decision to the prior, which then keeps
-                # the vehicle waiting long after the road is free
-                prev[task.state.id] = (snapshot.time_s, xy[b].copy())
-        self._prev = prev      # departed vehicles and fallbacks drop out here
         if cfg.lead_steps:      # only a planner that plans ahead predicts along its published plans
             self._published.append((snapshot.time_s, {tr.vehicle_id: tr for tr in trajs}))
             present = {st.id for st in snapshot.vehicles}
@@ -985,24 +575,12 @@ class Planner:
             budget_exceeded=budget_exceeded, verified_conflicts=verified,
             unresolved_ids=tuple(task.state.id for b, task in enumerate(tasks) if unresolved[b]),
             follow_fallbacks=follow_count,
-            free_goal_holds=0 if free_goal is None else int(np.count_nonzero(free_goal)),
-            free_goal_samples=0 if free_goal is None else int(np.count_nonzero(
-                free_goal & (np.asarray(source) == fb.SOURCE_SAMPLE))),
-            admitted=0 if view is None else view.admitted,
-            admissions=0 if view is None else view.admitted_now,
-            holding=(0 if view is None else view.holding) + (
-                0 if hold is None else int(np.count_nonzero(np.isfinite(hold)))),
+            holding=0 if hold is None else int(np.count_nonzero(np.isfinite(hold))),
             window_booked=0 if slots is None else int(np.count_nonzero(slots.booked)),
             window_rebooked=0 if slots is None else slots.rebooked_now,
             window_kept=0 if slots is None else slots.kept_now,
             window_stopping=0 if slots is None else int(np.count_nonzero(slots.stopping)),
-            phase=-1 if view is None else view.phase,
-            forced_admissions=0 if view is None else view.forced_now,
-            revoked_admissions=0 if view is None else view.revoked_now,
-            phase_preemptions=0 if view is None else view.preempted_now,
             stage_ms=tuple(stages),
-            cbs_budget_ms=cbs_budget_s * 1e3,
-            deadline_cut=deadline_cut,
             release_holds=0 if handover is None else len(handover.held),
             close_releases=0 if handover is None else len(handover.close_releases),
             lead_on_plan=lead_on_plan, lead_straight=lead_straight, cpu_ms=cpu_ms,

@@ -65,10 +65,9 @@ class Variant:
 DSIP = Variant("dsip", "dsip")
 FIXED = Variant("fixed-time", "fixed-time")
 DSIP_FCFS = Variant("dsip-fcfs", "dsip", PLANNER_VARIANTS["dsip-fcfs"])
-DSIP_PHASES = Variant("dsip-phases", "dsip", PLANNER_VARIANTS["dsip-phases"])
 NO_CBS = Variant("dsip-no-cbs", "dsip", ("use_cbs:=false",))
-GUIDANCE_ONLY = Variant("dsip-guidance-only", "dsip", ("low_level:=guidance_only",))
-CONTROLLER_VARIANTS = (DSIP, DSIP_FCFS, DSIP_PHASES, FIXED)
+CONTROLLER_VARIANTS = (DSIP, DSIP_FCFS, FIXED)
+ABLATION_VARIANTS = (NO_CBS,)
 BASELINE = FIXED.name            # what every other controller is compared with
 
 DEFAULT_LAYOUTS = tuple(sorted(LAYOUTS))

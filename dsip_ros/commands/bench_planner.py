@@ -3,9 +3,9 @@
 Traffic is generated per (layout, density, demand scale): the scenario runs in SUMO (libsumo, SUMO
 driving every vehicle at the unregulated junction) for ``--warmup`` simulated seconds, then the
 states of every planning step (each 0.4 s) of the next ``--queries`` steps are planned one after
-another by the real planner (CBS over the diffusion sampler, warm-started from the previous query's
-plan, exactly the code the node runs). Only the query is timed (wall clock, ``time.perf_counter``),
-never SUMO.
+another by the real planner (windows booked on the conflict zones, the window-conditioned
+diffusion sampler, CBS and the walk, exactly the code the node runs). Only the query is timed (wall
+clock, ``time.perf_counter``), never SUMO.
 
 ``--bag BAG`` plans recorded traffic instead: the states of a ``dsip run --record`` bag (every
 planning step after ``--warmup`` simulated seconds, ``--queries`` of them) with the bag's map, so the
@@ -57,22 +57,19 @@ def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
                         "bag (default 150)")
     p.add_argument("--queries", type=int, default=25, metavar="N", help="timed queries per setting")
     p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--low-level", choices=("diffusion", "guidance_only"), default="diffusion")
     p.add_argument("--no-cbs", action="store_true", help="independent sampling + fallback only")
     p.add_argument("--budget", type=float, default=None, metavar="S", help="CBS budget (default: config)")
-    p.add_argument("--deadline", type=float, default=None, metavar="S",
-                   help="query_deadline_s: CBS leaves the walk time to end by then (0: off; default: config)")
     p.add_argument("--deterministic", action="store_true",
                    help="cbs_deterministic: plans independent of timing (compare plans_sha256 of commits)")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     p.add_argument("--checkpoint", default="", metavar="PT",
-                   help="prior checkpoint (default: the shipped one)")
+                   help="profile prior checkpoint (default: the shipped one)")
     p.add_argument("--idle", type=float, default=0.0, metavar="S",
                    help="sleep S s before each timed query, as a node waits for the next states "
                         "(default 0: back to back)")
     p.add_argument("--planner-param", action="append", default=[], metavar="NAME:=VALUE",
                    help="any other planner setting (repeatable, as dsip run --planner-param); it has the "
-                        "last word over the flags above, e.g. phases:=false")
+                        "last word over the flags above, e.g. window_policy:=fcfs")
     p.add_argument("--json", action="store_true", help="print the JSON result only")
     p.set_defaults(func=run_bench)
 
@@ -224,8 +221,7 @@ def run_bench(args: argparse.Namespace) -> int:
     from dsip_ros.cli import CliError
     from dsip_ros.commands.run import demand_scales_from_args, planner_params_from
     from planner_node.config import PlannerConfig
-    from planner_node.node import build_low_level
-    from planner_node.query import Planner
+    from planner_node.query import Planner, build_profile_sampler
 
     generated_only = (args.layouts or args.densities or args.demand_scales != [1.0]
                       or args.demand_reading != DEMAND_READINGS[0])
@@ -242,24 +238,22 @@ def run_bench(args: argparse.Namespace) -> int:
     else:
         settings = [(lay, den, x) for lay in args.layouts or LAYOUTS for den in args.densities or DENSITIES
                     for x in scales]
-    changes = {"low_level": args.low_level, "use_cbs": not args.no_cbs, "torch_threads": args.threads,
-               "checkpoint": args.checkpoint, "cbs_deterministic": args.deterministic}
+    changes = {"use_cbs": not args.no_cbs, "torch_threads": args.threads,
+               "profile_checkpoint": args.checkpoint, "cbs_deterministic": args.deterministic}
     if args.budget is not None:
         changes["cbs_budget_s"] = args.budget
-    if args.deadline is not None:
-        changes["query_deadline_s"] = args.deadline
     try:
         params = dict(planner_params_from(args.planner_param))
     except ValueError as exc:
         raise CliError(f"bad --planner-param: {exc}") from exc
     try:
         cfg = PlannerConfig.from_params({**changes, **params})
-        low_level = build_low_level(cfg)
+        sampler = build_profile_sampler(cfg)
     except (ValueError, RuntimeError, OSError) as exc:
         raise CliError(f"cannot build the planner: {exc}") from exc
     results = []
     for setting in settings:
-        planner = Planner(cfg, low_level)
+        planner = Planner(cfg, profile_sampler=sampler)
         if setting is None:
             try:
                 r = bench_bag(args.bag, warmup_s=args.warmup, queries=args.queries, planner=planner,
@@ -281,9 +275,8 @@ def run_bench(args: argparse.Namespace) -> int:
                   f"p95 {lat['p95']:.1f} "
                   f"p99 {lat['p99']:.1f} max {lat['max']:.1f}, fallbacks {r['fallbacks']}",
                   file=sys.stderr, flush=True)
-    out = {"results": results, "config": {"low_level": cfg.low_level, "use_cbs": cfg.use_cbs,
-                                           "cbs_budget_s": cfg.cbs_budget_s,
-                                           "query_deadline_s": cfg.query_deadline_s, "threads": args.threads,
+    out = {"results": results, "config": {"use_cbs": cfg.use_cbs, "cbs_budget_s": cfg.cbs_budget_s,
+                                           "threads": args.threads,
                                            "cbs_deterministic": cfg.cbs_deterministic,
                                            "warmup_s": args.warmup, "queries": args.queries,
                                            "idle_s": args.idle, "planner_params": params,

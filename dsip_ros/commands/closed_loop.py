@@ -37,7 +37,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--duration", type=float, default=60.0, metavar="S", help="simulated seconds (default 60)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
-                   help="planner setting (repeatable), e.g. use_cbs=false, enter_clear=true")
+                   help="planner setting (repeatable), e.g. use_cbs=false, window_policy=fcfs")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="keep the run in DIR (new or empty): sumo/tripinfo.xml and closed_loop.json")
     p.set_defaults(func=run_closed_loop_verb)
@@ -86,7 +86,7 @@ def past_junction(snapshots) -> list[tuple[float, int]]:
 def run_closed_loop_verb(args: argparse.Namespace) -> int:
     from dsip_ros.cli import CliError
     from planner_node.closed_loop import run_closed_loop
-    from planner_node.node import PlannerStats, build_low_level
+    from planner_node.node import PlannerStats
     from planner_node.query import Planner
     from sim_bridge.scenario import ScenarioSpec, generate_scenario
 
@@ -99,13 +99,13 @@ def run_closed_loop_verb(args: argparse.Namespace) -> int:
                        f"give a new one (runs are never overwritten)")
     cfg = planner_config(args.param)
     try:
-        low_level = build_low_level(cfg)
+        planner = Planner(cfg)
     except (ValueError, RuntimeError, OSError) as exc:
         raise CliError(f"cannot build the planner: {exc}") from exc
     spec = ScenarioSpec.from_layout(args.layout, density=args.density, seed=args.seed, controller="dsip",
                                     duration_s=args.duration, demand_scale=demand_scale,
                                     demand_scaling=args.demand_reading)
-    result = run_closed_loop(generate_scenario(spec), Planner(cfg, low_level), args.duration,
+    result = run_closed_loop(generate_scenario(spec), planner, args.duration,
                              keep_snapshots_every=10,
                              output_dir=None if out_dir is None else out_dir / "sumo")
     reports = result.reports
@@ -126,13 +126,6 @@ def run_closed_loop_verb(args: argparse.Namespace) -> int:
             "unresolved": summary["unresolved_vehicles"],
             "verified_conflicts": summary["verified_conflicts_executed"],
             "latency_ms_p50": statistics.median(r.latency_ms for r in reports) if reports else None,
-            "phases": summary["phases"],
-            "phase_switches": summary["phase_switches"],
-            "phase_preemptions": summary["phase_preemptions"],
-            "forced_admissions": summary["reservation_forced_admissions"],
-            "revoked_admissions": summary["reservation_revoked_admissions"],
-            "hold_free_goals": summary["hold_free_goals"],
-            "hold_free_goal_samples": summary["hold_free_goal_samples"],
             "release_holds": summary["release_holds"],
             "close_releases": summary["close_releases"],
         },

@@ -5,8 +5,8 @@ Every row is one real ``dsip run`` (bridge, executor host(s) and, for DSIP, the 
 processes over DDS, lockstep), so the numbers are those of the deployment, not of an offline loop.
 The grid comes from a campaign file (``dsip experiments campaigns/paper.toml``; dsip_ros.campaign.spec
 says its keys) or from flags (layouts x densities x demand scales x seeds x controllers), or both:
-each flag given replaces that key of the file. ``--ablations`` adds ``dsip`` without CBS and with
-guidance only (no learned prior) at 4-lane MedD and 8-lane MaxD.
+each flag given replaces that key of the file. ``--ablations`` adds ``dsip`` without CBS at 4-lane
+MedD and 8-lane MaxD.
 
 The rows run as Ray tasks (dsip_ros.campaign.engine): a local Ray instance sized to the CPUs
 (``--workers N`` caps it) or a cluster (``--address``). A row whose ``metrics.json`` exists and
@@ -26,12 +26,11 @@ import sys
 from pathlib import Path
 
 from dsip_ros.campaign.spec import (
+    ABLATION_VARIANTS,
     CONTROLLER_VARIANTS,
     DSIP,
     DSIP_FCFS,
-    DSIP_PHASES,
     FIXED,
-    GUIDANCE_ONLY,
     NO_CBS,
     Campaign,
     CampaignError,
@@ -42,8 +41,7 @@ from dsip_ros.campaign.spec import (
 from dsip_ros.commands.run import add_demand_arguments
 from dsip_ros.config import DEMAND_READINGS, demand_scale_text, demand_suffix
 
-__all__ = ["CONTROLLER_VARIANTS", "DSIP", "DSIP_FCFS", "DSIP_PHASES", "FIXED", "GUIDANCE_ONLY", "NO_CBS",
-           "Variant"]
+__all__ = ["ABLATION_VARIANTS", "CONTROLLER_VARIANTS", "DSIP", "DSIP_FCFS", "FIXED", "NO_CBS", "Variant"]
 
 LAYOUTS = (4, 6, 8)
 DENSITIES = ("MinD", "LowD", "MedD", "HigD", "MaxD")
@@ -76,7 +74,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help=f"{', '.join(v.name for v in CONTROLLER_VARIANTS)} or a variant of the campaign file "
                         "(default: dsip fixed-time; overrides controllers)")
     p.add_argument("--ablations", action="store_true",
-                   help="add dsip-no-cbs and dsip-guidance-only at 4-lane MedD and 8-lane MaxD")
+                   help="add dsip-no-cbs at 4-lane MedD and 8-lane MaxD")
     p.add_argument("--only-ablations", action="store_true", help="run the ablation rows only")
     p.add_argument("--ablation-at", action="append", default=None, metavar="LAYOUT:DENSITY",
                    help="where the ablations run (repeatable; default 4:MedD and 8:MaxD)")
@@ -144,7 +142,7 @@ def ablation_rows(args: argparse.Namespace, c: Campaign) -> list[Row]:
         return []
     return [Row(layout, density, scale, c.demand_reading, seed, v, c.duration_s)
             for layout, density in settings for scale in c.demand_scales for seed in c.seeds
-            for v in (NO_CBS, GUIDANCE_ONLY)]
+            for v in ABLATION_VARIANTS]
 
 
 def plan_rows(args: argparse.Namespace, campaign: Campaign | None = None) -> list[Row]:

@@ -49,13 +49,15 @@ def available(module: str) -> bool:
 
 
 def planner_ready() -> bool:
-    """The planner node exists AND its shipped diffusion prior (planner_node/models/prior.pt) is there."""
+    """The planner node exists AND its shipped speed-profile prior (planner_node/models/profile_prior.pt)
+    is there."""
     if not available(PLANNER_MODULE):
         return False
     spec = importlib.util.find_spec("planner_node")
     if spec is None or not spec.submodule_search_locations:
         return False
-    return any((Path(loc) / "models" / "prior.pt").is_file() for loc in spec.submodule_search_locations)
+    return any((Path(loc) / "models" / "profile_prior.pt").is_file()
+               for loc in spec.submodule_search_locations)
 
 
 def best_controller() -> str:
@@ -193,7 +195,8 @@ def check_components(cfg: RunConfig) -> None:
         )
     if cfg.scenario.planner_driven and not planner_ready():
         raise CliError(
-            "--controller dsip needs the planner's trained diffusion prior planner_node/models/prior.pt, "
+            "--controller dsip needs the planner's trained speed-profile prior "
+            "planner_node/models/profile_prior.pt, "
             "which is missing: train it with `dsip train` (or use --controller fixed-time)"
         )
     if cfg.record and not available(RECORDER_MODULE):

@@ -230,9 +230,8 @@ def figure(prior: ProfilePrior, path, config: ProfileSamplerConfig | None = None
     return path
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m planner_node.profile.bench",
-                                description=__doc__.split("\n")[0])
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The benchmark's options (``main``'s and ``dsip bench prior``'s)."""
     p.add_argument("--checkpoint", default=None,
                    help="default: the shipped planner_node/models/profile_prior.pt")
     p.add_argument("--n", type=int, default=1024, help="held-out queries")
@@ -243,7 +242,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--scheduler", choices=("ddim", "ddpm"), default=None)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--figure", default=None, help="also write a PNG of raw samples for typical queries")
-    args = p.parse_args(argv)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the benchmark with the options of ``add_arguments`` and print its result."""
     prior = load_profile_prior(args.checkpoint) if args.checkpoint else load_default_profile_prior()
     config = ProfileSamplerConfig()
     if args.steps is not None:
@@ -260,6 +262,12 @@ def main(argv: list[str] | None = None) -> int:
         for key, value in result.items():
             print(f"{key}: {value}")
     return 0
+
+
+def main(argv: list[str] | None = None, prog: str = "python -m planner_node.profile.bench") -> int:
+    p = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n")[0])
+    add_arguments(p)
+    return run(p.parse_args(argv))
 
 
 if __name__ == "__main__":

@@ -40,6 +40,7 @@ Bad input (NaN/inf, negative speeds, t_w outside (0, 6.3 s], inverted boxes/curv
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -226,6 +227,11 @@ class ProfileSampler:
         self._kin = self._kinematic_constraints()
         with torch.no_grad():
             self._time_emb = {int(t): prior.model.embed_time(int(t)) for t in self.scheduler.timesteps}
+
+    def with_samples_per_query(self, samples_per_query: int) -> ProfileSampler:
+        """A sampler of the same prior and settings drawing ``samples_per_query`` samples per query."""
+        return ProfileSampler(self.prior,
+                              dataclasses.replace(self.config, samples_per_query=samples_per_query))
 
     # ------------------------------------------------------------------ validation
     def _arrays(self, queries: Sequence[ProfileQuery]) -> dict[str, np.ndarray]:

@@ -169,11 +169,12 @@ def loss_png_path(out: Path | str) -> Path:
     return out.with_name(out.stem + "_loss.png")
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m planner_node.profile.train",
-                                description=__doc__.split("\n")[0])
-    p.add_argument("--out", required=True, type=Path,
-                   help="checkpoint to write (the loss PNG goes next to it)")
+def add_arguments(p: argparse.ArgumentParser, default_out: Path | None = None) -> None:
+    """The training options (``main``'s, and ``dsip train``'s with the shipped checkpoint as the
+    default ``--out``)."""
+    p.add_argument("--out", type=Path, required=default_out is None, default=default_out,
+                   help="checkpoint to write (the loss PNG goes next to it)"
+                        + ("" if default_out is None else f"; default {default_out}"))
     p.add_argument("--steps", type=int, default=DEFAULT_STEPS)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--batch-size", type=int, default=ProfileTrainConfig.batch_size)
@@ -183,7 +184,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--lr", type=float, default=ProfileTrainConfig.lr)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--log-every", type=int, default=500, help="progress line every N steps")
-    args = p.parse_args(argv)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Train with the options of ``add_arguments`` and write the checkpoint and its loss curve;
+    a bad option raises ValueError."""
     config = ProfileTrainConfig(seed=args.seed, steps=args.steps, batch_size=args.batch_size,
                                 n_samples=args.n_samples, width=args.width, depth=args.depth, lr=args.lr,
                                 threads=args.threads)
@@ -193,6 +198,13 @@ def main(argv: list[str] | None = None) -> int:
     print(f"wrote {args.out} and {png}: {result.wall_s:.0f}s, final loss "
           f"{result.prior.train_info['final_loss_mean_last_500']:.5f}", file=sys.stderr)
     return 0
+
+
+def main(argv: list[str] | None = None, prog: str = "python -m planner_node.profile.train",
+         default_out: Path | None = None) -> int:
+    p = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n")[0])
+    add_arguments(p, default_out)
+    return run(p.parse_args(argv))
 
 
 if __name__ == "__main__":

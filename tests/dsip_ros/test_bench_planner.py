@@ -3,13 +3,18 @@ import pytest
 from dsip_ros.commands.bench_planner import bench_setting
 from planner_node.config import PlannerConfig
 from planner_node.query import Planner
-from tests.planner_node.planner_doubles import SpeedScaleDouble
+from tests.planner_node.planner_doubles import ProfileDouble
+
+
+def _planner(config: PlannerConfig) -> Planner:
+    """The real planner around a fast stand-in for the diffusion sampler."""
+    return Planner(config, profile_sampler=ProfileDouble())
 
 
 @pytest.mark.integration
 def test_bench_setting_times_real_queries_on_generated_traffic_and_reports_their_stages():
     # real SUMO traffic (libsumo), the real planner around a fast stand-in for the diffusion sampler
-    planner = Planner(PlannerConfig(use_cbs=False), SpeedScaleDouble())
+    planner = _planner(PlannerConfig(use_cbs=False))
     r = bench_setting(4, "MedD", warmup_s=10.0, queries=3, seed=0, planner=planner)
     assert r["queries"] == 3 and r["active_vehicles_mean"] > 0
     lat = r["latency_ms"]
@@ -28,7 +33,7 @@ def test_plans_digest_names_the_plans_not_the_timing():
     """The same planner on the same traffic gives the same ``plans_sha256``; other plans, another."""
     def digest(config: PlannerConfig, seed: int = 0) -> str:
         r = bench_setting(4, "MedD", warmup_s=10.0, queries=3, seed=seed,
-                          planner=Planner(config, SpeedScaleDouble()))
+                          planner=_planner(config))
         assert r["queries"] == 3
         return r["plans_sha256"]
 
@@ -80,19 +85,19 @@ def test_bench_on_a_bag_plans_its_recorded_states_as_the_generated_bench_does(tm
     snaps = _steps(40)
     _write_traffic_bag(tmp_path / "run", snaps, crossing_map(), {"layout": "4", "density": "MedD"})
     config = PlannerConfig(use_cbs=False)
-    r = bench_bag(tmp_path / "run", warmup_s=1.0, queries=5, planner=Planner(config, SpeedScaleDouble()))
+    r = bench_bag(tmp_path / "run", warmup_s=1.0, queries=5, planner=_planner(config))
     chosen = [s for s in snaps if s.step % 4 == 0 and s.time_s >= 1.0][:5]
     assert [s.step for s in chosen] == [12, 16, 20, 24, 28]
     # what the planner node sees: the map and states through CDR (float32 fields, ns stamps)
     chosen = [_through_cdr(s, conversions.snapshot_to_msg, conversions.snapshot_from_msg) for s in chosen]
     imap = _through_cdr(crossing_map(), conversions.map_to_msg, conversions.map_from_msg)
     assert imap != crossing_map()
-    want = plan_snapshots(Planner(config, SpeedScaleDouble()), imap, chosen)
+    want = plan_snapshots(_planner(config), imap, chosen)
     assert r["queries"] == 5 and r["plans_sha256"] == want["plans_sha256"]
     assert r["active_vehicles_mean"] == 3.0 and r["layout"] == 4 and r["density"] == "MedD"
     assert r["source"] == f"bag:{tmp_path / 'run'}"
     assert (r["demand_scale"], r["demand_reading"]) == (1.0, "lanes-per-direction")   # recorded before
-    other = plan_snapshots(Planner(config, SpeedScaleDouble()), imap, chosen[1:])
+    other = plan_snapshots(_planner(config), imap, chosen[1:])
     assert other["plans_sha256"] != r["plans_sha256"]                 # the digest sees the states
 
 
@@ -138,16 +143,16 @@ def test_idle_sleeps_before_every_query_and_plans_the_same(tmp_path):
     snaps = [s for s in _steps(20) if s.step % 4 == 0]
     config = PlannerConfig(use_cbs=False)
     naps = []
-    idle = plan_snapshots(Planner(config, SpeedScaleDouble()), crossing_map(), snaps, idle_s=0.25,
+    idle = plan_snapshots(_planner(config), crossing_map(), snaps, idle_s=0.25,
                           sleep=naps.append)
     assert naps == [0.25] * len(snaps)
-    busy = plan_snapshots(Planner(config, SpeedScaleDouble()), crossing_map(), snaps,
+    busy = plan_snapshots(_planner(config), crossing_map(), snaps,
                           sleep=naps.append)
     assert len(naps) == len(snaps)          # no sleep by default
     assert idle["plans_sha256"] == busy["plans_sha256"]
     for bad in (-1.0, float("nan"), float("inf")):
         with pytest.raises(ValueError, match="idle_s"):
-            plan_snapshots(Planner(config, SpeedScaleDouble()), crossing_map(), snaps, idle_s=bad)
+            plan_snapshots(_planner(config), crossing_map(), snaps, idle_s=bad)
 
 
 def test_bench_cli_refuses_a_negative_idle(tmp_path, capsys):
@@ -165,8 +170,9 @@ def test_bench_cli_takes_planner_params_and_refuses_bad_ones(tmp_path, capsys):
     from dsip_ros.cli import main
     from tests.planner_node.planner_doubles import crossing_map
 
-    assert main(["bench", "planner", "--bag", str(tmp_path / "b"), "--planner-param", "phase:=false"]) != 0
-    assert "unknown planner parameter phase (did you mean phases" in capsys.readouterr().err
+    assert main(["bench", "planner", "--bag", str(tmp_path / "b"),
+                 "--planner-param", "window_polcy:=fcfs"]) != 0
+    assert "unknown planner parameter window_polcy (did you mean window_policy" in capsys.readouterr().err
     _write_traffic_bag(tmp_path / "run", _steps(40), crossing_map(), {"layout": "4", "density": "MedD"})
     digests = {}
     for rule in ("window_margin_s:=0.6", "window_margin_s:=3.0"):

@@ -10,8 +10,8 @@ from dsip_ros.commands.closed_loop import METRIC_KEYS, past_junction, planner_co
 
 
 def test_params_become_typed_planner_settings() -> None:
-    cfg = planner_config(["use_cbs=false", "enter_clear=1", "cbs_budget_s=0.1", "seed=3"])
-    assert cfg.use_cbs is False and cfg.enter_clear is True
+    cfg = planner_config(["use_cbs=false", "follow_fallback=0", "cbs_budget_s=0.1", "seed=3"])
+    assert cfg.use_cbs is False and cfg.follow_fallback is False
     assert cfg.cbs_budget_s == pytest.approx(0.1) and cfg.seed == 3
 
 
@@ -21,7 +21,7 @@ def test_params_become_typed_planner_settings() -> None:
     ("use_cbs=maybe", "not a boolean"),
     ("cbs_budget_s=fast", "not a float"),
     ("promotions_per_vehicle=-3", "invalid planner settings"),
-    ("phase_min_green_s=30", "max_green_s"),
+    ("fallback_max_decel_mps2=9.5", "fallback_emergency_decel_mps2"),
 ])
 def test_bad_params_are_clear_errors_that_name_them(param: str, message: str, capsys) -> None:
     assert cli.main(["closed-loop", "--param", param]) != 0

@@ -113,12 +113,12 @@ def test_ros_param_args_types() -> None:
         ("torch_threads:=2", ("torch_threads", 2)),
         ("cbs_budget_s:=0.25", ("cbs_budget_s", 0.25)),
         ("cbs_budget_s:=1e-1", ("cbs_budget_s", 0.1)),
-        ("low_level:=guidance_only", ("low_level", "guidance_only")),
-        ("checkpoint:=/tmp/a b.pt", ("checkpoint", "/tmp/a b.pt")),
-        ("checkpoint:='1'", ("checkpoint", "1")),
-        ('checkpoint:="true"', ("checkpoint", "true")),
-        ("checkpoint:=", ("checkpoint", "")),
-        ("low_level:=nan", ("low_level", "nan")),
+        ("window_policy:=fcfs", ("window_policy", "fcfs")),
+        ("profile_checkpoint:=/tmp/a b.pt", ("profile_checkpoint", "/tmp/a b.pt")),
+        ("profile_checkpoint:='1'", ("profile_checkpoint", "1")),
+        ('profile_checkpoint:="true"', ("profile_checkpoint", "true")),
+        ("profile_checkpoint:=", ("profile_checkpoint", "")),
+        ("window_policy:=nan", ("window_policy", "nan")),
     ],
 )
 def test_param_assignments_are_typed_as_ros_reads_them(text, expected) -> None:
@@ -181,6 +181,6 @@ def test_run_config_planner_params_are_checked() -> None:
     with pytest.raises(ValueError, match="bool, int, float or string"):
         c.RunConfig(scenario=dsip, out_dir=Path("o"), planner_params=(("seed", [1]),))
     with pytest.raises(ValueError, match="single quote"):
-        c.RunConfig(scenario=dsip, out_dir=Path("o"), planner_params=(("checkpoint", "/m/it's.pt"),))
+        c.RunConfig(scenario=dsip, out_dir=Path("o"), planner_params=(("profile_checkpoint", "/m/it's.pt"),))
     with pytest.raises(ValueError, match="out_dir cannot contain a single quote"):
         c.RunConfig(scenario=dsip, out_dir=Path("/tmp/it's"))

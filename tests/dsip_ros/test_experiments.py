@@ -22,10 +22,10 @@ def test_dry_run_lists_every_row(capsys) -> None:
     assert cli.main(["experiments", "--layouts", "4", "8", "--densities", "MedD", "--seeds", "0",
                      "--ablations", "--dry-run"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
-    # dsip + fixed-time per setting, then both ablations at 4-lane MedD and at 8-lane MaxD (the default)
-    assert len(lines) == 2 * 2 + 2 * 2
+    # dsip + fixed-time per setting, then the ablation at 4-lane MedD and at 8-lane MaxD (the default)
+    assert len(lines) == 2 * 2 + 2
     assert "layout 4 MedD seed 0 dsip-no-cbs use_cbs:=false" in lines
-    assert "layout 8 MaxD seed 0 dsip-guidance-only low_level:=guidance_only" in lines
+    assert "layout 8 MaxD seed 0 dsip-no-cbs use_cbs:=false" in lines
 
 
 def test_bad_planner_params_stop_the_sweep_before_any_row(tmp_path: Path, capsys) -> None:
@@ -79,7 +79,7 @@ def test_demand_scales_multiply_the_rows_and_name_their_directories(tmp_path: Pa
     assert cli.main([*base, "--demand-scales", "0.5", "1", "--ablations", "--dry-run"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
     assert lines[:2] == ["layout 4 MedD x0.5 seed 0 dsip ", "layout 4 MedD seed 0 dsip "]
-    assert "layout 8 MaxD x0.5 seed 0 dsip-no-cbs use_cbs:=false" in lines and len(lines) == 2 + 2 * 2 * 2
+    assert "layout 8 MaxD x0.5 seed 0 dsip-no-cbs use_cbs:=false" in lines and len(lines) == 2 + 2 * 2
     for name in ("L4-MedD-s0-dsip-60s-x0.5-per-movement", "L4-MedD-s0-dsip-60s-per-movement"):
         (tmp_path / name).mkdir()
         (tmp_path / name / "metrics.json").write_text(json.dumps(_metrics(12.5)))

@@ -222,14 +222,15 @@ def test_planner_params_reach_the_planner_command_line_and_bad_ones_stop_the_run
     base = ["--controller", "dsip", "--out", str(tmp_path)]
     cfg = run_cmd.config_from_args(p.parse_args(
         [*base, "--planner-param", "torch_threads:=3", "--planner-param", "use_cbs:=false",
-         "--planner-param", "torch_threads:=2", "--planner-param", "checkpoint:=/m/p 1.pt"]))
-    assert cfg.planner_params == (("use_cbs", False), ("torch_threads", 2), ("checkpoint", "/m/p 1.pt"))
+         "--planner-param", "torch_threads:=2", "--planner-param", "profile_checkpoint:=/m/p 1.pt"]))
+    assert cfg.planner_params == (("use_cbs", False), ("torch_threads", 2),
+                                  ("profile_checkpoint", "/m/p 1.pt"))
     _, _, planner, _ = run_cmd._child_specs(cfg, "python")
     argv = list(planner.argv)
     assert argv[:3] == ["python", "-m", run_cmd.PLANNER_MODULE]
     rules = [argv[i + 1] for i, a in enumerate(argv) if a == "-p"]
     assert rules == ["use_sim_time:=true", f"out_dir:={tmp_path.resolve()}", "use_cbs:=false",
-                     "torch_threads:=2", "checkpoint:='/m/p 1.pt'"]
+                     "torch_threads:=2", "profile_checkpoint:='/m/p 1.pt'"]
     for rule, match in [("use_cb:=false", r"use_cb \(did you mean use_cbs"),
                         ("torch_threads:=2.5", "torch_threads takes an integer"),
                         ("torch_threads:=0", "torch_threads must be >= 1"),

@@ -1,8 +1,8 @@
 """dsip-planner as a real process over DDS: plans every 4th states step, reports bad states in its
 status and keeps planning the others, resumes after a restart, writes planner.json on SIGINT.
 
-The node loads a tiny untrained checkpoint written by the test (plan QUALITY is not under test here,
-the node's behaviour is), through the same ``checkpoint`` parameter users have."""
+The node loads a tiny untrained profile prior written by the test (plan QUALITY is not under test
+here, the node's behaviour is), through the same ``profile_checkpoint`` parameter users have."""
 
 from __future__ import annotations
 
@@ -14,7 +14,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 pytestmark = pytest.mark.integration
@@ -23,23 +22,23 @@ torch = pytest.importorskip("torch")
 
 
 def _tiny_checkpoint(path: Path) -> Path:
-    from planner_node.diffusion.schedule import NoiseSchedule
-    from planner_node.prior.checkpoint import Prior, save_prior
-    from planner_node.prior.model import DenoiserConfig, MlpDenoiser
-    from planner_node.prior.representation import Normaliser, PriorSpec
+    """An untrained profile prior (a small denoiser, the normaliser of 2000 training profiles)."""
+    from planner_node.diffusion import NoiseSchedule
+    from planner_node.profile.checkpoint import ProfilePrior, save_profile_prior
+    from planner_node.profile.data import generate_profiles
+    from planner_node.profile.model import ProfileDenoiser, ProfileDenoiserConfig
+    from planner_node.profile.representation import ControlNormaliser, ProfileSpec
 
     torch.manual_seed(0)
-    spec = PriorSpec()
-    cfg = DenoiserConfig(horizon=spec.horizon, cond_dim=spec.cond_dim, width=32, depth=1)
-    model = MlpDenoiser(cfg).eval()
-    tt = np.arange(spec.horizon) * spec.dt_s
-    mean = np.stack([10.0 * tt, 0 * tt], axis=1).astype(np.float32)
-    return save_prior(path, Prior(model=model, normaliser=Normaliser(mean=mean, std=np.ones_like(mean)),
-                                  spec=spec, schedule=NoiseSchedule()))
+    spec = ProfileSpec()
+    model = ProfileDenoiser(ProfileDenoiserConfig(width=32, depth=1, num_train_timesteps=100)).eval()
+    normaliser = ControlNormaliser.fit(generate_profiles(2000, 0, spec).ctrl)
+    return save_profile_prior(path, ProfilePrior(model=model, normaliser=normaliser, spec=spec,
+                                                 schedule=NoiseSchedule(num_train_timesteps=100)))
 
 
 def _planner_argv(ckpt: Path, out: Path) -> list[str]:
-    return [sys.executable, "-m", "planner_node.node", "--ros-args", "-p", f"checkpoint:={ckpt}",
+    return [sys.executable, "-m", "planner_node.node", "--ros-args", "-p", f"profile_checkpoint:={ckpt}",
             "-p", f"out_dir:={out}", "-p", "cbs_budget_s:=0.2", "-p", "denoise_steps:=2"]
 
 
@@ -113,16 +112,8 @@ def test_planner_node_plans_reports_and_restarts(tmp_path: Path, spawn) -> None:
         assert [row.split(",")[1] for row in queries[1:]] == ["0", "4", "12"]
         assert set(first["planner_latency_ms"]) == {"p50", "p95", "p99", "max"}
         stages = first["planner_stage_ms_p50"]
-        assert {"confirm", "root_sample", "cbs", "fallback_verify"} == set(stages)
+        assert {"confirm", "windows", "sample", "cbs", "fallback_verify"} == set(stages)
         assert all(0 <= ms <= first["planner_latency_ms"]["max"] for ms in stages.values())
-        # the phases are on by default and planner.json counts what they did
-        assert first["phases"] is True
-        counted = {"phase_switches", "phase_preemptions", "reservation_forced_admissions",
-                   "reservation_revoked_admissions"}
-        assert counted <= set(first)
-        # each phase by name (the crossing map: one movement each), indexed by the query log's column
-        assert sorted(len(ph) for ph in first["phase_movements"]) == [1, 1]
-        assert {row.split(",")[-2] for row in queries[1:]} <= {"-1", "0", "1"}
         proc = spawn(_planner_argv(ckpt, tmp_path))
         assert spin_until(lambda: states_pub.get_subscription_count() >= 1)
         time.sleep(0.5)
@@ -144,7 +135,7 @@ def test_planner_node_plans_reports_and_restarts(tmp_path: Path, spawn) -> None:
     ("rule", "message"),
     [("use_cb:=false", "unknown planner parameter use_cb (did you mean use_cbs?)"),
      ("torch_threads:=2.0", "planner parameter torch_threads takes an integer"),
-     ("checkpoint:=", "cannot start")],
+     ("profile_checkpoint:=", "cannot start")],
 )
 def test_planner_node_refuses_a_misspelt_mistyped_or_unparsable_parameter(spawn, rule, message) -> None:
     """A parameter the planner does not have used to be ignored (the run went on with the

@@ -2,10 +2,10 @@
 dsip-planner over DDS, lockstep): every planning step gets its plan, every fallback is counted, the
 executed motion keeps the 1.5 m gap.
 
-The planner loads a tiny UNTRAINED checkpoint (through its ``checkpoint`` parameter) with sample
-refinement off, so nearly all of its samples fail validation and the safe-by-construction fallback
-drives the vehicles: this test is about the deployment and the safety layer, not about the learned
-prior's quality (docs/planner.md reports the runs with the shipped prior)."""
+The planner loads a tiny UNTRAINED profile prior (through its ``profile_checkpoint`` parameter), so
+many of its samples fail validation and the safe-by-construction fallback drives those vehicles:
+this test is about the deployment and the safety layer, not about the learned prior's quality
+(docs/planner.md reports the runs with the shipped prior)."""
 
 from __future__ import annotations
 
@@ -28,8 +28,7 @@ def fallback_run(tmp_path_factory: pytest.TempPathFactory, dds_environment) -> d
     cfg = RunConfig(scenario=ScenarioChoice(layout=4, density="MedD", controller="dsip", seed=1,
                                             duration_s=DURATION_S),
                     out_dir=tmp_path / "run", lockstep_timeout_s=30.0, progress=False,
-                    planner_params=(("checkpoint", str(ckpt)), ("denoise_steps", 2),
-                                    ("refine_samples", False)))
+                    planner_params=(("profile_checkpoint", str(ckpt)), ("denoise_steps", 2)))
     return launch(cfg).metrics
 
 

@@ -1,50 +1,59 @@
-"""Test doubles for the planner core: a deterministic low-level planner and a tiny crossing map.
+"""Test doubles for the planner core: a deterministic profile sampler and tiny crossing maps.
 
-``SpeedScaleDouble`` is a TEST double of ``LowLevelPlanner`` only (``dsip run`` uses the diffusion
-sampler): it drives each row along its reference points with a constant acceleration (clipped to
-0..speed limit), trying the accelerations in ``ACCELS`` from the fastest, and keeps the first whose
-points keep out of all the row's disk constraints (the hardest braking when none does) - enough
-for CBS to have something that reacts to constraints.
+``ProfileDouble`` is a TEST double of the window-conditioned profile sampler only (``dsip run``
+uses the diffusion prior): each query's progress s(t) is driven at a constant acceleration from
+its start speed (clipped to 0..its speed limit): the one that reaches the query's window position
+at the window's time, else (when that runs into one of the query's space-time boxes) the first of
+the harder ones in ``ACCELS`` that stays out of all of them (the hardest braking when none does) -
+enough for the windows to be kept and for CBS to have something that reacts to constraints.
 """
 
 from __future__ import annotations
 
+import copy
+from dataclasses import dataclass
+
 import numpy as np
 
 from dsip_ros import types as t
-from planner_node.fallback import points_along
-from planner_node.lowlevel import PlanningBatch
 
 ACCELS = (2.0, 1.0, 0.0, -1.0, -2.0, -3.0, -4.5)
+HORIZON_POINTS, TIME_STEP_S = 64, 0.1
 
 
-class SpeedScaleDouble:
-    def __init__(self, accels=ACCELS) -> None:
+@dataclass(frozen=True)
+class DoubleSamples:
+    best_s_m: np.ndarray      # (B, T) progress along each query's path
+
+
+class ProfileDouble:
+    def __init__(self, accels=ACCELS, samples_per_query: int = 1) -> None:
         self.accels = accels
-        self.calls: list[int] = []
+        self.samples_per_query = samples_per_query
+        self.calls: list[list] = []       # the queries of every call (the retries' double records its own)
 
-    def plan(self, batch: PlanningBatch) -> np.ndarray:
-        self.calls.append(batch.size)
-        n_pts, dt = batch.num_points, batch.time_step_s
-        out = np.zeros((batch.size, n_pts, 2))
-        tt = np.arange(n_pts) * dt
-        for b in range(batch.size):
-            v0 = batch.start_speed_mps[b]
-            vl = max(batch.speed_limit_mps[b], v0)
-            ref = np.concatenate([batch.start_xy_m[b][None], batch.reference_xy_m[b][1:]])
-            disks = batch.disks[b][batch.disk_mask[b]]
-            chosen = None
-            for acc in self.accels:
-                v = np.clip(v0 + acc * tt, 0.0, vl)
-                pts = points_along(ref, np.concatenate([[0.0], np.cumsum((v[1:] + v[:-1]) / 2 * dt)]))
-                if all(
-                    np.hypot(*(pts[int(h0):int(h1) + 1] - (cx, cy)).T).min() >= rho
-                    for cx, cy, rho, h0, h1 in disks
-                ):
-                    chosen = pts
-                    break
-            out[b] = chosen if chosen is not None else pts
-        return out
+    def with_samples_per_query(self, samples_per_query: int) -> ProfileDouble:
+        twin = copy.copy(self)
+        twin.samples_per_query = samples_per_query
+        return twin
+
+    def profile(self, query) -> np.ndarray:
+        tt = np.arange(HORIZON_POINTS) * TIME_STEP_S
+        v0, v_max = max(query.v0_mps, 0.0), max(query.v_max_mps, query.v0_mps)
+        t_w, s_w, _ = query.window
+        to_window = float(np.clip(2 * (s_w - v0 * t_w) / t_w ** 2, min(self.accels), max(self.accels)))
+        s = None
+        for acc in (to_window, *(a for a in self.accels if a < to_window)):
+            v = np.clip(v0 + acc * tt, 0.0, v_max)
+            s = np.concatenate([[0.0], np.cumsum((v[1:] + v[:-1]) / 2 * TIME_STEP_S)])
+            if not any(((tt >= t0) & (tt <= t1) & (s >= lo) & (s <= hi)).any()
+                       for t0, t1, lo, hi in query.boxes):
+                break
+        return s
+
+    def sample(self, queries) -> DoubleSamples:
+        self.calls.append(list(queries))
+        return DoubleSamples(best_s_m=np.stack([self.profile(q) for q in queries]))
 
 
 def lane(lane_id, edge_id, pts, nxt=(), width=3.2, speed=13.89, index=0) -> t.LaneShape:
@@ -71,7 +80,7 @@ def crossing_map() -> t.IntersectionMap:
 
 def apart_map() -> t.IntersectionMap:
     """Two opposite straights 10 m apart through one junction box: neither movement crosses the
-    other (no conflict zone, so no reservation ever holds a vehicle on them)."""
+    other (no conflict zone, so no window is ever booked on them)."""
     lanes = (
         lane("w_0", "w", [(-100, -5), (-5, -5)], [":c_0_0"]),
         lane(":c_0_0", ":c_0", [(-5, -5), (5, -5)], ["e_0"]),

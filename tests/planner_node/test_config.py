@@ -27,8 +27,8 @@ def test_unknown_names_are_listed_with_close_matches() -> None:
 @pytest.mark.parametrize(
     ("name", "value", "kind"),
     [("torch_threads", 2.0, "an integer"), ("use_cbs", 1, "true or false"),
-     ("use_cbs", "false", "true or false"), ("low_level", 3, "a string"), ("cbs_budget_s", True, "a number"),
-     ("cbs_budget_s", "fast", "a number")],
+     ("use_cbs", "false", "true or false"), ("window_policy", 3, "a string"),
+     ("cbs_budget_s", True, "a number"), ("cbs_budget_s", "fast", "a number")],
 )
 def test_a_value_of_the_wrong_type_is_refused(name, value, kind) -> None:
     with pytest.raises(ValueError, match=f"planner parameter {name} takes {kind}"):
@@ -38,5 +38,5 @@ def test_a_value_of_the_wrong_type_is_refused(name, value, kind) -> None:
 def test_values_are_then_validated_by_the_config() -> None:
     with pytest.raises(ValueError, match="torch_threads must be >= 1"):
         PlannerConfig.from_params({"torch_threads": 0})
-    with pytest.raises(ValueError, match="low_level must be one of"):
-        PlannerConfig.from_params({"low_level": "foo"})
+    with pytest.raises(ValueError, match="policy must be one of"):
+        PlannerConfig.from_params({"window_policy": "foo"})

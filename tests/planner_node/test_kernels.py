@@ -16,7 +16,6 @@ from planner_node.conflicts import (
     trajectory_headings,
 )
 from planner_node.fallback import points_along
-from planner_node.refine import project_arc_length
 from planner_node.yielding import (
     FollowLimits,
     arc_lengths,
@@ -169,7 +168,6 @@ def test_points_along_and_projections_match_numpy_references():
         assert la == pytest.approx(e[k], abs=1e-9)
         assert sg == pytest.approx(cum[k] + u[k] * np.hypot(*seg_d[k]), abs=1e-9)
         assert np.hypot(*tg) == pytest.approx(1.0)
-    np.testing.assert_allclose(project_arc_length(path[None], pts[None])[0], s_got, atol=1e-9)
 
 
 def test_nearest_vertex_distance_is_the_brute_force_minimum():

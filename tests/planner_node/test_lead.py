@@ -12,7 +12,7 @@ from dsip_ros import types as t
 from planner_node.config import PlannerConfig
 from planner_node.lead import predict_at_start
 from planner_node.query import Planner
-from tests.planner_node.planner_doubles import SpeedScaleDouble, crossing_map, snapshot, south, west
+from tests.planner_node.planner_doubles import ProfileDouble, crossing_map, snapshot, south, west
 
 
 def _traj(vid: str, start_s: float, x0: float, v: float, plan_id: int = 1, n: int = 64) -> t.Trajectory:
@@ -99,7 +99,7 @@ def test_a_vehicle_sumo_drives_behind_a_leader_is_held_back_by_it():
 
 
 def test_the_planner_plans_from_the_predicted_states_and_its_plan_starts_then():
-    p = Planner(PlannerConfig(lead_steps=4, use_cbs=False, reservation=False), SpeedScaleDouble())
+    p = Planner(PlannerConfig(lead_steps=4, use_cbs=False), profile_sampler=ProfileDouble())
     p.set_map(crossing_map())
     first = p.plan(snapshot(west("a", -40.0, speed=10.0), step=8))
     (tr,) = first.plan.trajectories

@@ -9,14 +9,13 @@ from planner_node.node import QUERY_COLUMNS, PlannerStats
 from planner_node.query import QueryReport
 
 
-def _report(plan_id: int, latency_ms: float, cbs_ms: float = 100.0, budget_ms: float = 120.0,
-            cut: bool = False, cpu_ms: float = math.nan) -> QueryReport:
+def _report(plan_id: int, latency_ms: float, cbs_ms: float = 100.0, cpu_ms: float = math.nan) -> QueryReport:
     return QueryReport(
         plan_id=plan_id, step=4 * plan_id, latency_ms=latency_ms, vehicles_active=12, vehicles_planned=10,
         excluded=(), conflicts_found=3, conflicts_resolved=2, cbs_nodes_expanded=5, low_level_calls=6,
         fallback_ids=("a",), fallbacks_total=plan_id, budget_exceeded=False, verified_conflicts=0,
-        stage_ms=(("confirm", 10.0), ("root_sample", 50.0), ("cbs", cbs_ms), ("fallback_verify", 60.0)),
-        cbs_budget_ms=budget_ms, deadline_cut=cut, cpu_ms=cpu_ms, phase=plan_id % 3 - 1)
+        stage_ms=(("confirm", 10.0), ("windows", 5.0), ("sample", 50.0), ("cbs", cbs_ms),
+                  ("fallback_verify", 60.0)), cpu_ms=cpu_ms)
 
 
 def _rows(path):
@@ -31,23 +30,21 @@ def test_every_query_gets_a_row_with_its_stages_and_the_file_grows_with_each_wri
     stats.add(_report(1, 230.04, cpu_ms=121.96))
     stats.note_publish_ms(4.26)
     stats.write(str(tmp_path), cfg)
-    stats.add(_report(2, 371.0, cbs_ms=240.0, budget_ms=-3.0, cut=True))     # no publish time known
-    stats.add(_report(3, 90.0, budget_ms=math.inf))                          # no wall-clock budget
+    stats.add(_report(2, 371.0, cbs_ms=240.0))     # no publish time known
+    stats.add(_report(3, 90.0))
     stats.write(str(tmp_path), cfg)
     stats.write(str(tmp_path), cfg)                                          # nothing new: no row twice
     path = tmp_path / "planner_queries.csv"
     assert path.read_text().splitlines()[0] == ",".join(QUERY_COLUMNS)
     rows = _rows(path)
     assert [r["plan_id"] for r in rows] == ["1", "2", "3"]
-    first, cut, unbounded = rows
+    first, second, _ = rows
     assert first["latency_ms"] == "230.0" and first["cpu_ms"] == "122.0" and first["publish_ms"] == "4.3"
-    assert cut["cpu_ms"] == ""                  # a report without a CPU time
-    assert (first["confirm_ms"], first["root_sample_ms"], first["cbs_ms"], first["fallback_verify_ms"]) == (
-        "10.0", "50.0", "100.0", "60.0")
-    assert first["vehicles_planned"] == "10" and first["fallbacks"] == "1" and first["deadline_cut"] == "0"
-    assert cut["deadline_cut"] == "1" and cut["cbs_budget_ms"] == "-3.0" and cut["publish_ms"] == ""
-    assert unbounded["cbs_budget_ms"] == ""
-    assert [r["phase"] for r in rows] == ["0", "1", "-1"]        # -1: no active phase
+    assert second["cpu_ms"] == "" and second["publish_ms"] == ""     # a report without a CPU time
+    assert [first[f"{s}_ms"] for s in ("confirm", "windows", "sample", "cbs", "fallback_verify")] == [
+        "10.0", "5.0", "50.0", "100.0", "60.0"]
+    assert second["cbs_ms"] == "240.0"
+    assert first["vehicles_planned"] == "10" and first["fallbacks"] == "1"
 
 
 def test_a_restarted_planner_goes_on_with_the_file_and_a_foreign_file_is_replaced(tmp_path):
@@ -78,3 +75,13 @@ def test_queries_past_the_deadline_and_past_the_period_are_counted():
     # no deadline set: nothing can overrun it, the period still can
     out = stats.to_json_dict(PlannerConfig(query_deadline_s=0.0))
     assert out["deadline_overruns"] == 0 and out["period_overruns"] == 2
+
+
+def test_planning_steps_that_never_arrived_are_counted():
+    """In realtime the planner keeps only the newest states (qos.LATEST_STATES_QOS): a planning
+    step replaced by newer states while a query ran is skipped, and counted."""
+    stats = PlannerStats()
+    for step in (0, 4, 8, 16, 28, 28, 24):       # 12 missing, 20 and 24 missing; a repeat, a stale one
+        stats.note_planning_step(step, 4)
+    assert stats.skipped_planning_steps == 3
+    assert stats.to_json_dict(PlannerConfig(lead_steps=4))["skipped_planning_steps"] == 3
