@@ -309,11 +309,3 @@ def against_rows(cand: Bodies, cand_boxes: tuple[np.ndarray, np.ndarray], others
                            others.centers, others.radius, others.corners, other_boxes[0], other_boxes[1],
                            other_whole[0], other_whole[1], rows, int(model.chunk_steps),
                            float(model.gap_m), float(model.clearance_m), float(model.tolerance_m))
-
-
-def first_conflict_against(cand: Bodies, others: Bodies, model: FootprintModel) -> np.ndarray:
-    """For each candidate row, the index (into ``others``) of a conflicting other, or -1 when clear."""
-    mat = conflicts_against(cand, others, model)
-    if mat.shape[1] == 0:
-        return np.full(mat.shape[0], -1, dtype=int)
-    return np.where(mat.any(axis=1), mat.argmax(axis=1), -1)

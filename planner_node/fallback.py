@@ -6,7 +6,7 @@ everything committed before it, against fixed obstacles (vehicles that could not
 predicted at constant velocity) and against the vehicles not committed yet, each represented by
 its hardest stop (whatever is committed must leave every later vehicle that way out; with
 ``slow_obstacle_mps`` only the slow ones, which cannot get out of the way). A vehicle keeps its
-diffusion sample when that sample is valid, clear and not against the box rule; otherwise it
+diffusion sample when that sample is valid, clear and not past its hold line; otherwise it
 yields along its path: first with the car-following profile of ``planner_node.yielding`` behind
 what it runs into (``SOURCE_FOLLOW``), else with the gentlest clear speed profile from
 ``profiles`` (``SOURCE_YIELD``: keep going, slow down, stop; stopping profiles end at rest inside
@@ -68,11 +68,6 @@ SOURCE_SAMPLE = 0
 SOURCE_YIELD = 1      # a profile of the ladder (keep going / slow down / stop)
 SOURCE_FOLLOW = 2     # car-following behind the blockers along the path (planner_node.yielding)
 
-STOP_LINE_M = 3.0           # a vehicle waiting for the junction stops this far before its entry:
-#                             turning paths pass within the clearance of the lane ends of the other legs
-BOX_FREE_SPEED_MPS = 3.0    # ending the horizon inside the junction slower than this blocks it
-START_STEPS = 10            # start assist: progress compared over the first second
-START_GAIN_M = 0.3
 HOLD_TOLERANCE_M = 0.05     # a sample may end this far past its hold line (rounding of the projection)
 SLOW_MPS = 2.0              # slow_obstacle_mps of sessions 3-5: only vehicles this slow were obstacles
 
@@ -166,27 +161,20 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
             obstacles: Bodies | None = None, max_promotions: int = 2,
             max_total_promotions: int = 12, ref_paths: list[np.ndarray] | None = None,
             follow: yielding.FollowLimits | None = None, follow_iters: int = 3,
-            entry_m: np.ndarray | None = None, exit_m: np.ndarray | None = None,
-            slow_obstacle_mps: float = math.inf,
-            box_free_speed_mps: float = BOX_FREE_SPEED_MPS,
-            hold_m: np.ndarray | None = None, assist: np.ndarray | None = None,
+            slow_obstacle_mps: float = math.inf, hold_m: np.ndarray | None = None,
             leader: np.ndarray | None = None, replan_steps: int = 4,
-            candidate_conflicts: Conflicts | None = None, compiled_walk: bool = True) -> Resolution:
+            candidate_conflicts: Conflicts | None = None) -> Resolution:
     """See the module docstring. With ``follow`` and ``ref_paths`` (each vehicle's reference path),
     a vehicle whose sample is not clear first tries the car-following profile along its reference
     path behind the committed trajectories it runs into (``SOURCE_FOLLOW``, up to ``follow_iters``
-    rounds of adding the blockers it still meets), before the ladder of ``profiles``.
-
-    ``entry_m`` / ``exit_m`` (arc length along each reference path to the junction entry / exit)
-    turn on the box rule for vehicles that have not entered yet: a sample or follow profile that
-    ends the horizon inside the junction slower than ``BOX_FREE_SPEED_MPS`` (it would wait in the
-    junction, in everybody's way: the gridlock of yielding inside the box) is not taken; the
-    follow profile then stops at the stop line (``STOP_LINE_M`` before the entry) instead, when it
-    can do so within the planning deceleration.
+    rounds of adding the blockers it still meets), before the ladder of ``profiles``. The vehicles
+    settled by their sample or their car-following profile are walked by ``walk_kernel.walk`` in
+    one compiled call, the others (the ladder, a promotion) by the loop here, which then hands the
+    walk back to the kernel.
 
     ``hold_m`` (arc length along each reference path to a line the vehicle must not pass in this
-    query, ``inf`` = none; ``planner_node.reservation``): a sample that ends past its line is not
-    taken, and the follow profile keeps the line as a ceiling.
+    query, ``inf`` = none; the stop line of a vehicle booked beyond the horizon): a sample that
+    ends past its line is not taken, and the follow profile keeps the line as a ceiling.
 
     ``slow_obstacle_mps``: the uncommitted vehicles at or below this speed are obstacles (their
     hardest stop) for every vehicle walked before them; ``inf`` (the default): all of them. A
@@ -195,13 +183,6 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
     sessions 3-5) a follower 1.8 m behind at 6.8 m/s whose leader's sample braked at 4.5 m/s^2 was
     promoted in front of it, committed its own sample, the leader then had nothing clear, and the
     two swapped until the promotions ran out (8-lane MaxD, guidance only, session 6).
-
-    ``assist`` (n,) bool: such a vehicle whose clear sample gets it less far in the first second
-    than the car-following profile would (by ``START_GAIN_M``) takes the profile instead (counted
-    as a fallback). The prior's samples from rest start slowly and accelerate later; re-planned
-    every 0.4 s, only their slow start is ever executed, and a vehicle whose road was free stood
-    for seconds; through the junction its samples crawled at 3-4 m/s while the vehicles that
-    hold for it waited (session 3).
 
     ``leader`` (n,) int: the vehicle ahead of each vehicle on its lane (-1: none). A vehicle whose
     leader has committed keeps a candidate only where, after ``replan_steps`` (what is executed
@@ -215,15 +196,9 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
     ``trajectory_headings`` and ``body_disks``, as here), when the caller has them already (the
     query detects them for its report and for CBS); the walk then takes the pairs of valid
     candidates from it instead of detecting them again (pairs are checked one by one, so those
-    are the pairs a detection among the valid candidates alone finds).
-
-    ``compiled_walk`` (with ``follow`` and ``ref_paths``): the vehicles settled by their sample or
-    their car-following profile are walked by ``walk_kernel.walk`` in one compiled call, and only
-    the others by the loop here; the same checks in the same order, so the same result as
-    ``compiled_walk=False`` (the loop here for every vehicle) to the bit."""
+    are the pairs a detection among the valid candidates alone finds)."""
     n, t = candidates.shape[:2]
     d = model.disks_per_vehicle
-    box = entry_m is not None and exit_m is not None and ref_paths is not None
 
     holds = None if hold_m is None or ref_paths is None else np.asarray(hold_m, dtype=float)
 
@@ -360,8 +335,8 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
         hardest stops, as (xy, body, boxes) when one is clear, else None: a car-following policy
         of its own (not the rejected sample's speeds, which may wait for nothing), accelerating
         to the limit, slowing for curves, staying behind the blockers it meets (up to
-        ``follow_iters`` rounds of them), stopping at the stop line rather than waiting in the
-        junction (the box rule), keeping the hold line; one compiled call (``kernels.follow_behind``)."""
+        ``follow_iters`` rounds of them), keeping the hold line; one compiled call
+        (``kernels.follow_behind``)."""
         path, _, s0 = path_frame(v)
         env_s, env_v = envelope(v)
         coarse, coarse_cum = coarse_frame(v)
@@ -369,10 +344,9 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
         s_rows = soft_rows(v)
         clear, xy, centers, radius, corners, lo, hi = kernels.follow_behind(
             f(path), float(s0), coarse, coarse_cum, f(env_s), f(env_v), float(v0_mps[v]),
-            float(v_limit_mps[v]), hold, float(start_xy[v][0]), float(start_xy[v][1]),
-            box, float(entry_m[v]) if box else 0.0, float(exit_m[v]) if box else 0.0, float(lengths[v]),
-            STOP_LINE_M, float(box_free_speed_mps), float(dt_s), float(follow.accel_mps2),
-            float(follow.decel_mps2), float(follow.max_decel_mps2), float(width_m[v] / 2 + model.gap_m),
+            float(v_limit_mps[v]), hold, float(start_xy[v][0]), float(start_xy[v][1]), float(lengths[v]),
+            float(dt_s), float(follow.accel_mps2), float(follow.decel_mps2), float(follow.max_decel_mps2),
+            float(width_m[v] / 2 + model.gap_m),
             float(follow.aligned_cos), float(follow.buffer_m), float(heads0[v]), float(trails[v]),
             float(widths[v]), d, float(model.gap_m / 2), int(model.chunk_steps),
             store.centers, store.radius, store.corners, store_lo, store_hi, store_glo, store_ghi, int(k),
@@ -426,23 +400,13 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
         pair[ok_idx[found.j], ok_idx[found.i]] = True
     vs_obs = (conflicts_against(cand_bodies, obstacles, model).any(axis=1) if n_obs
               else np.zeros(n, dtype=bool))
-    # samples not taken whatever they meet: those that would wait in the junction (the box rule:
-    # ending the horizon inside it slower than ``box_free_speed_mps``) or end past their hold line
-    sample_blocks_box = np.zeros(n, dtype=bool)
+    # samples not taken whatever they meet: those that end past their hold line
+    past_hold = np.zeros(n, dtype=bool)
     valid = np.asarray(candidate_ok, dtype=bool)
-    in_box = valid & (np.asarray(entry_m) > STOP_LINE_M) if box else np.zeros(n, dtype=bool)
     held = valid & np.isfinite(holds) if holds is not None else np.zeros(n, dtype=bool)
-    rows = np.nonzero(in_box | held)[0]
+    rows = np.nonzero(held)[0]
     if rows.size:
-        s_end = end_arcs(rows)
-        if box:
-            v_end = np.hypot(*(candidates[rows, -1] - candidates[rows, -2]).T) / dt_s
-            entry, leave = np.asarray(entry_m, dtype=float)[rows], np.asarray(exit_m, dtype=float)[rows]
-            sample_blocks_box[rows] = (in_box[rows] & (entry - STOP_LINE_M < s_end)
-                                       & (s_end < leave + np.asarray(length_m, dtype=float)[rows])
-                                       & (v_end < box_free_speed_mps))
-        if holds is not None:
-            sample_blocks_box[rows] |= held[rows] & (s_end > holds[rows] + HOLD_TOLERANCE_M)
+        past_hold[rows] = end_arcs(rows) > holds[rows] + HOLD_TOLERANCE_M
     # the vehicles not committed yet (or the slow ones only): their hardest stop along their path is
     # an obstacle for everything committed before them, so that no earlier commitment drives into,
     # or brakes in front of, a vehicle that can do nothing about it (found as unresolved conflicts
@@ -498,18 +462,17 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
     pos = 0
     promotions = 0
     kernel_walk = None
-    if compiled_walk and follow is not None and ref_paths is not None and n:
+    if follow is not None and ref_paths is not None and n:
         kernel_walk = _kernel_walk(
             candidates, cand_bodies, cand_lo, cand_hi,
-            ~np.asarray(candidate_ok, dtype=bool) | vs_obs | sample_blocks_box, pair,
+            ~np.asarray(candidate_ok, dtype=bool) | vs_obs | past_hold, pair,
             (store.centers, store.radius, store.corners, store_lo, store_hi, store_glo, store_ghi), owner,
             is_sample, xy_out, source, unresolved, done, [path_frame(v) for v in range(n)],
-            [envelope(v) for v in range(n)], v0_mps, v_limit_mps, holds, box, entry_m, exit_m, lengths,
-            widths, heads0, trails, soft_arrays if soft is not None else None, protected, lead_of, assist,
-            (STOP_LINE_M, box_free_speed_mps, dt_s, follow.accel_mps2, follow.decel_mps2,
-             follow.max_decel_mps2, follow.aligned_cos, follow.buffer_m, model.gap_m, model.clearance_m,
-             model.tolerance_m, START_GAIN_M, d_hard, model.gap_m / 2),
-            (d, model.chunk_steps, follow_iters + 2, START_STEPS, kk_re, SOURCE_SAMPLE, SOURCE_FOLLOW), n_obs)
+            [envelope(v) for v in range(n)], v0_mps, v_limit_mps, holds, lengths, widths, heads0, trails,
+            soft_arrays if soft is not None else None, protected, lead_of,
+            (dt_s, follow.accel_mps2, follow.decel_mps2, follow.max_decel_mps2, follow.aligned_cos,
+             follow.buffer_m, model.gap_m, model.clearance_m, model.tolerance_m, d_hard, model.gap_m / 2),
+            (d, model.chunk_steps, follow_iters + 2, kk_re, SOURCE_SAMPLE, SOURCE_FOLLOW), n_obs)
     while pos < len(order):
         if kernel_walk is not None:
             pos = kernel_walk(order, pos)
@@ -523,7 +486,7 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
         chosen_xy = None
         chosen_bodies = None
         unresolved[v] = False       # walked again after a promotion: only its last choice counts
-        if candidate_ok[v] and not vs_obs[v] and not sample_blocks_box[v]:
+        if candidate_ok[v] and not vs_obs[v] and not past_hold[v]:
             single = cand_bodies.row(v)
             rows = np.arange(n_obs, k)
             sample_rows = rows[is_sample[n_obs:k]]
@@ -540,14 +503,6 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
             if clear:
                 chosen_xy, chosen_bodies, src = candidates[v], single, SOURCE_SAMPLE
                 chosen_boxes = (cand_lo[v], cand_hi[v])
-                if assist is not None and assist[v] and follow is not None and ref_paths is not None:
-                    got = try_follow(v, k)
-                    kk = min(START_STEPS, t - 1)
-                    faster = got is not None and (np.hypot(*(got[0][kk] - got[0][0]))
-                                                  > np.hypot(*(chosen_xy[kk] - chosen_xy[0])) + START_GAIN_M)
-                    if faster and keeps_leader_one(v, got[0]):
-                        chosen_xy, chosen_bodies, chosen_boxes = got
-                        src = SOURCE_FOLLOW
         followed_anyway = None      # a clear car-following profile that does not keep the leader
         if chosen_xy is None and follow is not None and ref_paths is not None:
             got = try_follow(v, k)
@@ -650,9 +605,6 @@ class _KernelWalk:
     v0: np.ndarray
     v_lim: np.ndarray
     holds: np.ndarray
-    box_on: bool
-    entry: np.ndarray
-    exit: np.ndarray
     lengths: np.ndarray
     widths: np.ndarray
     heads0: np.ndarray
@@ -663,7 +615,6 @@ class _KernelWalk:
     lead_of: np.ndarray
     lc: tuple             # each leader's continuation as bodies (the kernel fills them) ...
     lc_valid: np.ndarray  # ... and whether it is still the leader's
-    assist: np.ndarray
     follow_params: tuple[float, ...]
     geometry: tuple[int, ...]
 
@@ -675,9 +626,8 @@ class _KernelWalk:
             np.asarray(order, dtype=np.int64), pos, self.n_obs, self.cand_xy, self.cand, self.barred,
             self.pair, self.store, self.owner, self.is_sample, self.xy_out, self.source,
             self.unresolved, self.done, self.frames, self.env, self.coarse, self.s0, self.v0, self.v_lim,
-            self.holds, self.box_on, self.entry, self.exit, self.lengths, self.widths, self.heads0,
-            self.trails, self.soft, self.soft_on, self.protected, self.lead_of, self.lc, self.lc_valid,
-            self.assist, self.follow_params, self.geometry))
+            self.holds, self.lengths, self.widths, self.heads0, self.trails, self.soft, self.soft_on,
+            self.protected, self.lead_of, self.lc, self.lc_valid, self.follow_params, self.geometry))
 
 
 def _stack(rows: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
@@ -689,11 +639,11 @@ def _stack(rows: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _kernel_walk(candidates, cand_bodies, cand_lo, cand_hi, barred, pair, store, owner, is_sample, xy_out,
-                 source, unresolved, done, frames, envelopes, v0_mps, v_limit_mps, holds, box, entry_m,
-                 exit_m, lengths, widths, heads0, trails, soft_arrays, protected, lead_of, assist,
-                 follow_params, geometry, n_obs) -> _KernelWalk:
+                 source, unresolved, done, frames, envelopes, v0_mps, v_limit_mps, holds, lengths, widths,
+                 heads0, trails, soft_arrays, protected, lead_of, follow_params, geometry,
+                 n_obs) -> _KernelWalk:
     """The ``_KernelWalk`` of one ``resolve``: its per-vehicle frames stacked, the absent options
-    as arrays that turn them off (no hold: inf; no leader: -1; no assist: False)."""
+    as arrays that turn them off (no hold: inf; no leader: -1)."""
     n, t = candidates.shape[:2]
     f = kernels.f64
     p_flat, p_starts = _stack([fr[0] for fr in frames])
@@ -712,18 +662,16 @@ def _kernel_walk(candidates, cand_bodies, cand_lo, cand_hi, barred, pair, store,
         frames=(p_flat, p_cum, p_starts), env=(env_s, env_v, e_starts),
         coarse=walk_kernel.coarse_paths(p_flat, p_starts),
         s0=f([fr[2] for fr in frames]), v0=f(v0_mps), v_lim=f(v_limit_mps),
-        holds=np.full(n, np.inf) if holds is None else f(holds), box_on=bool(box),
-        entry=f(entry_m) if box else np.zeros(n), exit=f(exit_m) if box else np.zeros(n),
-        lengths=lengths, widths=widths, heads0=heads0, trails=trails,
+        holds=np.full(n, np.inf) if holds is None else f(holds), lengths=lengths, widths=widths,
+        heads0=heads0, trails=trails,
         soft=empty if soft_arrays is None else soft_arrays, soft_on=soft_arrays is not None,
         protected=np.ascontiguousarray(protected, dtype=np.int64),
         lead_of=(np.full(n, -1, dtype=np.int64) if lead_of is None
                  else np.ascontiguousarray(lead_of, dtype=np.int64)),
         lc=(np.zeros((n, t, d, 2)), np.zeros(n), np.zeros((n, t, 4, 2)), np.zeros((n, chunks, 2)),
             np.zeros((n, chunks, 2)), np.zeros((n, 2)), np.zeros((n, 2))),
-        lc_valid=np.zeros(n, dtype=bool),
-        assist=np.zeros(n, dtype=bool) if assist is None else np.ascontiguousarray(assist, dtype=bool),
-        follow_params=tuple(float(x) for x in follow_params), geometry=tuple(int(x) for x in geometry))
+        lc_valid=np.zeros(n, dtype=bool), follow_params=tuple(float(x) for x in follow_params),
+        geometry=tuple(int(x) for x in geometry))
 
 
 def verify(xy: np.ndarray, heading0_rad: np.ndarray, length_m: np.ndarray, width_m: np.ndarray,

@@ -731,7 +731,7 @@ def add_blockers(coarse, cum, s_start, corners_a, rows_a, corners_b, rows_b, dt,
     """The walk's car-following step (``fallback.resolve``'s ``try_follow``): the blockers' headings
     and speeds from their committed corners (rows ``rows_a`` of ``corners_a``, then ``rows_b`` of
     ``corners_b``), their ``blocker_ceilings``, folded into ``floor`` (T,), the smallest ceiling per
-    step so far (updated in place); returns ``yielding.effective_ceiling`` of it."""
+    step so far (updated in place); returns the effective ceiling of it (``_effective_ceiling``)."""
     t = floor.shape[0]
     k_n = rows_a.shape[0] + rows_b.shape[0]
     corners = np.empty((k_n, t, 4, 2))
@@ -763,7 +763,8 @@ def add_blockers(coarse, cum, s_start, corners_a, rows_a, corners_b, rows_b, dt,
 
 @njit(cache=True)
 def _effective_ceiling(floor):
-    """``yielding.effective_ceiling`` of one floor (T,): the smallest of it from each step on."""
+    """The effective ceiling of one floor (T,): the smallest of it from each step on (the future
+    bounds the present)."""
     out = np.empty(floor.shape[0])
     run = np.inf
     for k in range(floor.shape[0] - 1, -1, -1):
@@ -811,16 +812,14 @@ def continuation(xy, kk, path, cum, decel_hard, dt, h0, trail, length, width, d,
 
 @njit(cache=True)
 def follow_behind(path, s0, coarse, coarse_cum, env_s, env_v, v0, v_lim, hold, start_x, start_y,
-                  box_on, entry, exit_, length, stop_line, box_free, dt, accel, decel, decel_max,
-                  reach, aligned_cos, buffer, h0, trail, width, d, pad, chunk,
+                  length, dt, accel, decel, decel_max, reach, aligned_cos, buffer, h0, trail, width, d, pad,
+                  chunk,
                   c_cen, c_rad, c_cor, c_lo, c_hi, c_glo, c_ghi, k,
                   s_cen, s_rad, s_cor, s_lo, s_hi, s_glo, s_ghi, s_rows,
                   gap, clearance, tolerance, rounds):
     """``fallback.resolve``'s ``try_follow`` of one vehicle, fused: its car-following profile along
     ``path`` (``follow_profile`` under the ceiling, curve envelope ``env_s`` / ``env_v``), moved to
-    start at (``start_x``, ``start_y``); with ``box_on``, a profile that would wait inside the
-    junction (entry / exit arc lengths, ``box_free``) stops at the line ``stop_line`` before the
-    entry instead, once, when ``decel`` can stop there; its body (``tractrix``, ``body_disks``,
+    start at (``start_x``, ``start_y``); its body (``tractrix``, ``body_disks``,
     ``chunk_boxes`` grown by radius + ``pad``), checked (``against``) against the first ``k``
     committed rows ``c_*`` and the uncommitted hardest stops ``s_*`` (rows ``s_rows``); until a
     profile is clear, the blockers it meets for the first time fold their ceilings into the floor
@@ -838,7 +837,6 @@ def follow_behind(path, s0, coarse, coarse_cum, env_s, env_v, v0, v_lim, hold, s
     wish = np.zeros(1)
     v = max(v0, 0.0)
     vl = max(v_lim, v)
-    line_set = False
     xy = np.empty((t, 2))
     cen = np.empty((1, t, d, 2))
     rad = np.empty(1)
@@ -852,16 +850,6 @@ def follow_behind(path, s0, coarse, coarse_cum, env_s, env_v, v0, v_lim, hold, s
         for j in range(t):
             xy[j, 0] = pts[j, 0] + dx
             xy[j, 1] = pts[j, 1] + dy
-        if not line_set and box_on and entry > stop_line:
-            v_end = math.hypot(xy[t - 1, 0] - xy[t - 2, 0], xy[t - 1, 1] - xy[t - 2, 1]) / dt
-            if entry - stop_line < s_rel[t - 1] < exit_ + length and v_end < box_free:
-                line = entry - stop_line
-                if v * v / (2 * decel) <= line:
-                    line_set = True
-                    for j in range(t):
-                        floor[j] = min(floor[j], line)
-                    ceiling = _effective_ceiling(floor)
-                    continue
         row = xy.reshape((1, t, 2))
         heads = tractrix(row, np.full(1, h0), np.full(1, trail))
         cen, rad, cor = body_disks(row, heads, np.full(1, length), np.full(1, width), d)
@@ -972,7 +960,7 @@ def warm_up() -> None:
     add_blockers(path, np.array([0.0, 1.0]), 0.0, cor, rows, cor, rows[:0], 0.1, 1.0, 0.7, 1.6, 0.5, 4.5,
                  np.full(t, np.inf))
     cum = np.array([0.0, 1.0])
-    follow_behind(path, 0.0, path, cum, cum, np.ones(2), 1.0, 2.0, np.inf, 0.0, 0.0, True, 5.0, 9.0,
-                  4.5, 3.0, 3.0, 0.1, 2.6, 4.5, 6.0, 1.7, 0.7, 0.5, 0.0, 3.0, 1.8, d, 0.8, 3,
+    follow_behind(path, 0.0, path, cum, cum, np.ones(2), 1.0, 2.0, np.inf, 0.0, 0.0, 4.5, 0.1, 2.6, 4.5, 6.0,
+                  1.7, 0.7, 0.5, 0.0, 3.0, 1.8, d, 0.8, 3,
                   cen, rad, cor, box, box, whole, whole, 1, cen, rad, cor, box, box, whole, whole, rows,
                   1.6, 1.5, 0.02, 5)

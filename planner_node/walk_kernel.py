@@ -91,26 +91,24 @@ def _keeps_leader(v, xy, lead_of, done, xy_out, lc, lc_valid, frames, kk_re, d_h
 
 @njit(cache=True)
 def walk(order, pos, n_obs, cand_xy, cand, sample_barred, pair, store, owner, is_sample,
-         xy_out, source, unresolved, done, frames, env, coarse, s0s, v0, v_lim, holds, box_on, entry,
-         exit_, lengths, widths, heads0, trails, soft, soft_on, protected, lead_of, lc, lc_valid, assist,
-         follow_params, geometry):
+         xy_out, source, unresolved, done, frames, env, coarse, s0s, v0, v_lim, holds, lengths, widths,
+         heads0, trails, soft, soft_on, protected, lead_of, lc, lc_valid, follow_params, geometry):
     """Walk ``order`` from ``pos`` while each vehicle is settled by its sample or its car-following
     profile (``fallback.resolve``'s loop body, those two branches), committing each in place;
     returns the position of the first vehicle that is not (``len(order)`` when all are).
 
     ``cand``: the candidates' (centres, radii, corners, chunk lo, chunk hi); ``sample_barred``:
-    candidate invalid, against an obstacle, against the box rule or past its hold line;
+    candidate invalid, against an obstacle or past its hold line;
     ``store``: the committed rows' (centres, radii, corners, lo, hi, whole lo, whole hi);
     ``frames``: the reference paths stacked (points, arc lengths, row starts per vehicle), with
     ``env`` (arc lengths from the start, speed caps, starts) and ``coarse`` (points, arc lengths,
     starts) alike; ``soft``: the uncommitted vehicles' hardest stops as ``store``; ``lc``: the
-    leaders' continuations as ``store``; ``follow_params``: (stop line, box-free speed, dt,
-    accel, decel, max decel, aligned cos, buffer, gap, clearance, tolerance, start gain, hardest
-    deceleration, pad); ``geometry``: (disks per vehicle, chunk steps, follow rounds, start
-    steps, replan steps, the source codes of a sample and of a car-following profile)."""
-    (stop_line, box_free, dt, accel, decel, decel_max, aligned_cos, buffer, gap, clearance, tolerance,
-     start_gain, d_hard, pad) = follow_params
-    d, chunk, rounds, start_steps, kk_re, src_sample, src_follow = geometry
+    leaders' continuations as ``store``; ``follow_params``: (dt, accel, decel, max decel,
+    aligned cos, buffer, gap, clearance, tolerance, hardest deceleration, pad); ``geometry``:
+    (disks per vehicle, chunk steps, follow rounds, replan steps, the source codes of a sample
+    and of a car-following profile)."""
+    dt, accel, decel, decel_max, aligned_cos, buffer, gap, clearance, tolerance, d_hard, pad = follow_params
+    d, chunk, rounds, kk_re, src_sample, src_follow = geometry
     c_cen, c_rad, c_cor, c_lo, c_hi, c_glo, c_ghi = store
     a_cen, a_rad, a_cor, a_lo, a_hi = cand
     s_cen, s_rad, s_cor, s_lo, s_hi, s_glo, s_ghi = soft
@@ -118,7 +116,6 @@ def walk(order, pos, n_obs, cand_xy, cand, sample_barred, pair, store, owner, is
     env_s, env_v, e_starts = env
     c_flat, c_cum, c_starts = coarse
     t = cand_xy.shape[1]
-    kk = min(start_steps, t - 1)
     no_rows = np.zeros(0, dtype=np.int64)
     while pos < order.shape[0]:
         v = order[pos]
@@ -128,8 +125,6 @@ def walk(order, pos, n_obs, cand_xy, cand, sample_barred, pair, store, owner, is
         pa, pb = p_starts[v], p_starts[v + 1]
         ea, eb = e_starts[v], e_starts[v + 1]
         ca, cb = c_starts[v], c_starts[v + 1]
-        entry_v = entry[v] if box_on else 0.0
-        exit_v = exit_[v] if box_on else 0.0
         if not sample_barred[v]:
             clear = True
             n_yield = 0
@@ -161,35 +156,22 @@ def walk(order, pos, n_obs, cand_xy, cand, sample_barred, pair, store, owner, is
                                       clearance, tolerance)[0]
             if clear:
                 chosen = CHOSEN_SAMPLE
-        # the car-following profile: instead of a sample that is not clear, or against a clear one
-        # of a vehicle the start assist is for (taken when it gets farther in the first second)
-        if chosen == CHOSEN_NONE or assist[v]:
+        # the car-following profile, instead of a sample that is not clear
+        if chosen == CHOSEN_NONE:
             rows = _soft_rows(done, protected, v) if soft_on else no_rows
             ok, xy, cen, rad, cor, lo, hi = follow_behind(
                 p_flat[pa:pb], s0s[v], c_flat[ca:cb], c_cum[ca:cb], env_s[ea:eb], env_v[ea:eb], v0[v],
-                v_lim[v], holds[v], cand_xy[v, 0, 0], cand_xy[v, 0, 1], box_on, entry_v, exit_v,
-                lengths[v], stop_line, box_free, dt, accel, decel, decel_max, widths[v] / 2 + gap,
-                aligned_cos, buffer, heads0[v], trails[v], widths[v], d, pad, chunk, c_cen, c_rad,
-                c_cor, c_lo, c_hi, c_glo, c_ghi, k, s_cen, s_rad, s_cor, s_lo, s_hi, s_glo, s_ghi,
-                rows, gap, clearance, tolerance, rounds)
-            if chosen == CHOSEN_SAMPLE:
-                take = False
-                if ok:
-                    got = math.hypot(xy[kk, 0] - xy[0, 0], xy[kk, 1] - xy[0, 1])
-                    own = math.hypot(cand_xy[v, kk, 0] - cand_xy[v, 0, 0],
-                                     cand_xy[v, kk, 1] - cand_xy[v, 0, 1])
-                    take = got > own + start_gain
-            else:
-                take = ok
-            if take:
-                take = _keeps_leader(v, xy.reshape((1, t, 2)), lead_of, done, xy_out, lc, lc_valid, frames,
-                                     kk_re, d_hard, dt, heads0, trails, lengths, widths, d, pad, chunk, gap,
-                                     clearance, tolerance)[0]
-            if take:
+                v_lim[v], holds[v], cand_xy[v, 0, 0], cand_xy[v, 0, 1], lengths[v], dt, accel, decel,
+                decel_max, widths[v] / 2 + gap, aligned_cos, buffer, heads0[v], trails[v], widths[v], d,
+                pad, chunk, c_cen, c_rad, c_cor, c_lo, c_hi, c_glo, c_ghi, k, s_cen, s_rad, s_cor, s_lo,
+                s_hi, s_glo, s_ghi, rows, gap, clearance, tolerance, rounds)
+            if ok and _keeps_leader(v, xy.reshape((1, t, 2)), lead_of, done, xy_out, lc, lc_valid, frames,
+                                    kk_re, d_hard, dt, heads0, trails, lengths, widths, d, pad, chunk, gap,
+                                    clearance, tolerance)[0]:
                 chosen = CHOSEN_FOLLOW
                 xy_out[v] = xy
                 _put(store, k, cen, rad, cor, lo, hi, 0)
-            elif chosen == CHOSEN_NONE:
+            else:
                 return pos          # the ladder, a promotion or a profile that does not keep the leader
         if chosen == CHOSEN_SAMPLE:
             xy_out[v] = cand_xy[v]
@@ -255,7 +237,6 @@ def warm_up() -> None:
     walk(np.arange(n, dtype=np.int64), 0, 0, xy, (cen, rad, cor, lo, hi), none,
          np.zeros((n, n), dtype=np.bool_), rows(n), ints - 1, none.copy(), xy.copy(), ints.copy(),
          none.copy(), none.copy(), (flat, cum, starts), (cum.copy(), np.full(60, 13.9), starts), coarse,
-         np.zeros(n), np.full(n, 10.0), np.full(n, 13.9), np.full(n, np.inf), True, np.full(n, 50.0),
-         np.full(n, 70.0), lengths, widths, np.zeros(n), np.full(n, 3.0), rows(0), True,
-         np.arange(n, dtype=np.int64), np.array([-1, 0], dtype=np.int64), rows(n), none.copy(), ~none,
-         (3.0, 3.0, 0.1, 2.6, 4.5, 6.0, 0.7, 0.5, 1.6, 1.5, 0.02, 0.3, 8.0, 0.8), (d, 4, 5, 7, 4, 0, 2))
+         np.zeros(n), np.full(n, 10.0), np.full(n, 13.9), np.full(n, np.inf), lengths, widths, np.zeros(n),
+         np.full(n, 3.0), rows(0), True, np.arange(n, dtype=np.int64), np.array([-1, 0], dtype=np.int64),
+         rows(n), none.copy(), (0.1, 2.6, 4.5, 6.0, 0.7, 0.5, 1.6, 1.5, 0.02, 8.0, 0.8), (d, 4, 5, 4, 0, 2))

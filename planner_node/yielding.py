@@ -86,12 +86,6 @@ def blocker_ceilings(path_xy: np.ndarray, s_start_m: float, corners: np.ndarray,
                                     float(limits.decel_mps2))
 
 
-def effective_ceiling(ceilings: np.ndarray) -> np.ndarray:
-    """(T,) E(t) = min over blockers and over t' >= t: the future bounds the present."""
-    c = ceilings.min(axis=0)
-    return np.minimum.accumulate(c[::-1])[::-1]
-
-
 def curve_speed_envelope(path_xy: np.ndarray, s_start_m: float,
                          limits: FollowLimits) -> tuple[np.ndarray, np.ndarray]:
     """(arc lengths relative to ``s_start_m``, speed cap) along the path: sqrt(a_lat / curvature),

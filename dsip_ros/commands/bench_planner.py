@@ -117,7 +117,7 @@ def plan_snapshots(planner, imap, snaps, *, freeze_heap: bool = False, idle_s: f
     planner.set_map(imap)
     if freeze_heap:
         freeze_startup_heap()
-    latencies, cpu, active, fallbacks, conflicts, cuts = [], [], [], 0, 0, 0
+    latencies, cpu, active, fallbacks, conflicts = [], [], [], 0, 0
     stages: dict[str, list[float]] = {}
     digest = hashlib.sha256()
     for snap in snaps:
@@ -134,7 +134,6 @@ def plan_snapshots(planner, imap, snaps, *, freeze_heap: bool = False, idle_s: f
         active.append(out.report.vehicles_active)
         fallbacks += out.report.fallbacks
         conflicts += out.report.conflicts_found
-        cuts += int(out.report.deadline_cut)
     return {
         "queries": len(snaps),
         "active_vehicles_mean": round(sum(active) / len(active), 1) if active else 0.0,
@@ -143,7 +142,7 @@ def plan_snapshots(planner, imap, snaps, *, freeze_heap: bool = False, idle_s: f
         # the queries' CPU time in the planning thread: well below latency_ms where it waited for a CPU
         "cpu_ms": latency_percentiles(cpu, ndigits=2),
         "stage_ms_p50": {name: round(statistics.median(v), 2) for name, v in sorted(stages.items())},
-        "fallbacks": fallbacks, "root_conflicts": conflicts, "deadline_cuts": cuts,
+        "fallbacks": fallbacks, "root_conflicts": conflicts,
         "plans_sha256": digest.hexdigest(),
     }
 

@@ -66,29 +66,6 @@ def first_time_at(s_m: np.ndarray, target_m: np.ndarray, dt_s: float) -> np.ndar
     return out
 
 
-def windows_kept(s_m: np.ndarray, zone_in_m: np.ndarray, zone_out_m: np.ndarray, win_in_s: np.ndarray,
-                 win_out_s: np.ndarray, dt_s: float, tolerance_s: float) -> np.ndarray:
-    """(n,) bool: each trajectory enters none of its zones before its window opens and leaves each
-    by its window's end (within ``tolerance_s``). Zones and windows are (n, Z), padded with nan;
-    zone positions are progress along the trajectory, window times seconds from now."""
-    s = np.asarray(s_m, dtype=float)
-    if s.size == 0:
-        return np.zeros(len(s), dtype=bool)
-    zin = np.nan_to_num(np.asarray(zone_in_m, dtype=float), nan=np.inf)
-    zout = np.nan_to_num(np.asarray(zone_out_m, dtype=float), nan=np.inf)
-    t_in = first_time_at(s, zin, dt_s)
-    t_out = first_time_at(s, zout, dt_s)
-    horizon = (s.shape[1] - 1) * dt_s
-    w_in = np.nan_to_num(np.asarray(win_in_s, dtype=float), nan=-np.inf)
-    w_out = np.nan_to_num(np.asarray(win_out_s, dtype=float), nan=np.inf)
-    early = t_in < w_in - tolerance_s
-    # still inside the zone (or not through it) after its window closed, within the horizon
-    late = np.minimum(t_out, horizon) > w_out + tolerance_s
-    late &= np.isfinite(t_in) | (zin <= 0)
-    passed = zout <= 0          # zones the front has left already: nothing to check
-    return ~((early | late) & ~passed).any(axis=1)
-
-
 def boxes_from_disks(path_xy_m: np.ndarray, disks: np.ndarray, dt_s: float,
                      spacing_m: float = 1.0) -> tuple[tuple[float, float, float, float], ...]:
     """CBS's disk constraints (k, 5: cx, cy, rho, h0, h1) on one vehicle as space-time boxes on its

@@ -189,19 +189,6 @@ def test_a_sample_past_its_hold_line_is_not_taken_and_the_follow_profile_stops_t
     assert held.xy[0, :, 0].max() - (-40.0) <= 20.0 + 1e-6
 
 
-def test_start_assist_replaces_a_sample_that_is_slow_off_the_mark():
-    # from rest: 0.05 m in the first second, then off at 2 m/s^2 (the prior's late start)
-    tt = np.maximum(TT - 1.0, 0.0)
-    sample = np.stack([-40 + 0.05 * np.minimum(TT, 1.0) + tt * tt, np.full(T, -1.6)], axis=1)
-    assert _resolve_one(sample, 0.0).source.tolist() == [SOURCE_SAMPLE]
-    out = _resolve_one(sample, 0.0, assist=np.array([True]))
-    assert out.source.tolist() == [SOURCE_FOLLOW]
-    assert out.xy[0, 10, 0] - (-40.0) > 0.05 + 0.3        # the car-following start (2.6 m/s^2)
-    # a sample that gets off as fast as the profile is kept
-    brisk = np.stack([-40 + 1.3 * TT * TT, np.full(T, -1.6)], axis=1)
-    assert _resolve_one(brisk, 0.0, assist=np.array([True])).source.tolist() == [SOURCE_SAMPLE]
-
-
 def _crowd(seed, n=14):
     """n vehicles on the four approaches of a crossing, each along its lane at a random speed."""
     rng = np.random.default_rng(seed)

@@ -231,8 +231,6 @@ def test_conflicts_against_boxes_on_selected_rows_is_the_same_columns():
 
 
 def test_add_blockers_folds_the_blockers_ceilings_into_the_floor_like_numpy():
-    from planner_node.yielding import effective_ceiling
-
     lim = FollowLimits()
     theta = np.linspace(0, np.pi / 2, 80)
     path = np.stack([40 * np.cos(theta), 40 * np.sin(theta)], axis=1)
@@ -258,8 +256,8 @@ def test_add_blockers_folds_the_blockers_ceilings_into_the_floor_like_numpy():
                                lim.decel_mps2, floor)
     assert np.isfinite(ceil).sum() > 50
     np.testing.assert_allclose(floor, want_floor, atol=1e-9)       # updated in place
-    np.testing.assert_allclose(got, effective_ceiling(want_floor[None]), atol=1e-9)
-    assert np.all(np.diff(got) >= 0)           # the future bounds the present: non-decreasing
+    # the future bounds the present: the smallest of the floor from each step on
+    np.testing.assert_allclose(got, np.minimum.accumulate(want_floor[::-1])[::-1], atol=1e-9)
 
 
 def test_project_polyline_is_the_numpy_projection_over_every_segment():
@@ -388,13 +386,11 @@ def test_continuation_is_the_numpy_follow_then_hardest_stop():
     assert not np.allclose(front[1:, kk + 1], front[1:, kk])                      # and it moved first
 
 
-def _walk_follow_reference(path, s0, start, v0, v_lim, hold, box, length, width, h0, committed, k, soft,
-                      s_rows, model, lim, dt, rounds):
+def _walk_follow_reference(path, s0, start, v0, v_lim, hold, length, width, h0, committed, k, soft,
+                           s_rows, model, lim, dt, rounds):
     """The walk's car-following loop as numpy-level calls (``try_follow`` before
     ``kernels.follow_behind`` fused it): (clear, xy, corners)."""
     from planner_node.conflicts import TRAIL_FRACTION, chunk_boxes, conflicts_against_boxes
-    from planner_node.fallback import BOX_FREE_SPEED_MPS, STOP_LINE_M
-    from planner_node.yielding import effective_ceiling
 
     env = curve_speed_envelope(path, s0, lim)
     coarse = path[::2]
@@ -402,20 +398,10 @@ def _walk_follow_reference(path, s0, start, v0, v_lim, hold, box, length, width,
     ceiling = floor.copy()
     blockers = np.zeros(k, dtype=bool)
     soft_seen = np.zeros(soft[0].n, dtype=bool)
-    line_set = False
     for _ in range(rounds):
         s_rel = follow_profile(v0, v_lim, None, ceiling, dt, lim, env)
         xy = points_along(path, s0 + s_rel)
         xy += start - xy[0]
-        if not line_set and box is not None and box[0] > STOP_LINE_M:
-            v_end = np.hypot(*(xy[-1] - xy[-2])) / dt
-            if box[0] - STOP_LINE_M < s_rel[-1] < box[1] + length and v_end < BOX_FREE_SPEED_MPS:
-                line = box[0] - STOP_LINE_M
-                if max(v0, 0.0) ** 2 / (2 * lim.decel_mps2) <= line:
-                    line_set = True
-                    np.minimum(floor, line, out=floor)
-                    ceiling = effective_ceiling(floor[None])
-                    continue
         body = body_disks(xy[None], trajectory_headings(xy[None], np.array([h0]), np.array([length])),
                           np.array([length]), np.array([width]), model.disks_per_vehicle)
         assert np.isclose(TRAIL_FRACTION * length, 0.6 * length)
@@ -438,11 +424,11 @@ def _walk_follow_reference(path, s0, start, v0, v_lim, hold, box, length, width,
     return False, xy, body.corners[0]
 
 
-@pytest.mark.parametrize("case", ["leader", "crossing", "box", "hold", "blocked"])
+@pytest.mark.parametrize("case", ["leader", "crossing", "hold", "blocked"])
 def test_follow_behind_is_the_walks_car_following_loop(case):
     """``kernels.follow_behind`` against the loop it fused: behind a slow leader, behind a crossing
-    vehicle and a standing one not committed yet, at the stop line instead of in the junction, at
-    a hold line, and blocked for good (a vehicle standing right in front)."""
+    vehicle and a standing one not committed yet, at a hold line, and blocked for good (a vehicle
+    standing right in front)."""
     from planner_node.conflicts import chunk_boxes
 
     model, lim, dt = FootprintModel(), FollowLimits(), 0.1
@@ -469,17 +455,10 @@ def test_follow_behind_is_the_walks_car_following_loop(case):
                         np.full(1, 4.8), np.full(1, 1.8), model.disks_per_vehicle)
     c_lo, c_hi = chunk_boxes(committed_b, model)
     s_lo, s_hi = chunk_boxes(soft_b, model)
-    k = 1 if case in ("leader", "box", "hold", "blocked") else 3
+    k = 1 if case in ("leader", "hold", "blocked") else 3
     hold = 30.0 if case == "hold" else np.inf
-    box = (40.0, 75.0) if case == "box" else None
     s_rows = np.array([0], dtype=np.int64) if case == "crossing" else np.zeros(0, dtype=np.int64)
-    if case == "box":
-        standing = along(65.0, 0.0)[None]           # in the junction: following it would wait there
-        one = body_disks(standing, trajectory_headings(standing, np.zeros(1), np.full(1, 4.8)),
-                         np.full(1, 4.8), np.full(1, 1.8), model.disks_per_vehicle)
-        committed_b.centers[0], committed_b.corners[0] = one.centers[0], one.corners[0]
-        c_lo, c_hi = chunk_boxes(committed_b, model)
-    want = _walk_follow_reference(path, s0, start, v0, 13.9, hold, box, length, width, 0.0,
+    want = _walk_follow_reference(path, s0, start, v0, 13.9, hold, length, width, 0.0,
                                   (committed_b, (c_lo, c_hi)), k, (soft_b, (s_lo, s_hi)), s_rows, model,
                                   lim, dt, 5)
 
@@ -488,9 +467,8 @@ def test_follow_behind_is_the_walks_car_following_loop(case):
     coarse = f(path[::2])
     got = kernels.follow_behind(
         f(path), s0, coarse, f(arc_lengths(coarse)), f(env_s), f(env_v), v0, 13.9,
-        hold, float(start[0]), float(start[1]), box is not None, box[0] if box else 0.0,
-        box[1] if box else 0.0, length, 3.0, 3.0, dt, lim.accel_mps2, lim.decel_mps2, lim.max_decel_mps2,
-        width / 2 + model.gap_m, lim.aligned_cos, lim.buffer_m, 0.0, 0.6 * length, width,
+        hold, float(start[0]), float(start[1]), length, dt, lim.accel_mps2, lim.decel_mps2,
+        lim.max_decel_mps2, width / 2 + model.gap_m, lim.aligned_cos, lim.buffer_m, 0.0, 0.6 * length, width,
         model.disks_per_vehicle, model.gap_m / 2, model.chunk_steps,
         committed_b.centers, committed_b.radius, committed_b.corners, c_lo, c_hi,
         c_lo.min(axis=1), c_hi.max(axis=1), k, soft_b.centers, soft_b.radius, soft_b.corners, s_lo, s_hi,
@@ -499,7 +477,7 @@ def test_follow_behind_is_the_walks_car_following_loop(case):
     np.testing.assert_array_equal(got[1], want[1])
     np.testing.assert_array_equal(got[4][0], want[2])
     progress = np.hypot(*(got[1][-1] - got[1][0]))
-    free = {"leader": 45.0, "crossing": 40.0, "box": 40.0 - 3.0, "hold": 30.0,
+    free = {"leader": 45.0, "crossing": 40.0, "hold": 30.0,
             "blocked": v0 ** 2 / (2 * lim.max_decel_mps2) + v0 * dt}       # braking hard, in vain
     assert progress < free[case] + 1e-6           # each case is held back by what it is about
 

@@ -1,11 +1,12 @@
-"""The compiled walk (``walk_kernel.walk``) against the Python loop of ``fallback.resolve``: the
-same resolutions to the bit on queued and crossing traffic with every option of the walk on."""
+"""The compiled walk (``walk_kernel.walk``) inside ``fallback.resolve`` on queued and crossing
+traffic with every option of the walk on: a verified set, each branch walked, the kernel handing
+back what it cannot settle."""
 
 import numpy as np
 import pytest
 
 from planner_node import walk_kernel
-from planner_node.conflicts import FootprintModel, body_disks
+from planner_node.conflicts import Bodies, FootprintModel, body_disks, detect_conflicts, trajectory_headings
 from planner_node.fallback import SOURCE_FOLLOW, SOURCE_SAMPLE, SOURCE_YIELD, FallbackProfiles, resolve
 from planner_node.yielding import FollowLimits
 
@@ -54,7 +55,7 @@ def _traffic(seed: int):
                 v0_mps=v0, v_limit_mps=np.full(n, 13.89), heading0_rad=heads, length_m=np.full(n, 5.0),
                 width_m=np.full(n, 1.8), priority_order=rng.permutation(n), model=FootprintModel(), dt_s=DT,
                 profiles=FallbackProfiles(), obstacles=obstacles, ref_paths=ref_paths, follow=FollowLimits(),
-                entry_m=entry, exit_m=entry + 16.0, hold_m=hold, assist=rng.random(n) < 0.3, leader=leader)
+                hold_m=hold, leader=leader)
 
 
 def _same(a, b) -> None:
@@ -65,8 +66,23 @@ def _same(a, b) -> None:
     assert np.array_equal(a.order, b.order)
 
 
+def _conflicts_left(res, kw) -> int:
+    """Conflicting pairs of the resolved set (with each other and with the obstacles) that involve
+    no vehicle the walk reports unresolved."""
+    model, n = kw["model"], len(res.xy)
+    heads = trajectory_headings(res.xy, kw["heading0_rad"], kw["length_m"])
+    bodies = body_disks(res.xy, heads, kw["length_m"], kw["width_m"], model.disks_per_vehicle)
+    if kw["obstacles"] is not None:
+        bodies = Bodies.concat([bodies, kw["obstacles"]])
+    mask = np.ones((bodies.n, bodies.n), dtype=bool)
+    mask[n:, n:] = False                     # obstacle-obstacle pairs are not the walk's
+    found = detect_conflicts(bodies, model, pair_mask=mask)
+    blamed = np.concatenate([res.unresolved, np.zeros(bodies.n - n, dtype=bool)])
+    return int(np.count_nonzero(~(blamed[found.i] | blamed[found.j])))
+
+
 @pytest.mark.parametrize("slow_obstacle_mps", [np.inf, 2.0])
-def test_compiled_walk_resolves_as_the_python_loop(monkeypatch, slow_obstacle_mps):
+def test_the_walk_commits_a_verified_set_through_every_branch(monkeypatch, slow_obstacle_mps):
     calls = []
     original = walk_kernel.walk
 
@@ -79,22 +95,22 @@ def test_compiled_walk_resolves_as_the_python_loop(monkeypatch, slow_obstacle_mp
     for seed in range(6):
         kw = _traffic(seed)
         calls.clear()
-        compiled = resolve(**kw, slow_obstacle_mps=slow_obstacle_mps)
+        res = resolve(**kw, slow_obstacle_mps=slow_obstacle_mps)
         assert calls, "the compiled walk was not used"
-        n_calls = len(calls)
-        python = resolve(**kw, slow_obstacle_mps=slow_obstacle_mps, compiled_walk=False)
-        assert len(calls) == n_calls, "compiled_walk=False still called the compiled walk"
-        _same(compiled, python)
-        sources |= set(compiled.source.tolist())
+        assert _conflicts_left(res, kw) == 0
+        assert np.array_equal(np.sort(res.order), np.arange(len(res.order)))
+        sources |= set(res.source.tolist())
     # both branches of the kernel and the Python loop's ladder were walked
     assert {SOURCE_SAMPLE, SOURCE_FOLLOW, SOURCE_YIELD} <= sources
 
 
-def test_compiled_walk_without_the_options():
+def test_the_walk_without_the_options():
     kw = _traffic(3)
-    for drop in ("hold_m", "assist", "leader", "entry_m", "obstacles"):
+    for drop in ("hold_m", "leader", "obstacles"):
         changed = {**kw, drop: None}
-        _same(resolve(**changed), resolve(**changed, compiled_walk=False))
+        assert _conflicts_left(resolve(**changed), changed) == 0
+    # without car-following the loop walks every vehicle, the kernel none
+    assert not {SOURCE_FOLLOW} & set(resolve(**{**kw, "follow": None}).source.tolist())
 
 
 def test_compiled_walk_hands_back_a_vehicle_it_cannot_settle(monkeypatch):
@@ -121,7 +137,6 @@ def test_compiled_walk_hands_back_a_vehicle_it_cannot_settle(monkeypatch):
     compiled = resolve(**kw)
     assert stops[0] == 0, "the kernel should hand the first vehicle back"
     assert len(stops) >= 2
-    _same(compiled, resolve(**kw, compiled_walk=False))
     assert compiled.source[0] == SOURCE_YIELD
 
 
@@ -133,4 +148,3 @@ def test_reference_paths_of_different_lengths_resolve_as_paths_of_one():
     ragged = list(kw["ref_paths"])
     ragged[5] = ragged[5][:120]
     _same(resolve(**kw), resolve(**{**kw, "ref_paths": ragged}))
-    _same(resolve(**kw, compiled_walk=False), resolve(**{**kw, "ref_paths": ragged}, compiled_walk=False))

@@ -11,7 +11,6 @@ from planner_node.yielding import (
     blocker_ceilings,
     curve_speed_envelope,
     curve_speed_envelopes,
-    effective_ceiling,
     follow_profile,
     project,
 )
@@ -76,10 +75,11 @@ def test_crossing_vehicle_is_a_stop_line_until_it_has_passed():
     path = np.stack([np.arange(0, 120, 1.0), np.zeros(120)], 1)
     cross = np.stack([np.full(T, 40.0), -20 + 8 * TT], 1)[None]       # north-bound across x = 40
     bodies, heads = _bodies(cross, [np.pi / 2])
-    c = effective_ceiling(blocker_ceilings(path, 0.0, bodies.corners, heads, np.full((1, T), 8.0), 0.9, 1.6,
-                                           LIM))
+    c = blocker_ceilings(path, 0.0, bodies.corners, heads, np.full((1, T), 8.0), 0.9, 1.6, LIM)[0]
     on = np.isfinite(c)
-    assert on[0] and not on[-1]                  # bounded first, free once it has crossed
+    # on the path only while it crosses it (the walk takes the smallest ceiling from each step on,
+    # so it is a stop line until then), and always before x = 40
+    assert not on[0] and on.any() and not on[-1]
     assert c[on].max() < 40.0 - 1.0
 
 
@@ -162,22 +162,3 @@ def test_bad_follow_limits():
         FollowLimits(max_decel_mps2=9.5)
     with pytest.raises(ValueError, match="buffer"):
         FollowLimits(buffer_m=-1.0)
-
-
-def test_box_rule_waits_at_the_stop_line_instead_of_inside_the_junction():
-    """Junction from 20 m to 40 m along the path; a crossing vehicle of higher priority blocks x = 30
-    for the whole horizon. Following it alone would creep into the junction and wait at ~27 m."""
-    model = FootprintModel()
-    path = np.stack([np.arange(0, 120, 1.0), np.zeros(120)], 1)
-    cross = np.stack([np.full(T, 32.0), -3 + 0.5 * TT], 1)          # creeping across the path at x = 32
-    sample = np.stack([10 * TT, np.zeros(T)], 1)
-    heading0 = np.array([np.pi / 2, 0.0])
-    common = (np.array([True, True]), [path, path], np.array([0.5, 10.0]), np.full(2, 13.89), heading0,
-              np.full(2, 5.0), np.full(2, 1.8), np.array([0, 1]), model, DT, FallbackProfiles())
-    free = resolve(np.stack([cross, sample]), *common, ref_paths=[path, path], follow=LIM)
-    boxed = resolve(np.stack([cross, sample]), *common, ref_paths=[path, path], follow=LIM,
-                    entry_m=np.array([-1.0, 20.0]), exit_m=np.array([5.0, 40.0]))
-    assert free.source[1] == SOURCE_FOLLOW and free.xy[1, -1, 0] > 20.0      # waits inside the box
-    assert boxed.source[1] == SOURCE_FOLLOW
-    assert boxed.xy[1, :, 0].max() <= 20.0 - 0.5 + 1e-6                       # waits at the stop line
-    assert verify(boxed.xy, heading0, np.full(2, 5.0), np.full(2, 1.8), model) == 0
