@@ -55,10 +55,8 @@ PLANNER = (
     Metric("planner_latency_ms.p99", "planner p99 ms", "{:.0f}"),
     Metric("fallbacks", "fallbacks", "{:.0f}"),
     Metric("planner.unresolved_vehicles", "unresolved vehicles", "{:.0f}"),
-    Metric("planner.deadline_cut_queries", "deadline-cut queries", "{:.0f}"),
     Metric("planner.period_overruns", "queries past the period", "{:.0f}"),
     Metric("planner.diffusion_share", "diffusion share", "{:.2f}"),
-    Metric("planner.phase_switches", "phase switches", "{:.0f}"),
     Metric("wall_time_s", "wall time s", "{:.0f}"),
 )
 # the four figures of the README's cells: better on all four is bold
