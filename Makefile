@@ -5,7 +5,8 @@ VENV := .venv
 PY := $(VENV)/bin/python
 INSTALLED := $(VENV)/.dsip-installed
 MSGS_STAMP := build/msgs/stamp
-KERNELS := planner_node/kernels.py planner_node/walk_kernel.py
+KERNELS := planner_node/numba_cache.py planner_node/intake/paths.py planner_node/coordination/conflict_kernels.py \
+	planner_node/safety/follow_kernels.py planner_node/safety/walk_kernel.py planner_node/safety/validity.py
 KERNELS_STAMP := $(VENV)/.dsip-kernels-compiled
 
 .PHONY: run test setup msgs lint clean-build
@@ -33,7 +34,7 @@ $(INSTALLED): pyproject.toml | $(PY)
 # the planner's compiled kernels (numba, cached next to their modules), compiled once here: cold,
 # they take about half a minute, which a node's first start or a test would otherwise pay
 $(KERNELS_STAMP): $(INSTALLED) $(KERNELS)
-	$(PY) -c 'from planner_node import walk_kernel; walk_kernel.warm_up()'
+	$(PY) -c 'from planner_node.safety import validity, walk_kernel; walk_kernel.warm_up(); validity.warm_up()'
 	touch $@
 
 msgs: $(INSTALLED)

@@ -31,7 +31,7 @@ SYNC_MODES = ("lockstep", "realtime")
 RUN_OWNED_PLANNER_PARAMS = ("out_dir", "use_sim_time")   # what dsip run gives the planner itself
 # realtime: the planner plans from where the vehicles will be this many steps on, one planning
 # period, so that a plan reaching the executors within it takes over without a jump
-# (planner_node/lead.py); lockstep needs none (the simulation waits for the plan)
+# (planner_node/intake/lead.py); lockstep needs none (the simulation waits for the plan)
 REALTIME_LEAD_STEPS = 4
 STEP_LENGTH_S = 0.1
 # realtime: a plan must reach the executors before it starts, lead_steps steps after the states it

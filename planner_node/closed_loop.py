@@ -16,7 +16,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from dsip_ros import types as t
-from planner_node.query import Planner, QueryReport
+from planner_node.query import Planner
+from planner_node.report import QueryReport
 
 
 @dataclass

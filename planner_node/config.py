@@ -12,13 +12,13 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 from dsip_ros.config import with_close_matches, without_standard_params
-from planner_node.cbs import CbsSettings
-from planner_node.confirmation import ConfirmationSettings
-from planner_node.conflicts import FootprintModel
-from planner_node.fallback import FallbackProfiles
-from planner_node.reservation import ZoneSettings
+from planner_node.coordination.cbs import CbsSettings
+from planner_node.coordination.conflicts import FootprintModel
+from planner_node.intake.confirmation import ConfirmationSettings
+from planner_node.safety.fallback import FallbackProfiles
+from planner_node.safety.yielding import FollowLimits
 from planner_node.windows.booking import WindowSettings
-from planner_node.yielding import FollowLimits
+from planner_node.windows.zones import ZoneSettings
 
 _KIND_TEXT = {bool: "true or false", int: "an integer", float: "a number", str: "a string"}
 
@@ -28,7 +28,7 @@ class PlannerConfig:
     # planning cadence and horizon
     plan_every_steps: int = 4
     # the plan starts this many steps after the states it is planned from, each vehicle predicted
-    # to then along its last trajectory (planner_node/lead.py): in realtime the simulation goes on
+    # to then along its last trajectory (planner_node/intake/lead.py): in realtime the simulation goes on
     # during the query. 0: at the states' own step (lockstep, where the simulation waits)
     lead_steps: int = 0
     horizon_points: int = 64           # points per trajectory incl. point 0 (64 x 0.1 s = 6.3 s ahead)
@@ -37,7 +37,7 @@ class PlannerConfig:
     window_margin_s: float = 0.15      # free time between two windows on one zone
     window_headway_s: float = 1.2      # a lane follower enters this long after its leader
     window_policy: str = "batch"       # "batch" (platoons of a movement together) or "fcfs"
-    # samples (planner_node/profile): the window-conditioned speed-profile prior
+    # samples (planner_node/sampling): the window-conditioned speed-profile prior
     profile_checkpoint: str = ""       # "" = the shipped planner_node/models/profile_prior.pt
     denoise_steps: int = 5
     seed: int = 0

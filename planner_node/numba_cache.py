@@ -1,12 +1,12 @@
-"""Numba's on-disk cache, kept honest across modules.
+"""What the planner's numba kernels share: the one array type they are compiled for (``f64``) and
+numba's on-disk cache, kept honest across modules.
 
 ``@njit(cache=True)`` keys a function's cache on its own source file only: a compiled function
 that calls a function of ANOTHER module keeps the callee's code it was compiled with, and a
 change to that module is not seen (numba's documented limitation, numba/numba#1833). So after an
-edit of ``planner_node/kernels.py``, ``planner_node/walk_kernel.py`` ran the old conflict check
-from its cache (found in session 27: a fix to ``kernels._first_conflict`` did not reach the
-compiled walk in a developer's checkout; a fresh clone compiles everything and was not
-affected).
+edit of the conflict kernels, the compiled walk ran the old conflict check from its cache (found
+in session 27: a fix to ``_first_conflict`` did not reach the compiled walk in a developer's
+checkout; a fresh clone compiles everything and was not affected).
 
 ``drop_if_stale(module_file, depends_on)`` stores a digest of the modules a compiled module
 calls into next to numba's cache files (``__pycache__/<module>.depends.sha256``) and removes the
@@ -23,6 +23,16 @@ import hashlib
 import os
 from collections.abc import Iterable
 from pathlib import Path
+
+import numpy as np
+
+
+def f64(a) -> np.ndarray:
+    """``a`` as a writable C-contiguous float64 array, the one array type the kernels are compiled
+    for (a read-only or strided array would compile another specialisation mid-query); no copy
+    when it is one already."""
+    out = np.ascontiguousarray(a, dtype=np.float64)
+    return out if out.flags.writeable else out.copy()
 
 
 def dependency_digest(depends_on: Iterable[str | os.PathLike]) -> str:

@@ -44,8 +44,9 @@ _ACTIVE_SESSION: SumoSession | None = None
 
 DEFAULT_LANE_CHANGE_MODE = 0b011001010101   # SUMO's default (1621)
 MANAGED_LANE_CHANGE_MODE = 0
-# car-following of released (planner-driven before) vehicles; planner_node.handover plans with the same
-# two numbers (SUMO_TAU_S, SUMO_MIN_GAP_M), so that it releases a vehicle only where they do not brake it hard
+# car-following of released (planner-driven before) vehicles; planner_node.intake.handover plans with
+# the same two numbers (SUMO_TAU_S, SUMO_MIN_GAP_M), so that it releases a vehicle only where they do not
+# brake it hard
 RELEASED_TAU_S = 0.1                          # = the step length: SUMO's shortest collision-free headway
 RELEASED_MIN_GAP_M = 1.5                      # the planner's clearance
 KEEP_ROUTE_EXACT = 3
@@ -369,7 +370,7 @@ class SumoSession:
                     # minGap = 2.5 m, Krauss emergency-braked platoons leaving the junction at
                     # 13 m/s with 2-3 m gaps on release, session 3; with tau = 0.3 s it still braked
                     # 4.5-5.4 m/s^2 behind a leader at the same 13 m/s 1.6-4 m ahead, with 0.1 s
-                    # 0-4.2 m/s^2: session 11, planner_node.handover)
+                    # 0-4.2 m/s^2: session 11, planner_node.intake.handover)
                     sumo.vehicle.setTau(vid, RELEASED_TAU_S)
                     sumo.vehicle.setMinGap(vid, RELEASED_MIN_GAP_M)
                     # SUMO's own speed of a vehicle placed by moveToXY lags the placements (it never

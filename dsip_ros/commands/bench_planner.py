@@ -220,7 +220,8 @@ def run_bench(args: argparse.Namespace) -> int:
     from dsip_ros.cli import CliError
     from dsip_ros.commands.run import demand_scales_from_args, planner_params_from
     from planner_node.config import PlannerConfig
-    from planner_node.query import Planner, build_profile_sampler
+    from planner_node.query import Planner
+    from planner_node.sampling.trajectories import build_profile_sampler
 
     generated_only = (args.layouts or args.densities or args.demand_scales != [1.0]
                       or args.demand_reading != DEMAND_READINGS[0])

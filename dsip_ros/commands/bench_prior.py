@@ -1,6 +1,6 @@
 """``dsip bench prior [OPTIONS]``: quality and latency of the speed-profile prior's sampler.
 
-The options are those of ``python -m planner_node.profile.bench`` (``dsip bench prior --help``
+The options are those of ``python -m planner_node.sampling.bench`` (``dsip bench prior --help``
 lists them), handed over as they are.
 """
 
@@ -21,8 +21,8 @@ def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from dsip_ros.cli import CliError
-    from planner_node.profile import bench
-    from planner_node.profile.checkpoint import ProfileCheckpointError
+    from planner_node.sampling import bench
+    from planner_node.sampling.checkpoint import ProfileCheckpointError
 
     try:
         return bench.main(args.options, prog="dsip bench prior")

@@ -86,8 +86,8 @@ def past_junction(snapshots) -> list[tuple[float, int]]:
 def run_closed_loop_verb(args: argparse.Namespace) -> int:
     from dsip_ros.cli import CliError
     from planner_node.closed_loop import run_closed_loop
-    from planner_node.node import PlannerStats
     from planner_node.query import Planner
+    from planner_node.report import PlannerStats
     from sim_bridge.scenario import ScenarioSpec, generate_scenario
 
     if not args.duration > 0:

@@ -1,6 +1,6 @@
 """``dsip train [OPTIONS]``: train the speed-profile diffusion prior and write the checkpoint + loss curve.
 
-The options are those of ``python -m planner_node.profile.train`` (``dsip train --help`` lists
+The options are those of ``python -m planner_node.sampling.train`` (``dsip train --help`` lists
 them), handed over as they are; ``--out`` defaults to the shipped
 ``planner_node/models/profile_prior.pt``, which the defaults reproduce (seed 0).
 """
@@ -21,8 +21,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from dsip_ros.cli import CliError
-    from planner_node.profile import train
-    from planner_node.profile.checkpoint import default_profile_checkpoint_path
+    from planner_node.sampling import train
+    from planner_node.sampling.checkpoint import default_profile_checkpoint_path
 
     try:
         return train.main(args.options, prog="dsip train", default_out=default_profile_checkpoint_path())

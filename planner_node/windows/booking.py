@@ -31,7 +31,7 @@ line, before every zone), so whatever it waits for is a vehicle whose window on 
 earlier, and windows are ordered in time: a cycle of waits would need a window earlier than
 itself. A vehicle that falls behind its booking is booked again later, which only moves it after
 windows that exist; vehicles behind it on its lane follow it. The walk
-(``planner_node.fallback``) is the safety layer: whatever this module books, every executed
+(``planner_node.safety.fallback``) is the safety layer: whatever this module books, every executed
 trajectory is checked against everything committed before it.
 """
 

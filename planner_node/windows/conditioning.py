@@ -1,7 +1,7 @@
 """From bookings to the diffusion sampler and back: windows as conditioning, samples checked
 against their windows, CBS disks as space-time boxes along a vehicle's own path.
 
-The sampler (``planner_node.profile``) draws a vehicle's progress s(t) along its reference path; the
+The sampler (``planner_node.sampling``) draws a vehicle's progress s(t) along its reference path; the
 executed trajectory is that progress placed on the path (lane projection), nothing else. Pure
 numpy; no ROS.
 """

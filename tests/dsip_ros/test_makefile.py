@@ -38,10 +38,13 @@ def test_wrong_python_version_is_refused(tmp_path: Path) -> None:
 
 
 @pytest.mark.skipif(shutil.which("make") is None, reason="make is not installed")
-@pytest.mark.parametrize("kernel", ["planner_node/kernels.py", "planner_node/walk_kernel.py"])
+@pytest.mark.parametrize("kernel", ["planner_node/intake/paths.py",
+                                    "planner_node/coordination/conflict_kernels.py",
+                                    "planner_node/safety/follow_kernels.py",
+                                    "planner_node/safety/walk_kernel.py", "planner_node/safety/validity.py"])
 def test_setup_compiles_the_kernels_again_when_one_changes(kernel: str) -> None:
     # a dry run as if the kernel's module had just changed: set-up would compile the kernels
     result = subprocess.run(["make", "-n", "-W", kernel, "setup"], cwd=ROOT, capture_output=True, text=True,
                             check=False)
     assert result.returncode == 0, result.stderr
-    assert "walk_kernel.warm_up()" in result.stdout
+    assert "walk_kernel.warm_up(); validity.warm_up()" in result.stdout

@@ -23,11 +23,11 @@ torch = pytest.importorskip("torch")
 
 def _tiny_checkpoint(path: Path) -> Path:
     """An untrained profile prior (a small denoiser, the normaliser of 2000 training profiles)."""
-    from planner_node.diffusion import NoiseSchedule
-    from planner_node.profile.checkpoint import ProfilePrior, save_profile_prior
-    from planner_node.profile.data import generate_profiles
-    from planner_node.profile.model import ProfileDenoiser, ProfileDenoiserConfig
-    from planner_node.profile.representation import ControlNormaliser, ProfileSpec
+    from planner_node.sampling.checkpoint import ProfilePrior, save_profile_prior
+    from planner_node.sampling.data import generate_profiles
+    from planner_node.sampling.diffusion import NoiseSchedule
+    from planner_node.sampling.model import ProfileDenoiser, ProfileDenoiserConfig
+    from planner_node.sampling.representation import ControlNormaliser, ProfileSpec
 
     torch.manual_seed(0)
     spec = ProfileSpec()

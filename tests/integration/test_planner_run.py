@@ -66,7 +66,7 @@ def test_dsip_in_realtime_plans_ahead_and_switches_plans_without_jumps(
     and 1 abrupt deceleration. Before session 24 it gave 33: the vehicles SUMO drives until their
     first plan were predicted with their last acceleration (one step's random dawdle extrapolated
     over the lead), and their first planned step was a speed jump; now they are predicted as
-    SUMO's Krauss drives them (planner_node/lead.py). With lead_steps 0 it gave 312-332 abrupt
+    SUMO's Krauss drives them (planner_node/intake/lead.py). With lead_steps 0 it gave 312-332 abrupt
     decelerations and a gap of 1.33 m, and 60 s at seed 0 gave 2298 commands rejected as
     impossible jumps and 663 gap violations. The bound of 10 sits 3 times below the old
     predictor's 33 and well above this run's 1 (0 in 60 s at seed 0)."""

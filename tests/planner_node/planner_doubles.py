@@ -1,4 +1,5 @@
-"""Test doubles for the planner core: a deterministic profile sampler and tiny crossing maps.
+"""Test doubles for the planner core: a deterministic profile sampler, tiny crossing maps and
+scenes of queued bodies.
 
 ``ProfileDouble`` is a TEST double of the window-conditioned profile sampler only (``dsip run``
 uses the diffusion prior): each query's progress s(t) is driven at a constant acceleration from
@@ -16,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dsip_ros import types as t
+from planner_node.coordination.conflicts import Bodies, body_disks, trajectory_headings
 
 ACCELS = (2.0, 1.0, 0.0, -1.0, -2.0, -3.0, -4.5)
 HORIZON_POINTS, TIME_STEP_S = 64, 0.1
@@ -107,3 +109,34 @@ def south(vid: str, y: float, speed: float = 10.0) -> t.VehicleState:
 
 def snapshot(*vehicles: t.VehicleState, step: int = 0) -> t.StateSnapshot:
     return t.StateSnapshot(step=step, time_s=step * 0.1, step_length_s=0.1, vehicles=tuple(vehicles))
+
+
+def queued_bodies(seed: int, n_lanes: int = 4, per_lane: int = 6) -> Bodies:
+    """Queues on parallel lanes 3.2 m apart: bumper gaps of 0.5-3 m, each vehicle standing from
+    the start, or creeping then standing from a random step, or braking to a stop (so many steps
+    repeat the step before bit for bit, and many pairs start closer than ``gap_m``)."""
+    rng = np.random.default_rng(seed)
+    tt_grid = np.arange(HORIZON_POINTS) * TIME_STEP_S
+    xy, heads, lengths, widths = [], [], [], []
+    for lane in range(n_lanes):
+        x = rng.uniform(-5, 5)
+        for _ in range(per_lane):
+            length = rng.uniform(4.0, 6.0)
+            kind = rng.integers(3)
+            if kind == 0:                  # standing all along
+                travel = np.zeros(HORIZON_POINTS)
+            elif kind == 1:                # creeping, then standing from step k
+                k = rng.integers(1, HORIZON_POINTS)
+                travel = np.minimum(tt_grid, tt_grid[k]) * rng.uniform(0.2, 2.0)
+            else:                          # braking from v to a stop
+                v, b = rng.uniform(1, 6), rng.uniform(1, 4)
+                tt = np.minimum(tt_grid, v / b)
+                travel = v * tt - 0.5 * b * tt * tt
+            front = np.stack([x + travel, np.full(HORIZON_POINTS, 3.2 * lane + rng.normal(0, 0.05))], -1)
+            xy.append(front)
+            heads.append(0.0)
+            lengths.append(length)
+            widths.append(rng.uniform(1.6, 2.0))
+            x -= length + rng.uniform(0.5, 3.0)
+    xy, lengths, widths = np.array(xy), np.array(lengths), np.array(widths)
+    return body_disks(xy, trajectory_headings(xy, np.array(heads), lengths), lengths, widths)

@@ -1,8 +1,11 @@
-"""numba_cache.drop_if_stale: a compiled module's cache goes when a module it calls into changes."""
+"""numba_cache: a compiled module's cache goes when a module it calls into changes; ``f64``, the
+kernels' one array type."""
 
 from __future__ import annotations
 
 from pathlib import Path
+
+import numpy as np
 
 from planner_node import numba_cache
 
@@ -52,8 +55,22 @@ def test_the_digest_covers_every_dependency_in_order(tmp_path):
     assert d != numba_cache.dependency_digest([a, b])
 
 
-def test_the_walk_kernel_module_stamps_its_dependency_on_kernels():
-    from planner_node import kernels, walk_kernel
+def test_the_compiled_modules_stamp_the_modules_they_call_into():
+    from planner_node.coordination import conflict_kernels
+    from planner_node.intake import paths
+    from planner_node.safety import follow_kernels, walk_kernel
 
-    stamp = Path(walk_kernel.__file__).parent / "__pycache__" / "walk_kernel.depends.sha256"
-    assert stamp.read_text().strip() == numba_cache.dependency_digest([kernels.__file__])
+    for module, depends_on in ((walk_kernel, [follow_kernels, conflict_kernels, paths]),
+                               (follow_kernels, [paths, conflict_kernels])):
+        name = Path(module.__file__).stem
+        stamp = Path(module.__file__).parent / "__pycache__" / f"{name}.depends.sha256"
+        assert stamp.read_text().strip() == numba_cache.dependency_digest([m.__file__ for m in depends_on])
+
+
+
+def test_f64_gives_writable_contiguous_float64_without_copying_one():
+    a = np.zeros((3, 4))
+    assert numba_cache.f64(a) is a
+    ro = np.broadcast_to(np.arange(3), (2, 3))
+    out = numba_cache.f64(ro[:, ::2])
+    assert out.dtype == np.float64 and out.flags.c_contiguous and out.flags.writeable

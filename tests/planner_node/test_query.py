@@ -7,9 +7,9 @@ import pytest
 
 from dsip_ros import types as t
 from planner_node.config import PlannerConfig
-from planner_node.conflicts import FootprintModel
-from planner_node.fallback import verify
+from planner_node.coordination.conflicts import FootprintModel
 from planner_node.query import Planner, PlannerError
+from planner_node.safety.fallback import verify
 from tests.planner_node.planner_doubles import ProfileDouble, crossing_map, snapshot, south, west
 
 
@@ -105,7 +105,7 @@ def test_a_verified_trajectory_is_kept_and_departed_vehicles_drop_out():
     p = _planner(sampler)
     first = p.plan(snapshot(west("a", -30.0), west("b", -60.0)))
     a1 = first.plan.trajectories[0]
-    assert a1.vehicle_id == "a" and set(p._kept) == {"a", "b"}
+    assert a1.vehicle_id == "a" and p.trajectories.kept_ids == {"a", "b"}
     # four steps on, a is where its trajectory has it and b has gone
     moved = dataclasses.replace(west("a", float(a1.points_xy_m[4, 0])), speed_mps=float(a1.speeds_mps[4]))
     out = p.plan(snapshot(moved, step=4))
@@ -113,7 +113,7 @@ def test_a_verified_trajectory_is_kept_and_departed_vehicles_drop_out():
     assert out.report.kept_trajectories == 1 and out.report.sampled_trajectories == 0
     assert len(sampler.calls) == 1                       # nothing was drawn for the second query
     assert np.allclose(a2.points_xy_m[:60], a1.points_xy_m[4:64])
-    assert set(p._kept) == {"a"} and set(p._slots.bookings) == {"a"}
+    assert p.trajectories.kept_ids == {"a"} and set(p._slots.bookings) == {"a"}
 
 
 def test_speeds_come_from_the_executed_displacement_when_the_previous_step_is_known():
@@ -155,7 +155,7 @@ def test_the_shipped_prior_plans_the_same_twice_and_cbs_deterministic_ignores_th
             self.now += 1.0
             return self.now
 
-    from planner_node.query import build_profile_sampler
+    from planner_node.sampling.trajectories import build_profile_sampler
 
     sampler = build_profile_sampler(PlannerConfig())
     states = [snapshot(west("a", -30.0), south("b", -32.0), *CLOSING_IN, step=8),
@@ -190,9 +190,9 @@ def test_the_report_has_the_query_cpu_time_from_the_cpu_clock():
 
 
 def test_released_vehicles_too_close_for_sumo_are_predicted_braking():
-    from planner_node.confirmation import ConfirmationSettings, MapIndex, confirm
-    from planner_node.handover import SUMO_DECEL_MPS2
-    from planner_node.query import _cv_prediction
+    from planner_node.intake.confirmation import ConfirmationSettings, MapIndex, confirm
+    from planner_node.intake.handover import SUMO_DECEL_MPS2
+    from planner_node.safety.obstacles import constant_velocity_prediction
 
     index = MapIndex(crossing_map())
     # "close" is 2 m behind "lead" (bumper to bumper) at 13 m/s, released (62 m into its lane, past
@@ -201,16 +201,16 @@ def test_released_vehicles_too_close_for_sumo_are_predicted_braking():
     c = confirm(snapshot(close, lead, far), index, ConfirmationSettings())
     assert {s.id for s in c.released} == {"close", "lead", "far"}
     assert c.released_braking == frozenset({"close"})
-    pts = _cv_prediction(close, 64, 0.1, SUMO_DECEL_MPS2)
+    pts = constant_velocity_prediction(close, 64, 0.1, SUMO_DECEL_MPS2)
     travel = pts[:, 0] - 67.0
     assert travel[-1] == pytest.approx(13.0 ** 2 / (2 * SUMO_DECEL_MPS2), abs=1e-6)   # stops, holds
     assert np.all(np.diff(travel) >= -1e-12)
-    assert _cv_prediction(close, 64, 0.1)[-1, 0] == pytest.approx(67.0 + 13.0 * 6.3)
+    assert constant_velocity_prediction(close, 64, 0.1)[-1, 0] == pytest.approx(67.0 + 13.0 * 6.3)
 
 
 @pytest.mark.parametrize(("protect", "expected"), [(True, math.inf), (False, 2.0)])
 def test_protect_uncommitted_sets_which_vehicles_the_walk_protects(monkeypatch, protect, expected):
-    from planner_node import fallback
+    from planner_node.safety import fallback
 
     seen = []
     original = fallback.resolve
@@ -232,7 +232,7 @@ def test_query_deadline_must_be_a_finite_non_negative_number():
 
 
 def test_a_vehicle_held_back_from_release_is_planned_and_counted():
-    from planner_node.node import PlannerStats
+    from planner_node.report import PlannerStats
 
     p = _planner()
     # "close" 43 m into its exit lane, 1.6 m behind "lead": SUMO would brake it at about 4 m/s^2
@@ -249,3 +249,10 @@ def test_a_vehicle_held_back_from_release_is_planned_and_counted():
     stats.add(far.report)
     summary = stats.to_json_dict(PlannerConfig())
     assert summary["release_holds"] == 1 and summary["close_releases"] == 1
+
+
+def test_a_query_reports_each_stage_in_order():
+    from planner_node.report import STAGES
+
+    r = _planner().plan(snapshot(west("a", -30.0), south("b", -32.0))).report
+    assert tuple(name for name, _ in r.stage_ms) == STAGES
