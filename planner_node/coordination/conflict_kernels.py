@@ -364,14 +364,18 @@ def detect_pairs(cen, rad, cor, lo, hi, mask, has_mask, chunk, gap_m, clearance_
     return out_i[:m], out_j[:m], out_s[:m], out_g[:m], out_a[:m]
 
 
+def zero_rows(n: int, t: int, d: int, chunks: int) -> tuple[np.ndarray, ...]:
+    """n rows of bodies as the kernels take them, all zeros: disk centres (n, t, d, 2), radii (n,),
+    corners (n, t, 4, 2), chunk boxes lo and hi (n, chunks, 2), whole-horizon boxes lo and hi
+    (n, 2) (storage to fill, or no rows at all with n = 0)."""
+    return (np.zeros((n, t, d, 2)), np.zeros(n), np.zeros((n, t, 4, 2)), np.zeros((n, chunks, 2)),
+            np.zeros((n, chunks, 2)), np.zeros((n, 2)), np.zeros((n, 2)))
+
+
 def warm_up() -> None:
     """Compile (or load from the cache) every kernel of this module."""
     t, d = 3, 2
-    cen = np.zeros((1, t, d, 2))
-    cor = np.zeros((1, t, 4, 2))
-    box = np.zeros((1, 1, 2))
-    whole = np.zeros((1, 2))
-    rad = np.ones(1)
+    cen, rad, cor, box, _, whole, _ = zero_rows(1, t, d, 1)
     against(cen, rad, cor, box, box, cen, rad, cor, box, box, whole, whole, np.zeros(1, dtype=np.int64),
             3, 1.6, 1.5, 0.02)
     detect_pairs(cen, rad, cor, box, box, np.ones((1, 1), dtype=np.bool_), False, 3, 1.6, 1.5, 0.02)

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from planner_node.coordination.conflict_kernels import zero_rows
 from planner_node.coordination.conflicts import (
     TRAIL_FRACTION,
     Bodies,
@@ -410,14 +411,11 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
             return np.zeros(0, dtype=np.int64)
         return np.nonzero(~done[protected] & (protected != v))[0]
 
-    # the uncommitted hardest stops as ``follow_kernels.follow_behind`` takes them (none: empty arrays)
+    # the uncommitted hardest stops as the kernels take them (none: no rows)
     if soft is not None:
         soft_arrays = (soft.centers, soft.radius, soft.corners, soft_lo, soft_hi, soft_glo, soft_ghi)
     else:
-        no_box = np.zeros((0, *cand_lo.shape[1:]))
-        soft_arrays = (np.zeros((0, *store.centers.shape[1:])), np.zeros(0),
-                       np.zeros((0, *store.corners.shape[1:])), no_box, no_box, np.zeros((0, 2)),
-                       np.zeros((0, 2)))
+        soft_arrays = zero_rows(0, t, d, cand_lo.shape[1])
 
     def soft_hits(body: Bodies, boxes, v: int) -> np.ndarray:
         """Indices into ``protected`` of the uncommitted vehicles that ``body`` (one row) runs into."""
@@ -449,7 +447,7 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
             (store.centers, store.radius, store.corners, store_lo, store_hi, store_glo, store_ghi), owner,
             is_sample, xy_out, source, unresolved, done, [path_frame(v) for v in range(n)],
             [envelope(v) for v in range(n)], v0_mps, v_limit_mps, holds, lengths, widths, heads0, trails,
-            soft_arrays if soft is not None else None, protected, lead_of,
+            soft_arrays, soft is not None, protected, lead_of,
             (dt_s, follow.accel_mps2, follow.decel_mps2, follow.max_decel_mps2, follow.aligned_cos,
              follow.buffer_m, model.gap_m, model.clearance_m, model.tolerance_m, d_hard, model.gap_m / 2),
             (d, model.chunk_steps, follow_iters + 2, kk_re, SOURCE_SAMPLE, SOURCE_FOLLOW), n_obs)
@@ -620,7 +618,7 @@ def _stack(rows: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
 
 def _kernel_walk(candidates, cand_bodies, cand_lo, cand_hi, barred, pair, store, owner, is_sample, xy_out,
                  source, unresolved, done, frames, envelopes, v0_mps, v_limit_mps, holds, lengths, widths,
-                 heads0, trails, soft_arrays, protected, lead_of, follow_params, geometry,
+                 heads0, trails, soft_arrays, soft_on, protected, lead_of, follow_params, geometry,
                  n_obs) -> _KernelWalk:
     """The ``_KernelWalk`` of one ``resolve``: its per-vehicle frames stacked, the absent options
     as arrays that turn them off (no hold: inf; no leader: -1)."""
@@ -632,8 +630,6 @@ def _kernel_walk(candidates, cand_bodies, cand_lo, cand_hi, barred, pair, store,
     env_v, _ = _stack([e[1] for e in envelopes])
     chunks = cand_lo.shape[1]
     d = cand_bodies.centers.shape[2]
-    empty = (np.zeros((0, t, d, 2)), np.zeros(0), np.zeros((0, t, 4, 2)), np.zeros((0, chunks, 2)),
-             np.zeros((0, chunks, 2)), np.zeros((0, 2)), np.zeros((0, 2)))
     return _KernelWalk(
         n_obs=int(n_obs), cand_xy=f(candidates),
         cand=(f(cand_bodies.centers), f(cand_bodies.radius), f(cand_bodies.corners), f(cand_lo), f(cand_hi)),
@@ -644,12 +640,11 @@ def _kernel_walk(candidates, cand_bodies, cand_lo, cand_hi, barred, pair, store,
         s0=f([fr[2] for fr in frames]), v0=f(v0_mps), v_lim=f(v_limit_mps),
         holds=np.full(n, np.inf) if holds is None else f(holds), lengths=lengths, widths=widths,
         heads0=heads0, trails=trails,
-        soft=empty if soft_arrays is None else soft_arrays, soft_on=soft_arrays is not None,
+        soft=soft_arrays, soft_on=bool(soft_on),
         protected=np.ascontiguousarray(protected, dtype=np.int64),
         lead_of=(np.full(n, -1, dtype=np.int64) if lead_of is None
                  else np.ascontiguousarray(lead_of, dtype=np.int64)),
-        lc=(np.zeros((n, t, d, 2)), np.zeros(n), np.zeros((n, t, 4, 2)), np.zeros((n, chunks, 2)),
-            np.zeros((n, chunks, 2)), np.zeros((n, 2)), np.zeros((n, 2))),
+        lc=zero_rows(n, t, d, chunks),
         lc_valid=np.zeros(n, dtype=bool), follow_params=tuple(float(x) for x in follow_params),
         geometry=tuple(int(x) for x in geometry))
 

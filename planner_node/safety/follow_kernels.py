@@ -279,11 +279,7 @@ def warm_up() -> None:
     paths.warm_up()
     conflict_kernels.warm_up()
     t, d = 3, 2
-    cen = np.zeros((1, t, d, 2))
-    cor = np.zeros((1, t, 4, 2))
-    box = np.zeros((1, 1, 2))
-    whole = np.zeros((1, 2))
-    rad = np.ones(1)
+    cen, rad, cor, box, _, whole, _ = conflict_kernels.zero_rows(1, t, d, 1)
     path = np.array([[0.0, 0.0], [1.0, 0.0]])
     cum = np.array([0.0, 1.0])
     follow_profile(0.0, 1.0, np.zeros(t), False, np.full(t, np.inf), 0.1, 2.6, 4.5, 6.0,

@@ -307,8 +307,7 @@ def warm_up() -> None:
     lo, hi = chunk_boxes(cen, rad + 0.8, 4)
 
     def rows(m):
-        return (np.zeros((m, t, d, 2)), np.zeros(m), np.zeros((m, t, 4, 2)), np.zeros((m, 2, 2)),
-                np.zeros((m, 2, 2)), np.zeros((m, 2)), np.zeros((m, 2)))
+        return conflict_kernels.zero_rows(m, t, d, 2)
 
     none = np.zeros(n, dtype=np.bool_)
     ints = np.zeros(n, dtype=np.int64)
