@@ -24,7 +24,7 @@ BOUNDARIES = {
              "dsip_ros.wire decoders: states, commands, plans (random, cut, flipped, huge lengths)"),
     "bridge": ("tests.sim_bridge.test_command_fuzz", "check_bridge",
                "bridge command path: bytes -> StepTracker -> SumoSession.apply_command"),
-    "planner": ("tests.planner_node.test_confirmation_fuzz", "check_confirmation",
+    "planner": ("tests.planner_node.intake.test_confirmation_fuzz", "check_confirmation",
                 "planner intake: confirmation.confirm on the crossing map"),
     "bag": ("tests.bag.test_bag_fuzz", "check_bag",
             "bag reader and recover() on damaged MCAP files and metadata.yaml"),

@@ -15,7 +15,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from dsip_ros.types import StateSnapshot, VehicleState
-from planner_node import confirmation as c
+from planner_node.intake import confirmation as c
 from tests.helpers.fuzz import ci_settings, run_check
 from tests.planner_node.planner_doubles import crossing_map
 
