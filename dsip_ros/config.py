@@ -38,9 +38,9 @@ STEP_LENGTH_S = 0.1
 # comes from, i.e. lead_steps * STEP_LENGTH_S / rtf wall seconds; the states' age when the
 # planner reads them (up to a step), their transport and the plan's take the rest of that. So
 # dsip run ends the query's CBS search (query_deadline_s) this long before the plan's start, and
-# never later than the planner's own deadline (8-lane MaxD, RTF 1, session 24: with the planner's
+# never later than the planner's own deadline (8-lane MaxD, RTF 1: with the planner's
 # 0.35 s 41-65 % of the trajectories were taken after their start, with 0.25 s 0-14 %). Sized
-# when sending a plan took 90-300 ms; since session 25 (dsip_ros.wire.encode_plan) it takes under
+# for sending a plan with rosidl objects (90-300 ms); with dsip_ros.wire.encode_plan it takes under
 # 20 ms, so the margin is wider than the transport needs: kept, as more CBS time has not been
 # shown to help at 8 lanes
 REALTIME_PLAN_MARGIN_S = 0.15

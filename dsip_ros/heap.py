@@ -4,7 +4,7 @@ A planner process holds a few hundred thousand objects once torch, numba, rclpy 
 loaded. CPython's generational collector scans all of them in every full (generation-2)
 collection, which it starts on its own whenever enough objects have survived into the oldest
 generation: on the 2-core dev box such a collection took about 270 ms with 274 000 objects, inside
-a planning query whose period is 0.4 s (session 20: the spike of a `dsip bench planner --bag`
+a planning query whose period is 0.4 s (the spike of a `dsip bench planner --bag`
 query at 8-lane MaxD, confirm 298 ms against 33). ``gc.freeze`` moves every object alive now into
 a permanent generation that collections skip; objects made later are collected as before, so
 garbage cycles of the queries are still freed. Call it once, after start-up and before the

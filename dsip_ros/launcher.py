@@ -4,7 +4,7 @@ Every node runs as its own OS process in its own process group (``start_new_sess
 stopping a child also stops anything it started and a Ctrl-C in the terminal reaches only the
 launcher, which then stops the children in order. On Linux each child also gets SIGTERM when the
 launcher dies, however it dies (``prctl(PR_SET_PDEATHSIG)``): a SIGKILLed launcher's children
-left running joined a later run on the same ROS domain (session 6). The signal follows the
+left running would join a later run on the same ROS domain. The signal follows the
 thread that started the child, so children are started from the main thread only. Each child's
 merged stdout/stderr is read by a thread into a bounded buffer (for "last output lines" in
 errors), a log file, and an optional line callback (progress). No rclpy here.

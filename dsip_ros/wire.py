@@ -4,12 +4,12 @@ Every step the bridge sends a VehicleStateArray (hundreds of vehicles) to each e
 the planner, each host sends back a VehicleCommandArray, and every 0.4 s the planner sends a Plan
 (hundreds of trajectories of 64 points). Building rosidl Python message objects for these (field
 setters with type checks, then C conversion) was the largest share of a step's wall time
-(cProfile, docs/deployment.md), and 90-300 ms per plan (docs/planner.md, session 25), so the
+(cProfile, docs/deployment.md), and 90-300 ms per plan (docs/planner.md), so the
 nodes write and read the CDR bytes directly (``publisher.publish(bytes)`` and ``raw=True``
 subscriptions). The bytes are exactly what rclpy's own serializer produces (tests compare them
 with ``serialize_message`` and decode against ``deserialize_message``), so every other node
 (recorder, player, tools) sees ordinary messages. Shared by sim_bridge, vehicle_agents and
-planner_node (moved here from vehicle_agents in session 25).
+planner_node.
 
 Format: XCDR1 (``CDR_LE`` / ``CDR_BE`` encapsulation, as Fast DDS writes for rmw_fastrtps), primitive
 alignment to its size counted from the end of the 4-byte encapsulation header, strings as uint32

@@ -72,7 +72,7 @@ class PlannerConfig:
     follow_max_decel_mps2: float = 6.0  # per-step braking floor of the car-following profile
     protect_uncommitted: bool = True   # every uncommitted vehicle's hardest stop is an obstacle in the walk
     leader_stop_check: bool = True     # a follower's plan leaves it able to stop behind its leader next query
-    slow_obstacle_mps: float = 2.0     # protect_uncommitted=false: only those this slow (sessions 3-5)
+    slow_obstacle_mps: float = 2.0     # protect_uncommitted=false: only those this slow are obstacles
     promotions_per_vehicle: float = 0.5  # fallback promotions per planned vehicle and query (at least 12)
     # path confirmation
     map_margin_m: float = 5.0

@@ -4,8 +4,8 @@ numba's on-disk cache, kept honest across modules.
 ``@njit(cache=True)`` keys a function's cache on its own source file only: a compiled function
 that calls a function of ANOTHER module keeps the callee's code it was compiled with, and a
 change to that module is not seen (numba's documented limitation, numba/numba#1833). So after an
-edit of the conflict kernels, the compiled walk ran the old conflict check from its cache (found
-in session 27: a fix to ``_first_conflict`` did not reach the compiled walk in a developer's
+edit of the conflict kernels, the compiled walk ran the old conflict check from its cache (a fix
+to ``_first_conflict`` once did not reach the compiled walk in a developer's
 checkout; a fresh clone compiles everything and was not affected).
 
 ``drop_if_stale(module_file, depends_on)`` stores a digest of the modules a compiled module

@@ -371,9 +371,9 @@ class SumoSession:
                     # a released vehicle is still a connected automated vehicle: SUMO's car-following
                     # keeps the short headway it was planned with (with the vType's tau = 1 s and
                     # minGap = 2.5 m, Krauss emergency-braked platoons leaving the junction at
-                    # 13 m/s with 2-3 m gaps on release, session 3; with tau = 0.3 s it still braked
+                    # 13 m/s with 2-3 m gaps on release; with tau = 0.3 s it still braked
                     # 4.5-5.4 m/s^2 behind a leader at the same 13 m/s 1.6-4 m ahead, with 0.1 s
-                    # 0-4.2 m/s^2: session 11, planner_node.intake.handover)
+                    # 0-4.2 m/s^2: planner_node.intake.handover)
                     sumo.vehicle.setTau(vid, RELEASED_TAU_S)
                     sumo.vehicle.setMinGap(vid, RELEASED_MIN_GAP_M)
                     # SUMO's own speed of a vehicle placed by moveToXY lags the placements (it never

@@ -2,8 +2,8 @@
 
 Every run writes ``sumo/tripinfo.xml`` (with ``--tripinfo-output.write-unfinished``). The run's
 ``metrics.json`` averages over all vehicles; grouping the arrived ones by movement (the edge they
-entered on and the edge they left on) shows WHERE a controller loses time: session 12 found this
-way that DSIP's right turns at 6 and 8 lanes passed one vehicle per 3.5 s while the signal's
+entered on and the edge they left on) shows WHERE a controller loses time: grouped this
+way, DSIP's right turns at 6 and 8 lanes passed one vehicle per 3.5 s while the signal's
 free right turns passed all of their demand.
 
 A movement is ``"<depart edge>-><arrival edge>"``, the edges taken from ``departLane`` and

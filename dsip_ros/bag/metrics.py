@@ -1,4 +1,4 @@
-"""A run's metrics recomputed from a bag alone with helper A's ``sim_bridge.metrics.MetricsCollector``.
+"""A run's metrics recomputed from a bag alone with ``sim_bridge.metrics.MetricsCollector``.
 
 What the bag provides: every ``VehicleStateArray`` (-> ``StateSnapshot`` via
 ``conversions.snapshot_from_msg``), the ``IntersectionMap`` (per-lane speed limits, so time loss

@@ -15,7 +15,7 @@ SUMO-driven warm-up leaves).
 ``--idle S`` sleeps S s before each timed query. The node waits for the next planning step's
 states between its queries (in a run, while SUMO steps and the executors apply the plan). On the
 2-core dev VM a query after such a pause took 15-20 % longer than one planned back to back in one
-period of session 21, and no longer in a later one (docs/planner.md); ``--idle`` measures it.
+measurement period, and no longer in another (docs/planner.md); ``--idle`` measures it.
 
 ``plans_sha256`` digests every planned trajectory of a setting (vehicle id, source, points to the
 bit). With ``--deterministic`` (``cbs_deterministic``: the search bounded by expansions, not by the

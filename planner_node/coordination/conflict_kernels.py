@@ -28,10 +28,10 @@ from numba import njit
 
 # A pair closer than gap_m at a plan's start (a jam) may close in by tolerance_m per plan, but
 # never below clearance_m + JAM_FLOOR_MARGIN_M; one already below that floor may not close in
-# beyond float rounding (SHRINK_ROUNDING_M). Until session 27 the floor was the clearance itself
-# (the 1.5 m of the gap metric) and the rounding 1 mm: a follower creeping behind a standing
+# beyond float rounding (SHRINK_ROUNDING_M). With the floor at the clearance
+# itself (the 1.5 m of the gap metric) and 1 mm of rounding, a follower creeping behind a standing
 # leader lost up to 1 mm per query below 1.5 m (each query measures from the gap the last plan
-# left) and after minutes of waiting stood 5 cm inside it (8-lane MedD, 250 m of phase demand);
+# left) and after minutes of waiting would stand 5 cm inside it (8-lane MedD, 250 m of phase demand);
 # with the floor at the clearance exactly, sub-millimetre differences between the planned and the
 # executed bodies still read 1.4997 m.
 JAM_FLOOR_MARGIN_M = 0.01

@@ -68,8 +68,8 @@ class FootprintModel:
         clearance plus ``conflict_kernels.JAM_FLOOR_MARGIN_M``, 1 cm). Below the floor any shrink beyond
         float rounding (``conflict_kernels.SHRINK_ROUNDING_M``, 1e-6 m) is a conflict: otherwise the
         allowance ratchets down per query (each query measures from the gap the previous plan
-        left; until session 27, with the floor at the clearance and 1 mm of rounding, a creeping
-        follower ended 5 cm inside the clearance after minutes of waiting).
+        left; with the floor at the clearance and 1 mm of rounding, a creeping
+        follower would end 5 cm inside the clearance after minutes of waiting).
         """
         shrinking = dist < d0 - self.tolerance_m
         below_floor = (dist < self.floor_m) & (dist < d0 - conflict_kernels.SHRINK_ROUNDING_M)
@@ -94,7 +94,7 @@ def trajectory_headings(xy: np.ndarray, start_heading_rad: np.ndarray, length_m:
     The trailing distance is the wheelbase rather than the whole length because the body's
     off-tracking after a turn decays over about that distance: with the whole 5 m, the rear of a
     car leaving a left turn stayed within 1.6 m of a car waiting on the adjacent opposite lane
-    (1.7 m apart when both are straight) for 15 m, and blocked it (session 3).
+    (1.7 m apart when both are straight) for 15 m, and blocked it.
     """
     xy = np.asarray(xy, dtype=float)
     n, t = xy.shape[:2]

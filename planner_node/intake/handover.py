@@ -9,13 +9,13 @@ follower may, ``decel``):
 
     v_safe = -tau b + sqrt((tau b)^2 + v_leader^2 + 2 b (gap - minGap))
 
-What SUMO itself does (libsumo, a follower at 13 m/s handed to Krauss behind a leader; session
-11, ``tests/planner_node/test_handover_sumo.py`` keeps the second half): behind a leader at the same
+What SUMO itself does (libsumo, a follower at 13 m/s handed to Krauss behind a leader;
+``tests/planner_node/test_handover_sumo.py`` keeps the second half): behind a leader at the same
 speed, 1.6-4 m ahead, the first step brakes 4.5-5.4 m/s^2 with tau 0.3 s and 0-4.2 m/s^2 with tau
 0.1 s; closing in on a slower leader (12 m/s 2 m ahead, 10 m/s 4-6 m ahead) it brakes at its
-emergency deceleration, 9 m/s^2, an abrupt deceleration in the metrics. Session 10's one abrupt
-deceleration (8-lane MedD, 1000 s; a vehicle on its exit lane, SUMO's only emergency braking off
-the junction and the entries in that run) was most likely such a release.
+emergency deceleration, 9 m/s^2, an abrupt deceleration in the metrics. A measured abrupt
+deceleration (8-lane MedD, 1000 s, the only one of that run; a vehicle on its exit lane, SUMO's only emergency
+braking off the junction and the entries in that run) was most likely such a release.
 ``handover_brake_mps2`` is the braking SUMO would need in the first step after a release (the
 continuous form above asks at least what SUMO brakes, within 0.1 m/s^2, in all those cases). The
 planner releases a vehicle only where it is at most ``RELEASE_MAX_BRAKE_MPS2`` and plans it further

@@ -4,8 +4,8 @@ In lockstep the simulation waits for the plan of a planning step, so a plan can 
 states it was planned from. In realtime the simulation goes on during the query: a plan of the
 states of step k reaches the executors a few steps later, and until then every vehicle follows
 its trajectory of the previous plan. A plan that started at step k would then move each vehicle
-back or forth by the distance between the two plans over the query's latency (measured in
-session 23 at 4-lane MedD in realtime: jumps of several metres, which the bridge rejected, SUMO
+back or forth by the distance between the two plans over the query's latency (measured
+at 4-lane MedD in realtime: jumps of several metres, which the bridge rejected, SUMO
 then drove the vehicles, and they collided).
 
 So with ``lead_steps`` = L the planner plans from step k + L: each vehicle that is on its last
@@ -27,9 +27,9 @@ within that dawdle of driving on is predicted so: the dawdle's mean taken off ev
 leader where that leader will be (on its plan, or straight on). Every other vehicle keeps its
 last acceleration.
 
-Why (session 24): with the last acceleration for every vehicle (session 23), one step's dawdle
-was extrapolated over the whole lead, the first plan of a new vehicle started 0.1-0.25 m off,
-and its first step on it was a speed jump of 1-2.5 m/s: every abrupt deceleration of a recorded
+Why: with the last acceleration for every vehicle, one step's dawdle
+is extrapolated over the whole lead, the first plan of a new vehicle starts 0.1-0.25 m off,
+and its first step on it is a speed jump of 1-2.5 m/s: every abrupt deceleration of a recorded
 realtime run at 4-lane MedD was such a step. With this prediction there were none in two 60 s
 runs at 4-lane MedD (27-31 before) and 0, 0 and 3 in three 90 s runs at 8-lane MaxD (182-211
 before); lockstep has none.

@@ -72,7 +72,7 @@ SOURCE_YIELD = 1      # a profile of the ladder (keep going / slow down / stop)
 SOURCE_FOLLOW = 2     # car-following behind the blockers along the path (planner_node.safety.yielding)
 
 HOLD_TOLERANCE_M = 0.05     # a sample may end this far past its hold line (rounding of the projection)
-SLOW_MPS = 2.0              # slow_obstacle_mps of sessions 3-5: only vehicles this slow were obstacles
+SLOW_MPS = 2.0              # slow_obstacle_mps: without protect_uncommitted, only these are obstacles
 
 
 def speed_profiles(v0_mps: float, v_limit_mps: float, n_points: int, dt_s: float,
@@ -160,10 +160,10 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
     ``slow_obstacle_mps``: the uncommitted vehicles at or below this speed are obstacles (their
     hardest stop) for every vehicle walked before them; ``inf`` (the default): all of them. A
     leader's sample that brakes harder than the vehicle right behind it can follow is then not
-    taken, instead of leaving the follower unresolved: with only the slow vehicles (``SLOW_MPS``,
-    sessions 3-5) a follower 1.8 m behind at 6.8 m/s whose leader's sample braked at 4.5 m/s^2 was
+    taken, instead of leaving the follower unresolved: with only the slow vehicles (``SLOW_MPS``)
+    as obstacles, a follower 1.8 m behind at 6.8 m/s whose leader's sample braked at 4.5 m/s^2 was
     promoted in front of it, committed its own sample, the leader then had nothing clear, and the
-    two swapped until the promotions ran out (8-lane MaxD, guidance only, session 6).
+    two swapped until the promotions ran out (8-lane MaxD, guidance only).
 
     ``leader`` (n,) int: the vehicle ahead of each vehicle on its lane (-1: none). A vehicle whose
     leader has committed keeps a candidate only where, after ``replan_steps`` (what is executed
@@ -171,7 +171,7 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
     from the leader's committed state there (``keeps_leader``); the ladder prefers such profiles
     and takes another only when none is. Without it a follower's clear sample could bring it, in
     those steps, so close behind a slower leader that no plan of the next query could protect it
-    (session 8: an unresolved follower and a 1.39 m gap, 8-lane MaxD guidance only).
+    (an unresolved follower and a 1.39 m gap were measured at 8-lane MaxD, guidance only).
 
     ``candidate_conflicts``: ``detect_conflicts`` of all of ``candidates`` (their bodies from
     ``trajectory_headings`` and ``body_disks``, as here), when the caller has them already (the
@@ -506,7 +506,7 @@ def resolve(candidates: np.ndarray, candidate_ok: np.ndarray, paths: list[np.nda
             if clear.size:
                 # all rows at once (the same key every visit); never an emergency stop for it: a
                 # vehicle braked at 8 m/s^2 in the junction at 13 m/s for this and drove on at 10
-                # m/s one query later (session 8, 4-lane MinD; read as 9 m/s^2 by the metric)
+                # m/s one query later (4-lane MinD; read as 9 m/s^2 by the metric)
                 keep = (keeps_leader(v, prof) & ~emergency_rows)[clear]
                 if keep.any():
                     clear = clear[keep]

@@ -245,7 +245,7 @@ def test_planner_params_reach_the_planner_command_line_and_bad_ones_stop_the_run
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux only")
 def test_children_of_a_sigkilled_launcher_get_sigterm(tmp_path: Path) -> None:
     # a launcher (Supervisor in its own process) starts a child, then is SIGKILLed: no stop()
-    # runs, yet the child must end (session 6: an orphaned executor host joined a later run)
+    # runs, yet the child must end (an orphaned executor host would join a later run)
     launcher = (
         "import os, sys, time\n"
         "from dsip_ros.launcher import ChildSpec, Supervisor\n"

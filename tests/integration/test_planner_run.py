@@ -58,14 +58,14 @@ def test_dsip_run_keeps_gaps_above_1_5_m_and_no_abrupt_decelerations(fallback_ru
 
 def test_dsip_in_realtime_plans_ahead_and_switches_plans_without_jumps(
         tmp_path_factory: pytest.TempPathFactory, dds_environment) -> None:
-    """In realtime the simulation goes on during a query. Before session 23 each plan started at
-    the states it was planned from and reached the executors steps later, so every switch moved
-    the vehicles by the distance between two plans. Now the planner plans from where the vehicles
+    """In realtime the simulation goes on during a query. A plan that started at
+    the states it was planned from would reach the executors steps later, so every switch would move
+    the vehicles by the distance between two plans. So the planner plans from where the vehicles
     will be one period on (lead_steps, which dsip run sets in realtime) and the executors switch
     at that time. With the shipped prior, this run (40 s, seed 1, dev box) gave 0 gap violations
-    and 1 abrupt deceleration. Before session 24 it gave 33: the vehicles SUMO drives until their
-    first plan were predicted with their last acceleration (one step's random dawdle extrapolated
-    over the lead), and their first planned step was a speed jump; now they are predicted as
+    and 1 abrupt deceleration. Predicting the vehicles SUMO drives until their
+    first plan with their last acceleration (one step's random dawdle extrapolated over the lead)
+    gave 33, as their first planned step was a speed jump; they are predicted as
     SUMO's Krauss drives them (planner_node/intake/lead.py). With lead_steps 0 it gave 312-332 abrupt
     decelerations and a gap of 1.33 m, and 60 s at seed 0 gave 2298 commands rejected as
     impossible jumps and 663 gap violations. The bound of 10 sits 3 times below the old

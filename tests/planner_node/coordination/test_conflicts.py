@@ -197,8 +197,8 @@ def test_tractrix_headings_turn_the_body_by_the_lateral_offset_over_the_length()
 def test_a_creeping_follower_cannot_ratchet_to_the_clearance(compiled):
     """From inside the margin a follower may close up to the floor (the clearance + 1 cm), never
     past it; below the floor any shrink beyond float rounding conflicts, so query after query of
-    creeping cannot wear the gap down to the 1.5 m the metric counts (session 27: it did, to 1.45 m
-    with 1 mm of rounding and the floor at the clearance)."""
+    creeping cannot wear the gap down to the 1.5 m the metric counts (with 1 mm of rounding and the floor
+    at the clearance it wore down to 1.45 m)."""
     model = FootprintModel()
     assert model.floor_m == pytest.approx(model.clearance_m + 0.01)
     lead = _line(0, 0, 0, 0)

@@ -49,8 +49,8 @@ def test_a_vehicle_off_or_past_its_trajectory_or_without_one_goes_straight_on_wi
 
 
 def test_a_vehicle_sumo_drives_freely_is_predicted_at_krauss_expected_speed_not_its_last_dawdle():
-    # session 24: a new vehicle at the limit whose last step was a dawdle (-1.13 m/s^2) was
-    # predicted 0.12 m short, and its first planned step was a jump
+    # a new vehicle at the limit whose last step was a dawdle (-1.13 m/s^2), predicted with that
+    # acceleration, is 0.12 m short, and its first planned step is a jump
     dawdled = dataclasses.replace(west("a", -193.52, speed=13.78), accel_mps2=-1.13)
     below = dataclasses.replace(west("b", -100.0, speed=10.02), accel_mps2=-0.68)
     braking = dataclasses.replace(west("c", -60.0, speed=10.0), accel_mps2=-4.0)
@@ -77,7 +77,7 @@ def test_a_vehicle_sumo_drives_freely_is_predicted_at_krauss_expected_speed_not_
 
 
 def test_a_vehicle_sumo_drives_behind_a_leader_is_held_back_by_it():
-    # inserted behind a slower vehicle (session 24: NS.1 entered at 10.2 m/s behind a planned
+    # inserted behind a slower vehicle (NS.1 entered at 10.2 m/s behind a planned
     # one and did not speed up; predicted free, its first plan started 0.24 m ahead of it)
     follower = west("f", -40.0, speed=10.0)
     standing = west("s", -30.0, speed=0.0)                          # 5 m gap bumper to bumper

@@ -109,9 +109,9 @@ def test_stuck_vehicle_is_promoted_and_the_other_yields():
     assert res.promotions == 0
     assert res.source[0] == SOURCE_YIELD
     assert verify(res.xy, np.zeros(2), np.full(2, 5.0), np.full(2, 1.8), FootprintModel()) == 0
-    # with only the slow vehicles as obstacles (sessions 3-5), a 3 m/s vehicle ahead is none before it
-    # commits; the mover's sample runs into it, so it cannot avoid the mover by any profile and is
-    # promoted in front of it
+    # with only the slow vehicles as obstacles (protect_uncommitted off), a 3 m/s vehicle ahead is
+    # none before it commits; the mover's sample runs into it, so it cannot avoid the mover by any
+    # profile and is promoted in front of it
     slow = _line(10, 0, 3, 0)
     res = _resolve([mover, slow], [True, True], paths, [10, 3], [0, 0], [0, 1], slow_obstacle_mps=SLOW_MPS)
     assert res.promotions >= 1
@@ -132,10 +132,10 @@ def _braking(x0, v0, decel, t_brake_s):
 
 
 def test_a_leader_does_not_brake_harder_than_the_vehicle_behind_can_follow():
-    # session 6 (8-lane MaxD, guidance only): a follower 1.8 m behind at 6.8 m/s, its leader's
-    # sample braking hard (here 6 m/s^2 for 0.8 s). Walked first, the leader took its sample; not
-    # even the follower's hardest stop was clear of it, the two were promoted in front of each
-    # other in turn, and the follower was executed unresolved
+    # measured at 8-lane MaxD, guidance only: a follower 1.8 m behind at 6.8 m/s, its leader's
+    # sample braking hard (here 6 m/s^2 for 0.8 s). If the leader, walked first, took that sample,
+    # not even the follower's hardest stop would be clear of it, the two would be promoted in front
+    # of each other in turn, and the follower would be executed unresolved
     leader = _braking(6.8, 5.9, 6.0, 0.8)           # front 6.8 m ahead: a gap of 1.8 m
     follower = _line(0.0, 0, 6.8, 0)
     paths = [np.array([[6.8, 0.0], [300.0, 0.0]]), np.array([[0.0, 0.0], [300.0, 0.0]])]
@@ -187,7 +187,7 @@ def _crowd(seed, n=14):
 
 def test_only_vehicles_left_in_a_conflict_are_reported_unresolved():
     # promotions walk vehicles again; a vehicle unresolved on an earlier walk and clear on the last
-    # one was still reported (9 of these 60 crowds, session 4)
+    # one was still reported (9 of these 60 crowds, if reported from any walk)
     model = FootprintModel()
     promoted = 0
     for seed in range(60):
@@ -210,7 +210,7 @@ def _profile(x0, speeds):
 
 
 def test_a_follower_sample_that_would_leave_it_unable_to_stop_behind_its_leader_is_not_taken():
-    """Session 8's unresolved follower: both samples are clear of each other over the whole
+    """The unresolved follower measured at 8-lane MaxD: both samples are clear of each other over the whole
     horizon (at least 1.9 m), but the follower's, faster for the 0.4 s executed before the next
     query, ends 2.4 m behind the slower leader: from there its hardest stop comes within 1.6 m of
     the leader's hardest stop, so no plan of the next query could protect it."""
