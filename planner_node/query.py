@@ -165,8 +165,9 @@ class Planner:
         resampled = set(int(b) for b in fresh)
         # a kept trajectory whose extension misses its window, or a sample outside the bounds or its
         # window, is drawn again with several samples per vehicle (the best valid one is taken)
-        in_window = self._in_windows(trajs.progress(cand), approaches, view, snapshot.time_s)
-        bad = np.nonzero(~(trajs.raw_ok(trajs.progress(cand), tasks) & in_window))[0]
+        cand_s = trajs.progress(cand)
+        in_window = self._in_windows(cand_s, approaches, view, snapshot.time_s)
+        bad = np.nonzero(~(trajs.raw_ok(cand_s, tasks) & in_window))[0]
         if bad.size and cfg.retry_samples > 1:
             cand[bad] = trajs.sample(bad, tasks, conds, [()] * len(bad), retry=True)
             resampled.update(int(b) for b in bad)
@@ -180,8 +181,8 @@ class Planner:
         found = expanded = 0
         calls = 1 if fresh.size else 0
         best_conflicts = None
+        paths = [task.path_xy_m for task in tasks]
         if cfg.use_cbs:
-            paths = [task.path_xy_m for task in tasks]
 
             def sample(sel: np.ndarray, disks: list[np.ndarray], warm_rows: np.ndarray,
                        it: int) -> np.ndarray:
@@ -202,12 +203,12 @@ class Planner:
         in_window = self._in_windows(cand_s, approaches, view, snapshot.time_s)
         ok = raw_ok & in_window & self._valid(cand, tasks)
         hold = ap.stop_lines(self._table, approaches, view, cfg.horizon_s, fb.HOLD_TOLERANCE_M)
-        res = fb.resolve(cand, ok, [task.path_xy_m for task in tasks],
+        res = fb.resolve(cand, ok, paths,
                          np.array([task.state.speed_mps for task in tasks]),
                          np.array([task.speed_limit_mps for task in tasks]), heading0, length, width,
                          np.lexsort((np.arange(n), key)), self._footprint, dt, self._profiles,
                          obstacles=obstacles, max_total_promotions=cfg.max_total_promotions(n),
-                         ref_paths=[task.path_xy_m for task in tasks], follow=self._follow,
+                         ref_paths=paths, follow=self._follow,
                          slow_obstacle_mps=math.inf if cfg.protect_uncommitted else cfg.slow_obstacle_mps,
                          hold_m=hold, leader=leader if cfg.leader_stop_check else None,
                          replan_steps=cfg.plan_every_steps, candidate_conflicts=best_conflicts)
