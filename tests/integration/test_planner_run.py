@@ -28,7 +28,9 @@ def fallback_run(tmp_path_factory: pytest.TempPathFactory, dds_environment) -> d
     cfg = RunConfig(scenario=ScenarioChoice(layout=4, density="MedD", controller="dsip", seed=1,
                                             duration_s=DURATION_S),
                     out_dir=tmp_path / "run", lockstep_timeout_s=30.0, progress=False,
-                    planner_params=(("profile_checkpoint", str(ckpt)), ("denoise_steps", 2)))
+                    # CBS bounded by its expansions only: the same plans on any machine, at any load
+                    planner_params=(("profile_checkpoint", str(ckpt)), ("denoise_steps", 2),
+                                    ("cbs_deterministic", True)))
     return launch(cfg).metrics
 
 
