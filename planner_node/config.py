@@ -150,8 +150,7 @@ class PlannerConfig:
         return max(12, round(self.promotions_per_vehicle * n_vehicles))
 
     def confirmation(self) -> ConfirmationSettings:
-        return ConfirmationSettings(map_margin_m=self.map_margin_m, lane_tolerance_m=self.lane_tolerance_m,
-                                    horizon_s=self.horizon_s)
+        return ConfirmationSettings(map_margin_m=self.map_margin_m, lane_tolerance_m=self.lane_tolerance_m)
 
     @classmethod
     def field_defaults(cls) -> list[tuple[str, object]]:

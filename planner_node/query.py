@@ -181,6 +181,7 @@ class Planner:
         found = expanded = 0
         calls = 1 if fresh.size else 0
         best_conflicts = None
+        budget_exceeded = False
         paths = [task.path_xy_m for task in tasks]
         if cfg.use_cbs:
 
@@ -195,6 +196,7 @@ class Planner:
                                        clock=self.clock)
             cand, best_conflicts = result.best.xy, result.best.conflicts
             found, expanded, calls = result.root_conflicts, result.expansions, calls + result.low_level_calls
+            budget_exceeded = result.budget_exceeded
         stages.append(("cbs", (self.clock() - t0) * 1e3))
         # safety: what may be executed, the walk, the verification of the whole set
         t0 = self.clock()
@@ -227,6 +229,7 @@ class Planner:
         return self._outcome(snapshot, plan_id, tasks, res.xy, res.source, excluded, found,
                              max(0, found - verified), expanded, calls, verified, res.unresolved,
                              stages, t_start, handover=confirmed, slots=view, hold=hold,
+                             budget_exceeded=budget_exceeded,
                              windows_counts={"kept_trajectories": int(np.count_nonzero(~sampled)),
                                              "sampled_trajectories": int(np.count_nonzero(sampled)),
                                              "raw_valid_samples": int(np.count_nonzero(raw_ok & sampled)),
@@ -260,7 +263,8 @@ class Planner:
                  handover: Confirmation | None = None, lead_on_plan: int = 0,
                  lead_straight: int = 0, slots: SlotView | None = None,
                  hold: np.ndarray | None = None,
-                 windows_counts: dict[str, int] | None = None) -> QueryOutcome:
+                 windows_counts: dict[str, int] | None = None,
+                 budget_exceeded: bool = False) -> QueryOutcome:
         cfg = self.config
         trajs = []
         if tasks:
@@ -293,7 +297,7 @@ class Planner:
             vehicles_active=len(snapshot.vehicles), vehicles_planned=len(tasks), excluded=tuple(excluded),
             conflicts_found=found, conflicts_resolved=resolved, cbs_nodes_expanded=expanded,
             low_level_calls=calls, fallback_ids=fallback_ids, fallbacks_total=self.fallbacks_total,
-            budget_exceeded=False, verified_conflicts=verified,
+            budget_exceeded=budget_exceeded, verified_conflicts=verified,
             unresolved_ids=tuple(task.state.id for b, task in enumerate(tasks) if unresolved[b]),
             follow_fallbacks=follow_count,
             holding=0 if hold is None else int(np.count_nonzero(np.isfinite(hold))),

@@ -20,9 +20,7 @@ right after the release (``planner_node.intake.handover``) is planned further in
 released anyway once ``release_by_m`` into the edge (``close_releases``, counted).
 
 Output per planned vehicle: a ``VehicleTask`` with the reference path ahead (starting at its
-position), the horizon goal (where it would be accelerating to the speed limit along the path,
-capped at the destination) and its priority key (``priority_key``: vehicles inside the junction
-first, then first come first served at the entry), used by the CBS split and the fallback order.
+position), the road's speed limit, the arc length to the junction entry and the lane chain.
 """
 
 from __future__ import annotations
@@ -52,39 +50,22 @@ EXCLUDE_DUPLICATE = "duplicate_id"
 # to a stop (conservative: wider than SUMO's tau of released vehicles, planner_node.intake.handover)
 BRAKE_PREDICTION_HEADWAY_S = 0.3
 
-PRIORITY_DECEL_MPS2 = 3.0
-INSIDE_PRIORITY_OFFSET_M = 1.0e4
-
-
-def priority_key(to_entry_m: float, speed_mps: float) -> float:
-    """Smaller goes first. Every vehicle inside the junction (``to_entry_m <= 0``) before every
-    vehicle outside it, the furthest in first; outside, first come first served at the entry,
-    a vehicle counting as arrived once it can no longer stop comfortably (PRIORITY_DECEL_MPS2)
-    before it. A fast approacher must never outrank a vehicle already in the junction: that
-    vehicle would have to yield where it stands, inside the junction, in everybody's way."""
-    if to_entry_m <= 0.0:
-        return float(to_entry_m - INSIDE_PRIORITY_OFFSET_M)
-    return float(to_entry_m - speed_mps * speed_mps / (2 * PRIORITY_DECEL_MPS2))
-
-
 @dataclass(frozen=True)
 class ConfirmationSettings:
     map_margin_m: float = 5.0
     lane_tolerance_m: float = 1.5
     path_spacing_m: float = 1.0
     path_reach_m: float = 120.0
-    accel_mps2: float = 1.5          # horizon goals: the prior's training accel (progress_goal)
-    horizon_s: float = 6.3
     release_after_m: float = 25.0    # distance into the last edge after which SUMO drives a vehicle
     release_by_m: float = 60.0       # ... at the latest, even where SUMO would brake it hard (counted)
     release_max_brake_mps2: float = RELEASE_MAX_BRAKE_MPS2   # braking a release may hand SUMO
 
     def __post_init__(self) -> None:
-        for name in ("path_spacing_m", "path_reach_m", "horizon_s"):
+        for name in ("path_spacing_m", "path_reach_m"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"ConfirmationSettings.{name} must be > 0, got {getattr(self, name)}")
-        if self.map_margin_m < 0 or self.lane_tolerance_m < 0 or self.accel_mps2 < 0:
-            raise ValueError("margins, tolerances and acceleration must be >= 0")
+        if self.map_margin_m < 0 or self.lane_tolerance_m < 0:
+            raise ValueError("margins and tolerances must be >= 0")
         if not 0 <= self.release_after_m <= self.release_by_m:
             raise ValueError(f"ConfirmationSettings needs 0 <= release_after_m <= release_by_m, got "
                              f"{self.release_after_m} and {self.release_by_m}")
@@ -97,12 +78,8 @@ class ConfirmationSettings:
 class VehicleTask:
     state: VehicleState
     path_xy_m: np.ndarray        # (P, 2) from the current position onward, resampled
-    goal_xy_m: np.ndarray        # (2,) horizon goal
-    destination_xy_m: np.ndarray  # (2,) end of the route (clipped to the map)
     speed_limit_mps: float
-    priority_key_m: float        # smaller = goes first (see confirm())
     along_m: float = 0.0         # arc length to the junction entry (lane order of followers)
-    exit_m: float = 0.0          # arc length to the junction exit (negative once left)
     lanes: tuple[str, ...] = ()  # the lane chain from the current lane on (planner_node.windows.zones)
 
 
@@ -148,8 +125,6 @@ def at_arc_length(path: np.ndarray, cum: np.ndarray, s: np.ndarray) -> np.ndarra
 class _Chain:
     path: np.ndarray
     cum: np.ndarray
-    exit_s: float           # arc length where the chain leaves the last junction-internal lane
-    destination: np.ndarray
     speed_limit_mps: float  # the road's limit: the highest of the chain's lanes (see confirm())
     entry_s: float = 0.0    # arc length where the chain enters the junction (first internal lane)
     lanes: tuple[str, ...] = ()
@@ -234,19 +209,13 @@ class MapIndex:
             if len(path) < 2:
                 continue
             cum = _cum(path)
-            exit_s = 0.0
             entry_s = None
             lengths = np.cumsum([_cum(p)[-1] for p in parts])
             for k, lid in enumerate(lanes):
-                if lid.startswith(":"):
-                    exit_s = float(lengths[k])
-                    if entry_s is None:
-                        entry_s = float(lengths[k - 1]) if k > 0 else 0.0
-            dest = path[-1].copy()
-            dest[0] = min(max(dest[0], self.bounds[0]), self.bounds[2])
-            dest[1] = min(max(dest[1], self.bounds[1]), self.bounds[3])
+                if lid.startswith(":") and entry_s is None:
+                    entry_s = float(lengths[k - 1]) if k > 0 else 0.0
             limit = max((self.lanes[lid].speed_limit_mps for lid in lanes), default=0.0)
-            result = _Chain(path=path, cum=cum, exit_s=exit_s, destination=dest, speed_limit_mps=float(limit),
+            result = _Chain(path=path, cum=cum, speed_limit_mps=float(limit),
                             entry_s=entry_s if entry_s is not None else 0.0, lanes=tuple(lanes))
             break
         self._chains[key] = result
@@ -388,25 +357,10 @@ def confirm(snapshot: StateSnapshot, index: MapIndex, settings: ConfirmationSett
         # "speeds" (curvature comfort, e.g. 6.6 m/s); a vehicle entering one must not be told to
         # drop to it within a step
         v_lim = chain.speed_limit_mps if chain.speed_limit_mps > 0 else 13.89
-        v0 = min(max(st.speed_mps, 0.0), v_lim)
-        acc = settings.accel_mps2
-        t_acc = min(settings.horizon_s, (v_lim - v0) / acc) if acc > 0 else 0.0
-        reach = v0 * t_acc + 0.5 * settings.accel_mps2 * t_acc**2 + v_lim * (settings.horizon_s - t_acc)
-        # the reference path from the vehicle on, and the goal ``reach`` ahead capped at the chain's
-        # end: one compiled call (``project`` and ``at_arc_length`` of the chain)
-        s0, ahead, goal = paths.chain_task_points(chain.path, chain.cum, st.x_m, st.y_m, offsets, reach)
-        goal[0] = min(max(goal[0], min_x), max_x)
-        goal[1] = min(max(goal[1], min_y), max_y)
-        tasks.append(VehicleTask(
-            state=st, path_xy_m=ahead, goal_xy_m=goal, destination_xy_m=chain.destination,
-            speed_limit_mps=v_lim,
-            # first come, first served at the junction ENTRY, counting a vehicle as arrived as soon
-            # as it could no longer stop comfortably (3 m/s^2) before entering; inside the junction
-            # the further along goes first
-            priority_key_m=priority_key(chain.entry_s - s0, v0),
-            along_m=float(chain.entry_s - s0),
-            exit_m=float(chain.exit_s - s0),
-            lanes=chain.lanes,
-        ))
+        # the reference path from the vehicle on: one compiled call (``project`` and
+        # ``at_arc_length`` of the chain)
+        s0, ahead = paths.chain_task_points(chain.path, chain.cum, st.x_m, st.y_m, offsets)
+        tasks.append(VehicleTask(state=st, path_xy_m=ahead, speed_limit_mps=v_lim,
+                                 along_m=float(chain.entry_s - s0), lanes=chain.lanes))
     return Confirmation(tasks=tasks, excluded=excluded, released=released,
                         released_braking=frozenset(braking), held=tuple(held), close_releases=tuple(close))

@@ -254,21 +254,16 @@ def project_polyline(path, x, y):
 
 
 @njit(cache=True)
-def chain_task_points(path, cum, x, y, offsets, reach):
+def chain_task_points(path, cum, x, y, offsets):
     """``confirmation.confirm``'s points of one vehicle on its route chain (``path``, arc lengths
-    ``cum``), in one call: the arc length s0 of its position (x, y) (``project_polyline``), the
-    reference points at s0 + ``offsets`` with the first replaced by the position, and the goal
-    ``reach`` ahead, capped at the chain's end (``at_arc_length``). The same calls in the same
-    order as the Python code they replace; returns (s0, points (M, 2), goal (2,))."""
+    ``cum``), in one call: the arc length s0 of its position (x, y) (``project_polyline``) and the
+    reference points at s0 + ``offsets`` with the first replaced by the position. The same calls in
+    the same order as the Python code they replace; returns (s0, points (M, 2))."""
     s0 = project_polyline(path, x, y)[0]
     ahead = at_arc_length(path, cum, s0 + offsets)
     ahead[0, 0] = x
     ahead[0, 1] = y
-    remaining = cum[cum.shape[0] - 1] - s0
-    at = np.empty(1)
-    at[0] = s0 + min(reach, max(remaining, 0.0))
-    goal = at_arc_length(path, cum, at)[0].copy()
-    return s0, ahead, goal
+    return s0, ahead
 
 
 def warm_up() -> None:
@@ -283,4 +278,4 @@ def warm_up() -> None:
     arc_lengths_rows(path[None])
     project(path, cum, np.zeros((t, 2)))
     project_polyline(path, 0.5, 0.5)
-    chain_task_points(path, cum, 0.5, 0.5, np.zeros(t), 1.0)
+    chain_task_points(path, cum, 0.5, 0.5, np.zeros(t))

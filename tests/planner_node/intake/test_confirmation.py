@@ -15,7 +15,6 @@ from planner_node.intake.confirmation import (
     ConfirmationSettings,
     MapIndex,
     confirm,
-    priority_key,
 )
 from tests.planner_node.planner_doubles import crossing_map, snapshot, south, west
 
@@ -25,7 +24,7 @@ def _confirm(*args):
     return c.tasks, c.excluded, c.released
 
 
-def test_valid_vehicles_get_paths_goals_and_priorities():
+def test_valid_vehicles_get_paths_and_distances_to_the_entry():
     index = MapIndex(crossing_map())
     snap = snapshot(west("a", -40.0), south("b", -20.0))
     tasks, excluded, _ = _confirm(snap, index, ConfirmationSettings())
@@ -33,12 +32,8 @@ def test_valid_vehicles_get_paths_goals_and_priorities():
     a, b = tasks
     assert a.path_xy_m[0].tolist() == [-40.0, -1.6]
     assert np.allclose(a.path_xy_m[:, 1], -1.6)
-    assert a.destination_xy_m.tolist() == pytest.approx([100.0, -1.6])
-    assert -40 < a.goal_xy_m[0] <= 100
-    # first come first served at the junction entry, minus the comfortable stopping distance
-    assert b.priority_key_m < a.priority_key_m
     assert b.along_m == pytest.approx(15.0) and a.along_m == pytest.approx(35.0)
-    assert b.priority_key_m == pytest.approx(15.0 - 10.0**2 / 6.0)
+    assert a.speed_limit_mps > 0 and a.lanes[0] == a.state.lane_id
 
 
 def test_each_bad_state_is_excluded_with_its_reason_and_others_are_planned():
@@ -69,10 +64,6 @@ def test_vehicle_inside_the_junction_and_on_exit_lane():
     assert excluded == []
     (j,) = tasks
     assert j.along_m == pytest.approx(-5.0)      # 5 m inside the junction
-    # inside the junction: before every vehicle outside it, the furthest in first
-    assert j.priority_key_m == pytest.approx(-5.0 - 1.0e4)
-    assert priority_key(-5.0, 10.0) < priority_key(-1.0, 0.0)
-    assert priority_key(-1.0, 0.0) < priority_key(30.0, 13.89) < priority_key(1.0, 0.0)
     # on its route's last edge: released to SUMO (drives it out), an obstacle for the others
     assert [s.id for s in released] == ["x"]
 

@@ -154,8 +154,8 @@ def check_confirmation(case) -> list[str]:
         else:
             assert excluded.get(vid) == want, (vid, want, excluded.get(vid))
     for task in out.tasks:
-        assert np.isfinite(task.path_xy_m).all() and np.isfinite(task.goal_xy_m).all(), task.state
-        assert math.isfinite(task.priority_key_m) and math.isfinite(task.speed_limit_mps), task.state
+        assert np.isfinite(task.path_xy_m).all(), task.state
+        assert math.isfinite(task.along_m) and math.isfinite(task.speed_limit_mps), task.state
     return ([f"excluded: {e.reason}" for e in out.excluded] + ["planned"] * len(out.tasks)
             + ["released"] * len(out.released))
 

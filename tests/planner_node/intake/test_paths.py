@@ -95,8 +95,7 @@ def test_at_arc_length_is_the_numpy_interpolation_to_the_bit():
 
 def test_chain_task_points_are_the_projection_and_interpolations_they_replace():
     """``paths.chain_task_points`` against the calls ``confirm`` made before: ``project`` of the
-    position, ``at_arc_length`` at s0 + offsets with the first point replaced, and the goal
-    ``min(reach, remaining)`` ahead (0 when the position projects past the end), to the bit."""
+    position and ``at_arc_length`` at s0 + offsets with the first point replaced, to the bit."""
     from planner_node.intake.confirmation import _cum, at_arc_length, project
 
     rng = np.random.default_rng(17)
@@ -107,14 +106,12 @@ def test_chain_task_points_are_the_projection_and_interpolations_they_replace():
             path[3:5] = path[3]                  # a zero-length segment
         cum = _cum(path)
         x, y = (float(v) for v in path[int(rng.integers(len(path)))] + rng.normal(size=2))
-        reach = float(rng.choice([0.0, rng.uniform(0.0, 90.0), 1e3]))
-        s0, ahead, goal = paths.chain_task_points(path, cum, x, y, offsets, reach)
+        s0, ahead = paths.chain_task_points(path, cum, x, y, offsets)
         want_s0, _ = project(path, np.array([x, y]))
         want_ahead = at_arc_length(path, cum, want_s0 + offsets)
         want_ahead[0] = [x, y]
-        want_goal = at_arc_length(path, cum, np.array([want_s0 + min(reach, max(cum[-1] - want_s0, 0.0))]))[0]
         assert s0 == want_s0
-        assert ahead.tobytes() == want_ahead.tobytes() and goal.tobytes() == want_goal.tobytes()
+        assert ahead.tobytes() == want_ahead.tobytes()
 
 
 def test_points_along_holds_geometry():
