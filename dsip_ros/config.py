@@ -227,9 +227,13 @@ class RunConfig:
     progress: bool = True
     # dsip-planner ROS parameters, (name, value) in order; dsip run sets out_dir and use_sim_time
     planner_params: tuple[tuple[str, Any], ...] = ()
+    # the live view's WebSocket port (0: any free one); None: no live view
+    live_port: int | None = None
 
     def __post_init__(self) -> None:
         _choice("sync", self.sync, SYNC_MODES)
+        if self.live_port is not None:
+            _int_range("live_port", self.live_port, 0, 65535)
         _int_range("executor_hosts", self.executor_hosts, 1, 32)
         _positive("lockstep_timeout_s", self.lockstep_timeout_s)
         _positive("realtime_factor", self.realtime_factor)
@@ -270,8 +274,9 @@ class RunConfig:
 
     @property
     def expected_subscribers(self) -> int:
-        """States subscribers the bridge waits for: hosts + planner + recorder."""
-        return self.executor_hosts + int(self.scenario.planner_driven) + int(self.record)
+        """States subscribers the bridge waits for: hosts + planner + recorder + live view."""
+        return (self.executor_hosts + int(self.scenario.planner_driven) + int(self.record)
+                + int(self.live_port is not None))
 
     def bridge_config(self) -> BridgeConfig:
         return BridgeConfig(

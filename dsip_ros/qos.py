@@ -66,3 +66,10 @@ COMMANDS_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=50,
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
 )
+
+# the live view only looks: a best-effort reader costs the publishers no acknowledgements or resends,
+# and of the states and plans only the newest sample is ever shown
+LIVE_VIEW_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1,
+    reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE,
+)

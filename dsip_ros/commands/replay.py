@@ -19,6 +19,10 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from dsip_ros.cli import CliError
+from dsip_ros.commands.run import LIVE_MODULE, LIVE_READY_MARKER, add_live_arguments, live_port_from_args
+
+LIVE_START_TIMEOUT_S = 60.0       # the live view builds the conflict zones before it serves
+LIVE_MATCH_TIMEOUT_S = 10.0
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -43,6 +47,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="bag to write with --with-planner (default: BAG_replanned_<time>)")
     p.add_argument("--settle", type=float, default=2.0, metavar="S",
                    help="with --with-planner, wait S s after the last message before stopping")
+    add_live_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -82,8 +87,46 @@ def _config(args: argparse.Namespace, topics: list[str]):
         raise CliError(f"{exc}") from exc
 
 
+@contextlib.contextmanager
+def _live_view(args: argparse.Namespace, env: dict[str, str]) -> Iterator[bool]:
+    """With ``--live``: the live-view node on the player's domain, from its ready line until the
+    block ends; yields whether it runs."""
+    from dsip_ros.bag import replan
+
+    port = live_port_from_args(args)
+    if port is None:
+        yield False
+        return
+    child_env = {**env, "PYTHONUNBUFFERED": "1"}
+    live = None
+    try:
+        live = replan.Child("live view", [sys.executable, "-m", LIVE_MODULE, "--port", str(port)], child_env)
+        live.wait_for_line(LIVE_READY_MARKER, LIVE_START_TIMEOUT_S)
+        ready = [ln for ln in live.lines if ln.startswith(LIVE_READY_MARKER)]
+        url = ready[0][len(LIVE_READY_MARKER):].strip() if ready else ""
+        print(f"live view: {url} (Foxglove: open connection, layout docs/foxglove-layout.json)",
+              file=sys.stderr, flush=True)
+        yield True
+        live.check_alive()
+    except replan.ReplanError as exc:
+        raise CliError(str(exc)) from exc
+    finally:
+        if live is not None:
+            live.stop()
+
+
+def _wait_for_live(node, timeout_s: float) -> None:
+    """Until the live view subscribes to the states the player publishes (or ``timeout_s``)."""
+    from dsip_ros import topics
+
+    pub = node.publishers_by_topic.get(topics.VEHICLE_STATES)
+    deadline = time.monotonic() + timeout_s
+    while pub is not None and pub.get_subscription_count() < 1 and time.monotonic() < deadline:
+        time.sleep(0.05)
+
+
 def _play(args: argparse.Namespace, reader, topics: list[str], required: dict[str, int] | None = None,
-          recorded: bool = False) -> int:
+          recorded: bool = False, live: bool = False) -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
@@ -102,6 +145,8 @@ def _play(args: argparse.Namespace, reader, topics: list[str], required: dict[st
         if not node.topics:
             raise CliError(f"nothing to play from {args.bag}: no playable topic selected")
         node.required_subscribers.update(required or {})
+        if live:
+            _wait_for_live(node, LIVE_MATCH_TIMEOUT_S)
         if recorded:
             if config.wait_for_subscribers_s > 0:
                 node.wait_for_subscribers(config.wait_for_subscribers_s)  # the planner is up
@@ -141,7 +186,8 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(str(exc)) from exc
     try:
         if not args.with_planner:
-            return _play(args, reader, list(args.topics))
+            with _live_view(args, dict(os.environ)) as live:
+                return _play(args, reader, list(args.topics), live=live)
         return _replan(args, reader)
     finally:
         reader.close()
@@ -177,9 +223,11 @@ def _replan(args: argparse.Namespace, reader) -> int:
             planner.check_alive()
             if not args.wait_for_subscribers:
                 args.wait_for_subscribers = 30.0
-            # the states must reach both the recorder and the planner before playing starts
-            code = _play(args, reader, chosen, required={topics.VEHICLE_STATES: 2}, recorded=True)
-            time.sleep(max(args.settle, 0.0))
+            with _live_view(args, child_env) as live:
+                # the states must reach the recorder, the planner (and the live view) before playing
+                code = _play(args, reader, chosen, required={topics.VEHICLE_STATES: 2 + int(live)},
+                             recorded=True, live=live)
+                time.sleep(max(args.settle, 0.0))
             planner.check_alive()
         except replan.ReplanError as exc:
             raise CliError(str(exc)) from exc

@@ -28,6 +28,9 @@ DEFAULT_DURATION_S = 300.0
 RUNS_DIR = Path("runs")
 PLANNER_MODULE = "planner_node.node"
 RECORDER_MODULE = "dsip_ros.bag.recorder_node"
+LIVE_MODULE = "dsip_ros.live.node"
+LIVE_READY_MARKER = "LIVE VIEW READY"      # dsip_ros.live.node.READY_MARKER (not imported: it loads rclpy)
+DEFAULT_LIVE_PORT = 8765
 LOCKSTEP_TIMEOUT_S = 2.0
 # a planning query on 2 CPU cores takes up to ~1 s at 4-lane MedD (p99 0.7 s measured): a step that
 # waits for the planner gets more room, so that misses stay exceptional and runs stay deterministic
@@ -123,6 +126,26 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
                    help="a dsip-planner ROS parameter (repeatable; the last of a name wins), e.g. "
                         "use_cbs:=false or torch_threads:=2; checked against the planner's settings "
                         "before anything starts")
+    add_live_arguments(p)
+
+
+def add_live_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--live", action="store_true",
+                   help="serve the intersection to Foxglove while it runs (ws://127.0.0.1:PORT, "
+                        "docs/foxglove-layout.json)")
+    p.add_argument("--live-port", type=int, default=DEFAULT_LIVE_PORT, metavar="PORT",
+                   help="the live view's WebSocket port (0: any free port, printed at start)")
+
+
+def live_port_from_args(args: argparse.Namespace) -> int | None:
+    """The live view's port when ``--live`` is given, else None; CliError for a port out of range."""
+    from dsip_ros.cli import CliError
+
+    if not args.live:
+        return None
+    if not 0 <= args.live_port <= 65535:
+        raise CliError(f"--live-port must be 0..65535, got {args.live_port}")
+    return args.live_port
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -152,6 +175,7 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
             realtime_factor=args.rtf, startup_timeout_s=args.startup_timeout,
             vehicle_nodes=not args.no_vehicle_nodes, progress=not args.no_progress,
             planner_params=planner_params_from([*variant_params, *args.planner_param]),
+            live_port=live_port_from_args(args),
         )
     except ValueError as exc:
         raise CliError(f"bad run settings: {exc}") from exc
@@ -204,6 +228,8 @@ def check_components(cfg: RunConfig) -> None:
             "--record needs the recorder node (dsip_ros/bag/recorder_node.py, `dsip-recorder`), which is "
             "not part of this installation yet; run without --record"
         )
+    if cfg.live_port is not None and importlib.util.find_spec("foxglove") is None:
+        raise CliError("--live needs the Foxglove SDK (the foxglove-sdk package): run `make setup` again")
 
 
 @dataclass
@@ -264,7 +290,11 @@ def _child_specs(cfg: RunConfig, python: str, planner_argv: tuple[str, ...] | No
         argv = (python, "-m", RECORDER_MODULE, "--output", str(cfg.out_dir / "bag"), "--use-sim-time",
                 "--custom", *custom)
         recorder = ChildSpec("recorder", argv, ready_marker="RECORDER READY")
-    return bridge, hosts, planner, recorder
+    live = None
+    if cfg.live_port is not None:
+        live = ChildSpec("live", (python, "-m", LIVE_MODULE, "--port", str(cfg.live_port)),
+                         ready_marker=LIVE_READY_MARKER)
+    return bridge, hosts, planner, recorder, live
 
 
 def write_run_config(cfg: RunConfig) -> dict:
@@ -302,6 +332,11 @@ def launch(cfg: RunConfig, *, planner_argv: tuple[str, ...] | None = None) -> Ru
     last_print = [0.0]
 
     def on_line(name: str, line: str) -> None:
+        if name == "live" and line.startswith(LIVE_READY_MARKER):
+            url = line[len(LIVE_READY_MARKER):].strip()
+            print(f"live view: {url} (Foxglove: open connection, layout docs/foxglove-layout.json)",
+                  file=sys.stderr, flush=True)
+            return
         if name != "bridge":
             return
         p = parse_progress(line)
@@ -329,7 +364,7 @@ def launch(cfg: RunConfig, *, planner_argv: tuple[str, ...] | None = None) -> Ru
             env["PYTHONUNBUFFERED"] = "1"
             sup = Supervisor(env, log_dir=cfg.out_dir / "logs", on_line=on_line)
             specs = _child_specs(cfg, sys.executable, planner_argv)
-            bridge_spec, host_specs, planner_spec, recorder_spec = specs
+            bridge_spec, host_specs, planner_spec, recorder_spec, live_spec = specs
             try:
                 started = []
                 if recorder_spec is not None:
@@ -340,6 +375,8 @@ def launch(cfg: RunConfig, *, planner_argv: tuple[str, ...] | None = None) -> Ru
                 bridge = sup.start(bridge_spec)
                 sup.wait_ready([bridge], cfg.startup_timeout_s)
                 started += [sup.start(h) for h in host_specs]
+                if live_spec is not None:      # a subscriber the bridge waits for, like the hosts
+                    started.append(sup.start(live_spec))
                 planner = sup.start(planner_spec) if planner_spec is not None else None
                 sup.wait_ready(started, cfg.startup_timeout_s)
                 code = _watch(sup, bridge)
@@ -348,7 +385,7 @@ def launch(cfg: RunConfig, *, planner_argv: tuple[str, ...] | None = None) -> Ru
                     sys.stderr.write("\n")
                 if code != 0:
                     raise bridge.failure("failed")
-                order = [*[c for c in sup.children if c.name.startswith("executor_host")]]
+                order = [*[c for c in sup.children if c.name.startswith("executor_host") or c.name == "live"]]
                 if planner is not None:
                     order.append(planner)
                 sup.stop_all(order=order)

@@ -199,7 +199,7 @@ def test_run_config_records_the_demand_and_the_bridge_gets_it(tmp_path: Path) ->
     on_disk = json.loads((tmp_path / "run_config.json").read_text())
     assert (on_disk["demand_scale"], on_disk["demand_reading"]) == (0.25, "lanes-per-movement")
     assert on_disk["density"] == "MedD" and "source_revision" in on_disk
-    bridge, _, _, recorder = run_cmd._child_specs(cfg, "python")
+    bridge, _, _, recorder, _ = run_cmd._child_specs(cfg, "python")
     rules = [bridge.argv[i + 1] for i, a in enumerate(bridge.argv) if a == "-p"]
     assert "demand_scale:=0.25" in rules and "demand_reading:=lanes-per-movement" in rules
     assert "demand_scale=0.25" in recorder.argv and "demand_reading=lanes-per-movement" in recorder.argv
@@ -225,7 +225,7 @@ def test_planner_params_reach_the_planner_command_line_and_bad_ones_stop_the_run
          "--planner-param", "torch_threads:=2", "--planner-param", "profile_checkpoint:=/m/p 1.pt"]))
     assert cfg.planner_params == (("use_cbs", False), ("torch_threads", 2),
                                   ("profile_checkpoint", "/m/p 1.pt"))
-    _, _, planner, _ = run_cmd._child_specs(cfg, "python")
+    _, _, planner, _, _ = run_cmd._child_specs(cfg, "python")
     argv = list(planner.argv)
     assert argv[:3] == ["python", "-m", run_cmd.PLANNER_MODULE]
     rules = [argv[i + 1] for i, a in enumerate(argv) if a == "-p"]
