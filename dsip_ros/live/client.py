@@ -69,11 +69,16 @@ class LiveClient:
         from websockets.sync.client import connect
 
         deadline = time.monotonic() + 10.0
-        ws = None
-        while ws is None and not self._stop.is_set():
+        while not self._stop.is_set():
             try:
-                ws = connect(self.url, subprotocols=[SUBPROTOCOL], open_timeout=5, max_size=None,
-                             proxy=None)
+                with connect(self.url, subprotocols=[SUBPROTOCOL], open_timeout=5, max_size=None,
+                             proxy=None) as ws:
+                    self.subprotocol = ws.subprotocol
+                    self._connected.set()
+                    self._serve(ws)
+                return
+            except ConnectionClosed:
+                return
             except OSError as exc:        # the server is not listening yet
                 self._error = exc
                 if time.monotonic() > deadline:
@@ -82,47 +87,40 @@ class LiveClient:
             except Exception as exc:      # a handshake the server refused
                 self._error = exc
                 return
-        if ws is None:
-            return
-        self.subprotocol = ws.subprotocol
-        self._connected.set()
+
+    def _serve(self, ws) -> None:
         next_id = 0
-        try:
-            while not self._stop.is_set():
-                try:
-                    msg = ws.recv(timeout=0.1)
-                except TimeoutError:
-                    continue
-                if isinstance(msg, str):
-                    body = json.loads(msg)
-                    if body.get("op") == "advertise":
-                        subs = []
-                        for ch in body.get("channels", []):
-                            info = ChannelInfo(id=int(ch["id"]), topic=ch["topic"], encoding=ch["encoding"],
-                                               schema_name=ch["schemaName"], schema=ch.get("schema", ""),
-                                               schema_encoding=ch.get("schemaEncoding", ""))
-                            with self._lock:
-                                self.received.channels[info.id] = info
-                            subs.append({"id": next_id, "channelId": info.id})
-                            self._subscriptions[next_id] = info.topic
-                            next_id += 1
-                        if subs:
-                            ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
-                    continue
-                if len(msg) < _HEADER.size or msg[0] != OP_MESSAGE_DATA:
-                    continue
-                _, sub_id, _log_ns = _HEADER.unpack_from(msg)
-                topic = self._subscriptions.get(sub_id, f"?{sub_id}")
-                with self._lock:
-                    r = self.received
-                    r.counts[topic] = r.counts.get(topic, 0) + 1
-                    r.bytes_total += len(msg)
-                    if self.keep_last:
-                        r.last[topic] = bytes(msg[_HEADER.size:])
-        except ConnectionClosed:
-            pass
-        finally:
-            ws.close()
+        while not self._stop.is_set():
+            try:
+                msg = ws.recv(timeout=0.1)
+            except TimeoutError:
+                continue
+            if isinstance(msg, str):
+                body = json.loads(msg)
+                if body.get("op") == "advertise":
+                    subs = []
+                    for ch in body.get("channels", []):
+                        info = ChannelInfo(id=int(ch["id"]), topic=ch["topic"], encoding=ch["encoding"],
+                                           schema_name=ch["schemaName"], schema=ch.get("schema", ""),
+                                           schema_encoding=ch.get("schemaEncoding", ""))
+                        with self._lock:
+                            self.received.channels[info.id] = info
+                        subs.append({"id": next_id, "channelId": info.id})
+                        self._subscriptions[next_id] = info.topic
+                        next_id += 1
+                    if subs:
+                        ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+                continue
+            if len(msg) < _HEADER.size or msg[0] != OP_MESSAGE_DATA:
+                continue
+            _, sub_id, _log_ns = _HEADER.unpack_from(msg)
+            topic = self._subscriptions.get(sub_id, f"?{sub_id}")
+            with self._lock:
+                r = self.received
+                r.counts[topic] = r.counts.get(topic, 0) + 1
+                r.bytes_total += len(msg)
+                if self.keep_last:
+                    r.last[topic] = bytes(msg[_HEADER.size:])
 
     def count(self, topic: str) -> int:
         with self._lock:
