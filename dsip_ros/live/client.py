@@ -45,8 +45,9 @@ class Received:
 class LiveClient:
     """Subscribes to every channel of the server at ``url`` and keeps what arrives."""
 
-    def __init__(self, url: str, keep_last: bool = True) -> None:
+    def __init__(self, url: str, keep_last: bool = True, connect_timeout_s: float = 10.0) -> None:
         self.url = url
+        self.connect_timeout_s = connect_timeout_s
         self.keep_last = keep_last
         self.received = Received()
         self.subprotocol: str | None = None
@@ -57,9 +58,11 @@ class LiveClient:
         self._thread = threading.Thread(target=self._run, name="live-client", daemon=True)
         self._subscriptions: dict[int, str] = {}
 
-    def start(self, timeout_s: float = 10.0) -> LiveClient:
+    def start(self, timeout_s: float = 10.0, wait: bool = True) -> LiveClient:
+        """Connect on the client's thread; with ``wait``, return once connected (LiveClientError
+        after ``timeout_s``), else at once (the thread keeps trying for ``connect_timeout_s``)."""
         self._thread.start()
-        if not self._connected.wait(timeout_s):
+        if wait and not self._connected.wait(timeout_s):
             self.stop()
             raise LiveClientError(f"no connection to {self.url} within {timeout_s} s: {self._error}")
         return self
@@ -68,7 +71,7 @@ class LiveClient:
         from websockets.exceptions import ConnectionClosed
         from websockets.sync.client import connect
 
-        deadline = time.monotonic() + 10.0
+        deadline = time.monotonic() + self.connect_timeout_s
         while not self._stop.is_set():
             try:
                 with connect(self.url, subprotocols=[SUBPROTOCOL], open_timeout=5, max_size=None,
@@ -121,6 +124,10 @@ class LiveClient:
                 r.bytes_total += len(msg)
                 if self.keep_last:
                     r.last[topic] = bytes(msg[_HEADER.size:])
+
+    @property
+    def connected(self) -> bool:
+        return self._connected.is_set()
 
     def count(self, topic: str) -> int:
         with self._lock:

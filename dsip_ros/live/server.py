@@ -4,9 +4,9 @@
 the scene from the newest ones and logs it on the server's channels. It is fed by the live-view
 node (``dsip_ros.live.node``) and can be fed directly (tests). Work a channel would only throw
 away is skipped: a frame is built only when the states changed and some client subscribes to the
-vehicles or trajectories; a plan's lines are built once per plan. The static scene is logged
+vehicles or trajectories; a plan's lines are built and sent once per plan. The static scene is logged
 again whenever a client subscribes to its topic, so a client that connects late still gets it
-(the SDK keeps no latched messages).
+(the SDK keeps no latched messages); so are the current plan's lines.
 
 Topics (see ``docs/foxglove-layout.json``): ``/live/static`` and ``/live/vehicles`` and
 ``/live/trajectories`` (foxglove.SceneUpdate), ``/live/planner_status`` (foxglove.Log),
@@ -70,6 +70,7 @@ class LiveCounters:
     static_scenes: int = 0
     statuses: int = 0
     frames_skipped_no_client: int = 0
+    plans_shown: int = 0
 
 
 class LiveView:
@@ -92,6 +93,8 @@ class LiveView:
         self._plan: Plan | None = None
         self._lines: tuple[sc.TrajectoryLine, ...] = ()
         self._lines_plan_id: int | None = None
+        self._lines_sent_plan_id: int | None = None
+        self._lines_due = threading.Event()
         self._status: sc.StatusView | None = None
         self._next_tick_ns = 0
         view = self
@@ -100,6 +103,8 @@ class LiveView:
             def on_subscribe(self, client, channel) -> None:
                 if channel.topic in (STATIC_TOPIC, TF_TOPIC):
                     view._static_due.set()
+                elif channel.topic == TRAJECTORIES_TOPIC:
+                    view._lines_due.set()
 
         try:
             self.server = foxglove.start_server(name=config.name, host=config.host, port=config.port,
@@ -186,8 +191,13 @@ class LiveView:
         frame = sc.build_frame(snapshot, plan, self.config.scene, lines=self._lines)
         if want_vehicles:
             self.vehicles_channel.log(fs.vehicles_update(frame, now_ns), log_time=now_ns)
-        if want_lines:
+        # the lines change with the plan only: sent once per plan (and again when a client
+        # subscribes), not with every frame
+        if want_lines and (plan_id != self._lines_sent_plan_id or self._lines_due.is_set()):
+            self._lines_due.clear()
             self.trajectories_channel.log(fs.trajectories_update(frame, now_ns), log_time=now_ns)
+            self._lines_sent_plan_id = plan_id
+            self.counters.plans_shown += 1
         self.counters.frames += 1
         return True
 

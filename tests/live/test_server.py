@@ -144,3 +144,21 @@ def test_a_taken_port_is_a_live_view_error():
 def test_bad_live_settings_are_refused_with_a_reason(kwargs, field):
     with pytest.raises(ValueError, match=field):
         srv.LiveConfig(**kwargs)
+
+
+def test_a_plan_s_lines_are_sent_once_per_plan_and_frames_keep_coming(view, clock):
+    view.set_map(crossing_map())
+    with LiveClient(view.url) as client:
+        _wait_for_sinks(view)
+        view.set_plan(plan(8, 2))
+        for step in (8, 9, 10):                     # three frames under one plan
+            view.set_snapshot(snapshot(step))
+            assert view.tick()
+            clock.advance(0.1)
+        view.set_plan(plan(12, 3))
+        view.set_snapshot(snapshot(12))
+        assert view.tick()
+        assert client.wait_for(srv.VEHICLES_TOPIC, 4)
+        time.sleep(0.3)
+        assert client.count(srv.TRAJECTORIES_TOPIC) == 2 == view.counters.plans_shown
+        assert client.count(srv.VEHICLES_TOPIC) == 4
