@@ -22,18 +22,66 @@ class CliError(Exception):
     """A user-facing error: printed as ``dsip: <message>`` with exit code 2, no traceback."""
 
 
+def _default_text(value: object) -> str:
+    if isinstance(value, bool):
+        return "on" if value else "off"
+    if value is None or value == []:
+        return "none"
+    if isinstance(value, list | tuple):
+        return " ".join(str(v) for v in value)
+    return str(value)
+
+
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Every option's help ends with its default, unless the help already names it (many say how
+    a default is chosen, e.g. "default: 10 with dsip"); flags show theirs as on / off. The help
+    column starts far enough right that every verb's name fits before it (one line per verb)."""
+
+    def __init__(self, prog: str, indent_increment: int = 2, max_help_position: int = 32,
+                 width: int | None = None) -> None:
+        super().__init__(prog, indent_increment, max_help_position, width)
+
+    def add_argument(self, action: argparse.Action) -> None:
+        super().add_argument(action)
+        # argparse measures a verb's name at its group's indent, but prints it one indent deeper:
+        # the longest name then wraps its help to the next line; measure it where it is printed
+        if action.help is not argparse.SUPPRESS and isinstance(action, argparse._SubParsersAction):
+            indent = self._current_indent + self._indent_increment
+            for verb in action._get_subactions():
+                self._action_max_length = max(self._action_max_length,
+                                              len(self._format_action_invocation(verb)) + indent)
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if (not action.option_strings or action.default is argparse.SUPPRESS or "default" in text.lower()
+                or isinstance(action, argparse._VersionAction | argparse._HelpAction)):
+            return text
+        shown = _default_text(action.default).replace("%", "%%")
+        return f"{text} (default: {shown})" if text else f"(default: {shown})"
+
+
+class Parser(argparse.ArgumentParser):
+    """The parser of ``dsip`` and of every verb (sub-parsers inherit the class): the help formatter
+    above unless a verb names another."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        kwargs.setdefault("formatter_class", HelpFormatter)
+        super().__init__(*args, **kwargs)
+
+
 def _modules(prefix: str = "") -> list[str]:
     names = sorted(m.name for m in pkgutil.iter_modules(commands.__path__))
     return [n for n in names if n.startswith(prefix) and not n.startswith("_")]
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="dsip", description="dsip-ros: signal-free intersections on ROS 2")
+    parser = Parser(prog="dsip", description="dsip-ros: signal-free intersections on ROS 2",
+                    epilog="`dsip COMMAND --help` lists every option of a command")
     parser.add_argument("--version", action="version", version=f"dsip-ros {__version__}")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True, parser_class=Parser)
     bench_modules = _modules("bench_")
     if bench_modules:
-        bench = sub.add_parser("bench", help="benchmarks (latency, quality)")
+        bench = sub.add_parser("bench", help="benchmarks: speed, latency, quality, overheads")
         bench_sub = bench.add_subparsers(dest="target", metavar="TARGET", required=True)
         for name in bench_modules:
             importlib.import_module(f"dsip_ros.commands.{name}").register_bench(bench_sub)

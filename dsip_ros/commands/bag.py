@@ -11,16 +11,16 @@ from dsip_ros.cli import CliError
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser("bag", help="inspect, recover and evaluate recorded bags (rosbag2 MCAP)")
+    p = subparsers.add_parser("bag", help="inspect, repair or evaluate a recorded bag")
     sub = p.add_subparsers(dest="bag_command", metavar="SUBCOMMAND", required=True)
     info = sub.add_parser("info", help="topics, types, counts, duration, size (like ros2 bag info)")
-    info.add_argument("bag", type=Path)
+    info.add_argument("bag", type=Path, help="bag directory or .mcap file")
     info.set_defaults(func=run_info)
-    rec = sub.add_parser("recover", help="rebuild a valid bag from the complete chunks of a killed recording")
-    rec.add_argument("bag", type=Path)
+    rec = sub.add_parser("recover", help="rebuild a valid bag from a killed recording's complete chunks")
+    rec.add_argument("bag", type=Path, help="bag directory or .mcap file")
     rec.set_defaults(func=run_recover)
     met = sub.add_parser("metrics", help="recompute the run's metrics from the bag's vehicle states alone")
-    met.add_argument("bag", type=Path)
+    met.add_argument("bag", type=Path, help="bag directory or .mcap file")
     met.add_argument("--json", action="store_true", help="print the metrics as JSON")
     met.add_argument("--speed-limit", type=float, default=None, metavar="MPS",
                      help="lane speed limit for time loss (default: from the bag's custom data or 13.89)")

@@ -19,17 +19,18 @@ TARGET_RATIO = 0.6
 
 
 def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
-    p = bench_subparsers.add_parser("campaign", help="a small campaign with 1 and with 2 workers: the "
-                                                     "speed-up of running rows side by side")
-    p.add_argument("--layouts", type=int, nargs="+", default=[4], metavar="L")
-    p.add_argument("--densities", nargs="+", default=["MinD"], metavar="D")
-    p.add_argument("--controllers", nargs="+", default=["fixed-time"], metavar="NAME")
-    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3], metavar="S")
-    p.add_argument("--duration", type=float, default=60.0, metavar="S", help="simulated s per row (60)")
+    p = bench_subparsers.add_parser("campaign", help="speed-up of a small campaign with 1 and 2 workers")
+    p.add_argument("--layouts", type=int, nargs="+", default=[4], metavar="L", help="layouts of the rows")
+    p.add_argument("--densities", nargs="+", default=["MinD"], metavar="D", help="densities of the rows")
+    p.add_argument("--controllers", nargs="+", default=["fixed-time"], metavar="NAME",
+                   help="controllers of the rows")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3], metavar="S",
+                   help="seeds of the rows")
+    p.add_argument("--duration", type=float, default=60.0, metavar="S", help="simulated s per row")
     p.add_argument("--workers", type=int, nargs="+", default=[1, 2], metavar="N",
                    help="the passes (default 1 2); the ratio is the last over the first")
     p.add_argument("--keep", type=Path, default=None, metavar="DIR", help="keep the rows under DIR")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=run)
 
 

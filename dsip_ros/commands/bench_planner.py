@@ -56,7 +56,7 @@ def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
                    help="simulated seconds before the first timed query: of SUMO traffic, or of the "
                         "bag (default 150)")
     p.add_argument("--queries", type=int, default=25, metavar="N", help="timed queries per setting")
-    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--seed", type=int, default=1, help="seed of the scenario's departures")
     p.add_argument("--no-cbs", action="store_true", help="independent sampling + fallback only")
     p.add_argument("--budget", type=float, default=None, metavar="S", help="CBS budget (default: config)")
     p.add_argument("--deterministic", action="store_true",

@@ -14,8 +14,9 @@ def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
     # benchmarks does not import torch
     p = bench_subparsers.add_parser(
         "prior", add_help=False, prefix_chars="+",
-        help="speed-profile prior: raw validity, window error, box guidance, latency")
-    p.add_argument("options", nargs=argparse.REMAINDER)
+        help="speed-profile prior: validity, window error, latency")
+    p.add_argument("options", nargs=argparse.REMAINDER,
+                   help="the benchmark's options (`dsip bench prior --help` lists them)")
     p.set_defaults(func=run)
 
 

@@ -25,14 +25,14 @@ from dsip_ros.commands.run import add_demand_arguments
 
 def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
     p = bench_subparsers.add_parser("record", help="recorder overhead and drops during `dsip run`")
-    p.add_argument("--layout", default="8", choices=("4", "6", "8"))
-    p.add_argument("--density", default="MaxD")
+    p.add_argument("--layout", default="8", choices=("4", "6", "8"), help="two-way lanes")
+    p.add_argument("--density", default="MaxD", help="demand of Table I")
     add_demand_arguments(p)
-    p.add_argument("--controller", default="fixed-time")
+    p.add_argument("--controller", default="fixed-time", help="controller of the runs")
     p.add_argument("--duration", type=float, default=120.0, metavar="S", help="simulated s per run")
-    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--repeats", type=int, default=3, help="runs with and without recording each")
     p.add_argument("--keep", type=Path, default=None, metavar="DIR", help="keep run outputs under DIR")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=run)
 
 

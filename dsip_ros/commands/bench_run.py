@@ -23,18 +23,19 @@ SETTINGS = (("4", "MedD", 10.0), ("8", "MaxD", 2.0))   # (layout, density, RTF g
 
 def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
     p = bench_subparsers.add_parser(
-        "run", help="real-time factor of `dsip run` (lockstep, executors attached)"
+        "run", help="real-time factor of `dsip run` (lockstep)"
     )
     p.add_argument("--duration", type=float, default=300.0, metavar="S", help="simulated s per run")
-    p.add_argument("--repeats", type=int, default=1)
-    p.add_argument("--controller", default="fixed-time", choices=("fixed-time", "sumo-unregulated", "dsip"))
+    p.add_argument("--repeats", type=int, default=1, help="runs per setting")
+    p.add_argument("--controller", default="fixed-time", choices=("fixed-time", "sumo-unregulated", "dsip"),
+                   help="controller of the runs")
     p.add_argument("--settings", nargs="*", default=None, metavar="LAYOUT:DENSITY",
                    help="e.g. 4:MedD 8:MaxD (default: both)")
     add_demand_arguments(p)
-    p.add_argument("--executor-hosts", type=int, default=1)
+    p.add_argument("--executor-hosts", type=int, default=1, metavar="N", help="executor host processes")
     p.add_argument("--no-vehicle-nodes", action="store_true", help="hosts without per-vehicle nodes")
     p.add_argument("--keep", type=Path, default=None, metavar="DIR", help="keep run outputs under DIR")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=run)
 
 

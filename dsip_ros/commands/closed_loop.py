@@ -31,11 +31,11 @@ METRIC_KEYS = ("vehicles_departed", "vehicles_arrived", "mean_time_loss_s", "mea
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("closed-loop",
                               help="one DSIP run in one process, without ROS (quick experiments)")
-    p.add_argument("--layout", type=int, choices=LAYOUTS, default=4)
-    p.add_argument("--density", choices=DENSITIES, default="MedD")
+    p.add_argument("--layout", type=int, choices=LAYOUTS, default=4, help="two-way lanes: 4, 6 or 8")
+    p.add_argument("--density", choices=DENSITIES, default="MedD", help="demand of Table I")
     add_demand_arguments(p)
     p.add_argument("--duration", type=float, default=60.0, metavar="S", help="simulated seconds (default 60)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of the departures and of SUMO")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="planner setting (repeatable), e.g. use_cbs=false, window_policy=fcfs")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",

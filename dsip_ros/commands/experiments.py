@@ -52,7 +52,7 @@ LOCKSTEP_TIMEOUT_S = 30.0
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
-        "experiments", help="a grid of dsip runs (a campaign file and/or flags) as Ray tasks",
+        "experiments", help="a campaign: a grid of dsip runs as Ray tasks",
         description="Run a grid of dsip run rows as Ray tasks. CAMPAIGN is a TOML file (campaigns/*.toml; "
                     "docs/evaluation.md); the grid flags build or change it: a flag given overrides that "
                     "key of the campaign file (--layouts: layouts, --seeds: seeds, --duration: duration_s, "

@@ -14,8 +14,7 @@ from pathlib import Path
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser("report", help="a campaign's summary: means, 95 % intervals, differences to "
-                                             "fixed-time, figures")
+    p = subparsers.add_parser("report", help="a campaign's summary: tables with intervals, figures")
     p.add_argument("results", nargs="+", type=Path, metavar="RESULTS",
                    help="results.parquet, results.csv or a campaign output directory")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",

@@ -104,20 +104,24 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--controller", choices=(*CONTROLLERS, *PLANNER_VARIANTS), default=None,
                    help="default: the best that exists (dsip once the planner exists, else fixed-time); "
                         f"{', '.join(PLANNER_VARIANTS)}: dsip with the variant's planner parameters")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of the departures and of SUMO")
     p.add_argument("--duration", type=float, default=DEFAULT_DURATION_S, metavar="S",
                    help=f"simulated seconds; default {DEFAULT_DURATION_S:.0f}")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="output directory (default runs/<scenario>-<time>)")
-    p.add_argument("--sync", choices=SYNC_MODES, default="lockstep")
+    p.add_argument("--sync", choices=SYNC_MODES, default="lockstep",
+                   help="lockstep: each step waits for the commands (and plans); realtime: free running "
+                        "at --rtf")
     p.add_argument("--record", action="store_true",
                    help="record all topics into DIR/bag (needs dsip-recorder)")
-    p.add_argument("--executor-hosts", type=int, default=1, metavar="N")
+    p.add_argument("--executor-hosts", type=int, default=1, metavar="N",
+                   help="executor processes (vehicles split by a hash of their id)")
     p.add_argument("--lockstep-timeout", type=float, default=None, metavar="S",
                    help="wall-clock seconds a step waits for commands/plans; default 2, with the planner "
                         f"(dsip) {PLANNER_LOCKSTEP_TIMEOUT_S:.0f}")
     p.add_argument("--rtf", type=float, default=1.0, help="realtime mode: real-time factor; default 1")
-    p.add_argument("--startup-timeout", type=float, default=90.0, metavar="S")
+    p.add_argument("--startup-timeout", type=float, default=90.0, metavar="S",
+                   help="wall-clock seconds every node has to start")
     p.add_argument("--no-vehicle-nodes", action="store_true",
                    help="executor hosts without one node per vehicle (for measuring their cost)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -149,7 +153,7 @@ def live_port_from_args(args: argparse.Namespace) -> int | None:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser("run", help="run a scenario through bridge, executors (and planner) over DDS")
+    p = subparsers.add_parser("run", help="run one scenario as a ROS 2 deployment")
     add_run_arguments(p)
     p.set_defaults(func=run)
 

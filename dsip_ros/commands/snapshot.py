@@ -18,8 +18,7 @@ def _radius(text: str) -> float:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
-        "snapshot", help="draw a bag's intersection at one time as a PNG (lanes, zones, vehicles, plans)",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        "snapshot", help="draw a bag's intersection at one time as a PNG")
     p.add_argument("bag", type=Path, help="bag directory or .mcap file (recorded by dsip run --record)")
     p.add_argument("--time", type=float, required=True, metavar="T",
                    help="simulation time in seconds: the last vehicle states at or before it are drawn")

@@ -14,8 +14,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     # the options are the training module's own: handed over unparsed (prefix '+': no '-' option
     # is this parser's), so that listing the verbs does not import torch
     p = subparsers.add_parser("train", add_help=False, prefix_chars="+",
-                              help="train the speed-profile diffusion prior (writes profile_prior.pt)")
-    p.add_argument("options", nargs=argparse.REMAINDER)
+                              help="train the speed-profile diffusion prior")
+    p.add_argument("options", nargs=argparse.REMAINDER,
+                   help="the training options (`dsip train --help` lists them)")
     p.set_defaults(func=run)
 
 
