@@ -3,7 +3,7 @@
 ``docs/foxglove-layout.json`` is this layout (``python -m dsip_ros.live.layout > docs/foxglove-layout.json``
 writes it again; a test checks they agree): a 3D panel seen from above, centred on the ``junction``
 frame, with the static scene, the vehicles and the planned trajectories; beside it the planner's
-status as a log; below that the raw newest planner status line.
+status as a log.
 """
 
 from __future__ import annotations
