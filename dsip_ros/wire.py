@@ -200,6 +200,61 @@ def decode_states(data: bytes) -> StateSnapshot:
                          vehicles=tuple(vehicles))
 
 
+def decode_states_without_routes(data: bytes) -> StateSnapshot:
+    """The snapshot from VehicleStateArray CDR bytes with every vehicle's ``route_edges`` left
+    empty (their strings skipped, not decoded): for a viewer, which draws where vehicles are, not
+    where they go. Several times faster than ``decode_states`` (one pass of precompiled structs);
+    raises WireError when malformed, as it does."""
+    r = _Reader(data)
+    head = _states_header(r)
+    n = r.count(4 * 7)
+    e = r.e
+    u32 = struct.Struct(e + "I").unpack_from
+    d5 = struct.Struct(e + "5d").unpack_from
+    iu = struct.Struct(e + "iI").unpack_from
+    f2 = struct.Struct(e + "2f").unpack_from
+    off = r.off
+    size = len(data)
+    vehicles = []
+    try:
+        for _ in range(n):
+            off += (-(off - 4)) % 4
+            (ln,) = u32(data, off)
+            if ln == 0 or off + 4 + ln > size:
+                raise WireError(f"bad string length {ln} at byte {off}")
+            vid = data[off + 4:off + 3 + ln].decode("utf-8", errors="replace")
+            off += 4 + ln
+            off += (-(off - 4)) % 8
+            x, y, h, s, a = d5(data, off)
+            off += 40
+            (ln,) = u32(data, off)            # lane id (offset is 8-aligned here)
+            if ln == 0 or off + 4 + ln > size:
+                raise WireError(f"bad string length {ln} at byte {off}")
+            lane = data[off + 4:off + 3 + ln].decode("utf-8", errors="replace")
+            off += 4 + ln
+            off += (-(off - 4)) % 4
+            ri, n_edges = iu(data, off)
+            off += 8
+            if n_edges * 5 > size - off:
+                raise WireError(f"route of {n_edges} edges does not fit in the message")
+            for _ in range(n_edges):
+                off += (-(off - 4)) % 4
+                (ln,) = u32(data, off)
+                if ln == 0 or off + 4 + ln > size:
+                    raise WireError(f"bad string length {ln} at byte {off}")
+                off += 4 + ln
+            off += (-(off - 4)) % 4
+            length, width = f2(data, off)
+            off += 8
+            vehicles.append(VehicleState(id=vid, x_m=x, y_m=y, heading_rad=h, speed_mps=s, accel_mps2=a,
+                                         lane_id=lane, route_edges=(), route_index=ri,
+                                         length_m=length, width_m=width))
+    except struct.error as exc:
+        raise WireError(f"message truncated at byte {off}") from exc
+    return StateSnapshot(step=head.step, time_s=head.time_s, step_length_s=head.step_length_s,
+                         vehicles=tuple(vehicles))
+
+
 def decode_states_header(data: bytes) -> StatesHeader:
     """Only the step header of VehicleStateArray bytes (a subscriber that skips most steps)."""
     return _states_header(_Reader(data))

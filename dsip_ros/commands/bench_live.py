@@ -5,14 +5,17 @@ without ``--live``, alternating which goes first in each repeat so that drifting
 machine is shared. With ``--live`` a WebSocket client subscribed to every channel (as the Foxglove
 app is) receives the scene for the whole run, so the frames are built, encoded and sent. Reported:
 the bridge's wall time of the run (``metrics.json``'s ``wall_time_s``, its stepping loop) as the
-median over repeats of each, their ratio against the target, and the frames the client received
-per wall-clock second.
+median over repeats of each, their ratio against the target, the CPU time of all the run's
+processes (less sensitive to the machine's other load) and of the live-view node alone, and the
+frames the client received per wall-clock second.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import re
+import resource
 import socket
 import statistics
 import subprocess
@@ -24,6 +27,7 @@ from pathlib import Path
 from dsip_ros.config import DENSITIES, LAYOUTS
 
 TARGET_RATIO = 1.10
+LIVE_DONE = re.compile(r"LIVE VIEW DONE .*cpu_s=([0-9.]+)")     # dsip_ros.live.node's last line
 CLIENT_CONNECT_TIMEOUT_S = 300.0     # the client keeps trying until the deployment's live view is up
 
 
@@ -60,6 +64,7 @@ def _one(args: argparse.Namespace, out: Path, live: bool) -> dict:
         argv += ["--live", "--live-port", str(port)]
         client = LiveClient(f"ws://127.0.0.1:{port}", keep_last=False,
                             connect_timeout_s=CLIENT_CONNECT_TIMEOUT_S).start(wait=False)
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.monotonic()
     try:
         proc = subprocess.run(argv, capture_output=True, text=True, check=False)
@@ -67,12 +72,17 @@ def _one(args: argparse.Namespace, out: Path, live: bool) -> dict:
         if client is not None:
             client.stop()
     process_wall_s = time.monotonic() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    # CPU of `dsip run` and every process it reaped: what the run asked of the machine, which the
+    # machine's other load does not change much (unlike the wall time)
+    cpu_s = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     if proc.returncode != 0:
         raise CliError(f"`dsip run{' --live' if live else ''}` failed ({proc.returncode}): "
                        f"{proc.stderr.strip()[-800:]}")
     metrics = json.loads((out / "metrics.json").read_text())
     row = {"live": live, "wall_time_s": metrics["wall_time_s"], "process_wall_s": process_wall_s,
-           "vehicles_active_at_end": metrics["vehicles_active_at_end"]}
+           "cpu_s": cpu_s, "vehicles_active_at_end": metrics["vehicles_active_at_end"],
+           "planner_p50_ms": metrics.get("planner", {}).get("planner_latency_ms", {}).get("p50")}
     if client is not None:
         if not client.connected:
             raise CliError(f"the bench's client never reached the live view of {out} "
@@ -81,6 +91,8 @@ def _one(args: argparse.Namespace, out: Path, live: bool) -> dict:
         row["frames_received"] = frames
         row["frames_per_s"] = frames / metrics["wall_time_s"] if metrics["wall_time_s"] > 0 else 0.0
         row["mb_received"] = client.received.bytes_total / 1e6
+        done = LIVE_DONE.search((out / "logs" / "live.log").read_text())
+        row["live_cpu_s"] = float(done.group(1)) if done else float("nan")
     return row
 
 
@@ -109,12 +121,17 @@ def run(args: argparse.Namespace) -> int:
         "wall_time_s_plain": med(r["wall_time_s"] for r in plain),
         "wall_time_s_live": med(r["wall_time_s"] for r in live),
         "wall_time_s_all": [(r["live"], round(r["wall_time_s"], 2)) for r in rows],
+        "cpu_s_plain": med(r["cpu_s"] for r in plain),
+        "cpu_s_live": med(r["cpu_s"] for r in live),
+        "live_node_cpu_s": med(r["live_cpu_s"] for r in live),
+        "planner_p50_ms": [(r["live"], round(r["planner_p50_ms"] or 0.0, 1)) for r in rows],
         "frames_per_s_live": med(r["frames_per_s"] for r in live),
         "frames_received": [r["frames_received"] for r in live],
         "mb_received": [round(r["mb_received"], 1) for r in live],
         "vehicles_active_at_end": [r["vehicles_active_at_end"] for r in rows],
     }
     summary["ratio"] = summary["wall_time_s_live"] / summary["wall_time_s_plain"]
+    summary["cpu_ratio"] = summary["cpu_s_live"] / summary["cpu_s_plain"]
     summary["target_ratio"] = TARGET_RATIO
     summary["meets_target"] = summary["ratio"] <= TARGET_RATIO
     if args.json:

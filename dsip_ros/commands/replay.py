@@ -100,7 +100,9 @@ def _live_view(args: argparse.Namespace, env: dict[str, str]) -> Iterator[bool]:
     child_env = {**env, "PYTHONUNBUFFERED": "1"}
     live = None
     try:
-        live = replan.Child("live view", [sys.executable, "-m", LIVE_MODULE, "--port", str(port)], child_env)
+        # the player publishes the map only once it plays: the live view subscribes to everything at once
+        argv = [sys.executable, "-m", LIVE_MODULE, "--port", str(port), "--map-wait", "0"]
+        live = replan.Child("live view", argv, child_env)
         live.wait_for_line(LIVE_READY_MARKER, LIVE_START_TIMEOUT_S)
         ready = [ln for ln in live.lines if ln.startswith(LIVE_READY_MARKER)]
         url = ready[0][len(LIVE_READY_MARKER):].strip() if ready else ""

@@ -2,10 +2,10 @@
 
 No rclpy. Every entity lies in the ``map`` frame (SUMO's, metres); a ``junction`` frame at the
 junction's centre gives the 3D panel a point to follow whatever the layout's offset. A vehicle
-is one entity ``vehicle/<id>`` holding one cube, with its id, driver, speed and lane as metadata
-(the 3D panel shows them on a click); a planned trajectory is one entity ``trajectory/<id>``
-holding one line. Each frame's update first deletes every entity of its topic, so vehicles that
-have left disappear.
+is one entity ``vehicle/<id>`` holding one cube, with its driver and speed as metadata (the 3D
+panel shows them on a click; kept to two, as they are built for every vehicle of every frame);
+a planned trajectory is one entity ``trajectory/<id>`` holding one line. Each frame's update
+first deletes every entity of its topic, so vehicles that have left disappear.
 """
 
 from __future__ import annotations
@@ -108,9 +108,8 @@ def vehicles_update(frame: sc.Frame, stamp_ns: int) -> SceneUpdate:
             size=Vector3(x=v.length_m, y=v.width_m, z=VEHICLE_HEIGHT_M), color=colors[v.driver])
         entities.append(SceneEntity(
             timestamp=ts, frame_id=MAP_FRAME, id=f"vehicle/{v.vehicle_id}", cubes=[cube],
-            metadata=[KeyValuePair(key="id", value=v.vehicle_id), KeyValuePair(key="driver", value=v.driver),
-                      KeyValuePair(key="speed_mps", value=f"{v.speed_mps:.2f}"),
-                      KeyValuePair(key="lane", value=v.lane_id)]))
+            metadata=[KeyValuePair(key="driver", value=v.driver),
+                      KeyValuePair(key="speed_mps", value=f"{v.speed_mps:.1f}")]))
     return SceneUpdate(deletions=[SceneEntityDeletion(timestamp=ts, type=SceneEntityDeletionType.All)],
                        entities=entities)
 

@@ -14,6 +14,7 @@ import argparse
 import signal
 import sys
 import threading
+import time
 
 import rclpy
 from dsip_msgs.msg import IntersectionMap, Plan, PlannerStatus, VehicleStateArray
@@ -27,6 +28,8 @@ from dsip_ros.live import scene as sc
 from dsip_ros.live.server import DEFAULT_PORT, DEFAULT_RATE_HZ, LiveConfig, LiveView, LiveViewError
 
 READY_MARKER = "LIVE VIEW READY"
+DEFAULT_MAP_WAIT_S = 30.0
+DONE_MARKER = "LIVE VIEW DONE"
 
 
 class _Everyone:
@@ -48,19 +51,30 @@ def status_view_from_msg(msg: PlannerStatus) -> sc.StatusView:
 
 
 class LiveViewNode(Node):
-    def __init__(self, view: LiveView) -> None:
+    """Subscribes to the states once the static scene is built (or ``map_wait_s`` passed without a
+    map): ``dsip run``'s bridge waits for every states subscriber before its first step, so the
+    conflict zones (about 2 s of CPU) are computed before the run steps, not while it does."""
+
+    def __init__(self, view: LiveView, map_wait_s: float = DEFAULT_MAP_WAIT_S) -> None:
         super().__init__("dsip_live")
         self.view = view
         self.bad_messages = 0
         self._states: bytes | None = None
         self._plan: bytes | None = None
         self._plan_shown: bytes | None = None
+        self._states_sub = None
         self.create_subscription(IntersectionMap, topics.MAP, self.on_map, qos.MAP_QOS)
         self.create_subscription(PlannerStatus, topics.PLANNER_STATUS, self.on_status, qos.LIVE_VIEW_QOS)
         self.create_subscription(Plan, topics.PLAN, self.on_plan, qos.LIVE_VIEW_QOS, raw=True)
-        self.create_subscription(VehicleStateArray, topics.VEHICLE_STATES, self.on_states, qos.LIVE_VIEW_QOS,
-                                 raw=True)
+        self._map_deadline_s = time.monotonic() + map_wait_s
+        if map_wait_s <= 0:
+            self._subscribe_states()
         self.create_timer(view.config.period_s, self.on_timer)
+
+    def _subscribe_states(self) -> None:
+        if self._states_sub is None:
+            self._states_sub = self.create_subscription(VehicleStateArray, topics.VEHICLE_STATES,
+                                                        self.on_states, qos.LIVE_VIEW_QOS, raw=True)
 
     def on_map(self, msg: IntersectionMap) -> None:
         try:
@@ -68,6 +82,7 @@ class LiveViewNode(Node):
         except ValueError as exc:
             self.bad_messages += 1
             self.get_logger().warning(f"cannot draw the map {msg.network_id!r}: {exc}")
+        self._subscribe_states()
 
     def on_status(self, msg: PlannerStatus) -> None:
         self.view.set_status(status_view_from_msg(msg))
@@ -79,6 +94,9 @@ class LiveViewNode(Node):
         self._states = data
 
     def on_timer(self) -> None:
+        if self._states_sub is None and time.monotonic() >= self._map_deadline_s:
+            self.get_logger().warning("no map arrived: showing the vehicles without lanes and zones")
+            self._subscribe_states()
         if not self.view.due():
             return
         plan, states = self._plan, self._states
@@ -90,7 +108,7 @@ class LiveViewNode(Node):
                 self.view.set_plan(t.Plan(plan_id=got.plan_id, step=got.step, time_s=got.time_s,
                                           trajectories=got.trajectories))
             if states is not None:
-                self.view.set_snapshot(wire.decode_states(states))
+                self.view.set_snapshot(wire.decode_states_without_routes(states))
         except wire.WireError as exc:
             self.bad_messages += 1
             self.get_logger().warning(f"skipping a malformed message: {exc}")
@@ -106,10 +124,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rate-hz", type=float, default=DEFAULT_RATE_HZ, help="frames per second at most")
     p.add_argument("--no-zones", action="store_true",
                    help="leave the conflict zones out of the static scene")
+    p.add_argument("--map-wait", type=float, default=DEFAULT_MAP_WAIT_S, metavar="S",
+                   help="subscribe to the states once the map is drawn, or after S s without a map "
+                        "(0: at once, for a player that publishes the map only when it plays)")
     return p
 
 
 def config_from_args(args: argparse.Namespace) -> LiveConfig:
+    if not (args.map_wait >= 0):
+        raise ValueError(f"--map-wait must be >= 0 seconds, got {args.map_wait}")
     return LiveConfig(host=args.host, port=args.port, rate_hz=args.rate_hz,
                       scene=sc.SceneSettings(zones=not args.no_zones))
 
@@ -121,7 +144,8 @@ def main(args: list[str] | None = None) -> int:
         cut = argv.index("--ros-args")
         argv, ros_args = argv[:cut], argv[cut:]
     try:
-        config = config_from_args(build_parser().parse_args(argv))
+        parsed = build_parser().parse_args(argv)
+        config = config_from_args(parsed)
     except ValueError as exc:
         print(f"dsip-live: {exc}", file=sys.stderr)
         return 2
@@ -140,7 +164,7 @@ def main(args: list[str] | None = None) -> int:
     rclpy.init(args=["dsip-live", *ros_args], signal_handler_options=SignalHandlerOptions.NO)
     node = None
     try:
-        node = LiveViewNode(view)
+        node = LiveViewNode(view, map_wait_s=parsed.map_wait)
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         print(f"{READY_MARKER} {view.url}", flush=True)
@@ -151,8 +175,9 @@ def main(args: list[str] | None = None) -> int:
     finally:
         if node is not None:
             c = view.counters
-            print(f"dsip-live: {c.frames} frames, {c.statuses} planner statuses, {node.bad_messages} bad "
-                  "messages", flush=True)
+            # the CPU time of this process, the Foxglove server's threads included (dsip bench live)
+            print(f"{DONE_MARKER} frames={c.frames} plans={c.plans_shown} statuses={c.statuses} "
+                  f"bad_messages={node.bad_messages} cpu_s={time.process_time():.2f}", flush=True)
             node.destroy_node()
         view.close()
         rclpy.try_shutdown()

@@ -234,3 +234,25 @@ def test_sumo_batch_encoding_equals_the_general_encoder_and_fast_commands_are_va
     assert fast == plain and hash(fast) == hash(plain) and repr(fast) == repr(plain)
     with pytest.raises(AttributeError):
         fast.x_m = 5.0   # still frozen
+
+
+def test_states_without_routes_are_the_states_with_empty_routes():
+    import dataclasses
+
+    from dsip_ros import types as t
+    from dsip_ros import wire
+
+    vehicles = tuple(
+        t.VehicleState(id=f"veh_{i}" * (i % 3 + 1), x_m=1.5 * i, y_m=-2.25 * i, heading_rad=0.1 * i,
+                       speed_mps=0.5 * i, accel_mps2=-0.25 * i, lane_id=f"lane_{i}",
+                       route_edges=tuple(f"e{j}" * (j + 1) for j in range(i % 4)), route_index=i % 2,
+                       length_m=4.5, width_m=1.75)
+        for i in range(7))
+    data = wire.encode_states(t.StateSnapshot(step=12, time_s=1.2, step_length_s=0.1, vehicles=vehicles))
+    full = wire.decode_states(data)
+    light = wire.decode_states_without_routes(data)
+    assert (light.step, light.time_s, light.step_length_s) == (full.step, full.time_s, full.step_length_s)
+    assert light.vehicles == tuple(dataclasses.replace(v, route_edges=()) for v in full.vehicles)
+    for cut in range(len(data)):                      # every truncation is a WireError, nothing else
+        with pytest.raises(wire.WireError):
+            wire.decode_states_without_routes(data[:cut])

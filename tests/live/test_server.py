@@ -63,7 +63,7 @@ def test_a_client_gets_the_channels_the_static_scene_and_frames_with_every_vehic
         assert len(vehicles.deletions) == 1                  # the last frame's vehicles go first
         w1, s1 = vehicles.entities
         meta = {kv.key: kv.value for kv in w1.metadata}
-        assert meta["driver"] == sc.DRIVER_PLANNER and meta["id"] == "w1"
+        assert meta == {"driver": sc.DRIVER_PLANNER, "speed_mps": "10.0"}
         assert {kv.key: kv.value for kv in s1.metadata}["driver"] == sc.DRIVER_STOPPED
         cube = w1.cubes[0]
         assert (cube.size.x, cube.size.y) == pytest.approx((5.0, 1.8))
