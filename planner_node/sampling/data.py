@@ -320,16 +320,3 @@ def generate_profiles(n: int, seed: int, spec: ProfileSpec | None = None, chunk:
         have += len(part)
     merged = ProfileData(**{k: np.concatenate([getattr(p, k) for p in parts]) for k in _FIELDS})
     return merged.subset(np.arange(n))
-
-
-def acceptance_rate(n: int, seed: int, spec: ProfileSpec | None = None) -> dict[str, float]:
-    """Share of raw draws kept by the bounds check, per kind (a diagnostic)."""
-    spec = spec or ProfileSpec()
-    rng = np.random.default_rng(seed)
-    kind = rng.choice(len(KINDS), size=n, p=np.asarray(KIND_SHARES) / sum(KIND_SHARES)).astype(np.int8)
-    v_max = np.where(rng.random(n) < 0.75, V_MAX_DEFAULT, rng.uniform(8.0, V_MAX_DEFAULT, n))
-    prof, _, _ = _draw_profiles(rng, kind, v_max)
-    ctrl, _, _ = _fit(spec, prof, v_max)
-    dec = spec.basis.decode(ctrl)
-    ok = within_bounds(dec["s_m"], dec["v_mps"], v_max, spec.dt_s, DATA_BOUNDS)
-    return {name: float(ok[kind == i].mean()) for i, name in enumerate(KINDS)}
