@@ -18,6 +18,7 @@ the earliest free window by bisection. Nothing here imports ROS.
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 
@@ -41,28 +42,51 @@ class Limits:
 
 @dataclass(frozen=True, eq=False)
 class Profile:
+    """Queries at one time or position (a Python or NumPy scalar) go through pure-Python
+    arithmetic over the segment lists, the same operations in the same order as the array path,
+    so both give the same floats; the booking asks millions of them per run, where NumPy's per-call
+    cost on tiny arrays dominated."""
+
     t_s: np.ndarray
     u_m: np.ndarray
     v_mps: np.ndarray
     a_mps2: np.ndarray
     stops: bool = False          # a stop-and-go profile
 
+    def __post_init__(self) -> None:
+        for name in ("t_s", "u_m", "v_mps", "a_mps2"):
+            object.__setattr__(self, "_" + name, np.asarray(getattr(self, name), dtype=float).tolist())
+
     def _seg(self, t: np.ndarray) -> np.ndarray:
         return np.clip(np.searchsorted(self.t_s, t, side="right") - 1, 0, len(self.t_s) - 1)
 
-    def u_at(self, t_s: np.ndarray | float) -> np.ndarray:
+    def _seg1(self, t: float) -> int:
+        return min(max(bisect.bisect_right(self._t_s, t) - 1, 0), len(self._t_s) - 1)
+
+    def u_at(self, t_s: np.ndarray | float) -> np.ndarray | float:
+        if np.ndim(t_s) == 0:
+            t = float(t_s)
+            k = self._seg1(t)
+            d = max(t - self._t_s[k], 0.0)
+            return self._u_m[k] + self._v_mps[k] * d + 0.5 * self._a_mps2[k] * d * d
         t = np.asarray(t_s, dtype=float)
         k = self._seg(t)
         d = np.maximum(t - self.t_s[k], 0.0)
         return self.u_m[k] + self.v_mps[k] * d + 0.5 * self.a_mps2[k] * d * d
 
-    def v_at(self, t_s: np.ndarray | float) -> np.ndarray:
+    def v_at(self, t_s: np.ndarray | float) -> np.ndarray | float:
+        if np.ndim(t_s) == 0:
+            t = float(t_s)
+            k = self._seg1(t)
+            return self._v_mps[k] + self._a_mps2[k] * max(t - self._t_s[k], 0.0)
         t = np.asarray(t_s, dtype=float)
         k = self._seg(t)
         return self.v_mps[k] + self.a_mps2[k] * np.maximum(t - self.t_s[k], 0.0)
 
-    def t_at(self, u_m: np.ndarray | float) -> np.ndarray:
+    def t_at(self, u_m: np.ndarray | float) -> np.ndarray | float:
         """First time the front reaches each ``u_m`` (inf where it never does; 0 where it is there)."""
+        if np.ndim(u_m) == 0:
+            return self._t_at1(float(u_m))
         u = np.asarray(u_m, dtype=float)
         k = np.clip(np.searchsorted(self.u_m, u, side="right") - 1, 0, len(self.u_m) - 1)
         du = u - self.u_m[k]
@@ -75,6 +99,22 @@ class Profile:
             dt = np.where(np.abs(a) > 1e-12, quad, lin)
         out = np.where(du <= 0, self.t_s[k], self.t_s[k] + dt)
         return np.where(u <= self.u_m[0], 0.0, out)
+
+    def _t_at1(self, u: float) -> float:
+        us = self._u_m
+        if u <= us[0]:
+            return 0.0
+        k = min(max(bisect.bisect_right(us, u) - 1, 0), len(us) - 1)
+        du = u - us[k]
+        if du <= 0:
+            return self._t_s[k]
+        v, a = self._v_mps[k], self._a_mps2[k]
+        if abs(a) > 1e-12:
+            disc = v * v + 2 * a * du
+            dt = (-v + math.sqrt(disc)) / a if disc >= 0 else math.inf
+        else:
+            dt = du / v if v > 0 else math.inf
+        return self._t_s[k] + dt
 
 
 class _Builder:

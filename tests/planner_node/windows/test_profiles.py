@@ -54,3 +54,24 @@ def test_t_at_inverts_u_at():
 def test_bad_limits_are_refused():
     with pytest.raises(ValueError, match="accel_mps2"):
         Limits(accel_mps2=0.0)
+
+
+def test_scalar_queries_give_the_floats_of_the_array_path():
+    """``Profile``'s pure-Python path for one time or position against its NumPy path, to the bit,
+    on random profiles of both families and at their segment boundaries."""
+    rng = np.random.default_rng(3)
+    lim = Limits()
+    for _ in range(200):
+        u0 = float(rng.uniform(-120.0, -1.0))
+        v0 = float(rng.uniform(0.0, 13.89))
+        if rng.random() < 0.5:
+            prof = cruise_profile(u0, v0, float(rng.uniform(2.0, 13.89)), 0.0, 20.0, 8.0, 13.89, lim)
+        else:
+            prof = stop_profile(u0, v0, -1.0, float(rng.uniform(0.0, 20.0)), 20.0, 8.0, 13.89, lim)
+        ts = np.concatenate([rng.uniform(-1.0, 40.0, 20), prof.t_s])
+        us = np.concatenate([rng.uniform(u0 - 5.0, 60.0, 20), prof.u_m, [u0]])
+        for name, xs in (("u_at", ts), ("v_at", ts), ("t_at", us)):
+            array = getattr(prof, name)(xs)
+            one = np.array([getattr(prof, name)(float(x)) for x in xs])
+            assert one.tobytes() == np.asarray(array, dtype=float).tobytes(), name
+            assert isinstance(getattr(prof, name)(np.float64(xs[0])), float)
