@@ -147,6 +147,9 @@ class SlotBook:
         self.settings = settings
         n = len(self.zone_in)
         self._others = [np.nonzero(np.isfinite(self.zone_in[k]))[0] for k in range(n)]
+        # per movement: (other movement, zone entry, zone exit) as Python numbers, for _windows
+        self._zones_of = [[(int(j), float(self.zone_in[k, j]), float(self.zone_out[k, j])) for j in js]
+                          for k, js in enumerate(self._others)]
         self._first_u = np.array([self.zone_in[k][self._others[k]].min() if len(self._others[k]) else np.inf
                                   for k in range(n)])
         self.bookings: dict[str, Booking] = {}
@@ -204,12 +207,8 @@ class SlotBook:
         return stop_profile(a.u_m, a.v_mps, u_stop, t_go, exit_u, v_x, a.v_limit_mps, lim)
 
     def _windows(self, k: int, prof: Profile, t0: float) -> dict[int, tuple[float, float]]:
-        js = self._others[k]
-        if len(js) == 0:
-            return {}
-        t_in = prof.t_at(self.zone_in[k, js]) + t0
-        t_out = prof.t_at(self.zone_out[k, js]) + t0
-        return {int(j): (float(a), float(b)) for j, a, b in zip(js, t_in, t_out, strict=True)}
+        at = prof.t_at
+        return {j: (at(u_in) + t0, at(u_out) + t0) for j, u_in, u_out in self._zones_of[k]}
 
     # --- conflicts ------------------------------------------------------------------------
     def _earliest(self, a: Approach, tau_s: float, now_s: float, lead: Profile | None,

@@ -27,6 +27,10 @@ import numpy as np
 MIN_CRUISE_MPS = 2.0     # slower than this upstream, a vehicle stops at its line and goes later
 
 
+def _scalar(x) -> bool:
+    return isinstance(x, (float, int, np.number)) or np.ndim(x) == 0
+
+
 @dataclass(frozen=True)
 class Limits:
     accel_mps2: float = 1.5      # comfortable acceleration the booking assumes
@@ -64,7 +68,7 @@ class Profile:
         return min(max(bisect.bisect_right(self._t_s, t) - 1, 0), len(self._t_s) - 1)
 
     def u_at(self, t_s: np.ndarray | float) -> np.ndarray | float:
-        if np.ndim(t_s) == 0:
+        if _scalar(t_s):
             t = float(t_s)
             k = self._seg1(t)
             d = max(t - self._t_s[k], 0.0)
@@ -75,7 +79,7 @@ class Profile:
         return self.u_m[k] + self.v_mps[k] * d + 0.5 * self.a_mps2[k] * d * d
 
     def v_at(self, t_s: np.ndarray | float) -> np.ndarray | float:
-        if np.ndim(t_s) == 0:
+        if _scalar(t_s):
             t = float(t_s)
             k = self._seg1(t)
             return self._v_mps[k] + self._a_mps2[k] * max(t - self._t_s[k], 0.0)
@@ -85,7 +89,7 @@ class Profile:
 
     def t_at(self, u_m: np.ndarray | float) -> np.ndarray | float:
         """First time the front reaches each ``u_m`` (inf where it never does; 0 where it is there)."""
-        if np.ndim(u_m) == 0:
+        if _scalar(u_m):
             return self._t_at1(float(u_m))
         u = np.asarray(u_m, dtype=float)
         k = np.clip(np.searchsorted(self.u_m, u, side="right") - 1, 0, len(self.u_m) - 1)
