@@ -398,8 +398,9 @@ def _sec_ns(value_s: float, what: str) -> tuple[int, int]:
     return ns // _NS, ns % _NS
 
 
-def encode_plan(plan: Plan, frame_id: str = "map") -> bytes:
-    """dsip_msgs/Plan CDR bytes for a plan (as ``serialize_message(conversions.plan_to_msg(plan))``).
+def encode_plan(plan: Plan, frame_id: str = "map", signature: bytes = b"") -> bytes:
+    """dsip_msgs/Plan CDR bytes for a plan (as ``serialize_message(conversions.plan_to_msg(plan))``),
+    with ``signature`` in its signature field (empty: unsigned; ``dsip_ros.signing`` signs the bytes).
 
     rclpy built a message object per point and then serialized them: at 8-lane MaxD (410
     trajectories of 64 points) 100-170 ms per plan on the 2-core box, which the lockstep cycle
@@ -416,6 +417,8 @@ def encode_plan(plan: Plan, frame_id: str = "map") -> bytes:
         w.pack(8, "<QQ", plan.plan_id, plan.step)
     except struct.error as exc:
         raise ValueError(f"plan id {plan.plan_id} and step {plan.step} must be uint64") from exc
+    w.u32(len(signature))
+    w.buf += signature
     w.u32(len(plan.trajectories))
     buf = w.buf
     zeros = _ZEROS
@@ -462,6 +465,7 @@ class PlanTrajectories:
     # when the plan takes effect: the earliest start time of all its trajectories (wanted or not),
     # the header's time for a plan without any
     start_time_s: float
+    signature: bytes = b""       # the plan's signature field (empty: unsigned)
 
 
 def decode_plan(data: bytes, wanted) -> PlanTrajectories:
@@ -478,6 +482,9 @@ def decode_plan(data: bytes, wanted) -> PlanTrajectories:
     r = _Reader(data)
     time_s, _ = r.header()
     plan_id, step = r.unpack(8, "QQ")
+    n_sig = r.count(1)
+    signature = bytes(data[r.off:r.off + n_sig])
+    r.off += n_sig
     n = r.count(4 + 8 + 1 + 16 + 4 + 8)
     e = r.e
     u32 = struct.Struct(e + "I").unpack_from
@@ -539,4 +546,4 @@ def decode_plan(data: bytes, wanted) -> PlanTrajectories:
         raise WireError(f"message truncated at byte {off}") from exc
     return PlanTrajectories(plan_id=plan_id, step=step, time_s=time_s, trajectories=tuple(out),
                             rejected=tuple(rejected), total=n,
-                            start_time_s=start_s if n else time_s)
+                            start_time_s=start_s if n else time_s, signature=signature)
