@@ -28,7 +28,8 @@ PLANNER_VARIANTS: dict[str, tuple[str, ...]] = {
     "dsip-batch": ("window_policy:=batch",),        # windows with platoon precedence
 }
 SYNC_MODES = ("lockstep", "realtime")
-RUN_OWNED_PLANNER_PARAMS = ("out_dir", "use_sim_time")   # what dsip run gives the planner itself
+# what dsip run gives the planner itself
+RUN_OWNED_PLANNER_PARAMS = ("out_dir", "use_sim_time", "signing_key_file")
 # realtime: the planner plans from where the vehicles will be this many steps on, one planning
 # period, so that a plan reaching the executors within it takes over without a jump
 # (planner_node/intake/lead.py); lockstep needs none (the simulation waits for the plan)
@@ -197,6 +198,13 @@ class HostConfig:
     # readers of the commands topic to match before the host answers any step: the bridge, and the
     # recorder when recording (so no command is lost to discovery)
     command_subscribers: int = 1
+    # plans are verified with this public key (dsip_ros.signing); a planner-driven host without one
+    # refuses to start unless allow_unsigned says to execute unsigned plans (tests, benchmarks)
+    verify_key_file: str = ""
+    allow_unsigned: bool = False
+    max_plan_age_s: float = 1.0        # simulation seconds: an older plan is rejected as stale
+    # link faults on this host's plan subscription (dsip_ros.faults SPEC strings, seeds included)
+    faults: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         _int_range("num_hosts", self.num_hosts, 1, 32)
@@ -205,6 +213,13 @@ class HostConfig:
         _choice("controller", self.controller, CONTROLLERS)
         _choice("sync", self.sync, SYNC_MODES)
         _positive("plan_wait_s", self.plan_wait_s)
+        _positive("max_plan_age_s", self.max_plan_age_s)
+        if self.verify_key_file and self.allow_unsigned:
+            raise ValueError("verify_key_file and allow_unsigned exclude each other: either plans are "
+                             "verified or unsigned ones are executed")
+        if self.planner_driven and not (self.verify_key_file or self.allow_unsigned):
+            raise ValueError("a planner-driven executor host needs the planner's verify key "
+                             "(--verify-key FILE, made by `dsip keys`) or --allow-unsigned")
 
     @property
     def planner_driven(self) -> bool:
@@ -227,9 +242,31 @@ class RunConfig:
     progress: bool = True
     # dsip-planner ROS parameters, (name, value) in order; dsip run sets out_dir and use_sim_time
     planner_params: tuple[tuple[str, Any], ...] = ()
+    # signed plans (dsip_ros.signing): on unless turned off; keys_dir None: a key pair is made for
+    # the run in out_dir/keys
+    sign_plans: bool = True
+    keys_dir: Path | None = None
+    # --fault SPECs (dsip_ros.faults), parsed and given their seeds
+    faults: tuple[Any, ...] = ()
 
     def __post_init__(self) -> None:
         _choice("sync", self.sync, SYNC_MODES)
+        if self.keys_dir is not None and not self.sign_plans:
+            raise ValueError("keys_dir is given but signing is off")
+        from dsip_ros.faults import KillFault, LinkFault
+
+        for fault in self.faults:
+            if not isinstance(fault, LinkFault | KillFault):
+                raise ValueError(f"faults must be parsed LinkFault/KillFault values, got {fault!r}")
+            planner_kill = isinstance(fault, KillFault) and fault.target == "planner"
+            if planner_kill and not self.scenario.planner_driven:
+                raise ValueError(f"{fault.spec()} needs a planner-driven controller")
+            host_kill = isinstance(fault, KillFault) and fault.target == "executor"
+            if host_kill and fault.host_index >= self.executor_hosts:
+                raise ValueError(f"{fault.spec()} names executor host {fault.host_index}, but the run "
+                                 f"has {self.executor_hosts}")
+            if isinstance(fault, LinkFault) and not self.scenario.planner_driven:
+                raise ValueError(f"{fault.spec()} needs plans: a planner-driven controller")
         _int_range("executor_hosts", self.executor_hosts, 1, 32)
         _positive("lockstep_timeout_s", self.lockstep_timeout_s)
         _positive("realtime_factor", self.realtime_factor)
@@ -250,7 +287,8 @@ class RunConfig:
         for name, value in self.planner_params:
             if name in RUN_OWNED_PLANNER_PARAMS:
                 raise ValueError(f"planner parameter {name} is set by dsip run itself (out_dir is the "
-                                 "run's directory, use_sim_time is true); leave it out")
+                                 "run's directory, use_sim_time is true, signing_key_file comes from "
+                                 "--keys); leave it out")
             if not isinstance(value, bool | int | float | str):
                 raise ValueError(f"planner parameter {name} must be a bool, int, float or string, "
                                  f"got {value!r}")
@@ -279,7 +317,28 @@ class RunConfig:
             executor_hosts=self.executor_hosts, lockstep_timeout_s=self.lockstep_timeout_s,
             realtime_factor=self.realtime_factor, expected_subscribers=self.expected_subscribers,
             startup_timeout_s=self.startup_timeout_s,
+            # a kill fault is timed by the bridge's progress lines: one every simulated second
+            **({"progress_interval_s": 1.0} if self.kill_faults else {}),
         )
+
+    @property
+    def keys_path(self) -> Path | None:
+        """The folder of the plan-signing key pair (None: signing is off)."""
+        if not self.sign_plans:
+            return None
+        return self.keys_dir if self.keys_dir is not None else self.out_dir / "keys"
+
+    @property
+    def link_faults(self) -> tuple[Any, ...]:
+        from dsip_ros.faults import LinkFault
+
+        return tuple(f for f in self.faults if isinstance(f, LinkFault))
+
+    @property
+    def kill_faults(self) -> tuple[Any, ...]:
+        from dsip_ros.faults import KillFault
+
+        return tuple(f for f in self.faults if isinstance(f, KillFault))
 
     def host_config(self, host_index: int) -> HostConfig:
         return HostConfig(
@@ -288,7 +347,19 @@ class RunConfig:
             # a host gives up waiting for a plan before the bridge gives up waiting for the host, so
             # a late plan costs a counted plan miss, not a released host as well
             plan_wait_s=max(0.8 * self.lockstep_timeout_s, 0.05),
+            **self._host_signing(),
+            faults=tuple(f.spec() for f in self.link_faults if f.node == "executor"),
         )
+
+    def _host_signing(self) -> dict[str, Any]:
+        if not self.scenario.planner_driven:
+            return {}
+        keys = self.keys_path
+        if keys is None:
+            return {"allow_unsigned": True}
+        from dsip_ros.signing import PUBLIC_KEY_FILE
+
+        return {"verify_key_file": str(keys / PUBLIC_KEY_FILE)}
 
     def to_json_dict(self) -> dict[str, Any]:
         return {
@@ -296,6 +367,9 @@ class RunConfig:
             "record": self.record, "executor_hosts": self.executor_hosts,
             "lockstep_timeout_s": self.lockstep_timeout_s, "realtime_factor": self.realtime_factor,
             "vehicle_nodes": self.vehicle_nodes, "planner_params": self.planner_param_values(),
+            "sign_plans": self.sign_plans,
+            "keys_dir": str(self.keys_path) if self.keys_path is not None else None,
+            "faults": [f.spec() for f in self.faults],
         }
 
 

@@ -21,6 +21,17 @@ from dataclasses import dataclass
 import numpy as np
 
 from dsip_ros.types import MODE_SUMO, MODE_TRAJECTORY, Trajectory, VehicleCommand
+from vehicle_agents.degradation import (
+    REASON_DEGRADED_FOLLOW,
+    REASON_JUNCTION_TOO_CLOSE,
+    Assessment,
+    Brake,
+    DegradationConfig,
+    JunctionArea,
+    assess,
+    brake_command,
+    brake_with_host,
+)
 
 # Fallback reasons (the ``reason`` field of a MODE_SUMO command).
 REASON_NO_TRAJECTORY = "no_trajectory"
@@ -226,6 +237,7 @@ class VehicleExecutor:
         self.late_switches = 0       # trajectories taken on more than a step after their start
         self.last_reason = ""
         self.withdrawn_by_plan = 0   # id of the plan that left this vehicle out (0: none)
+        self.brake: Brake | None = None   # the minimal-risk manoeuvre under way (degraded host)
 
     def _newest_plan_id(self) -> int:
         """The newest plan that decided for this vehicle (a trajectory or leaving it out)."""
@@ -266,17 +278,21 @@ class VehicleExecutor:
                 self.late_switches += 1
             self.trajectory, self.pending = p, None
             self.withdrawn_by_plan = 0
+            self.brake = None
         w = self.pending_withdrawal
         if w is not None and target_time_s >= w[1] - _TIME_EPS_S:
             self.pending_withdrawal = None
             if self.trajectory is not None and self.trajectory.plan_id < w[0]:
                 self.trajectory = None
                 self.withdrawn_by_plan = w[0]
+                self.brake = None
 
     def command(
         self, step: int, target_time_s: float, bounds: Bounds | None, current_heading_rad: float = 0.0
     ) -> VehicleCommand:
+        """The command of a host with a fresh verified plan (any manoeuvre of a degraded spell ends)."""
         self._take_effect(target_time_s)
+        self.brake = None
         if self.trajectory is None and self.withdrawn_by_plan:
             cmd = fallback_command(self.vehicle_id, step, REASON_NOT_IN_PLAN, self.withdrawn_by_plan)
         else:
@@ -288,3 +304,80 @@ class VehicleExecutor:
             self.fallbacks += 1
         self.last_reason = cmd.reason
         return cmd
+
+    # --- degraded: no fresh verified plan (vehicle_agents.degradation) -----------------------------
+    def assess_degraded(self, now_s: float, target_time_s: float, step_length_s: float,
+                        junction: JunctionArea | None, cfg: DegradationConfig) -> Assessment | None:
+        """What this vehicle must do without a fresh plan; None when it is already braking or has
+        no trajectory that covers ``target_time_s`` (then ``degraded_command`` falls back)."""
+        self._take_effect(target_time_s)
+        tr = self.trajectory
+        if self.brake is not None or tr is None or trajectory_problem(tr, self.vehicle_id) is not None:
+            return None
+        if target_time_s > tr.valid_until_s + _TIME_EPS_S or target_at(tr, target_time_s) is None:
+            return None
+        return assess(tr, now_s, step_length_s, junction, cfg)
+
+    def degraded_command(self, step: int, target_time_s: float, bounds: Bounds | None,
+                         current_heading_rad: float = 0.0,
+                         follow_reason: str = REASON_DEGRADED_FOLLOW) -> VehicleCommand:
+        """The command of a degraded host: the manoeuvre under way, else the last verified
+        trajectory (reason ``degraded_follow``), else the fallback ``command_for_step`` gives."""
+        tr = self.trajectory
+        if self.brake is not None and tr is not None and bounds is not None:
+            cmd = brake_command(self.vehicle_id, step, target_time_s, tr, self.brake, current_heading_rad)
+            x, y, _ = bounds.clip(cmd.x_m, cmd.y_m)
+            cmd = VehicleCommand(vehicle_id=cmd.vehicle_id, step=step, mode=MODE_TRAJECTORY, x_m=x, y_m=y,
+                                 heading_rad=cmd.heading_rad, speed_mps=cmd.speed_mps,
+                                 plan_id=cmd.plan_id, reason=cmd.reason)
+        elif tr is None and self.withdrawn_by_plan:
+            cmd = fallback_command(self.vehicle_id, step, REASON_NOT_IN_PLAN, self.withdrawn_by_plan)
+        else:
+            cmd = command_for_step(self.vehicle_id, step, target_time_s, tr, bounds, current_heading_rad)
+            if cmd.mode == MODE_TRAJECTORY:
+                cmd = VehicleCommand(vehicle_id=cmd.vehicle_id, step=step, mode=MODE_TRAJECTORY,
+                                     x_m=cmd.x_m, y_m=cmd.y_m, heading_rad=cmd.heading_rad,
+                                     speed_mps=cmd.speed_mps, plan_id=cmd.plan_id,
+                                     reason=follow_reason)
+        self.commands_sent += 1
+        if cmd.mode == MODE_SUMO:
+            self.fallbacks += 1
+        self.last_reason = cmd.reason
+        return cmd
+
+
+def degraded_commands(
+    executors: dict[str, VehicleExecutor], headings: dict[str, float], step: int, now_s: float,
+    step_length_s: float, bounds: Bounds | None, junction: JunctionArea | None, cfg: DegradationConfig,
+) -> list[VehicleCommand]:
+    """The commands of every vehicle of a degraded host for ``step`` (target ``now_s + step_length_s``).
+
+    A vehicle begins its own manoeuvre when it must (``degradation.assess``); once any vehicle of
+    the host brakes, every vehicle still approaching the junction brakes as well, from this step
+    (``degradation.brake_with_host``), so that none runs into a braking leader on its old trajectory.
+    """
+    target_time_s = now_s + step_length_s
+    assessments: dict[str, Assessment] = {}
+    for vid in headings:
+        ex = executors.get(vid)
+        if ex is None:
+            continue
+        a = ex.assess_degraded(now_s, target_time_s, step_length_s, junction, cfg)
+        if a is not None:
+            assessments[vid] = a
+            if a.brake is not None:
+                ex.brake = a.brake
+    host_brakes = any(executors[vid].brake is not None for vid in headings if vid in executors)
+    for vid, a in assessments.items():
+        ex = executors[vid]
+        if host_brakes and ex.brake is None and a.approaching and a.reason != REASON_JUNCTION_TOO_CLOSE:
+            ex.brake = brake_with_host(ex.trajectory, now_s, junction, cfg)
+    cmds = []
+    for vid, heading in headings.items():
+        ex = executors.get(vid)
+        if ex is None:
+            continue
+        a = assessments.get(vid)
+        follow = a.reason if a is not None and a.brake is None else REASON_DEGRADED_FOLLOW
+        cmds.append(ex.degraded_command(step, target_time_s, bounds, heading, follow))
+    return cmds

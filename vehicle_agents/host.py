@@ -31,9 +31,19 @@ from dataclasses import dataclass, fields
 
 from dsip_ros import wire
 from dsip_ros.config import HostConfig
+from dsip_ros.faults import FaultLink, LinkFault, parse_fault
+from dsip_ros.signing import PlanBytesError, PlanVerifier, VerifierConfig, signature_slot
+from dsip_ros.types import MODE_SUMO
 from sim_bridge.lockstep import needs_plan, plan_header_from_cdr
 from vehicle_agents.assignment import host_for_vehicle, host_id, vehicle_node_name
-from vehicle_agents.executor import REASON_CONTROLLER, Bounds, VehicleExecutor, reason_key
+from vehicle_agents.degradation import MRM_REASONS, DegradationConfig, JunctionArea
+from vehicle_agents.executor import (
+    REASON_CONTROLLER,
+    Bounds,
+    VehicleExecutor,
+    degraded_commands,
+    reason_key,
+)
 
 
 @dataclass
@@ -66,6 +76,32 @@ class HostStats:
         self.bad_messages = 0
         self.node_create_s = 0.0
         self.node_destroy_s = 0.0
+        self.plan_rejections: Counter = Counter()    # plans refused by the verifier, by reason
+        self.verify_s = 0.0
+        self.plans_verified = 0
+        self.degraded_steps = 0                      # steps answered without a fresh verified plan
+        self.degraded: Counter = Counter()           # MODE_TRAJECTORY commands of a degraded host, by reason
+        self.degraded_by_vehicle: dict[str, Counter] = {}
+        self.link: dict | None = None                # the plan link fault's counters
+
+    def note_degraded(self, vehicle_id: str, reason: str) -> None:
+        self.degraded[reason] += 1
+        self.degraded_by_vehicle.setdefault(vehicle_id, Counter())[reason] += 1
+
+    def degradation_json(self) -> dict:
+        vehicles: Counter = Counter()
+        for counts in self.degraded_by_vehicle.values():
+            for reason in counts:
+                vehicles[reason] += 1
+        mrm = sum(1 for counts in self.degraded_by_vehicle.values() if any(r in counts for r in MRM_REASONS))
+        return {
+            "degraded_steps": self.degraded_steps,
+            "commands": dict(sorted(self.degraded.items())),
+            "vehicles": dict(sorted(vehicles.items())),
+            "vehicles_degraded": len(self.degraded_by_vehicle), "vehicles_mrm": mrm,
+            "per_vehicle": {vid: dict(sorted(c.items()))
+                            for vid, c in sorted(self.degraded_by_vehicle.items())},
+        }
 
     def to_json_dict(self) -> dict:
         return {
@@ -80,6 +116,12 @@ class HostStats:
             "bad_messages": self.bad_messages,
             "node_create_ms_mean": 1000 * self.node_create_s / max(self.nodes_created, 1),
             "node_destroy_ms_mean": 1000 * self.node_destroy_s / max(self.nodes_destroyed, 1),
+            "plan_rejections": dict(sorted(self.plan_rejections.items())),
+            "plans_verified": self.plans_verified,
+            "verify_ms_mean": 1000 * self.verify_s
+            / max(self.plans_verified + sum(self.plan_rejections.values()), 1),
+            "degradation": self.degradation_json(),
+            "plan_link_fault": self.link,
         }
 
 
@@ -113,6 +155,21 @@ def build_host_node(config_overrides: HostConfig | None = None):
             self._pending: _Pending | None = None
             self._plans: dict[int, bytes] = {}         # received (CDR), not yet applied, by step
             self._last_step: int | None = None
+            self._now_s: float | None = None           # simulation time of the latest states
+            self._newest_plan_s: float | None = None   # stamp of the newest accepted plan (with trajectories)
+            self._junction: JunctionArea | None = None
+            self._degradation = DegradationConfig()
+            self._verifier: PlanVerifier | None = None
+            if c.planner_driven and c.verify_key_file:
+                # a bad key file stops the host at start-up (KeyFileError), never mid-run
+                self._verifier = PlanVerifier.from_file(c.verify_key_file,
+                                                        VerifierConfig(max_age_s=c.max_plan_age_s))
+            self._link: FaultLink | None = None
+            for spec in c.faults:
+                fault = parse_fault(spec)
+                if isinstance(fault, LinkFault) and fault.boundary == "plan@executor":
+                    self._link = FaultLink(fault)
+                    self.get_logger().warning(f"fault injected on this host's plan subscription: {spec}")
             self._pub = self.create_publisher(VehicleCommandArray, topics.COMMANDS, qos.COMMANDS_QOS)
             self.create_subscription(
                 VehicleStateArray, topics.VEHICLE_STATES, self._on_states, qos.STATES_QOS, raw=True
@@ -133,6 +190,11 @@ def build_host_node(config_overrides: HostConfig | None = None):
                 self._bounds = Bounds(msg.min_x_m, msg.min_y_m, msg.max_x_m, msg.max_y_m)
             except ValueError as exc:
                 self.get_logger().error(f"map {msg.network_id!r} rejected: {exc}")
+            area = [(p.x, p.y) for p in msg.conflict_area.points]
+            try:
+                self._junction = JunctionArea(area) if area else None
+            except ValueError as exc:
+                self.get_logger().error(f"junction of map {msg.network_id!r} unusable: {exc}")
 
         def _on_plan(self, data: bytes) -> None:
             try:
@@ -141,6 +203,43 @@ def build_host_node(config_overrides: HostConfig | None = None):
                 self.stats.bad_messages += 1
                 self.get_logger().warning(f"unreadable plan: {exc}")
                 return
+            if self._link is None:
+                self._receive_plan(data, step)
+                return
+            self._link.offer(data, now_s=self._now_s or 0.0, key=step)
+            self._deliver_due()
+            if self._pending is not None and self._pending.step == step and step not in self._plans:
+                # lockstep: this step's plan reached the faulty link, which lost or holds it: the
+                # vehicles go on with what they have, as they would on a real clock
+                pending, self._pending = self._pending, None
+                self._answer(pending)
+
+        def _deliver_due(self) -> None:
+            if self._link is None:
+                return
+            for data in self._link.due(self._now_s or 0.0):
+                self._receive_plan(data, plan_header_from_cdr(data)[1])
+            self.stats.link = self._link.counts()
+
+        def _receive_plan(self, data: bytes, step: int) -> None:
+            """A plan as it comes off the link: verified (when signing is on), then kept for its step."""
+            if self._verifier is not None:
+                t0 = time.perf_counter()
+                reason = self._verifier.check(data, self._now_s)
+                self.stats.verify_s += time.perf_counter() - t0
+                if reason is not None:
+                    self.stats.plan_rejections[reason] += 1
+                    self.get_logger().warning(f"plan of step {step} rejected: {reason}",
+                                              throttle_duration_sec=2.0)
+                    return
+                self.stats.plans_verified += 1
+            try:
+                slot = signature_slot(data)
+                if slot.plan_id:            # plan 0: no plan this period (the planner had none)
+                    stamp_s = slot.stamp_ns / 1e9
+                    self._newest_plan_s = max(self._newest_plan_s or stamp_s, stamp_s)
+            except PlanBytesError:
+                pass                        # unreadable: decode_plan counts it when applied
             self.stats.plans_received += 1
             self._plans[step] = data
             if self.config.sync == "realtime":
@@ -164,6 +263,8 @@ def build_host_node(config_overrides: HostConfig | None = None):
                 self.get_logger().warning(f"unreadable states message: {exc}")
                 return
             step = header.step
+            self._now_s = header.time_s
+            self._deliver_due()
             headings = {vid: h for vid, h in all_headings if self._owns(vid)}
             self._sync_vehicles(headings)
             if self._pending is not None:
@@ -259,20 +360,30 @@ def build_host_node(config_overrides: HostConfig | None = None):
                 return
             self._apply_plans(up_to_step=p.step)
             target_time_s = p.time_s + p.step_length_s
-            cmds = []
-            for vid, heading in p.headings.items():
-                ex = self._executors.get(vid)
-                if ex is not None:
-                    late = ex.late_switches
-                    cmds.append(ex.command(cmd_step, target_time_s, self._bounds, heading))
-                    self.stats.late_switches += ex.late_switches - late
+            late = sum(ex.late_switches for ex in self._executors.values())
+            if self._degraded(target_time_s):
+                self.stats.degraded_steps += 1
+                cmds = degraded_commands(self._executors, p.headings, cmd_step, p.time_s, p.step_length_s,
+                                         self._bounds, self._junction, self._degradation)
+            else:
+                cmds = [self._executors[vid].command(cmd_step, target_time_s, self._bounds, heading)
+                        for vid, heading in p.headings.items() if vid in self._executors]
+            self.stats.late_switches += sum(ex.late_switches for ex in self._executors.values()) - late
             for cmd in cmds:
-                if cmd.reason:
+                if cmd.mode == MODE_SUMO:
                     self.stats.fallbacks[reason_key(cmd.reason)] += 1
                 else:
                     self.stats.trajectory_commands += 1
+                    if cmd.reason:
+                        self.stats.note_degraded(cmd.vehicle_id, cmd.reason)
             self._pub.publish(wire.encode_commands(cmd_step, me, p.time_s, cmds))
             self._count_answer(p, len(cmds))
+
+        def _degraded(self, target_time_s: float) -> bool:
+            """No fresh verified plan: the newest one is older than ``fresh_plan_s`` (a host that
+            never had one is not degraded: its vehicles have nothing to follow and are SUMO's)."""
+            newest = self._newest_plan_s
+            return newest is not None and target_time_s - newest > self._degradation.fresh_plan_s
 
         def _count_answer(self, p: _Pending, n_commands: int) -> None:
             self.stats.steps_answered += 1
@@ -313,12 +424,23 @@ def _config_from_argv(argv: list[str]) -> tuple[HostConfig, str]:
     p.add_argument("--no-vehicle-nodes", action="store_true")
     p.add_argument("--plan-wait-s", type=float, default=HostConfig.plan_wait_s)
     p.add_argument("--stats-file", default="")
+    p.add_argument("--verify-key", default="", metavar="FILE",
+                   help="the planner's public key (plan_verify_key.pem, `dsip keys`): plans are verified")
+    p.add_argument("--allow-unsigned", action="store_true",
+                   help="execute plans without verifying them (no key; tests and benchmarks only)")
+    p.add_argument("--max-plan-age-s", type=float, default=HostConfig.max_plan_age_s)
+    p.add_argument("--fault", action="append", default=[], metavar="SPEC",
+                   help="a link fault on this host's plan subscription (dsip_ros.faults)")
     p.add_argument("--command-subscribers", type=int, default=HostConfig.command_subscribers,
                    help="readers of the commands topic to match before answering (bridge [+ recorder])")
     ns, _ = p.parse_known_args(argv)
     cfg = HostConfig(host_index=ns.host_index, num_hosts=ns.num_hosts, controller=ns.controller,
                      sync=ns.sync, vehicle_nodes=not ns.no_vehicle_nodes, plan_wait_s=ns.plan_wait_s,
-                     command_subscribers=ns.command_subscribers)
+                     command_subscribers=ns.command_subscribers, verify_key_file=ns.verify_key,
+                     allow_unsigned=ns.allow_unsigned, max_plan_age_s=ns.max_plan_age_s,
+                     faults=tuple(ns.fault))
+    for spec in cfg.faults:
+        parse_fault(spec)          # a bad SPEC stops the host before it starts (FaultSpecError)
     return cfg, ns.stats_file
 
 
@@ -355,7 +477,11 @@ def main(args: list[str] | None = None) -> None:
     rclpy.init(args=["dsip-executor-host", *ros_args])
     node = None
     try:
-        node = build_host_node(cfg)
+        try:
+            node = build_host_node(cfg)
+        except ValueError as exc:       # a key file that cannot be used (signing.KeyFileError)
+            print(f"dsip-executor-host: {exc}", file=sys.stderr)
+            raise SystemExit(2) from exc
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         _wait_for_command_readers(node, cfg.command_subscribers)
