@@ -29,6 +29,7 @@ from rclpy.node import Node
 
 from dsip_ros import conversions, qos, topics, wire
 from dsip_ros import types as t
+from dsip_ros.signing import PlanSigner
 from planner_node.config import PlannerConfig
 from planner_node.query import Planner
 from planner_node.report import PlannerStats
@@ -45,11 +46,20 @@ class PlannerNode(Node):
         super().__init__("dsip_planner", automatically_declare_parameters_from_overrides=True)
         given = {name: self.get_parameter(name).value
                  for name in self.list_parameters([], 0).names}
+        # the signing key is the node's, not a planning setting (dsip_ros.signing)
+        key_file = str(given.pop("signing_key_file", "") or "")
+        if not self.has_parameter("signing_key_file"):
+            self.declare_parameter("signing_key_file", key_file)
+        self.signer = PlanSigner.from_file(key_file) if key_file else None
         self.config = PlannerConfig.from_params(given)
         for name, default in PlannerConfig.field_defaults():
             if not self.has_parameter(name):
                 self.declare_parameter(name, default)
         self.stats = PlannerStats()
+        # wall time from the first states message to the first published plan with trajectories:
+        # how fast a (re)started planner takes over from the states alone
+        self._first_states_wall_s: float | None = None
+        self.first_plan_after_states_ms: float | None = None
         self.planner = Planner(self.config, profile_sampler=profile_sampler)
         self.plan_pub = self.create_publisher(Plan, topics.PLAN, qos.PLAN_QOS)
         self.status_pub = self.create_publisher(PlannerStatus, topics.PLANNER_STATUS, qos.STATUS_QOS)
@@ -82,6 +92,8 @@ class PlannerNode(Node):
             self.stats.bad_messages += 1
             self.get_logger().error(f"unreadable states message: {exc}")
             return
+        if self._first_states_wall_s is None:
+            self._first_states_wall_s = time.perf_counter()
         every = self.config.plan_every_steps
         before, planning = (head.step + 1) % every == 0, head.step % every == 0
         if not (before or planning):
@@ -106,6 +118,9 @@ class PlannerNode(Node):
                                       throttle_duration_sec=5.0)
             self._publish_empty(head)
             return
+        # plan ids grow with the step, so a restarted planner's plans are newer than any of the
+        # plans before it (executors keep the newest plan's trajectories)
+        self.planner.continue_plan_ids_from(head.step // every + 1)
         try:
             outcome = self.planner.plan(snapshot)
         except Exception as exc:   # a failing query must not stop the planner: log, count, go on
@@ -117,7 +132,7 @@ class PlannerNode(Node):
         try:
             # the CDR bytes directly (dsip_ros.wire): 5 ms against rclpy's 100-300 ms for a
             # plan of 410 trajectories
-            plan_bytes = wire.encode_plan(outcome.plan)
+            plan_bytes = self._signed(wire.encode_plan(outcome.plan))
         except ValueError as exc:
             self.stats.failed_queries += 1
             self.get_logger().error(f"plan of step {head.step} cannot be sent: {exc}")
@@ -127,6 +142,11 @@ class PlannerNode(Node):
         self.plan_pub.publish(plan_bytes)
         self.status_pub.publish(self._status(head, outcome.report))
         self.stats.note_publish_ms((time.perf_counter() - t0) * 1e3)
+        if self.first_plan_after_states_ms is None and outcome.plan.trajectories:
+            self.first_plan_after_states_ms = (time.perf_counter() - self._first_states_wall_s) * 1e3
+            print(f"PLANNER FIRST PLAN step={head.step} plan_id={outcome.plan.plan_id} "
+                  f"after_first_states_ms={self.first_plan_after_states_ms:.1f} "
+                  f"signed={self.signer is not None}", flush=True)
         if outcome.report.excluded:
             reasons = Counter(e.reason for e in outcome.report.excluded)
             self.get_logger().warning(
@@ -156,11 +176,18 @@ class PlannerNode(Node):
     def _publish_empty(self, head) -> None:
         """The plan of a planning step that has none (the lockstep bridge waits for one)."""
         try:
-            self.plan_pub.publish(wire.encode_plan(t.Plan(plan_id=0, step=head.step, time_s=head.time_s)))
+            self.plan_pub.publish(self._signed(wire.encode_plan(t.Plan(plan_id=0, step=head.step,
+                                                                        time_s=head.time_s))))
         except ValueError as exc:     # a stamp no plan can carry (negative): the bridge logs the miss
             self.get_logger().error(f"no plan can be sent for step {head.step}: {exc}")
 
+    def _signed(self, plan_bytes: bytes) -> bytes:
+        """The plan's bytes, signed when the node has a signing key (its time counts as publish time)."""
+        return self.signer.sign(plan_bytes) if self.signer is not None else plan_bytes
+
     def write_stats(self) -> None:
+        self.stats.first_plan_after_states_ms = self.first_plan_after_states_ms
+        self.stats.plans_signed = self.signer is not None
         try:
             self.stats.write(self.config.out_dir, self.config)
         except OSError as exc:

@@ -91,6 +91,10 @@ class Planner:
         self._slots: SlotBook | None = None
         walk_kernel.warm_up()   # compile (or load) the walk's kernels now, not in the first query
 
+    def continue_plan_ids_from(self, plan_id: int) -> None:
+        """Let the next plan id be at least ``plan_id`` (ids stay increasing across restarts)."""
+        self._next_plan_id = max(self._next_plan_id, int(plan_id))
+
     def note_positions(self, step: int, positions: dict[str, tuple[float, float]]) -> None:
         """Positions of every vehicle at ``step`` (call it for EVERY states message): the next
         query at ``step + 1`` takes each vehicle's speed from its displacement over that step

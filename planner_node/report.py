@@ -141,6 +141,10 @@ class PlannerStats:
         self.stage_ms: dict[str, list[float]] = {}
         self._query_rows: list[list[str]] = []    # planner_queries.csv rows not yet written
         self._query_header_written = False
+        # set by the node: wall ms from its first states to its first plan with trajectories, and
+        # whether its plans are signed
+        self.first_plan_after_states_ms: float | None = None
+        self.plans_signed = False
 
     def note_planning_step(self, step: int, every: int) -> None:
         """A planning step's states arrived: count the planning steps between it and the last one
@@ -210,6 +214,8 @@ class PlannerStats:
             "query_deadline_s": config.query_deadline_s,
             "lead_steps": config.lead_steps,
             "use_cbs": config.use_cbs,
+            "first_plan_after_states_ms": self.first_plan_after_states_ms,
+            "plans_signed": self.plans_signed,
         }
         return out
 

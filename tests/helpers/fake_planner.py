@@ -97,9 +97,11 @@ def main() -> None:
     from dsip_msgs.msg import IntersectionMap, Plan, PlannerStatus, VehicleStateArray
     from rclpy.executors import ExternalShutdownException
     from rclpy.node import Node
+    from rclpy.serialization import serialize_message
 
     from dsip_ros import conversions, qos, topics
     from dsip_ros import types as t
+    from dsip_ros.signing import PlanSigner
 
     parser = argparse.ArgumentParser()
     parser.add_argument("--malformed", action="store_true")
@@ -113,6 +115,9 @@ def main() -> None:
             self.paths: LanePaths | None = None
             self.plan_id = 0
             self.pub = self.create_publisher(Plan, topics.PLAN, qos.PLAN_QOS)
+            # signs like the planner when dsip run gives it the key (dsip_ros.signing)
+            key_file = self.declare_parameter("signing_key_file", "").value
+            self.signer = PlanSigner.from_file(key_file) if key_file else None
             self.status_pub = self.create_publisher(PlannerStatus, topics.PLANNER_STATUS, qos.STATUS_QOS)
             self.create_subscription(IntersectionMap, topics.MAP, self.on_map, qos.MAP_QOS)
             self.create_subscription(VehicleStateArray, topics.VEHICLE_STATES, self.on_states, qos.STATES_QOS)
@@ -154,7 +159,10 @@ def main() -> None:
                 )))
             plan = Plan(plan_id=self.plan_id, step=msg.step, trajectories=trajs)
             plan.header = msg.header
-            self.pub.publish(plan)
+            if self.signer is not None:
+                self.pub.publish(self.signer.sign(serialize_message(plan)))
+            else:
+                self.pub.publish(plan)
             status = PlannerStatus(plan_id=self.plan_id, step=msg.step, query_latency_ms=1.0,
                                    vehicles_active=len(msg.vehicles), vehicles_planned=len(trajs))
             status.header = msg.header
