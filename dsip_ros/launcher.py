@@ -90,12 +90,14 @@ class Child:
     """A started child process and the reader thread of its output."""
 
     def __init__(self, spec: ChildSpec, env: Mapping[str, str], log_dir: Path | None,
-                 on_line: Callable[[str, str], None] | None, cwd: Path | None = None) -> None:
+                 on_line: Callable[[str, str], None] | None, cwd: Path | None = None,
+                 append_log: bool = False) -> None:
         self.spec = spec
         self.lines: collections.deque[str] = collections.deque(maxlen=LAST_LINES)
         self.ready = threading.Event()
         self._on_line = on_line
-        self._log = open(log_dir / f"{spec.name}.log", "w") if log_dir is not None else None  # noqa: SIM115
+        mode = "a" if append_log else "w"
+        self._log = open(log_dir / f"{spec.name}.log", mode) if log_dir is not None else None  # noqa: SIM115
         try:
             self.proc = subprocess.Popen(
                 list(spec.argv), env=dict(env), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
@@ -175,6 +177,21 @@ class Supervisor:
         child = Child(spec, self.env, self.log_dir, self.on_line, self.cwd)
         self.children.append(child)
         return child
+
+    def restart(self, child: Child) -> Child:
+        """SIGKILL ``child``'s process group (a crash, as a fault injection makes one) and start it
+        again with the same command line; its log goes on in the same file."""
+        child.signal_group(signal.SIGKILL)
+        child.wait(5.0)
+        child.finish_reading()
+        index = self.children.index(child)
+        if self.log_dir is not None:
+            with open(self.log_dir / f"{child.name}.log", "a") as log:
+                log.write(f"--- {child.name} killed ({_describe_returncode(child.poll() or -9)}) and "
+                          "restarted by the launcher ---\n")
+        fresh = Child(child.spec, self.env, self.log_dir, self.on_line, self.cwd, append_log=True)
+        self.children[index] = fresh
+        return fresh
 
     def wait_ready(self, children: Sequence[Child], timeout_s: float) -> None:
         """Wait until every child printed its ready marker; a child that dies first is an error."""

@@ -123,6 +123,16 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
                    help="a dsip-planner ROS parameter (repeatable; the last of a name wins), e.g. "
                         "use_cbs:=false or torch_threads:=2; checked against the planner's settings "
                         "before anything starts")
+    p.add_argument("--fault", action="append", default=[], metavar="SPEC",
+                   help="inject a fault (repeatable): plan@executor:drop=0.3, plan@executor:delay=100~50, "
+                        "...duplicate=0.1, ...reorder=0.1, kill-planner@T, kill-executor@T[#I]; "
+                        "grammar in docs/deployment.md")
+    p.add_argument("--keys", type=Path, default=None, metavar="DIR",
+                   help="the plan-signing key pair made by `dsip keys DIR` (default: a pair made for the "
+                        "run in DIR/keys); plans are signed by the planner and verified by the executors")
+    p.add_argument("--no-signing", action="store_true",
+                   help="unsigned plans, executed unverified (measuring the cost of signing; not for "
+                        "a deployment)")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -139,6 +149,14 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
     variant_params: tuple[str, ...] = ()
     if controller in PLANNER_VARIANTS:
         variant_params, controller = PLANNER_VARIANTS[controller], "dsip"
+    from dsip_ros.faults import FaultSpecError, parse_faults
+
+    try:
+        faults = parse_faults(getattr(args, "fault", []), args.seed)
+    except FaultSpecError as exc:
+        raise CliError(str(exc)) from exc
+    if getattr(args, "keys", None) is not None and getattr(args, "no_signing", False):
+        raise CliError("--keys and --no-signing exclude each other")
     try:
         scenario = ScenarioChoice(layout=args.layout, density=args.density, controller=controller,
                                   seed=args.seed, duration_s=float(args.duration),
@@ -152,6 +170,9 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
             realtime_factor=args.rtf, startup_timeout_s=args.startup_timeout,
             vehicle_nodes=not args.no_vehicle_nodes, progress=not args.no_progress,
             planner_params=planner_params_from([*variant_params, *args.planner_param]),
+            sign_plans=not getattr(args, "no_signing", False),
+            keys_dir=getattr(args, "keys", None),
+            faults=faults,
         )
     except ValueError as exc:
         raise CliError(f"bad run settings: {exc}") from exc
@@ -246,11 +267,22 @@ def _child_specs(cfg: RunConfig, python: str, planner_argv: tuple[str, ...] | No
             argv.append("--no-vehicle-nodes")
         if cfg.record:   # the recorder reads the commands too: match it before the first answer
             argv += ["--command-subscribers", "2"]
+        if h.verify_key_file:
+            argv += ["--verify-key", h.verify_key_file]
+        elif h.allow_unsigned:
+            argv.append("--allow-unsigned")
+        for spec in h.faults:
+            argv += ["--fault", spec]
         hosts.append(ChildSpec(f"executor_host_{i}", (*argv, *sim_time), ready_marker="HOST READY"))
     planner = None
     if cfg.scenario.planner_driven:
         argv = planner_argv or (python, "-m", PLANNER_MODULE)
-        params = ros_param_args({"out_dir": str(cfg.out_dir), **cfg.planner_param_values()})[1:]
+        signing = {}
+        if cfg.keys_path is not None:
+            from dsip_ros.signing import PRIVATE_KEY_FILE
+
+            signing = {"signing_key_file": str(cfg.keys_path / PRIVATE_KEY_FILE)}
+        params = ros_param_args({"out_dir": str(cfg.out_dir), **signing, **cfg.planner_param_values()})[1:]
         planner = ChildSpec("planner", (*argv, *sim_time, *params))
     recorder = None
     if cfg.record:
@@ -259,7 +291,9 @@ def _child_specs(cfg: RunConfig, python: str, planner_argv: tuple[str, ...] | No
                   f"demand_scale={s.demand_scale!r}", f"demand_reading={s.demand_reading}",
                   f"controller={s.controller}", f"seed={s.seed}", f"duration_s={s.duration_s}",
                   f"sync={cfg.sync}", f"executor_hosts={cfg.executor_hosts}",
-                  f"planner={'planner_node' if s.planner_driven else 'none'}", f"version={__version__}"]
+                  f"planner={'planner_node' if s.planner_driven else 'none'}", f"version={__version__}",
+                  f"plan_signing={'on' if cfg.keys_path is not None else 'off'}",
+                  f"faults={';'.join(f.spec() for f in cfg.faults) or 'none'}"]
         # log times on the simulation clock, like every other node of the run
         argv = (python, "-m", RECORDER_MODULE, "--output", str(cfg.out_dir / "bag"), "--use-sim-time",
                 "--custom", *custom)
@@ -298,15 +332,21 @@ def launch(cfg: RunConfig, *, planner_argv: tuple[str, ...] | None = None) -> Ru
     for stale_host in cfg.out_dir.glob("executor_host_*.json"):
         stale_host.unlink()
     write_run_config(cfg)
+    prepare_keys(cfg)
     show = cfg.progress and sys.stderr.isatty()
     last_print = [0.0]
+    sim_time_s = [0.0]            # the bridge's latest reported simulation time (kill faults)
+    first_plans: list[str] = []   # each planner start's "PLANNER FIRST PLAN ..." line
 
     def on_line(name: str, line: str) -> None:
+        if name == "planner" and line.startswith("PLANNER FIRST PLAN"):
+            first_plans.append(line)
         if name != "bridge":
             return
         p = parse_progress(line)
         if p is None:
             return
+        sim_time_s[0] = p.time_s
         if show:
             sys.stderr.write("\r" + render_bar(p))
             sys.stderr.flush()
@@ -322,6 +362,7 @@ def launch(cfg: RunConfig, *, planner_argv: tuple[str, ...] | None = None) -> Ru
     signal.signal(signal.SIGTERM, on_term)
     peak_rss = 0.0
     sup = None
+    kills: list[dict] = []
     try:
         with dds.reserved_domain() as domain_id:
             profile = dds.write_profile(cfg.out_dir / "dds")
@@ -340,17 +381,17 @@ def launch(cfg: RunConfig, *, planner_argv: tuple[str, ...] | None = None) -> Ru
                 bridge = sup.start(bridge_spec)
                 sup.wait_ready([bridge], cfg.startup_timeout_s)
                 started += [sup.start(h) for h in host_specs]
-                planner = sup.start(planner_spec) if planner_spec is not None else None
+                if planner_spec is not None:
+                    sup.start(planner_spec)
                 sup.wait_ready(started, cfg.startup_timeout_s)
-                code = _watch(sup, bridge)
+                code = _watch(sup, bridge, cfg.kill_faults, sim_time_s, kills)
                 peak_rss = max(peak_rss, _rss_mb(sup))
                 if show:
                     sys.stderr.write("\n")
                 if code != 0:
                     raise bridge.failure("failed")
                 order = [*[c for c in sup.children if c.name.startswith("executor_host")]]
-                if planner is not None:
-                    order.append(planner)
+                order += [c for c in sup.children if c.name == "planner"]   # the restarted one too
                 sup.stop_all(order=order)
             except LaunchError as exc:
                 raise CliError(f"the run stopped: {exc}") from exc
@@ -379,6 +420,10 @@ def launch(cfg: RunConfig, *, planner_argv: tuple[str, ...] | None = None) -> Ru
             metrics["planner"] = json.loads(planner_json.read_text())
         except ValueError:
             metrics["planner"] = {"error": "planner.json is not valid JSON"}
+    metrics["plan_signing"] = cfg.keys_path is not None
+    if cfg.faults:
+        metrics["faults"] = {"specs": [f.spec() for f in cfg.faults], "kills": kills,
+                             "planner_first_plans": [_first_plan_fields(line) for line in first_plans]}
     (cfg.out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
     return RunResult(metrics=metrics, out_dir=cfg.out_dir, peak_rss_mb=peak_rss)
 
@@ -386,13 +431,71 @@ def launch(cfg: RunConfig, *, planner_argv: tuple[str, ...] | None = None) -> Ru
 _RSS_SAMPLES: dict[int, float] = {}
 
 
-def _watch(sup, bridge) -> int:
-    """Wait for the bridge to finish, sampling children's memory; any other death is an error."""
+def prepare_keys(cfg: RunConfig) -> None:
+    """The run's plan-signing keys: ``--keys DIR`` checked, or a pair made in ``out_dir/keys``
+    (kept when a run in the same folder made one before)."""
+    from dsip_ros.cli import CliError
+    from dsip_ros.signing import (
+        PRIVATE_KEY_FILE,
+        PUBLIC_KEY_FILE,
+        KeyFileError,
+        generate_key_pair,
+        load_private_key,
+        load_public_key,
+    )
+
+    keys = cfg.keys_path
+    if keys is None or not cfg.scenario.planner_driven:
+        return
+    private, public = keys / PRIVATE_KEY_FILE, keys / PUBLIC_KEY_FILE
+    try:
+        if cfg.keys_dir is None and not (private.exists() and public.exists()):
+            generate_key_pair(keys)
+        load_private_key(private)
+        load_public_key(public)
+    except KeyFileError as exc:
+        raise CliError(f"plan signing: {exc} (make a pair with `dsip keys DIR`)") from exc
+
+
+def _first_plan_fields(line: str) -> dict:
+    """``PLANNER FIRST PLAN step=S plan_id=I after_first_states_ms=X signed=B`` -> a dict."""
+    out: dict = {}
+    for word in line.split()[3:]:
+        key, _, value = word.partition("=")
+        if value in ("True", "False"):
+            out[key] = value == "True"
+            continue
+        try:
+            out[key] = float(value) if "." in value else int(value)
+        except ValueError:
+            out[key] = value
+    return out
+
+
+def _watch(sup, bridge, kill_faults=(), sim_time_s=(0.0,), kills: list | None = None) -> int:
+    """Wait for the bridge to finish, sampling children's memory; any other death is an error.
+
+    A kill fault whose time the bridge has reported is carried out here: the named child is
+    SIGKILLed and started again (``Supervisor.restart``), and the event appended to ``kills``."""
+    pending = sorted(kill_faults, key=lambda f: f.at_s)
     while True:
         code = bridge.poll()
         if code is not None:
             bridge.finish_reading()
             return code
+        while pending and sim_time_s[0] >= pending[0].at_s:
+            fault = pending.pop(0)
+            child = next((c for c in sup.children if c.name == fault.child_name), None)
+            if child is None:
+                continue
+            t0 = time.monotonic()
+            sup.restart(child)
+            if kills is not None:
+                kills.append({"spec": fault.spec(), "child": fault.child_name,
+                              "killed_at_sim_s": sim_time_s[0],
+                              "restart_wall_s": round(time.monotonic() - t0, 3)})
+            print(f"dsip: fault {fault.spec()}: {fault.child_name} killed at simulated "
+                  f"{sim_time_s[0]:.1f} s and restarted", file=sys.stderr, flush=True)
         sup.check_alive(except_=bridge)
         _rss_mb(sup)
         time.sleep(0.2)
@@ -428,7 +531,10 @@ def _stop_everything(sup) -> None:
 
 EXECUTOR_COUNTERS = ("steps_answered", "commands", "trajectory_commands", "plans_received",
                      "trajectories_rejected", "trajectories_withdrawn", "late_switches",
-                     "plan_waits_timed_out", "steps_skipped", "bad_messages")
+                     "plan_waits_timed_out", "steps_skipped", "bad_messages", "plans_verified")
+# counters by reason, added up over the hosts
+EXECUTOR_REASON_COUNTERS = ("fallbacks", "plan_rejections")
+DEGRADATION_SUMS = ("degraded_steps", "vehicles_degraded", "vehicles_mrm")
 
 
 def executor_totals(paths: list[Path]) -> dict | None:
@@ -437,21 +543,38 @@ def executor_totals(paths: list[Path]) -> dict | None:
     be read is named in ``unreadable`` (its counters are then missing from the sums)."""
     if not paths:
         return None
-    out: dict = {"hosts": len(paths), **{key: 0 for key in EXECUTOR_COUNTERS}, "fallbacks": {},
-                 "unreadable": []}
+    out: dict = {"hosts": len(paths), **{key: 0 for key in EXECUTOR_COUNTERS},
+                 **{key: {} for key in EXECUTOR_REASON_COUNTERS},
+                 "degradation": {**{key: 0 for key in DEGRADATION_SUMS}, "commands": {}, "vehicles": {}},
+                 "plan_link_faults": [], "unreadable": []}
     for path in paths:
         try:
             host = json.loads(path.read_text())
             counts = {key: int(host.get(key, 0)) for key in EXECUTOR_COUNTERS}
-            fallbacks = {str(k): int(v) for k, v in dict(host.get("fallbacks", {})).items()}
+            by_reason = {key: {str(k): int(v) for k, v in dict(host.get(key, {})).items()}
+                         for key in EXECUTOR_REASON_COUNTERS}
+            degradation = dict(host.get("degradation") or {})
+            deg_sums = {key: int(degradation.get(key, 0)) for key in DEGRADATION_SUMS}
+            deg_reasons = {key: {str(k): int(v) for k, v in dict(degradation.get(key, {})).items()}
+                           for key in ("commands", "vehicles")}
+            link = host.get("plan_link_fault")
         except (OSError, ValueError, TypeError, AttributeError):
             out["unreadable"].append(path.name)
             continue
         for key, value in counts.items():
             out[key] += value
-        for reason, value in fallbacks.items():
-            out["fallbacks"][reason] = out["fallbacks"].get(reason, 0) + value
-    out["fallbacks"] = dict(sorted(out["fallbacks"].items()))
+        for key, reasons in by_reason.items():
+            for reason, value in reasons.items():
+                out[key][reason] = out[key].get(reason, 0) + value
+        for key, value in deg_sums.items():
+            out["degradation"][key] += value
+        for key, reasons in deg_reasons.items():
+            for reason, value in reasons.items():
+                out["degradation"][key][reason] = out["degradation"][key].get(reason, 0) + value
+        if link:
+            out["plan_link_faults"].append({"host": path.stem, **link})
+    for key in EXECUTOR_REASON_COUNTERS:
+        out[key] = dict(sorted(out[key].items()))
     return out
 
 
