@@ -39,7 +39,8 @@ def straight(vid: str, x0_m: float, speed_mps: float, n: int = 64, plan_id: int 
 
 
 def drive(trajs: list[Trajectory], steps: int, junction: JunctionArea | None = JUNCTION):
-    """A degraded host (no fresh plan) commanding its vehicles for ``steps`` steps; the commands per vehicle."""
+    """A degraded host (no fresh plan) commanding its vehicles for ``steps`` steps: the commands
+    per vehicle, and the executors."""
     execs = {tr.vehicle_id: VehicleExecutor(tr.vehicle_id) for tr in trajs}
     for tr in trajs:
         assert execs[tr.vehicle_id].offer(tr)
@@ -150,7 +151,8 @@ def test_without_any_trajectory_a_degraded_vehicle_is_sumos() -> None:
 
 
 def test_junction_area_and_path_geometry() -> None:
-    assert JUNCTION.contains(np.array([[110.0, 0.0], [99.0, 0.0], [121.0, 5.0]])).tolist() == [True, False, False]
+    inside = JUNCTION.contains(np.array([[110.0, 0.0], [99.0, 0.0], [121.0, 5.0]]))
+    assert inside.tolist() == [True, False, False]
     assert JUNCTION.approaching(90.0, 0.0, 0.0) and not JUNCTION.approaching(130.0, 0.0, 0.0)
     assert not JUNCTION.approaching(110.0, 0.0, 0.0)
     bent = Trajectory(vehicle_id="b", plan_id=1, start_time_s=0.0, time_step_s=DT,
