@@ -10,6 +10,10 @@ stale past ``valid_until``, malformed, not covering that time) the command is ``
 vehicle is released to SUMO's own car-following and lane logic for that step, which keeps it on its
 route and safe with respect to the vehicle ahead. The reason travels in the command.
 
+Without a fresh verified plan (the host is degraded, ``vehicle_agents.degradation``) a vehicle
+keeps its last verified trajectory and brakes along it (the minimal-risk manoeuvre) instead:
+``degraded_commands``.
+
 No ROS imports; numbers in, :class:`~dsip_ros.types.VehicleCommand` out.
 """
 
