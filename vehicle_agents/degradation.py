@@ -9,19 +9,21 @@ An executor host is *degraded* when its newest verified plan is older than ``fre
 2. The minimal-risk manoeuvre (MRM) is braking *along that trajectory's own path* (its lane, the
    space the planner gave the vehicle) at ``comfortable_decel_mps2`` until standstill, then holding
    there. It starts as late as it can while still being comfortable: when the rest of the path is
-   just long enough to stop in (``path_end``), or, for a vehicle before the junction whose
+   just long enough to stop in, stopping at its end at the latest (``path_end``), or, for a vehicle
+   before the junction whose
    trajectory enters the junction but ends before leaving it, when it must brake to stop
    ``stop_margin_m`` before the junction (``before_junction``; up to ``max_decel_mps2`` there).
    A vehicle never enters the junction on a trajectory that does not cover its whole crossing,
    unless it can no longer stop before it below ``max_decel_mps2``: then it is so close that it
    keeps its verified trajectory into the junction (counted, ``junction_too_close``).
-3. Once one vehicle of a host brakes, every vehicle of that host still approaching the junction
-   brakes too, at the same deceleration from the same step: a vehicle following a braking leader on
-   its old trajectory would run into it. Vehicles inside the junction keep clearing it on their
-   trajectories, and vehicles leaving it are not held up (their followers are clearing the junction
-   behind them); like every vehicle they brake within the rest of their path when it runs short.
-   A vehicle with no trajectory at all (none yet, or withdrawn by the newest plan) is SUMO's, as
-   with a fresh plan.
+3. Once one vehicle of a host brakes from ``host_brake_min_speed_mps`` or faster (a vehicle that
+   is already about to stand still, e.g. in a queue, only holds where its trajectory ends), every
+   vehicle of that host still approaching the junction brakes too, at the same deceleration from
+   the same step: a vehicle following a braking leader on its old trajectory would run into it.
+   Vehicles inside the junction keep clearing it on their trajectories, and vehicles leaving it
+   are not held up (their followers are clearing the junction behind them); like every vehicle
+   they brake within the rest of their path when it runs short. A vehicle with no trajectory at
+   all (none yet, or withdrawn by the newest plan) is SUMO's, as with a fresh plan.
 
 Why not hand every degraded vehicle to SUMO: SUMO's car-following drives a vehicle at the speed
 limit into the junction with no knowledge of the crossing trajectories the planner booked; braking
@@ -57,7 +59,10 @@ class DegradationConfig:
     fresh_plan_s: float = 1.0             # a newest verified plan older than this: degraded
     comfortable_decel_mps2: float = 3.0   # the MRM's braking
     max_decel_mps2: float = 6.0           # at most this to stop before a junction (abrupt is 9 m/s^2)
-    stop_margin_m: float = 1.0            # stop this far before the end of the path / the junction
+    stop_margin_m: float = 1.0            # stop this far before the junction
+    # a vehicle that begins its manoeuvre slower than this stops within a hand's breadth of where
+    # its trajectory would hold it: it does not make the rest of its host brake
+    host_brake_min_speed_mps: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ("fresh_plan_s", "comfortable_decel_mps2", "max_decel_mps2"):
@@ -67,8 +72,10 @@ class DegradationConfig:
         if self.max_decel_mps2 < self.comfortable_decel_mps2:
             raise ValueError(f"max_decel_mps2 ({self.max_decel_mps2}) must be at least "
                              f"comfortable_decel_mps2 ({self.comfortable_decel_mps2})")
-        if not (math.isfinite(self.stop_margin_m) and self.stop_margin_m >= 0):
-            raise ValueError(f"stop_margin_m must be >= 0, got {self.stop_margin_m}")
+        for name in ("stop_margin_m", "host_brake_min_speed_mps"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {value}")
 
 
 class JunctionArea:
@@ -189,8 +196,6 @@ def assess(traj: Trajectory, now_s: float, step_length_s: float, junction: Junct
     s0, v0 = arc_and_speed_at(traj, now_s)
     cum = _arc(traj)
     a = cfg.comfortable_decel_mps2
-    # the distance covered before the next decision, on top of the stopping distance
-    lookahead_m = v0 * step_length_s + cfg.stop_margin_m
     pts = np.asarray(traj.points_xy_m, dtype=float)
     x, y, heading = point_at_arc(traj, s0, 0.0)
     approaching = junction is not None and junction.approaching(x, y, heading)
@@ -212,8 +217,8 @@ def assess(traj: Trajectory, now_s: float, step_length_s: float, junction: Junct
                 return Assessment(Brake(REASON_MRM_BEFORE_JUNCTION, now_s, s0, v0, decel, max(stop_s, s0)),
                                   REASON_MRM_BEFORE_JUNCTION, approaching)
             return Assessment(None, REASON_DEGRADED_FOLLOW, approaching)
-    end_s = float(cum[-1]) - cfg.stop_margin_m
-    if end_s - s0 <= stop_distance_m(v0, a) + lookahead_m - cfg.stop_margin_m:
+    end_s = float(cum[-1])
+    if end_s - s0 <= stop_distance_m(v0, a) + v0 * step_length_s + _EPS:
         return Assessment(Brake(REASON_MRM_PATH_END, now_s, s0, v0, a, max(end_s, s0)),
                           REASON_MRM_PATH_END, approaching)
     return Assessment(None, REASON_DEGRADED_FOLLOW, approaching)
@@ -226,7 +231,7 @@ def brake_with_host(traj: Trajectory, now_s: float, junction: JunctionArea | Non
     without leaving it (harder, up to ``max_decel_mps2``, if it must)."""
     s0, v0 = arc_and_speed_at(traj, now_s)
     cum = _arc(traj)
-    stop_s = float(cum[-1]) - cfg.stop_margin_m
+    stop_s = float(cum[-1])
     decel = cfg.comfortable_decel_mps2
     if junction is not None:
         inside = junction.contains(np.asarray(traj.points_xy_m, dtype=float))

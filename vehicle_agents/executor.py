@@ -371,7 +371,8 @@ def degraded_commands(
             assessments[vid] = a
             if a.brake is not None:
                 ex.brake = a.brake
-    host_brakes = any(executors[vid].brake is not None for vid in headings if vid in executors)
+    host_brakes = any(ex.brake is not None and ex.brake.speed_mps >= cfg.host_brake_min_speed_mps
+                      for vid in headings if (ex := executors.get(vid)) is not None)
     for vid, a in assessments.items():
         ex = executors[vid]
         if host_brakes and ex.brake is None and a.approaching and a.reason != REASON_JUNCTION_TOO_CLOSE:

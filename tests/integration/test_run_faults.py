@@ -43,3 +43,20 @@ def test_thirty_percent_plan_loss_stays_safe_and_is_counted(tmp_path: Path) -> N
     assert json.loads((cfg.out_dir / "run_config.json").read_text())["faults"] == [link["spec"]]
     meta = (cfg.out_dir / "bag" / "metadata.yaml").read_text()
     assert "plan@executor:drop=0.3,seed=0" in meta and "plan_signing" in meta
+
+
+def test_a_killed_planner_is_restarted_and_takes_over_within_a_second(tmp_path: Path) -> None:
+    cfg = RunConfig(scenario=ScenarioChoice(controller="dsip", duration_s=25.0), out_dir=tmp_path / "kill",
+                    progress=False, lockstep_timeout_s=10.0,
+                    faults=parse_faults(["kill-planner@10"], run_seed=0))
+    m = launch(cfg).metrics
+    assert m["completed"] is True
+    assert m["gap_violations"] == 0 and m["sumo_collisions"] == 0
+    (kill,) = m["faults"]["kills"]
+    assert kill["child"] == "planner" and kill["killed_at_sim_s"] >= 10.0
+    first, restarted = m["faults"]["planner_first_plans"]
+    # the restarted planner's plans are newer than the killed one's, signed, and taken
+    assert restarted["plan_id"] > first["plan_id"] and restarted["signed"] is True
+    assert restarted["after_first_states_ms"] < 1000.0
+    assert m["executors"]["plan_rejections"] == {}
+    assert "restarted by the launcher" in (cfg.out_dir / "logs" / "planner.log").read_text()

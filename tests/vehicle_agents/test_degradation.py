@@ -70,7 +70,7 @@ def test_a_trajectory_that_ends_is_followed_then_braked_to_a_stop_within_its_pat
         assert c.x_m == pytest.approx(10.0 * DT * (k + 1))
     # braking: within the path, at the comfortable deceleration, to a standstill that is held
     xs = np.array([c.x_m for c in a])
-    assert xs.max() <= 39.0 - CFG.stop_margin_m + 1e-6
+    assert xs.max() <= 39.0 + 1e-6 and xs[-1] > 35.0
     v = speeds_from_positions(a)
     decel = -np.diff(v) / DT
     assert decel.max() <= CFG.comfortable_decel_mps2 + 1e-6
@@ -163,3 +163,12 @@ def test_junction_area_and_path_geometry() -> None:
         JunctionArea([(0.0, 0.0), (1.0, 1.0)])
     with pytest.raises(ValueError, match="max_decel_mps2"):
         DegradationConfig(comfortable_decel_mps2=4.0, max_decel_mps2=3.0)
+
+
+def test_a_vehicle_already_standing_in_a_queue_does_not_make_the_host_brake() -> None:
+    queued = straight("queued", 60.0, 0.0, n=64)     # stands still for its whole horizon
+    moving = straight("moving", 0.0, 10.0, n=64)
+    cmds, _ = drive([queued, moving], 10)
+    assert {c.reason for c in cmds["queued"]} == {REASON_MRM_PATH_END}
+    assert all(c.x_m == pytest.approx(60.0) and c.speed_mps == 0.0 for c in cmds["queued"])
+    assert {c.reason for c in cmds["moving"]} == {REASON_DEGRADED_FOLLOW}
