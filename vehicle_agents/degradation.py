@@ -219,29 +219,42 @@ def assess(traj: Trajectory, now_s: float, step_length_s: float, junction: Junct
             return Assessment(None, REASON_DEGRADED_FOLLOW, approaching)
     end_s = float(cum[-1])
     if end_s - s0 <= stop_distance_m(v0, a) + v0 * step_length_s + _EPS:
-        return Assessment(Brake(REASON_MRM_PATH_END, now_s, s0, v0, a, max(end_s, s0)),
+        # the path is the space the planner gave the vehicle: it stops within it, harder than
+        # comfortable when its trajectory itself ends sooner than a comfortable stop
+        decel = max(a, _decel_to_stop(v0, end_s - s0))
+        return Assessment(Brake(REASON_MRM_PATH_END, now_s, s0, v0, decel, max(end_s, s0)),
                           REASON_MRM_PATH_END, approaching)
     return Assessment(None, REASON_DEGRADED_FOLLOW, approaching)
 
 
+def _decel_to_stop(speed_mps: float, room_m: float) -> float:
+    """The deceleration that stops from ``speed_mps`` within ``room_m`` (0 at standstill)."""
+    if speed_mps <= _EPS:
+        return 0.0
+    return stop_distance_m(speed_mps, 1.0) / max(room_m, _EPS)
+
+
 def brake_with_host(traj: Trajectory, now_s: float, junction: JunctionArea | None,
-                    cfg: DegradationConfig) -> Brake:
+                    cfg: DegradationConfig) -> Brake | None:
     """The manoeuvre of an approaching vehicle that brakes because another vehicle of its host does:
-    comfortable braking within its path, and before the junction when its trajectory enters it
-    without leaving it (harder, up to ``max_decel_mps2``, if it must)."""
+    comfortable braking within its path (harder if the path is shorter), and before the junction
+    when its trajectory enters it without leaving it, up to ``max_decel_mps2``. None when it can no
+    longer stop before that junction below ``max_decel_mps2``: it keeps its verified trajectory."""
     s0, v0 = arc_and_speed_at(traj, now_s)
     cum = _arc(traj)
-    stop_s = float(cum[-1])
-    decel = cfg.comfortable_decel_mps2
+    end_s = float(cum[-1])
+    decel = max(cfg.comfortable_decel_mps2, _decel_to_stop(v0, end_s - s0))
+    stop_s = end_s
     if junction is not None:
         inside = junction.contains(np.asarray(traj.points_xy_m, dtype=float))
         j_now = math.floor(_u(traj, now_s))
         ahead = np.flatnonzero(inside[j_now + 1:])
         if ahead.size and inside[-1]:
-            stop_s = min(stop_s, float(cum[j_now + int(ahead[0])]) - cfg.stop_margin_m)
-    room = stop_s - s0
-    if room > _EPS and v0 > _EPS:
-        decel = min(max(decel, stop_distance_m(v0, 1.0) / room), cfg.max_decel_mps2)
+            entry_s = float(cum[j_now + int(ahead[0])]) - cfg.stop_margin_m
+            need = _decel_to_stop(v0, entry_s - s0) if entry_s > s0 else math.inf
+            if need > cfg.max_decel_mps2:
+                return None
+            stop_s, decel = min(stop_s, entry_s), max(decel, need)
     return Brake(REASON_MRM_WITH_HOST, now_s, s0, v0, decel, max(stop_s, s0))
 
 

@@ -376,7 +376,7 @@ def degraded_commands(
     for vid, a in assessments.items():
         ex = executors[vid]
         if host_brakes and ex.brake is None and a.approaching and a.reason != REASON_JUNCTION_TOO_CLOSE:
-            ex.brake = brake_with_host(ex.trajectory, now_s, junction, cfg)
+            ex.brake = brake_with_host(ex.trajectory, now_s, junction, cfg)   # None: too close to stop
     cmds = []
     for vid, heading in headings.items():
         ex = executors.get(vid)

@@ -172,3 +172,27 @@ def test_a_vehicle_already_standing_in_a_queue_does_not_make_the_host_brake() ->
     assert {c.reason for c in cmds["queued"]} == {REASON_MRM_PATH_END}
     assert all(c.x_m == pytest.approx(60.0) and c.speed_mps == 0.0 for c in cmds["queued"])
     assert {c.reason for c in cmds["moving"]} == {REASON_DEGRADED_FOLLOW}
+
+
+def executed_decel(cmds) -> float:
+    """The largest deceleration of the executed motion, from the commanded positions (m/s^2)."""
+    v = speeds_from_positions(cmds)
+    return float((-np.diff(v) / DT).max(initial=0.0))
+
+
+def test_no_manoeuvre_ever_stops_abruptly() -> None:
+    """A trajectory that itself ends sooner than a comfortable stop, and a vehicle braking with its
+    host close to a junction it cannot cross: neither is stopped in one step."""
+    # ends 12 m ahead at 10 m/s: shorter than a comfortable stop (16.7 m), 4.2 m/s^2 stops in it
+    short = straight("short", 0.0, 10.0, n=13)
+    cmds, _ = drive([short], 30, junction=None)
+    assert max(c.x_m for c in cmds["short"]) <= 12.0 + 1e-6 and cmds["short"][-1].speed_mps == 0.0
+    assert executed_decel(cmds["short"]) < 5.0          # far below what the bridge counts as abrupt
+    # another vehicle makes the host brake while this one is 12 m before a junction its trajectory
+    # does not cross at 13.89 m/s: stopping there needs 8 m/s^2, more than max_decel: it keeps going
+    close = straight("close", 88.0 - 13.89 * 0.1, 13.89, n=20)
+    lead = straight("lead", 0.0, 5.0, n=8)
+    cmds, execs = drive([close, lead], 3)
+    assert REASON_MRM_PATH_END in {c.reason for c in cmds["lead"]}
+    assert execs["close"].brake is None and cmds["close"][0].x_m == pytest.approx(88.0)
+    assert executed_decel(cmds["close"]) == pytest.approx(0.0, abs=1e-6)
