@@ -75,26 +75,36 @@ def test_forged_unsigned_and_replayed_plans_are_all_rejected_and_counted(spawn, 
         if slot.plan_id != ROGUE_PLAN_ID and slot.signature:
             legit.setdefault(slot.step, data)
 
+    start: list[int] = []       # the first step at which the host's plan reader has matched ours
+
     def on_states(msg: VehicleStateArray) -> None:
         k = int(msg.step)
-        if k == 30:
+        if not start:
+            # readers of the plan topic: the bridge, the host and this node's own; a message sent
+            # before the host's reader matched would never reach it
+            if pub.get_subscription_count() < 3:
+                return
+            start.append(k)
+        k -= start[0]
+        older = sorted(step for step in legit if step < int(msg.step) - 4)
+        if k == 10:
             send("unsigned", _rogue_plan(msg))
-        elif k == 50:
+        elif k == 30:
             send("forged", rogue_signer.sign(_rogue_plan(msg)))        # another key
-        elif k == 70 and legit:
+        elif k == 50 and legit:
             tampered = bytearray(legit[max(legit)])
             tampered[-12] ^= 0x40                                      # inside the last trajectory
             send("forged", bytes(tampered))
-        elif k == 90 and 84 in legit:
-            send("replayed", legit[84])            # older than plan 88, which the host has taken
-        elif k == 110 and legit:
+        elif k == 70 and older:
+            send("replayed", legit[older[-1]])     # older than the plan the host took since
+        elif k == 90 and legit:
             data = legit[max(legit)]
             slot = signature_slot(data)
             cut = (data[:slot.length_offset] + (32).to_bytes(4, "little") + slot.signature[:32]
                    + data[slot.end_offset:])
             send("forged", cut)
-        elif k == 150 and 80 in legit:
-            send("stale", legit[80])               # 7 s old
+        elif k == 130 and older:
+            send("stale", legit[older[0]])          # several seconds old
 
     def on_commands(msg: VehicleCommandArray) -> None:
         commanded_plan_ids.update(int(c.plan_id) for c in msg.commands)
