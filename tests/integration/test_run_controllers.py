@@ -125,8 +125,8 @@ def test_lockstep_is_deterministic_and_independent_of_host_count(tmp_path: Path)
 
     assert host_independent(results[0]) == host_independent(results[2])
     # the hosts' counters added up: the same commands and fallbacks, whatever the number of hosts
-    # (each host answers every step and receives every plan)
-    per_host = ("hosts", "steps_answered", "plans_received")
+    # (each host answers every step and receives and verifies every plan)
+    per_host = ("hosts", "steps_answered", "plans_received", "plans_verified")
     one, two = results[0]["executors"], results[2]["executors"]
     assert (one["hosts"], two["hosts"]) == (1, 2) and two["steps_answered"] == 2 * one["steps_answered"]
     assert one["trajectory_commands"] > 0
