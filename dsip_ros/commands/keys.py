@@ -8,7 +8,7 @@ from pathlib import Path
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
-        "keys", help="generate the Ed25519 key pair that signs plans (give the folder to dsip run --keys)")
+        "keys", help="make the Ed25519 key pair that signs the plans")
     p.add_argument("out_dir", type=Path, metavar="OUT_DIR",
                    help="folder for plan_signing_key.pem (mode 0600) and plan_verify_key.pem; "
                         "existing key files are never overwritten")
