@@ -74,7 +74,7 @@ def test_faults_and_signing_are_recorded_and_reach_the_children(tmp_path: Path) 
     data = cfg.to_json_dict()
     assert data["faults"] == ["plan@executor:delay=100~50,seed=3000", "kill-executor@60"]
     assert data["sign_plans"] is True and data["keys_dir"] == str(tmp_path.resolve() / "keys")
-    _, hosts, _, recorder = run_cmd._child_specs(
+    _, hosts, _, recorder, _ = run_cmd._child_specs(
         RunConfig(scenario=cfg.scenario, out_dir=cfg.out_dir, faults=cfg.faults, record=True), "python")
     argv = list(hosts[0].argv)
     assert argv[argv.index("--fault") + 1] == "plan@executor:delay=100~50,seed=3000"

@@ -233,11 +233,11 @@ def test_planner_params_reach_the_planner_command_line_and_bad_ones_stop_the_run
     key = tmp_path.resolve() / "keys" / "plan_signing_key.pem"
     assert rules == ["use_sim_time:=true", f"out_dir:={tmp_path.resolve()}", f"signing_key_file:={key}",
                      "use_cbs:=false", "torch_threads:=2", "profile_checkpoint:='/m/p 1.pt'"]
-    _, hosts, _, _ = run_cmd._child_specs(cfg, "python")
+    _, hosts, _, _, _ = run_cmd._child_specs(cfg, "python")
     verify = list(hosts[0].argv)
     assert verify[verify.index("--verify-key") + 1] == str(key.with_name("plan_verify_key.pem"))
     unsigned = run_cmd.config_from_args(p.parse_args([*base, "--no-signing"]))
-    _, hosts, planner, _ = run_cmd._child_specs(unsigned, "python")
+    _, hosts, planner, _, _ = run_cmd._child_specs(unsigned, "python")
     assert "--allow-unsigned" in hosts[0].argv and not any("signing_key_file" in a for a in planner.argv)
     for rule, match in [("use_cb:=false", r"use_cb \(did you mean use_cbs"),
                         ("torch_threads:=2.5", "torch_threads takes an integer"),
