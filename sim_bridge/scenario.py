@@ -1,7 +1,8 @@
 """The seed's isolated four-leg intersections: network, demand (eq. 1, Table I) and signal plan (Table II).
 
 ``generate_scenario(spec)`` writes plain XML (nodes, edges, connections), runs netconvert, writes the
-routes and, for the fixed-time controller, the static 4-phase tlLogic; results are cached by a hash of
+routes and, for the signal controllers SUMO runs itself (fixed-time, actuated), the 4-phase tlLogic;
+results are cached by a hash of
 every parameter plus ``GENERATOR_VERSION`` and created atomically (temp dir + rename).
 
 Geometry: the junction node ``C`` is at (0, 0) (netconvert offset normalisation disabled); the arms
@@ -27,17 +28,23 @@ import numpy as np
 
 from sim_bridge.errors import ScenarioError
 
-GENERATOR_VERSION = "3"
+GENERATOR_VERSION = "4"
 
 ARMS = ("N", "E", "S", "W")          # clockwise; index arithmetic below relies on this order
 MOVEMENTS = ("L", "S", "R")
-CONTROLLERS = ("fixed-time", "sumo-unregulated", "dsip")
+# the signal controllers: SUMO runs fixed-time and actuated from the loaded tlLogic; the others
+# are decided each step in Python (sim_bridge.signals) and set through libsumo
+PROGRAM_SIGNALS = ("fixed-time", "actuated")
+RUNTIME_SIGNALS = ("max-pressure", "mplight", "colight")
+SIGNAL_CONTROLLERS = (*PROGRAM_SIGNALS, *RUNTIME_SIGNALS)
+CONTROLLERS = (*SIGNAL_CONTROLLERS, "sumo-unregulated", "dsip")
 LAYOUT_PRESETS = {4: 2, 6: 3, 8: 4}  # two-way lanes -> lanes per direction
 DEMAND_SCALINGS = ("lanes-per-direction", "lanes-per-movement")
 DEMAND_SCALE_RANGE = (0.05, 2.0)     # multiplier on Table I's density, so demand can be swept
 JUNCTION_ID = "C"
 VTYPE_ID = "cav"
 FIXED_PROGRAM_ID = "dsip_fixed"
+ACTUATED_PROGRAM_ID = "dsip_actuated"
 
 
 @dataclass(frozen=True)
@@ -68,20 +75,42 @@ DENSITIES: dict[str, DemandLevel] = {
 
 @dataclass(frozen=True)
 class SignalPlan:
-    """Table II (left 20 s, straight 40 s, right always green) plus the clearance this project adds."""
+    """Table II (left 20 s, straight 40 s, right always green) plus the clearance this project adds,
+    and the timing of SUMO's gap-based actuated control over the same four phases.
+
+    Actuated values: ``max_gap_s`` 3 s, ``detector_gap_s`` 2 s and ``passing_time_s`` 2 s are the
+    defaults of SUMO's actuated tlLogic (SUMO docs, Simulation/Traffic_Lights, "Actuated Traffic
+    Lights"); ``actuated_max_green_s`` 50 s is netconvert's default maximum for generated actuated
+    programs (``--tls.max-dur``). ``actuated_min_green_s`` is 6 s, not netconvert's 5 s
+    (``--tls.min-dur``): SUMO places the detectors 22.5 m before the stop line here and requires a
+    minimum green that clears the vehicles between them and the stop line, floor(22.5 / 7.5 m) x
+    passing time 2 s = 6 s (it warns at 5 s). A green past its minimum ends once its lanes'
+    detectors saw no vehicle for ``max_gap_s``, or at its maximum."""
 
     left_green_s: float = 20.0
     straight_green_s: float = 40.0
     amber_s: float = 3.0
     all_red_s: float = 2.0
+    actuated_min_green_s: float = 6.0
+    actuated_max_green_s: float = 50.0
+    max_gap_s: float = 3.0
+    detector_gap_s: float = 2.0
+    passing_time_s: float = 2.0
 
     def __post_init__(self) -> None:
-        for name in ("left_green_s", "straight_green_s"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"signal plan {name} must be > 0, got {getattr(self, name)}")
+        for name in ("left_green_s", "straight_green_s", "actuated_min_green_s", "max_gap_s",
+                     "detector_gap_s", "passing_time_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"signal plan {name} must be > 0, got {value}")
         for name in ("amber_s", "all_red_s"):
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"signal plan {name} must be >= 0, got {getattr(self, name)}")
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"signal plan {name} must be >= 0, got {value}")
+        if not (math.isfinite(self.actuated_max_green_s)
+                and self.actuated_max_green_s >= self.actuated_min_green_s):
+            raise ValueError(f"signal plan actuated_max_green_s must be >= actuated_min_green_s "
+                             f"({self.actuated_min_green_s}), got {self.actuated_max_green_s}")
 
     @property
     def cycle_s(self) -> float:
@@ -156,7 +185,13 @@ class ScenarioSpec:
 
     @property
     def signalised(self) -> bool:
-        return self.controller == "fixed-time"
+        """A signalised junction (every signal controller); the others are unregulated."""
+        return self.controller in SIGNAL_CONTROLLERS
+
+    @property
+    def signal_program(self) -> bool:
+        """SUMO runs the junction's tlLogic itself (fixed-time, actuated), loaded as tls.add.xml."""
+        return self.controller in PROGRAM_SIGNALS
 
     @property
     def demand(self) -> DemandLevel:
@@ -318,7 +353,7 @@ def build_network(spec: ScenarioSpec, out_dir: Path) -> Path:
 
 # --- signal plan ------------------------------------------------------------------------------
 
-def _controlled_links(net_file: Path) -> list[tuple[int, str, str]]:
+def controlled_links(net_file: Path) -> list[tuple[int, str, str]]:
     """(link index, approach arm, movement letter) of every signal-controlled connection."""
     links = []
     root = ET.parse(net_file).getroot()
@@ -336,18 +371,20 @@ def _controlled_links(net_file: Path) -> list[tuple[int, str, str]]:
     return sorted(links)
 
 
+# Table II's green phases in their order: (approach arms, movement)
+GREEN_PHASES = ((("N", "S"), "S"), (("N", "S"), "L"), (("E", "W"), "S"), (("E", "W"), "L"))
+
+
 def fixed_time_phases(net_file: Path, plan: SignalPlan) -> list[tuple[float, str, str]]:
     """(duration, state, name) of the 4-phase plan: NS straight, NS left, EW straight, EW left.
 
     Each green is followed by amber and an all-red clearance; right turns are uncontrolled.
     """
-    links = _controlled_links(net_file)
+    links = controlled_links(net_file)
     size = max(i for i, _, _ in links) + 1
     phases = []
-    for arms, movement, green in (
-        (("N", "S"), "S", plan.straight_green_s), (("N", "S"), "L", plan.left_green_s),
-        (("E", "W"), "S", plan.straight_green_s), (("E", "W"), "L", plan.left_green_s),
-    ):
+    for arms, movement in GREEN_PHASES:
+        green = plan.straight_green_s if movement == "S" else plan.left_green_s
         active = {i for i, a, m in links if a in arms and m == movement}
 
         def state(ch: str, active: set[int] = active) -> str:
@@ -362,12 +399,24 @@ def fixed_time_phases(net_file: Path, plan: SignalPlan) -> list[tuple[float, str
     return phases
 
 
-def write_tl_program(net_file: Path, plan: SignalPlan, out_path: Path) -> Path:
+def write_tl_program(net_file: Path, plan: SignalPlan, out_path: Path, *, actuated: bool = False) -> Path:
+    """The 4-phase tlLogic: static (Table II's durations) or SUMO's gap-based actuated control,
+    whose green phases last ``actuated_min_green_s``..``actuated_max_green_s`` (amber and all-red
+    stay fixed) and whose detectors SUMO places itself on every lane a green phase serves."""
     root = ET.Element("additional")
-    tl = ET.SubElement(root, "tlLogic", {"id": JUNCTION_ID, "type": "static",
-                                         "programID": FIXED_PROGRAM_ID, "offset": "0"})
+    tl = ET.SubElement(root, "tlLogic", {
+        "id": JUNCTION_ID, "type": "actuated" if actuated else "static",
+        "programID": ACTUATED_PROGRAM_ID if actuated else FIXED_PROGRAM_ID, "offset": "0"})
+    if actuated:
+        for key, value in (("max-gap", plan.max_gap_s), ("detector-gap", plan.detector_gap_s),
+                           ("passing-time", plan.passing_time_s)):
+            ET.SubElement(tl, "param", {"key": key, "value": f"{value:g}"})
     for duration, state, name in fixed_time_phases(net_file, plan):
-        ET.SubElement(tl, "phase", {"duration": f"{duration:g}", "state": state, "name": name})
+        attrs = {"duration": f"{duration:g}", "state": state, "name": name}
+        if actuated and "G" in state:
+            attrs.update(duration=f"{plan.actuated_min_green_s:g}", minDur=f"{plan.actuated_min_green_s:g}",
+                         maxDur=f"{plan.actuated_max_green_s:g}")
+        ET.SubElement(tl, "phase", attrs)
     _write_xml(root, out_path)
     return out_path
 
@@ -463,7 +512,7 @@ def default_cache_dir() -> Path:
 
 
 def _files_in(directory: Path, spec: ScenarioSpec) -> ScenarioFiles:
-    extra = (directory / "tls.add.xml",) if spec.signalised else ()
+    extra = (directory / "tls.add.xml",) if spec.signal_program else ()
     return ScenarioFiles(net_file=directory / "net.net.xml", route_file=directory / "routes.rou.xml",
                          additional_files=extra, spec=spec, directory=directory)
 
@@ -482,8 +531,9 @@ def generate_scenario(spec: ScenarioSpec, cache_dir: Path | None = None) -> Scen
     try:
         net = build_network(spec, tmp)
         write_routes(spec, tmp / "routes.rou.xml")
-        if spec.signalised:
-            write_tl_program(net, spec.signal_plan, tmp / "tls.add.xml")
+        if spec.signal_program:
+            write_tl_program(net, spec.signal_plan, tmp / "tls.add.xml",
+                             actuated=spec.controller == "actuated")
         meta = {"generator": GENERATOR_VERSION, "spec": asdict(spec)}
         (tmp / _DONE_MARKER).write_text(json.dumps(meta, indent=2, sort_keys=True))
         try:
