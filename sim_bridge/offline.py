@@ -91,7 +91,8 @@ def write_outputs(run: OfflineRun, out_dir: Path) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m sim_bridge.offline``: one reference run with SUMO driving every vehicle."""
+    """``python -m sim_bridge.offline``: one reference run with SUMO driving every vehicle (and the
+    signal controller, if any, setting the lights)."""
     import argparse
     import json
 
@@ -113,7 +114,12 @@ def main(argv: list[str] | None = None) -> int:
                                         demand_scale=args.demand_scale)
     except ValueError as exc:
         p.error(str(exc))
-    run = run_offline_detailed(generate_scenario(spec))
+    from sim_bridge.signals.learned.checkpoint import CheckpointError
+
+    try:
+        run = run_offline_detailed(generate_scenario(spec))
+    except CheckpointError as exc:
+        p.exit(2, f"{p.prog}: {exc}\n")
     if args.out is not None:
         write_outputs(run, args.out)
     print(json.dumps({**run.metrics.to_json_dict(), "timing": timing(run)}, sort_keys=True))

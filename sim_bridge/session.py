@@ -12,6 +12,10 @@ offset included); SUMO derives its speed from the displacement. Managed vehicles
 mode 0 (SUMO must not change lanes under the planner) and KEEP SUMO's default speed mode 31, so
 that a step without a command falls back to safe car-following; MODE_SUMO restores the default
 lane-change mode and releases any speed override (``setSpeed(id, -1)``).
+
+Signal controllers decided in Python (max-pressure, the learned ones): the session owns their
+``SignalController`` and steps it with every snapshot; a changed signal state is set with
+``trafficlight.setRedYellowGreenState`` and holds from the next step on.
 """
 
 from __future__ import annotations
@@ -29,7 +33,8 @@ from dsip_ros.geometry import heading_rad_to_sumo_deg, sumo_deg_to_heading_rad
 from dsip_ros.types import MODE_SUMO, IntersectionMap, StateSnapshot, VehicleCommand, VehicleState
 from sim_bridge.errors import SessionError
 from sim_bridge.netmap import load_intersection_map
-from sim_bridge.scenario import ScenarioFiles
+from sim_bridge.scenario import JUNCTION_ID, RUNTIME_SIGNALS, ScenarioFiles
+from sim_bridge.signals.core import MovementObservation, SignalController
 from sim_bridge.validation import (
     REASON_SUMO_REFUSED,
     RejectionCounter,
@@ -132,8 +137,12 @@ class SumoSession:
     directory that ``close()`` removes."""
 
     def __init__(self, files: ScenarioFiles, *, sumo: ModuleType | None = None,
-                 extra_args: tuple[str, ...] | list[str] = (), output_dir: Path | None = None) -> None:
+                 extra_args: tuple[str, ...] | list[str] = (), output_dir: Path | None = None,
+                 signal_controller: SignalController | None = None) -> None:
+        """``signal_controller``: the runtime signal controller to step (a learning environment
+        passes its own); by default the scenario's (``sim_bridge.signals.driver``)."""
         self.files = files
+        self.signal_controller = signal_controller
         self._sumo = sumo
         self._extra_args = tuple(extra_args)
         self._output_dir = output_dir
@@ -190,6 +199,10 @@ class SumoSession:
         self.log_file = out / "sumo-messages.log"
         self.log_file.write_text("")
         self._map = self.intersection_map()
+        if self.signal_controller is None and self.files.spec.controller in RUNTIME_SIGNALS:
+            from sim_bridge.signals.driver import signal_controller_for
+
+            self.signal_controller = signal_controller_for(self.files)
         self._limits = ValidationLimits(bounds_m=self._map.bounds_m,
                                         speed_limit_mps=self.files.spec.speed_limit_mps,
                                         step_length_s=self.files.spec.step_length_s)
@@ -204,7 +217,22 @@ class SumoSession:
         _ACTIVE_SESSION = self
         self._started = True
         self._log_handle = self.log_file.open("r", encoding="utf-8", errors="replace")
+        if self.signal_controller is not None:
+            self.set_signal_state(self.signal_controller.initial_state())
         return self
+
+    def _observe_movements(self, phase: int) -> MovementObservation:
+        from sim_bridge.signals.driver import read_observation
+
+        return read_observation(self._sumo, self.files.spec.lanes_per_direction, phase, self.time_s)
+
+    def set_signal_state(self, state: str) -> None:
+        """Show ``state`` (one character per signal link) from the next step on."""
+        sumo = self._require_running()
+        try:
+            sumo.trafficlight.setRedYellowGreenState(JUNCTION_ID, state)
+        except Exception as exc:
+            raise SessionError(f"SUMO refused the signal state {state!r}: {exc}") from exc
 
     def close(self) -> None:
         global _ACTIVE_SESSION
@@ -332,6 +360,10 @@ class SumoSession:
         )
         snapshot = StateSnapshot(step=self._step_index, time_s=self.time_s, step_length_s=self.step_length_s,
                                  vehicles=tuple(vehicles))
+        if self.signal_controller is not None:
+            state = self.signal_controller.step(self.step_length_s, self._observe_movements)
+            if state is not None:
+                self.set_signal_state(state)
         return StepResult(snapshot=snapshot, departed_ids=departed, arrived_ids=arrived,
                           sumo_warnings=warnings, pending=len(pending_ids), pending_ids=pending_ids)
 
