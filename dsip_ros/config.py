@@ -21,7 +21,11 @@ DENSITIES = ("MinD", "LowD", "MedD", "HigD", "MaxD")
 # (sim_bridge.scenario's DEMAND_SCALE_RANGE and DEMAND_SCALINGS, tested equal)
 DEMAND_SCALE_RANGE = (0.05, 2.0)
 DEMAND_READINGS = ("lanes-per-direction", "lanes-per-movement")
-CONTROLLERS = ("fixed-time", "sumo-unregulated", "dsip")
+# the signal controllers (Table II's phases): SUMO's own programs, then those decided each step
+# (sim_bridge.scenario's SIGNAL_CONTROLLERS and CONTROLLERS, tested equal)
+SIGNAL_CONTROLLERS = ("fixed-time", "actuated", "max-pressure", "mplight", "colight")
+LEARNED_CONTROLLERS = ("mplight", "colight")   # need a trained checkpoint
+CONTROLLERS = (*SIGNAL_CONTROLLERS, "sumo-unregulated", "dsip")
 PLANNER_CONTROLLERS = ("dsip",)          # controllers driven by the roadside planner
 # named variants of the planner: `--controller NAME` runs dsip with these planner parameters first
 PLANNER_VARIANTS: dict[str, tuple[str, ...]] = {

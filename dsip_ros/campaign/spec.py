@@ -38,8 +38,10 @@ from dsip_ros.config import (
     DEMAND_READINGS,
     DENSITIES,
     LAYOUTS,
+    LEARNED_CONTROLLERS,
     PLANNER_CONTROLLERS,
     PLANNER_VARIANTS,
+    SIGNAL_CONTROLLERS,
     STEP_LENGTH_S,
     check_demand_scale,
     demand_suffix,
@@ -66,7 +68,9 @@ DSIP = Variant("dsip", "dsip")
 FIXED = Variant("fixed-time", "fixed-time")
 DSIP_BATCH = Variant("dsip-batch", "dsip", PLANNER_VARIANTS["dsip-batch"])
 NO_CBS = Variant("dsip-no-cbs", "dsip", ("use_cbs:=false",))
-CONTROLLER_VARIANTS = (DSIP, DSIP_BATCH, FIXED)
+# the other signal baselines, each run as its own controller
+SIGNAL_VARIANTS = tuple(Variant(name, name) for name in SIGNAL_CONTROLLERS if name != FIXED.name)
+CONTROLLER_VARIANTS = (DSIP, DSIP_BATCH, FIXED, *SIGNAL_VARIANTS)
 ABLATION_VARIANTS = (NO_CBS,)
 BASELINE = FIXED.name            # what every other controller is compared with
 
@@ -174,6 +178,7 @@ def check(c: Campaign) -> None:
         check_variant(src, name, v)
     known = [*(v.name for v in CONTROLLER_VARIANTS), *c.variants]
     _choices(src, "controllers", _list(src, "controllers", c.controllers), known, "controller", "controllers")
+    check_checkpoints(c)
     seeds = _list(src, "seeds", c.seeds)
     for s in seeds:
         if not (isinstance(s, int) and not isinstance(s, bool) and 0 <= s <= 2**31 - 1):
@@ -184,6 +189,23 @@ def check(c: Campaign) -> None:
     if not (isinstance(d, int | float) and not isinstance(d, bool) and math.isfinite(d)
             and d >= STEP_LENGTH_S):
         raise _fail(src, f"duration_s must be a number of simulated seconds >= {STEP_LENGTH_S}, got {d!r}")
+
+
+def check_checkpoints(c: Campaign) -> None:
+    """Every learned controller the campaign runs has a checkpoint for every layout it runs at."""
+    from sim_bridge.signals.learned.checkpoint import (
+        CheckpointError,
+        default_checkpoint_path,
+        read_checkpoint,
+    )
+
+    learned = sorted({v.controller for v in c.selected_variants() if v.controller in LEARNED_CONTROLLERS})
+    for name in learned:
+        for layout in c.layouts:
+            try:
+                read_checkpoint(default_checkpoint_path(name, layout), name, layout)
+            except CheckpointError as exc:
+                raise _fail(c.source, f"controllers: {name}: {exc}") from exc
 
 
 def check_variant(source: str, name: str, v: Variant) -> None:
@@ -251,7 +273,7 @@ def _variant(source: str, name: str, table: Any) -> Variant:
         raise _fail(source, f"{key}: unknown key {with_close_matches(unknown, VARIANT_KEYS)}; the keys are "
                             f"{', '.join(VARIANT_KEYS)}")
     if "controller" not in table:
-        raise _fail(source, f"{key}.controller is missing (dsip, fixed-time or sumo-unregulated)")
+        raise _fail(source, f"{key}.controller is missing (one of {', '.join(CONTROLLERS)})")
     raw = table.get("planner_params", [])
     try:
         if isinstance(raw, dict):

@@ -16,6 +16,7 @@ from dsip_ros.config import (
     DEMAND_READINGS,
     DENSITIES,
     LAYOUTS,
+    LEARNED_CONTROLLERS,
     PLANNER_VARIANTS,
     SYNC_MODES,
     RunConfig,
@@ -199,11 +200,29 @@ def check_components(cfg: RunConfig) -> None:
             "planner_node/models/profile_prior.pt, "
             "which is missing: train it with `dsip train` (or use --controller fixed-time)"
         )
+    if cfg.scenario.controller in LEARNED_CONTROLLERS:
+        check_learned_checkpoint(cfg.scenario.controller, cfg.scenario.layout)
     if cfg.record and not available(RECORDER_MODULE):
         raise CliError(
             "--record needs the recorder node (dsip_ros/bag/recorder_node.py, `dsip-recorder`), which is "
             "not part of this installation yet; run without --record"
         )
+
+
+def check_learned_checkpoint(name: str, layout: int) -> None:
+    """CliError unless the shipped checkpoint of learned controller ``name`` serves ``layout``
+    (the message names the file and the command that rebuilds it)."""
+    from dsip_ros.cli import CliError
+    from sim_bridge.signals.learned.checkpoint import (
+        CheckpointError,
+        default_checkpoint_path,
+        read_checkpoint,
+    )
+
+    try:
+        read_checkpoint(default_checkpoint_path(name, layout), name, layout)
+    except CheckpointError as exc:
+        raise CliError(f"--controller {name}: {exc}") from exc
 
 
 @dataclass
