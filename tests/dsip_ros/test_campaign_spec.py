@@ -109,3 +109,17 @@ def test_help_says_flags_override_the_file(capsys) -> None:
     text = " ".join(capsys.readouterr().out.split())
     assert "a flag given overrides that key of the campaign file" in text
     assert "--workers N" in text and "--address ADDR" in text
+
+
+def test_the_signal_baselines_are_campaign_controllers(monkeypatch, tmp_path) -> None:
+    from sim_bridge.signals.learned import checkpoint
+
+    c = parse_campaign({"controllers": ["fixed-time", "actuated", "max-pressure"], "layouts": [4, 8]})
+    assert [v.controller for v in c.selected_variants()] == ["fixed-time", "actuated", "max-pressure"]
+    assert c.rows()[1].name == "L4-MinD-s1-actuated-1000s"
+    # a learned controller needs a checkpoint for every layout of the campaign, checked up front
+    monkeypatch.setattr(checkpoint, "MODELS_DIR", tmp_path)
+    with pytest.raises(CampaignError, match=r"controllers: mplight: no mplight checkpoint for layout 4 at "
+                                            r".*mplight-layout4\.pt: rebuild it with `dsip train-baseline "
+                                            r"mplight --layout 4`"):
+        parse_campaign({"controllers": ["fixed-time", "mplight"], "layouts": [4]})

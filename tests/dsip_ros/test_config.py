@@ -184,3 +184,12 @@ def test_run_config_planner_params_are_checked() -> None:
         c.RunConfig(scenario=dsip, out_dir=Path("o"), planner_params=(("profile_checkpoint", "/m/it's.pt"),))
     with pytest.raises(ValueError, match="out_dir cannot contain a single quote"):
         c.RunConfig(scenario=dsip, out_dir=Path("/tmp/it's"))
+
+
+def test_the_controller_lists_agree_with_the_scenario_generator() -> None:
+    from sim_bridge import scenario
+    from sim_bridge.signals.learned.baselines import BASELINES
+
+    assert c.CONTROLLERS == scenario.CONTROLLERS
+    assert c.SIGNAL_CONTROLLERS == scenario.SIGNAL_CONTROLLERS
+    assert set(c.LEARNED_CONTROLLERS) == set(BASELINES) <= set(scenario.RUNTIME_SIGNALS)
