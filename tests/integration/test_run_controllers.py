@@ -48,7 +48,7 @@ def check_sane(m: dict, duration_s: float) -> None:
     assert m["commands_applied"] > 0
 
 
-@pytest.mark.parametrize("controller", ["fixed-time", "sumo-unregulated"])
+@pytest.mark.parametrize("controller", ["fixed-time", "sumo-unregulated", "max-pressure"])
 def test_run_per_non_planner_controller(tmp_path: Path, controller: str) -> None:
     out = tmp_path / controller
     proc = dsip_run(out, "--controller", controller, "--duration", "40", "--density", "MedD", "--json")
