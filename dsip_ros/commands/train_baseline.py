@@ -116,7 +116,9 @@ def write_outputs(config, result, out: Path) -> list[Path]:
     b = baseline(config.name)
     reward = final_reward(config, result.history)
     trained_on = {**config.to_json_dict(), "wall_s": round(result.wall_s, 1), "final_reward": reward,
-                  "source_revision": provenance().get("source_revision", "unknown")}
+                  "source_revision": provenance().get("source_revision", "unknown"),
+                  "history": [[h.episode, h.density, h.demand_scale, h.seed, h.mean_reward]
+                              for h in result.history]}
     ckpt = save_checkpoint(out, name=config.name, layout=config.layout, n_features=b.n_features,
                            network_state=result.network.state_dict(), trained_on=trained_on)
     png = out.with_suffix(".png")
@@ -133,14 +135,18 @@ def _plot(config, history, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4))
-    for density in config.densities:
-        pts = [(h.episode + 1, h.mean_reward) for h in history if h.density == density]
-        if pts:
-            ax.plot(*zip(*pts, strict=True), marker="o", ms=3, lw=1, label=density)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, density in enumerate(config.densities):
+        for j, scale in enumerate(config.demand_scales):
+            pts = [(h.episode + 1, h.mean_reward) for h in history
+                   if h.density == density and h.demand_scale == scale]
+            if pts:
+                ax.plot(*zip(*pts, strict=True), marker="o", ms=3, lw=1, color=colors[i % len(colors)],
+                        ls=("-", "--", ":", "-.")[j % 4], label=f"{density} x{scale:g}")
     ax.set_xlabel("episode")
     ax.set_ylabel("mean reward per decision")
-    ax.set_title(f"{config.name}, layout {config.layout}: training reward by density")
-    ax.legend(fontsize=8)
+    ax.set_title(f"{config.name}, layout {config.layout}: training reward by density and demand scale")
+    ax.legend(fontsize=7, ncol=2)
     ax.grid(alpha=0.3)
     fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
