@@ -35,11 +35,6 @@ class ControllerProfile:
         """A tlLogic file (Table II's phases) is loaded for SUMO to run."""
         return self.signal == SIGNAL_PROGRAM
 
-    @property
-    def runtime_signal(self) -> bool:
-        """The signal state is decided in Python each step (sim_bridge.signals.SignalDriver)."""
-        return self.signal == SIGNAL_RUNTIME
-
 
 PROFILES: dict[str, ControllerProfile] = {
     "fixed-time": ControllerProfile(

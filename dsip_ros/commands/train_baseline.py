@@ -15,13 +15,13 @@ import argparse
 import hashlib
 from pathlib import Path
 
-LEARNED = ("mplight", "colight")
+from dsip_ros.config import LEARNED_CONTROLLERS
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("train-baseline", help="train a learned signal controller (mplight, colight) "
                                                      "for one layout")
-    p.add_argument("name", choices=LEARNED)
+    p.add_argument("name", choices=LEARNED_CONTROLLERS)
     p.add_argument("--layout", type=int, choices=(4, 6, 8), required=True)
     p.add_argument("--episodes", type=int, default=None, metavar="N", help="default 40")
     p.add_argument("--episode-s", type=float, default=None, metavar="S",

@@ -227,7 +227,6 @@ class SignalController:
         if not links:
             raise SignalControlError("the junction has no signal-controlled links")
         self.policy = policy
-        self.timing = timing
         self.sequencer = PhaseSequencer(timing)
         self.links = tuple(links)
         self.lanes_per_direction = lanes_per_direction

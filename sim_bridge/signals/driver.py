@@ -26,10 +26,9 @@ from sim_bridge.signals.core import (
 MAX_PRESSURE_TIMING = SignalTiming(min_green_s=10.0, decision_interval_s=5.0)
 
 
-def signal_controller_for(files: ScenarioFiles, *, policy_source: str | None = None) -> SignalController:
-    """The controller ``files.spec.controller`` names, bound to the scenario's signal links.
-
-    ``policy_source``: a checkpoint file for a learned controller (default: the shipped one)."""
+def signal_controller_for(files: ScenarioFiles) -> SignalController:
+    """The controller ``files.spec.controller`` names, bound to the scenario's signal links (a
+    learned one with its shipped checkpoint for the scenario's layout)."""
     spec = files.spec
     name = spec.controller
     if name not in RUNTIME_SIGNALS:
@@ -42,7 +41,7 @@ def signal_controller_for(files: ScenarioFiles, *, policy_source: str | None = N
         return SignalController(max_pressure_phase, timing, links, spec.lanes_per_direction)
     from sim_bridge.signals.learned.checkpoint import load_policy
 
-    policy, timing = load_policy(name, spec.layout, path=policy_source)
+    policy, timing = load_policy(name, spec.layout)
     timing = SignalTiming(timing.min_green_s, timing.decision_interval_s, plan.amber_s, plan.all_red_s)
     return SignalController(policy, timing, links, spec.lanes_per_direction)
 

@@ -57,7 +57,6 @@ class SignalEnv:
         self._max_steps = 0
         self._step_s = 0.1
         self._lanes = 0
-        self.last_observation: MovementObservation | None = None
 
     # --- gymnasium-style API --------------------------------------------------------------
     def reset(self, episode: EpisodeSpec) -> tuple[np.ndarray, dict]:
@@ -128,9 +127,7 @@ class SignalEnv:
 
     def _current(self) -> MovementObservation:
         ctrl = self._controller
-        obs = ctrl.awaiting if ctrl.awaiting is not None else self._observe(ctrl.sequencer.phase)
-        self.last_observation = obs
-        return obs
+        return ctrl.awaiting if ctrl.awaiting is not None else self._observe(ctrl.sequencer.phase)
 
     def _features(self) -> np.ndarray:
         return self.baseline.features(self._current()).astype(np.float32)
