@@ -30,7 +30,7 @@ METRIC_KEYS = ("vehicles_departed", "vehicles_arrived", "mean_time_loss_s", "mea
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("closed-loop",
-                              help="one DSIP run in one process, without ROS (quick experiments)")
+                              help="one DSIP run in one process, without ROS")
     p.add_argument("--layout", type=int, choices=LAYOUTS, default=4, help="two-way lanes: 4, 6 or 8")
     p.add_argument("--density", choices=DENSITIES, default="MedD", help="demand of Table I")
     add_demand_arguments(p)

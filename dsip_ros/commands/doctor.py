@@ -7,7 +7,7 @@ import importlib
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser("doctor", help="check the installation (ROS 2, dsip_msgs, SUMO, torch)")
+    p = subparsers.add_parser("doctor", help="check the installation (ROS 2, msgs, SUMO, torch)")
     p.set_defaults(func=run)
 
 
