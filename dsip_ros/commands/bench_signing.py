@@ -24,9 +24,11 @@ TARGET_RATIO = 1.05
 def register_bench(bench_subparsers: argparse._SubParsersAction) -> None:
     p = bench_subparsers.add_parser("signing", help="wall-time cost of signed plans (signed / unsigned runs)")
     p.add_argument("--duration", type=float, default=60.0, metavar="S", help="simulated s per run")
-    p.add_argument("--repeats", type=int, default=3, help="signed and unsigned runs each; the median ratio is reported")
+    p.add_argument("--repeats", type=int, default=3,
+                   help="signed and unsigned runs each; the median ratio is reported")
     p.add_argument("--layout", type=int, choices=(4, 6, 8), default=4, help="two-way lanes of the scenario")
-    p.add_argument("--density", default="MedD", choices=("MinD", "LowD", "MedD", "HigD", "MaxD"), help="Table I density")
+    p.add_argument("--density", default="MedD", choices=("MinD", "LowD", "MedD", "HigD", "MaxD"),
+                   help="Table I density")
     p.add_argument("--keep", type=Path, default=None, metavar="DIR", help="keep run outputs under DIR")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=run)
