@@ -22,7 +22,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("train-baseline", help="train a learned signal controller for one layout")
     p.add_argument("name", choices=LEARNED_CONTROLLERS, help="the controller to train")
     p.add_argument("--layout", type=int, choices=(4, 6, 8), required=True,
-                   help="two-way lanes of the layout it is trained for (a checkpoint serves that layout only)")
+                   help="two-way lanes of the layout (a checkpoint serves that layout only)")
     p.add_argument("--episodes", type=int, default=None, metavar="N", help="default 40")
     p.add_argument("--episode-s", type=float, default=None, metavar="S",
                    help="simulated seconds per episode; default 500")
