@@ -42,7 +42,7 @@ PROFILES: dict[str, ControllerProfile] = {
         "Table II 4-phase fixed-time signal (left 20 s, straight 40 s, right always green)"),
     "actuated": ControllerProfile(
         "actuated", "traffic_light", SIGNAL_PROGRAM, False,
-        "SUMO gap-based actuated signal over Table II's 4 phases (green 5..50 s, max gap 3 s)"),
+        "SUMO gap-based actuated signal over Table II's 4 phases (green 6..50 s, max gap 3 s)"),
     "max-pressure": ControllerProfile(
         "max-pressure", "traffic_light", SIGNAL_RUNTIME, False,
         "max-pressure (Varaiya 2013): after a minimum green, the phase of the largest pressure"),
