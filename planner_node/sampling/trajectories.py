@@ -18,6 +18,7 @@ if TYPE_CHECKING:
     from planner_node.config import PlannerConfig
 
 A0_RANGE_MPS2 = (-4.5, 2.5)     # a new sample's start acceleration: its last trajectory's, within this
+STANDING_M = 0.05               # a kept trajectory moving less than this over its second half stands
 
 
 def build_profile_sampler(config: PlannerConfig):
@@ -66,17 +67,22 @@ class Trajectories:
         """Incremental re-planning: (n, T, 2) trajectories and (n,) bool kept. A vehicle whose
         booking did not change (``changed``) keeps its last verified diffusion trajectory, shifted
         by the time since and extended at its end at its last speed, while it is on it and for at
-        most ``keep_max_queries`` queries in a row (the extension stays a short tail); the rest
-        are sampled anew."""
+        most ``keep_max_queries`` queries in a row (the extension stays a short tail), or longer
+        when it ends standing (a queued vehicle: its extension is that standstill); the rest are
+        sampled anew."""
         cfg = self.config
         n, n_pts, dt = len(tasks), cfg.horizon_points, cfg.time_step_s
         out = np.zeros((n, n_pts, 2))
         keep = np.zeros(n, dtype=bool)
         for b, task in enumerate(tasks):
             prev = self._kept.get(task.state.id)
-            if prev is None or changed[b] or prev[2] >= cfg.keep_max_queries:
+            if prev is None or changed[b]:
                 continue
-            start, xy, _, s_prev = prev
+            start, xy, age, s_prev = prev
+            # past the age limit only a trajectory that ends standing (its second half at rest):
+            # its extension is that standstill, what a new sample of a waiting vehicle is too
+            if age >= cfg.keep_max_queries and s_prev[-1] - s_prev[n_pts // 2] > STANDING_M:
+                continue
             k = round((self._now - start) / dt)
             if not 0 < k < n_pts - 2:
                 continue

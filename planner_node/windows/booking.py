@@ -12,9 +12,10 @@ the profile stop at the line (counted: ``SlotView.stopping``).
 
 Bookings are kept across queries and only redone when needed (incremental): a new vehicle, a
 vehicle that no longer makes its booked arrival from where it is now, a vehicle whose updated
-windows now overlap another's, and the vehicles behind each of these on their lane. A vehicle
-that can no longer stop comfortably before its first zone (``committed``) keeps the profile it can
-drive and evicts the uncommitted bookings it overlaps; they are booked again after it.
+windows now overlap another's, and a vehicle behind one of these on its lane whose booking no
+longer keeps behind the new one (or now overlaps a window). A vehicle that can no longer stop
+comfortably before its first zone (``committed``) keeps the profile it can drive and evicts the
+uncommitted bookings it overlaps; they are booked again after it.
 
 Order and batching: bookings are made in the order of ``order_key``: committed vehicles first,
 then every vehicle after the vehicle ahead of it on its lane, then by the policy:
@@ -334,19 +335,7 @@ class SlotBook:
                 later = i if b.arrival_s >= other.arrival_s else j
                 if later is not None and not self.bookings[approaches[later].vehicle_id].committed:
                     needs.add(later)
-        # followers of every vehicle booked again are booked again after it
-        followers: dict[int, list[int]] = {}
-        for i, a in enumerate(approaches):
-            if a.leader >= 0:
-                followers.setdefault(a.leader, []).append(i)
-        stack = list(needs)
-        while stack:
-            i = stack.pop()
-            for f in followers.get(i, ()):
-                if (f not in needs and approaches[f].movement >= 0
-                        and approaches[f].vehicle_id in self.bookings):
-                    needs.add(f)
-                    stack.append(f)
+        # the followers of a vehicle booked again are checked against its new booking in _book
         for i in needs:
             self.bookings.pop(approaches[i].vehicle_id, None)
         self._index = None
@@ -474,6 +463,18 @@ class SlotBook:
                 for other in self._overlaps(booking, set()):
                     if not other.committed:
                         evicted += evict(other)
+            # a follower keeps its booking while it stays behind this one and clear of every window
+            for f in followers.get(i, ()):
+                fb = self.bookings.get(approaches[f].vehicle_id)
+                if fb is None or f in pending or fb.committed:
+                    continue
+                mine = _shifted(fb.profile, now_s - fb.t0_s)
+                if (self._behind_leader_s(approaches[f], mine, now_s, prof, now_s) > 0
+                        or self._overlaps(fb, set())):
+                    del self.bookings[fb.vehicle_id]
+                    self._index = None
+                    needs.add(f)
+                    add(f)
         return evicted
 
     def _movable(self, a: Approach, free_arrival_s: float, done: set[int],

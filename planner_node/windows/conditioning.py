@@ -8,7 +8,6 @@ numpy; no ROS.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -73,15 +72,17 @@ def boxes_from_disks(path_xy_m: np.ndarray, disks: np.ndarray, dt_s: float,
     within rho of the disk's centre (the vehicle yields there). Disks the path does not come near
     give no box. Consecutive disks of one constraint merge into one box over their span."""
     path = np.asarray(path_xy_m, dtype=float)
-    out: list[tuple[float, float, float, float]] = []
-    for cx, cy, rho, h0, h1 in np.asarray(disks, dtype=float).reshape(-1, 5):
-        if not (math.isfinite(cx) and math.isfinite(cy) and rho > 0):
-            continue
-        near = np.nonzero(np.hypot(path[:, 0] - cx, path[:, 1] - cy) < rho)[0]
-        if near.size == 0:
-            continue
-        s_lo, s_hi = float(near[0]) * spacing_m, float(near[-1] + 1) * spacing_m
-        out.append((float(h0) * dt_s, float(h1) * dt_s, s_lo, s_hi))
+    d = np.asarray(disks, dtype=float).reshape(-1, 5)
+    d = d[np.isfinite(d[:, 0]) & np.isfinite(d[:, 1]) & (d[:, 2] > 0)]
+    if not len(d) or not len(path):
+        return ()
+    # (disks, path points): which points of the path come within each disk's radius
+    near = np.hypot(path[None, :, 0] - d[:, :1], path[None, :, 1] - d[:, 1:2]) < d[:, 2:3]
+    hit = near.any(axis=1)
+    first = near.argmax(axis=1)
+    last = near.shape[1] - 1 - near[:, ::-1].argmax(axis=1)
+    out = [(float(h0) * dt_s, float(h1) * dt_s, float(lo) * spacing_m, float(hi + 1) * spacing_m)
+           for h0, h1, lo, hi in zip(d[hit, 3], d[hit, 4], first[hit], last[hit], strict=True)]
     return tuple(_merge(out))
 
 

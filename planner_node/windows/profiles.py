@@ -97,6 +97,8 @@ class Profile:
         v, a = self.v_mps[k], self.a_mps2[k]
         with np.errstate(invalid="ignore", divide="ignore"):
             disc = v * v + 2 * a * du
+            # a target inside a decelerating segment is reached: a disc below 0 there is rounding
+            disc = np.where(k < len(self.u_m) - 1, np.maximum(disc, 0.0), disc)
             root = (-v + np.sqrt(np.maximum(disc, 0.0))) / np.where(a == 0, 1.0, a)
             quad = np.where(disc >= 0, root, np.inf)
             lin = np.where(v > 0, du / np.where(v > 0, v, 1.0), np.inf)
@@ -115,6 +117,8 @@ class Profile:
         v, a = self._v_mps[k], self._a_mps2[k]
         if abs(a) > 1e-12:
             disc = v * v + 2 * a * du
+            if k < len(us) - 1:
+                disc = max(disc, 0.0)
             dt = (-v + math.sqrt(disc)) / a if disc >= 0 else math.inf
         else:
             dt = du / v if v > 0 else math.inf

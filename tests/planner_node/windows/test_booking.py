@@ -170,3 +170,24 @@ def test_no_lock_up_vehicles_driving_their_bookings_all_cross_and_never_share_a_
                                 and ZONE_IN[kj, ki] < uj < ZONE_OUT[kj, ki])
         t += dt
     assert len(done) == len(arrivals)
+
+
+def test_a_follower_keeps_its_booking_when_its_rebooked_leader_stays_ahead_of_it():
+    """Incremental booking: a vehicle booked again does not drag every vehicle behind it along;
+    a follower is booked again only where its booking no longer keeps behind the new one."""
+    slots = book(headway_s=1.2)
+    lane = [approach("lead", 0, -60.0, lane="in"), approach("near", 0, -75.0, lane="in", leader=0),
+            approach("far", 0, -190.0, lane="in", leader=1)]
+    slots.update(0.0, lane)
+    t = 0.4
+    on = {vid: (float(bk.u_at(t)), float(bk.profile.v_at(t))) for vid, bk in slots.bookings.items()}
+    # the leader fell 2 m behind its booking, at 10 m/s: booked again, later
+    moved = [approach("lead", 0, on["lead"][0] - 2.0, 10.0, lane="in"),
+             approach("near", 0, *on["near"], lane="in", leader=0),
+             approach("far", 0, *on["far"], lane="in", leader=1)]
+    view = slots.update(t, moved)
+    changed = dict(zip(["lead", "near", "far"], view.changed, strict=True))
+    assert changed["lead"] and changed["near"]
+    assert not changed["far"]            # 120 m back: its booking still keeps behind
+    lead, near = slots.bookings["lead"], slots.bookings["near"]
+    assert float(near.profile.t_at(0.0)) >= float(lead.profile.t_at(0.0)) + 1.2 - 1e-6

@@ -1,7 +1,9 @@
+import math
+
 import numpy as np
 import pytest
 
-from planner_node.windows.profiles import Limits, cruise_arrival_s, cruise_profile, stop_profile
+from planner_node.windows.profiles import Limits, Profile, cruise_arrival_s, cruise_profile, stop_profile
 
 LIM = Limits()
 
@@ -75,3 +77,21 @@ def test_scalar_queries_give_the_floats_of_the_array_path():
             one = np.array([getattr(prof, name)(float(x)) for x in xs])
             assert one.tobytes() == np.asarray(array, dtype=float).tobytes(), name
             assert isinstance(getattr(prof, name)(np.float64(xs[0])), float)
+
+
+def test_a_stop_that_ends_at_the_target_reaches_it_despite_rounding():
+    """A profile that brakes to rest a rounding error past u = 0 reaches u = 0 at its stop: the
+    discriminant of that segment comes out a hair below zero, which must not read as never
+    (an infinite arrival crashed the booking's leader check at 4-lane MedD)."""
+    t = np.array([0.0, 2.44611179, 2.44611179, 4.89229289, 8.40841139, 14.15229289])
+    u = np.array([-8.975702934689423, -4.487851467344711, -4.487851467344711, 8.881784197001252e-16,
+                  9.27231699, 64.3107])
+    v = np.array([1.0395754777903221e-04, 3.66927165, 3.66927165, 4.440892098500626e-16, 5.27417775,
+                  13.89])
+    a = np.array([1.5, 0.0, -1.5, 1.5, 1.5, 0.0])
+    # the braking segment as the builder makes it: from 3.669 m/s to rest over the last 4.488 m
+    a[2] = -(v[2] ** 2) / (2 * (u[3] - u[2])) * (1 + 1e-12)
+    prof = Profile(t, u, v, a, stops=True)
+    assert math.isfinite(prof.t_at(0.0))
+    assert prof.t_at(0.0) <= t[3] + 1e-6
+    assert np.isfinite(prof.t_at(np.array([0.0, -1.0])).all())
