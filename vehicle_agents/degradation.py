@@ -1,50 +1,56 @@
 """Safe degradation without a fresh verified plan: the minimal-risk manoeuvre (pure core).
 
 An executor host is *degraded* when its newest verified plan is older than ``fresh_plan_s``
-(plans come every 0.4 s; lost, delayed or rejected plans, or a planner that is down). Then:
+(plans come every 0.4 s; lost, delayed, refused or rejected plans, or a planner that is down).
 
-1. A vehicle keeps following its last verified trajectory while it covers the time asked: every
-   trajectory of one plan was verified against the others of that plan for its whole horizon, so
-   following it is what keeps the vehicles apart.
-2. The minimal-risk manoeuvre (MRM) is braking *along that trajectory's own path* (its lane, the
-   space the planner gave the vehicle) at ``comfortable_decel_mps2`` until standstill, then holding
-   there. It starts as late as it can while still being comfortable: when the rest of the path is
-   just long enough to stop in, stopping at its end at the latest (``path_end``), or, for a vehicle
-   before the junction whose
-   trajectory enters the junction but ends before leaving it, when it must brake to stop
-   ``stop_margin_m`` before the junction (``before_junction``; up to ``max_decel_mps2`` there).
-   A vehicle never enters the junction on a trajectory that does not cover its whole crossing,
-   unless it can no longer stop before it below ``max_decel_mps2``: then it is so close that it
-   keeps its verified trajectory into the junction (counted, ``junction_too_close``).
-3. Once one vehicle of a host brakes from ``host_brake_min_speed_mps`` or faster (a vehicle that
-   is already about to stand still, e.g. in a queue, only holds where its trajectory ends), every
-   vehicle of that host still approaching the junction brakes too, at the same deceleration from
-   the same step: a vehicle following a braking leader on its old trajectory would run into it.
-   Vehicles inside the junction keep clearing it on their trajectories, and vehicles leaving it
-   are not held up (their followers are clearing the junction behind them); like every vehicle
-   they brake within the rest of their path when it runs short. A vehicle with no trajectory at
-   all (none yet, or withdrawn by the newest plan) is SUMO's, as with a fresh plan.
+1. Every vehicle keeps following its last verified trajectory while it covers the time asked:
+   the trajectories of one plan were verified against each other for the whole horizon, at the
+   same times, so following them in time keeps the vehicles apart.
+2. The minimal-risk manoeuvre (MRM) brakes the whole host *in plan time*: from one step on,
+   every vehicle follows its own verified trajectory not at the clock's time ``t`` but at a plan
+   time ``tau(t)`` that slows to a halt (``TimeWarp``: ``tau' = 1 - b (t - t0)`` down to 0).
+   Every vehicle then moves along its own path (its lane) and, at every instant, all of them
+   stand where their verified trajectories have them at one common time ``tau``: a configuration
+   the planner verified. No vehicle ever gets ahead of its plan (which braking harder than the
+   plan at a fixed rate would) and none stays behind its leader's plan while its follower keeps
+   to its own (which braking some vehicles and not others would). The manoeuvre ends in a
+   standstill at ``tau_stop = t0 + 1 / (2 b)``, held until a fresh plan arrives.
+3. When: as late as is still comfortable. Each vehicle gives the latest plan time its trajectory
+   may be frozen at (``deadline``): the end of its trajectory (``mrm_path_end``), or, for a
+   vehicle before the junction whose trajectory enters the junction but ends before leaving it,
+   ``stop_margin_m`` before the junction (``mrm_before_junction``): no vehicle enters the
+   junction on a trajectory that does not cover its crossing. The host's earliest deadline
+   ``D`` and the fastest planned speed ``v`` give the rate: a vehicle at speed ``v(tau)`` brakes
+   at ``v(tau) b`` (plus its planned acceleration, scaled by ``tau'^2``), so ``b =
+   comfortable_decel / v`` stops within ``v / (2 comfortable_decel)`` of plan time; the
+   manoeuvre starts at the first step where waiting one more step would need more, harder up to
+   ``max_decel_mps2`` when the deadline is closer. A vehicle already closer to the junction than
+   that (it cannot stop before it) no longer sets a deadline: it goes on into the junction with
+   the others in plan time (counted, ``junction_too_close``). The vehicle whose deadline set the
+   manoeuvre is counted under its reason, the others under ``mrm_with_host``.
 
-Why not hand every degraded vehicle to SUMO: SUMO's car-following drives a vehicle at the speed
-limit into the junction with no knowledge of the crossing trajectories the planner booked; braking
-in lane on the verified path is the choice that can only give way. Its commands are ordinary
-MODE_TRAJECTORY commands (moveToXY along the path), with the MRM reason in the command.
+Vehicles without a trajectory (none yet, withdrawn by the newest plan) are SUMO's, as with a fresh
+plan. Why not hand every degraded vehicle to SUMO: SUMO's car-following drives a vehicle at the
+speed limit into the junction with no knowledge of the crossing trajectories the planner booked;
+slowing everyone along the verified plan can only give way. The MRM's commands are ordinary
+MODE_TRAJECTORY commands (moveToXY along the path), with the reason in the command.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
 
-from dsip_ros.types import MODE_TRAJECTORY, Trajectory, VehicleCommand
+from dsip_ros.types import Trajectory
 
 REASON_DEGRADED_FOLLOW = "degraded_follow"     # no fresh plan: following the last verified trajectory
-REASON_MRM_PATH_END = "mrm_path_end"           # braking to stop within the rest of its path
-REASON_MRM_BEFORE_JUNCTION = "mrm_before_junction"   # braking to stop before a junction it cannot cross
-REASON_MRM_WITH_HOST = "mrm_with_host"         # braking because another vehicle of the host brakes
-REASON_JUNCTION_TOO_CLOSE = "junction_too_close"   # cannot stop before the junction: keeps its trajectory
+REASON_MRM_PATH_END = "mrm_path_end"           # its trajectory's end set the host's manoeuvre
+REASON_MRM_BEFORE_JUNCTION = "mrm_before_junction"   # ... its stop before a junction it cannot cross
+REASON_MRM_WITH_HOST = "mrm_with_host"         # braking in plan time with the rest of its host
+REASON_JUNCTION_TOO_CLOSE = "junction_too_close"   # cannot stop before the junction: goes on into it
 DEGRADATION_REASONS = (REASON_DEGRADED_FOLLOW, REASON_MRM_PATH_END, REASON_MRM_BEFORE_JUNCTION,
                        REASON_MRM_WITH_HOST, REASON_JUNCTION_TOO_CLOSE)
 MRM_REASONS = (REASON_MRM_PATH_END, REASON_MRM_BEFORE_JUNCTION, REASON_MRM_WITH_HOST)
@@ -57,25 +63,22 @@ class DegradationConfig:
     """When a host is degraded, and how its vehicles brake."""
 
     fresh_plan_s: float = 1.0             # a newest verified plan older than this: degraded
-    comfortable_decel_mps2: float = 3.0   # the MRM's braking
-    max_decel_mps2: float = 6.0           # at most this to stop before a junction (abrupt is 9 m/s^2)
+    comfortable_decel_mps2: float = 3.0   # the MRM's braking of the fastest vehicle
+    max_decel_mps2: float = 6.0           # at most this when a deadline is close (abrupt is 9 m/s^2)
     stop_margin_m: float = 1.0            # stop this far before the junction
-    # a vehicle that begins its manoeuvre slower than this stops within a hand's breadth of where
-    # its trajectory would hold it: it does not make the rest of its host brake
-    host_brake_min_speed_mps: float = 1.0
+    # the rate is set for vehicles at least this fast (a host of standing vehicles brakes at once)
+    min_reference_speed_mps: float = 1.0
 
     def __post_init__(self) -> None:
-        for name in ("fresh_plan_s", "comfortable_decel_mps2", "max_decel_mps2"):
+        for name in ("fresh_plan_s", "comfortable_decel_mps2", "max_decel_mps2", "min_reference_speed_mps"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a positive finite number, got {value}")
         if self.max_decel_mps2 < self.comfortable_decel_mps2:
             raise ValueError(f"max_decel_mps2 ({self.max_decel_mps2}) must be at least "
                              f"comfortable_decel_mps2 ({self.comfortable_decel_mps2})")
-        for name in ("stop_margin_m", "host_brake_min_speed_mps"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"{name} must be a finite number >= 0, got {value}")
+        if not (math.isfinite(self.stop_margin_m) and self.stop_margin_m >= 0):
+            raise ValueError(f"stop_margin_m must be a finite number >= 0, got {self.stop_margin_m}")
 
 
 class JunctionArea:
@@ -108,27 +111,31 @@ class JunctionArea:
 
 
 @dataclass(frozen=True)
-class Brake:
-    """A braking manoeuvre along a trajectory's path: from arc length ``start_s_m`` at
-    ``start_time_s`` with ``speed_mps``, decelerating at ``decel_mps2``, never past ``stop_s_m``."""
+class TimeWarp:
+    """The host's manoeuvre: from ``start_time_s`` on, plan time runs at ``tau' = 1 - rate (t - t0)``
+    down to 0, so every vehicle brakes along its verified trajectory to a standstill at plan time
+    ``stop_plan_time_s``. ``reason`` and ``vehicle_id``: the deadline that set it."""
 
-    reason: str
     start_time_s: float
-    start_s_m: float
-    speed_mps: float
-    decel_mps2: float
-    stop_s_m: float
+    rate_per_s: float
+    reason: str = REASON_MRM_WITH_HOST
+    vehicle_id: str = ""
 
-    def arc_at(self, time_s: float) -> tuple[float, float]:
-        """(arc length, speed) at ``time_s``."""
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.start_time_s) and math.isfinite(self.rate_per_s) and self.rate_per_s > 0):
+            raise ValueError(f"a time warp needs a finite start and a positive rate, got "
+                             f"{self.start_time_s}, {self.rate_per_s}")
+
+    @property
+    def stop_plan_time_s(self) -> float:
+        return self.start_time_s + 0.5 / self.rate_per_s
+
+    def plan_time(self, time_s: float) -> tuple[float, float]:
+        """(plan time, its rate d tau / d t) at clock time ``time_s``."""
         tau = max(time_s - self.start_time_s, 0.0)
-        t_stop = self.speed_mps / self.decel_mps2 if self.decel_mps2 > 0 else math.inf
-        tc = min(tau, t_stop)
-        s = self.start_s_m + self.speed_mps * tc - 0.5 * self.decel_mps2 * tc * tc
-        speed = max(self.speed_mps - self.decel_mps2 * tc, 0.0)
-        if s >= self.stop_s_m:
-            return self.stop_s_m, 0.0
-        return s, speed
+        tc = min(tau, 1.0 / self.rate_per_s)
+        return (self.start_time_s + tc - 0.5 * self.rate_per_s * tc * tc,
+                max(1.0 - self.rate_per_s * tau, 0.0))
 
 
 def _arc(traj: Trajectory) -> np.ndarray:
@@ -138,6 +145,10 @@ def _arc(traj: Trajectory) -> np.ndarray:
 
 def _u(traj: Trajectory, time_s: float) -> float:
     return min(max((time_s - traj.start_time_s) / traj.time_step_s, 0.0), float(traj.num_points - 1))
+
+
+def end_time_s(traj: Trajectory) -> float:
+    return traj.start_time_s + traj.time_step_s * (traj.num_points - 1)
 
 
 def arc_and_speed_at(traj: Trajectory, time_s: float) -> tuple[float, float]:
@@ -155,6 +166,16 @@ def arc_and_speed_at(traj: Trajectory, time_s: float) -> tuple[float, float]:
     else:
         speed = float(cum[j + 1] - cum[j]) / traj.time_step_s
     return s, max(speed, 0.0)
+
+
+def max_speed_from(traj: Trajectory, time_s: float) -> float:
+    """The fastest the trajectory goes from ``time_s`` on (m/s)."""
+    if traj.num_points < 2:
+        return 0.0
+    j = min(math.floor(_u(traj, time_s)), traj.num_points - 2)
+    if traj.speeds_mps is not None:
+        return float(np.max(traj.speeds_mps[j:]))
+    return float(np.max(np.diff(_arc(traj))[j:])) / traj.time_step_s
 
 
 def point_at_arc(traj: Trajectory, s_m: float, fallback_heading_rad: float) -> tuple[float, float, float]:
@@ -180,88 +201,75 @@ def stop_distance_m(speed_mps: float, decel_mps2: float) -> float:
     return speed_mps * speed_mps / (2.0 * decel_mps2)
 
 
+def _time_at_arc(traj: Trajectory, s_m: float) -> float:
+    """The first time the trajectory reaches arc length ``s_m`` (its end time if never)."""
+    cum = _arc(traj)
+    j = int(np.searchsorted(cum, s_m, side="left"))
+    if j >= len(cum):
+        return end_time_s(traj)
+    if j == 0:
+        return traj.start_time_s
+    seg = cum[j] - cum[j - 1]
+    frac = (s_m - cum[j - 1]) / seg if seg > _EPS else 1.0
+    return traj.start_time_s + traj.time_step_s * (j - 1 + frac)
+
+
 @dataclass(frozen=True)
-class Assessment:
-    """What a degraded vehicle should do at one step."""
+class Deadline:
+    """The latest plan time a vehicle's trajectory may be frozen at, and why (None: no limit but
+    the end of the trajectory, which is then ``time_s``)."""
 
-    brake: Brake | None        # begin this manoeuvre now (None: keep following)
-    reason: str                # REASON_DEGRADED_FOLLOW / REASON_JUNCTION_TOO_CLOSE / the brake's reason
-    approaching: bool          # still before the junction (takes part in a host-wide MRM)
+    time_s: float
+    reason: str                 # REASON_MRM_PATH_END / REASON_MRM_BEFORE_JUNCTION
+    junction_too_close: bool = False   # it enters a junction it cannot cross and can no longer stop
 
 
-def assess(traj: Trajectory, now_s: float, step_length_s: float, junction: JunctionArea | None,
-           cfg: DegradationConfig) -> Assessment:
-    """Whether a degraded vehicle on ``traj`` at ``now_s`` must begin braking before the next step
-    (at ``now_s + step_length_s``), and how."""
+def deadline(traj: Trajectory, now_s: float, junction: JunctionArea | None,
+             cfg: DegradationConfig) -> Deadline:
+    """The deadline of a vehicle on ``traj`` at ``now_s`` (see the module's point 3)."""
+    end = Deadline(end_time_s(traj), REASON_MRM_PATH_END)
+    if junction is None or traj.num_points < 2:
+        return end
     s0, v0 = arc_and_speed_at(traj, now_s)
-    cum = _arc(traj)
-    a = cfg.comfortable_decel_mps2
+    x, y, heading = point_at_arc(traj, s0 + 1e-3, 0.0)
+    if not junction.approaching(x, y, heading):
+        return end
     pts = np.asarray(traj.points_xy_m, dtype=float)
-    x, y, heading = point_at_arc(traj, s0, 0.0)
-    approaching = junction is not None and junction.approaching(x, y, heading)
-    if approaching:
-        inside = junction.contains(pts)
-        j_now = math.floor(_u(traj, now_s))
-        ahead = np.flatnonzero(inside[j_now + 1:])
-        if ahead.size and inside[-1]:       # enters the junction, ends before leaving it
-            first_in = j_now + 1 + int(ahead[0])
-            stop_s = float(cum[first_in - 1]) - cfg.stop_margin_m
-            room = stop_s - s0
-            if room <= stop_distance_m(v0, a) + v0 * step_length_s + _EPS:
-                need = stop_distance_m(v0, 1.0) / room if room > _EPS else math.inf
-                if v0 <= _EPS:
-                    need = 0.0
-                decel = max(a, need)
-                if decel > cfg.max_decel_mps2:
-                    return Assessment(None, REASON_JUNCTION_TOO_CLOSE, approaching)
-                return Assessment(Brake(REASON_MRM_BEFORE_JUNCTION, now_s, s0, v0, decel, max(stop_s, s0)),
-                                  REASON_MRM_BEFORE_JUNCTION, approaching)
-            return Assessment(None, REASON_DEGRADED_FOLLOW, approaching)
-    end_s = float(cum[-1])
-    if end_s - s0 <= stop_distance_m(v0, a) + v0 * step_length_s + _EPS:
-        # the path is the space the planner gave the vehicle: it stops within it, harder than
-        # comfortable when its trajectory itself ends sooner than a comfortable stop
-        decel = max(a, _decel_to_stop(v0, end_s - s0))
-        return Assessment(Brake(REASON_MRM_PATH_END, now_s, s0, v0, decel, max(end_s, s0)),
-                          REASON_MRM_PATH_END, approaching)
-    return Assessment(None, REASON_DEGRADED_FOLLOW, approaching)
-
-
-def _decel_to_stop(speed_mps: float, room_m: float) -> float:
-    """The deceleration that stops from ``speed_mps`` within ``room_m`` (0 at standstill)."""
-    if speed_mps <= _EPS:
-        return 0.0
-    return stop_distance_m(speed_mps, 1.0) / max(room_m, _EPS)
-
-
-def brake_with_host(traj: Trajectory, now_s: float, junction: JunctionArea | None,
-                    cfg: DegradationConfig) -> Brake | None:
-    """The manoeuvre of an approaching vehicle that brakes because another vehicle of its host does:
-    comfortable braking within its path (harder if the path is shorter), and before the junction
-    when its trajectory enters it without leaving it, up to ``max_decel_mps2``. None when it can no
-    longer stop before that junction below ``max_decel_mps2``: it keeps its verified trajectory."""
-    s0, v0 = arc_and_speed_at(traj, now_s)
+    inside = junction.contains(pts)
+    j_now = math.floor(_u(traj, now_s))
+    ahead = np.flatnonzero(inside[j_now + 1:])
+    if not (ahead.size and inside[-1]):      # never enters, or enters and leaves: its end limits
+        return end
+    first_in = j_now + 1 + int(ahead[0])
     cum = _arc(traj)
-    end_s = float(cum[-1])
-    decel = max(cfg.comfortable_decel_mps2, _decel_to_stop(v0, end_s - s0))
-    stop_s = end_s
-    if junction is not None:
-        inside = junction.contains(np.asarray(traj.points_xy_m, dtype=float))
-        j_now = math.floor(_u(traj, now_s))
-        ahead = np.flatnonzero(inside[j_now + 1:])
-        if ahead.size and inside[-1]:
-            entry_s = float(cum[j_now + int(ahead[0])]) - cfg.stop_margin_m
-            need = _decel_to_stop(v0, entry_s - s0) if entry_s > s0 else math.inf
-            if need > cfg.max_decel_mps2:
-                return None
-            stop_s, decel = min(stop_s, entry_s), max(decel, need)
-    return Brake(REASON_MRM_WITH_HOST, now_s, s0, v0, decel, max(stop_s, s0))
+    stop_s = float(cum[first_in - 1]) - cfg.stop_margin_m
+    if stop_s - s0 < stop_distance_m(v0, cfg.max_decel_mps2) - _EPS:
+        return Deadline(end.time_s, REASON_MRM_PATH_END, junction_too_close=True)
+    return Deadline(min(_time_at_arc(traj, stop_s), end.time_s), REASON_MRM_BEFORE_JUNCTION)
 
 
-def brake_command(vehicle_id: str, step: int, target_time_s: float, traj: Trajectory, brake: Brake,
-                  fallback_heading_rad: float = 0.0) -> VehicleCommand:
-    """The MODE_TRAJECTORY command of ``brake`` at ``target_time_s``: a point on the path."""
-    s, speed = brake.arc_at(target_time_s)
-    x, y, heading = point_at_arc(traj, s, fallback_heading_rad)
-    return VehicleCommand(vehicle_id=vehicle_id, step=step, mode=MODE_TRAJECTORY, x_m=x, y_m=y,
-                          heading_rad=heading, speed_mps=speed, plan_id=traj.plan_id, reason=brake.reason)
+def plan_warp(trajectories: Mapping[str, Trajectory], now_s: float, step_length_s: float,
+              junction: JunctionArea | None, cfg: DegradationConfig) -> tuple[TimeWarp | None, set[str]]:
+    """The host's manoeuvre if it must start at ``now_s`` (None: every vehicle can follow its
+    trajectory one more step and still brake comfortably after), and the vehicles that are too
+    close to a junction they cannot cross to stop before it."""
+    earliest: tuple[float, str, str] | None = None
+    v_ref = cfg.min_reference_speed_mps
+    too_close: set[str] = set()
+    for vid, traj in trajectories.items():
+        d = deadline(traj, now_s, junction, cfg)
+        if d.junction_too_close:
+            too_close.add(vid)
+        if earliest is None or d.time_s < earliest[0]:
+            earliest = (d.time_s, d.reason, vid)
+        v_ref = max(v_ref, max_speed_from(traj, now_s))
+    if earliest is None:
+        return None, too_close
+    d_s, reason, vid = earliest
+    rate_comfortable = cfg.comfortable_decel_mps2 / v_ref
+    if now_s + step_length_s + 0.5 / rate_comfortable < d_s - _EPS:
+        return None, too_close         # one more step on the trajectories still leaves a comfortable stop
+    room = d_s - now_s
+    rate = math.inf if room <= _EPS else max(rate_comfortable, 0.5 / room)
+    rate = min(rate, cfg.max_decel_mps2 / v_ref)
+    return TimeWarp(now_s, rate, reason, vid), too_close

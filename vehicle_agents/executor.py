@@ -11,8 +11,9 @@ vehicle is released to SUMO's own car-following and lane logic for that step, wh
 route and safe with respect to the vehicle ahead. The reason travels in the command.
 
 Without a fresh verified plan (the host is degraded, ``vehicle_agents.degradation``) a vehicle
-keeps its last verified trajectory and brakes along it (the minimal-risk manoeuvre) instead:
-``degraded_commands``.
+keeps its last verified trajectory and the host brakes all of them along theirs in plan time (the
+minimal-risk manoeuvre) instead: ``degraded_commands``. A plan that arrives after its start and
+would make a vehicle jump is refused for the whole host (``late_switch_refusal``).
 
 No ROS imports; numbers in, :class:`~dsip_ros.types.VehicleCommand` out.
 """
@@ -20,6 +21,7 @@ No ROS imports; numbers in, :class:`~dsip_ros.types.VehicleCommand` out.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -28,13 +30,12 @@ from dsip_ros.types import MODE_SUMO, MODE_TRAJECTORY, Trajectory, VehicleComman
 from vehicle_agents.degradation import (
     REASON_DEGRADED_FOLLOW,
     REASON_JUNCTION_TOO_CLOSE,
-    Assessment,
-    Brake,
+    REASON_MRM_WITH_HOST,
     DegradationConfig,
     JunctionArea,
-    assess,
-    brake_command,
-    brake_with_host,
+    TimeWarp,
+    end_time_s,
+    plan_warp,
 )
 
 # Fallback reasons (the ``reason`` field of a MODE_SUMO command).
@@ -241,7 +242,8 @@ class VehicleExecutor:
         self.late_switches = 0       # trajectories taken on more than a step after their start
         self.last_reason = ""
         self.withdrawn_by_plan = 0   # id of the plan that left this vehicle out (0: none)
-        self.brake: Brake | None = None   # the minimal-risk manoeuvre under way (degraded host)
+        # the last MODE_TRAJECTORY command: where the vehicle goes without a new trajectory
+        self.last_command: VehicleCommand | None = None
 
     def _newest_plan_id(self) -> int:
         """The newest plan that decided for this vehicle (a trajectory or leaving it out)."""
@@ -282,107 +284,181 @@ class VehicleExecutor:
                 self.late_switches += 1
             self.trajectory, self.pending = p, None
             self.withdrawn_by_plan = 0
-            self.brake = None
         w = self.pending_withdrawal
         if w is not None and target_time_s >= w[1] - _TIME_EPS_S:
             self.pending_withdrawal = None
             if self.trajectory is not None and self.trajectory.plan_id < w[0]:
                 self.trajectory = None
                 self.withdrawn_by_plan = w[0]
-                self.brake = None
 
     def command(
         self, step: int, target_time_s: float, bounds: Bounds | None, current_heading_rad: float = 0.0
     ) -> VehicleCommand:
-        """The command of a host with a fresh verified plan (any manoeuvre of a degraded spell ends)."""
+        """The command of a host with a fresh verified plan."""
         self._take_effect(target_time_s)
-        self.brake = None
         if self.trajectory is None and self.withdrawn_by_plan:
             cmd = fallback_command(self.vehicle_id, step, REASON_NOT_IN_PLAN, self.withdrawn_by_plan)
         else:
             cmd = command_for_step(
                 self.vehicle_id, step, target_time_s, self.trajectory, bounds, current_heading_rad
             )
+        return self._sent(cmd)
+
+    def _sent(self, cmd: VehicleCommand) -> VehicleCommand:
         self.commands_sent += 1
         if cmd.mode == MODE_SUMO:
             self.fallbacks += 1
         self.last_reason = cmd.reason
+        self.last_command = cmd if cmd.mode == MODE_TRAJECTORY else None
         return cmd
 
     # --- degraded: no fresh verified plan (vehicle_agents.degradation) -----------------------------
-    def assess_degraded(self, now_s: float, target_time_s: float, step_length_s: float,
-                        junction: JunctionArea | None, cfg: DegradationConfig) -> Assessment | None:
-        """What this vehicle must do without a fresh plan; None when it is already braking or has
-        no trajectory that covers ``target_time_s`` (then ``degraded_command`` falls back)."""
+    def degraded_trajectory(self, target_time_s: float) -> Trajectory | None:
+        """The trajectory a degraded host may keep this vehicle on (well formed), or None."""
         self._take_effect(target_time_s)
         tr = self.trajectory
-        if self.brake is not None or tr is None or trajectory_problem(tr, self.vehicle_id) is not None:
+        if tr is None or trajectory_problem(tr, self.vehicle_id) is not None:
             return None
-        if target_time_s > tr.valid_until_s + _TIME_EPS_S or target_at(tr, target_time_s) is None:
-            return None
-        return assess(tr, now_s, step_length_s, junction, cfg)
+        return tr
 
     def degraded_command(self, step: int, target_time_s: float, bounds: Bounds | None,
-                         current_heading_rad: float = 0.0,
-                         follow_reason: str = REASON_DEGRADED_FOLLOW) -> VehicleCommand:
-        """The command of a degraded host: the manoeuvre under way, else the last verified
-        trajectory (reason ``degraded_follow``), else the fallback ``command_for_step`` gives."""
+                         current_heading_rad: float, warp: TimeWarp | None, reason: str) -> VehicleCommand:
+        """The command of a degraded host: the trajectory's point at ``target_time_s`` (no
+        manoeuvre yet) or at the warp's plan time, with ``reason``; else the fallback
+        ``command_for_step`` gives."""
         tr = self.trajectory
-        if self.brake is not None and tr is not None and bounds is not None:
-            cmd = brake_command(self.vehicle_id, step, target_time_s, tr, self.brake, current_heading_rad)
-            x, y, _ = bounds.clip(cmd.x_m, cmd.y_m)
-            cmd = VehicleCommand(vehicle_id=cmd.vehicle_id, step=step, mode=MODE_TRAJECTORY, x_m=x, y_m=y,
-                                 heading_rad=cmd.heading_rad, speed_mps=cmd.speed_mps,
-                                 plan_id=cmd.plan_id, reason=cmd.reason)
-        elif tr is None and self.withdrawn_by_plan:
-            cmd = fallback_command(self.vehicle_id, step, REASON_NOT_IN_PLAN, self.withdrawn_by_plan)
-        else:
+        if tr is None and self.withdrawn_by_plan:
+            return self._sent(fallback_command(self.vehicle_id, step, REASON_NOT_IN_PLAN,
+                                               self.withdrawn_by_plan))
+        if warp is None or tr is None or bounds is None:
             cmd = command_for_step(self.vehicle_id, step, target_time_s, tr, bounds, current_heading_rad)
             if cmd.mode == MODE_TRAJECTORY:
-                cmd = VehicleCommand(vehicle_id=cmd.vehicle_id, step=step, mode=MODE_TRAJECTORY,
-                                     x_m=cmd.x_m, y_m=cmd.y_m, heading_rad=cmd.heading_rad,
-                                     speed_mps=cmd.speed_mps, plan_id=cmd.plan_id,
-                                     reason=follow_reason)
-        self.commands_sent += 1
-        if cmd.mode == MODE_SUMO:
-            self.fallbacks += 1
-        self.last_reason = cmd.reason
-        return cmd
+                cmd = _with_reason(cmd, reason)
+            return self._sent(cmd)
+        tau, rate = warp.plan_time(target_time_s)
+        tau = min(max(tau, tr.start_time_s), end_time_s(tr))
+        target = target_at(tr, tau, current_heading_rad)
+        assert target is not None          # tau is within the trajectory's span
+        x, y, _ = bounds.clip(target.x_m, target.y_m)
+        return self._sent(VehicleCommand(
+            vehicle_id=self.vehicle_id, step=step, mode=MODE_TRAJECTORY, x_m=x, y_m=y,
+            heading_rad=target.heading_rad, speed_mps=target.speed_mps * rate, plan_id=tr.plan_id,
+            reason=reason,
+        ))
+
+
+def _covers(tr: Trajectory, time_s: float) -> bool:
+    return time_s <= tr.valid_until_s + _TIME_EPS_S and target_at(tr, time_s) is not None
+
+
+def _with_reason(cmd: VehicleCommand, reason: str) -> VehicleCommand:
+    return VehicleCommand(vehicle_id=cmd.vehicle_id, step=cmd.step, mode=cmd.mode, x_m=cmd.x_m, y_m=cmd.y_m,
+                          heading_rad=cmd.heading_rad, speed_mps=cmd.speed_mps, plan_id=cmd.plan_id,
+                          reason=reason)
+
+
+class HostManoeuvre:
+    """The degraded state of one host: the time warp under way (None: its vehicles follow their
+    trajectories in time) and the vehicles too close to a junction to stop before it. Reset when
+    a fresh plan arrives."""
+
+    def __init__(self) -> None:
+        self.warp: TimeWarp | None = None
+        self.too_close: set[str] = set()
+
+    def reset(self) -> None:
+        self.warp = None
+        self.too_close = set()
 
 
 def degraded_commands(
     executors: dict[str, VehicleExecutor], headings: dict[str, float], step: int, now_s: float,
     step_length_s: float, bounds: Bounds | None, junction: JunctionArea | None, cfg: DegradationConfig,
+    manoeuvre: HostManoeuvre,
 ) -> list[VehicleCommand]:
     """The commands of every vehicle of a degraded host for ``step`` (target ``now_s + step_length_s``).
 
-    A vehicle begins its own manoeuvre when it must (``degradation.assess``); once any vehicle of
-    the host brakes, every vehicle still approaching the junction brakes as well, from this step
-    (``degradation.brake_with_host``), so that none runs into a braking leader on its old trajectory.
+    Until the host must brake (``degradation.plan_warp``) every vehicle follows its trajectory in
+    time; from then on all of them follow theirs in the manoeuvre's plan time (``TimeWarp``), so
+    they stand, at every step, where the verified plan has them at one common time.
     """
     target_time_s = now_s + step_length_s
-    assessments: dict[str, Assessment] = {}
+    trajs: dict[str, Trajectory] = {}
     for vid in headings:
         ex = executors.get(vid)
         if ex is None:
             continue
-        a = ex.assess_degraded(now_s, target_time_s, step_length_s, junction, cfg)
-        if a is not None:
-            assessments[vid] = a
-            if a.brake is not None:
-                ex.brake = a.brake
-    host_brakes = any(ex.brake is not None and ex.brake.speed_mps >= cfg.host_brake_min_speed_mps
-                      for vid in headings if (ex := executors.get(vid)) is not None)
-    for vid, a in assessments.items():
-        ex = executors[vid]
-        if host_brakes and ex.brake is None and a.approaching and a.reason != REASON_JUNCTION_TOO_CLOSE:
-            ex.brake = brake_with_host(ex.trajectory, now_s, junction, cfg)   # None: too close to stop
+        tr = ex.degraded_trajectory(target_time_s)
+        if tr is not None and (manoeuvre.warp is not None or _covers(tr, target_time_s)):
+            trajs[vid] = tr
+    if manoeuvre.warp is None:
+        manoeuvre.warp, manoeuvre.too_close = plan_warp(trajs, now_s, step_length_s, junction, cfg)
+    warp = manoeuvre.warp
     cmds = []
     for vid, heading in headings.items():
         ex = executors.get(vid)
         if ex is None:
             continue
-        a = assessments.get(vid)
-        follow = a.reason if a is not None and a.brake is None else REASON_DEGRADED_FOLLOW
-        cmds.append(ex.degraded_command(step, target_time_s, bounds, heading, follow))
+        if vid in manoeuvre.too_close:
+            reason = REASON_JUNCTION_TOO_CLOSE
+        elif warp is None:
+            reason = REASON_DEGRADED_FOLLOW
+        else:
+            reason = warp.reason if vid == warp.vehicle_id else REASON_MRM_WITH_HOST
+        cmds.append(ex.degraded_command(step, target_time_s, bounds, heading,
+                                        warp if vid in trajs else None, reason))
     return cmds
+
+
+# --- a plan that arrives after its start ----------------------------------------------------------
+REASON_LATE_JUMP = "late_jump"     # a late plan that would make a vehicle jump: refused for the host
+
+
+@dataclass(frozen=True)
+class SwitchConfig:
+    """How far a plan taken on after its start may move a vehicle off where it is going."""
+
+    # the deviation of one step's switch, read as an acceleration: position error / dt^2 and speed
+    # error / dt; below what the bridge's metrics count as abrupt (9 m/s^2)
+    max_switch_accel_mps2: float = 6.0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.max_switch_accel_mps2) and self.max_switch_accel_mps2 > 0):
+            raise ValueError(f"max_switch_accel_mps2 must be a positive finite number, "
+                             f"got {self.max_switch_accel_mps2}")
+
+
+def switch_accel_mps2(last: VehicleCommand, new: Trajectory, target_time_s: float,
+                      step_length_s: float) -> float:
+    """The acceleration a switch to ``new`` at ``target_time_s`` asks of a vehicle whose last
+    command was ``last`` (one step earlier): its position error against going on at the last
+    command's speed and heading, over dt^2, or its speed error over dt, whichever is larger; inf
+    when ``new`` does not cover the time."""
+    target = target_at(new, target_time_s, last.heading_rad)
+    if target is None:
+        return math.inf
+    dt = step_length_s
+    x = last.x_m + last.speed_mps * dt * math.cos(last.heading_rad)
+    y = last.y_m + last.speed_mps * dt * math.sin(last.heading_rad)
+    return max(math.hypot(target.x_m - x, target.y_m - y) / (dt * dt),
+               abs(target.speed_mps - last.speed_mps) / dt)
+
+
+def late_switch_refusal(executors: Mapping[str, VehicleExecutor], trajectories, plan_start_s: float,
+                        target_time_s: float, step_length_s: float, cfg: SwitchConfig) -> str | None:
+    """Why a plan that starts at ``plan_start_s`` must not be taken on at ``target_time_s`` (None:
+    take it). A plan on time (its start at most a step before) is always taken: its trajectories
+    begin where the vehicles are. A late one is taken only when no vehicle that is on a trajectory
+    would have to jump to its new one (``switch_accel_mps2`` within ``max_switch_accel_mps2``);
+    otherwise the whole plan is refused for the host, whose vehicles stay on the plan they follow
+    (verified as a whole, unlike a mix of two plans), and it counts as no fresh plan."""
+    if target_time_s <= plan_start_s + step_length_s + _TIME_EPS_S:
+        return None
+    for traj in trajectories:
+        ex = executors.get(traj.vehicle_id)
+        last = ex.last_command if ex is not None else None
+        if last is None or ex.trajectory is None:
+            continue        # SUMO drives it: its first trajectory takes it from where it is
+        if switch_accel_mps2(last, traj, target_time_s, step_length_s) > cfg.max_switch_accel_mps2:
+            return REASON_LATE_JUMP
+    return None

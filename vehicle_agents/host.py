@@ -32,7 +32,7 @@ from dataclasses import dataclass, fields
 from dsip_ros import wire
 from dsip_ros.config import HostConfig
 from dsip_ros.faults import FaultLink, LinkFault, parse_fault
-from dsip_ros.signing import PlanBytesError, PlanVerifier, VerifierConfig, signature_slot
+from dsip_ros.signing import PlanVerifier, VerifierConfig
 from dsip_ros.types import MODE_SUMO
 from sim_bridge.lockstep import needs_plan, plan_header_from_cdr
 from vehicle_agents.assignment import host_for_vehicle, host_id, vehicle_node_name
@@ -40,8 +40,11 @@ from vehicle_agents.degradation import MRM_REASONS, DegradationConfig, JunctionA
 from vehicle_agents.executor import (
     REASON_CONTROLLER,
     Bounds,
+    HostManoeuvre,
+    SwitchConfig,
     VehicleExecutor,
     degraded_commands,
+    late_switch_refusal,
     reason_key,
 )
 
@@ -71,6 +74,8 @@ class HostStats:
         self.trajectories_withdrawn = 0   # older trajectories dropped because a newer plan left them out
         # trajectories taken on more than a step after their start: the plan came late (realtime)
         self.late_switches = 0
+        # late plans refused because they would make a vehicle jump (executor.late_switch_refusal)
+        self.late_plans_refused = 0
         self.plan_waits_timed_out = 0
         self.steps_skipped = 0
         self.bad_messages = 0
@@ -112,6 +117,7 @@ class HostStats:
             "max_active_vehicles": self.max_active, "plans_received": self.plans_received,
             "trajectories_rejected": self.trajectories_rejected,
             "trajectories_withdrawn": self.trajectories_withdrawn, "late_switches": self.late_switches,
+            "late_plans_refused": self.late_plans_refused,
             "plan_waits_timed_out": self.plan_waits_timed_out, "steps_skipped": self.steps_skipped,
             "bad_messages": self.bad_messages,
             "node_create_ms_mean": 1000 * self.node_create_s / max(self.nodes_created, 1),
@@ -156,9 +162,12 @@ def build_host_node(config_overrides: HostConfig | None = None):
             self._plans: dict[int, bytes] = {}         # received (CDR), not yet applied, by step
             self._last_step: int | None = None
             self._now_s: float | None = None           # simulation time of the latest states
-            self._newest_plan_s: float | None = None   # stamp of the newest accepted plan (with trajectories)
+            self._newest_plan_s: float | None = None   # stamp of the newest plan taken on (with trajectories)
+            self._step_length_s = 0.1                  # of the latest states
             self._junction: JunctionArea | None = None
             self._degradation = DegradationConfig()
+            self._manoeuvre = HostManoeuvre()
+            self._switch = SwitchConfig()
             self._verifier: PlanVerifier | None = None
             if c.planner_driven and c.verify_key_file:
                 # a bad key file stops the host at start-up (KeyFileError), never mid-run
@@ -233,17 +242,10 @@ def build_host_node(config_overrides: HostConfig | None = None):
                                               throttle_duration_sec=2.0)
                     return
                 self.stats.plans_verified += 1
-            try:
-                slot = signature_slot(data)
-                if slot.plan_id:            # plan 0: no plan this period (the planner had none)
-                    stamp_s = slot.stamp_ns / 1e9
-                    self._newest_plan_s = max(self._newest_plan_s or stamp_s, stamp_s)
-            except PlanBytesError:
-                pass                        # unreadable: decode_plan counts it when applied
             self.stats.plans_received += 1
             self._plans[step] = data
             if self.config.sync == "realtime":
-                self._apply_plans(up_to_step=None)
+                self._apply_plans(up_to_step=None, target_time_s=(self._now_s or 0.0) + self._step_length_s)
             elif self._pending is not None and step == self._pending.step:
                 pending, self._pending = self._pending, None
                 self._answer(pending)
@@ -264,6 +266,7 @@ def build_host_node(config_overrides: HostConfig | None = None):
                 return
             step = header.step
             self._now_s = header.time_s
+            self._step_length_s = header.step_length_s
             self._deliver_due()
             headings = {vid: h for vid, h in all_headings if self._owns(vid)}
             self._sync_vehicles(headings)
@@ -324,7 +327,9 @@ def build_host_node(config_overrides: HostConfig | None = None):
             self.stats.node_create_s += time.perf_counter() - t0
             self.stats.nodes_created += 1
 
-        def _apply_plans(self, up_to_step: int | None) -> None:
+        def _apply_plans(self, up_to_step: int | None, target_time_s: float) -> None:
+            """Take on the plans received up to ``up_to_step`` (all: None) for the command that
+            targets ``target_time_s``; a late plan that would make a vehicle jump is refused."""
             for step in sorted(self._plans):
                 if up_to_step is not None and step > up_to_step:
                     break
@@ -335,6 +340,17 @@ def build_host_node(config_overrides: HostConfig | None = None):
                     self.stats.bad_messages += 1
                     self.get_logger().warning(f"unreadable plan of step {step}: {exc}")
                     continue
+                refusal = late_switch_refusal(self._executors, plan.trajectories, plan.start_time_s,
+                                              target_time_s, self._step_length_s, self._switch)
+                if refusal is not None:
+                    self.stats.late_plans_refused += 1
+                    self.get_logger().warning(
+                        f"plan of step {step} refused: it starts at {plan.start_time_s:.2f} s, taken on at "
+                        f"{target_time_s:.2f} s it would make a vehicle jump ({refusal})",
+                        throttle_duration_sec=2.0)
+                    continue
+                if plan.plan_id:            # plan 0: no plan this period (the planner had none)
+                    self._newest_plan_s = max(self._newest_plan_s or plan.time_s, plan.time_s)
                 for traj in plan.trajectories:
                     self._executors[traj.vehicle_id].offer(traj)
                 for vid, why in plan.rejected:
@@ -358,14 +374,15 @@ def build_host_node(config_overrides: HostConfig | None = None):
                 self._pub.publish(wire.encode_sumo_commands(cmd_step, me, p.time_s, ids, REASON_CONTROLLER))
                 self._count_answer(p, len(ids))
                 return
-            self._apply_plans(up_to_step=p.step)
             target_time_s = p.time_s + p.step_length_s
+            self._apply_plans(up_to_step=p.step, target_time_s=target_time_s)
             late = sum(ex.late_switches for ex in self._executors.values())
             if self._degraded(target_time_s):
                 self.stats.degraded_steps += 1
                 cmds = degraded_commands(self._executors, p.headings, cmd_step, p.time_s, p.step_length_s,
-                                         self._bounds, self._junction, self._degradation)
+                                         self._bounds, self._junction, self._degradation, self._manoeuvre)
             else:
+                self._manoeuvre.reset()
                 cmds = [self._executors[vid].command(cmd_step, target_time_s, self._bounds, heading)
                         for vid, heading in p.headings.items() if vid in self._executors]
             self.stats.late_switches += sum(ex.late_switches for ex in self._executors.values()) - late

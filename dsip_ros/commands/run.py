@@ -590,7 +590,7 @@ def _stop_everything(sup) -> None:
 
 
 EXECUTOR_COUNTERS = ("steps_answered", "commands", "trajectory_commands", "plans_received",
-                     "trajectories_rejected", "trajectories_withdrawn", "late_switches",
+                     "trajectories_rejected", "trajectories_withdrawn", "late_switches", "late_plans_refused",
                      "plan_waits_timed_out", "steps_skipped", "bad_messages", "plans_verified")
 # counters by reason, added up over the hosts
 EXECUTOR_REASON_COUNTERS = ("fallbacks", "plan_rejections")

@@ -192,3 +192,36 @@ def test_a_later_plan_without_the_vehicle_withdraws_its_trajectory_at_that_plans
     assert w.withdraw(7, at_time_s=10.9) and w.pending is None
     assert w.command(2, 10.6, BOUNDS).plan_id == 5     # still plan 5 up to plan 7's start
     assert not w.offer(straight(plan_id=6, start_s=10.5)), "older than the withdrawal"
+
+
+def _following(traj: Trajectory, until_s: float) -> ex.VehicleExecutor:
+    """An executor that has followed ``traj`` up to the command for ``until_s``."""
+    e = ex.VehicleExecutor(traj.vehicle_id)
+    assert e.offer(traj)
+    t = traj.start_time_s + 0.1
+    while t <= until_s + 1e-9:
+        e.command(0, t, BOUNDS)
+        t += 0.1
+    return e
+
+
+def test_a_late_plan_that_would_make_a_vehicle_jump_is_refused_for_the_host() -> None:
+    old = straight(start_s=10.0, n=64, vx=10.0, plan_id=3)
+    execs = {"v0": _following(old, 10.3)}           # at 10.3 s on its trajectory, 3 m along
+    cfg = ex.SwitchConfig()
+    # the next plan starts at 10.2 s from where the vehicle was then, but slower: taken on at 10.4 s
+    # it would put the vehicle 1 m behind where it is going (and 5 m/s slower)
+    slower = Trajectory("v0", 4, 10.2, 0.1, np.stack([2.0 + 5.0 * np.arange(64) * 0.1, np.zeros(64)], 1),
+                        16.5)
+    assert ex.switch_accel_mps2(execs["v0"].last_command, slower, 10.4, 0.1) > cfg.max_switch_accel_mps2
+    assert ex.late_switch_refusal(execs, [slower], 10.2, 10.4, 0.1, cfg) == ex.REASON_LATE_JUMP
+    # on time (taken on one step after its start) it is always taken: it starts where the vehicle is
+    assert ex.late_switch_refusal(execs, [slower], 10.3, 10.4, 0.1, cfg) is None
+    # late but the same motion (a kept trajectory): taken
+    same = Trajectory("v0", 4, 10.2, 0.1, np.stack([2.0 + 10.0 * np.arange(64) * 0.1, np.zeros(64)], 1),
+                      16.5)
+    assert ex.late_switch_refusal(execs, [same], 10.2, 10.4, 0.1, cfg) is None
+    # a vehicle SUMO drives (no trajectory yet) takes its first trajectory from where it is
+    assert ex.late_switch_refusal({"v0": ex.VehicleExecutor("v0")}, [slower], 10.2, 10.4, 0.1, cfg) is None
+    with pytest.raises(ValueError, match="max_switch_accel"):
+        ex.SwitchConfig(max_switch_accel_mps2=0.0)
