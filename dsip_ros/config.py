@@ -53,6 +53,23 @@ PLANNER_QUERY_DEADLINE_S = 0.35          # PlannerConfig.query_deadline_s's defa
 MIN_QUERY_DEADLINE_S = 0.05
 
 
+# the planner's largest lead (a quarter of its 64-point horizon, planner_node.config)
+MAX_LEAD_STEPS = 16
+
+
+def fault_lead_steps(faults) -> int:
+    """The lead (steps) that covers the longest delay of the link faults on the plan: a plan that
+    is held ``delay + jitter`` ms still reaches the executors by its start; at most
+    ``MAX_LEAD_STEPS`` (a longer delay leaves late plans, which the executors refuse when they
+    would make a vehicle jump)."""
+    from dsip_ros.faults import LinkFault
+
+    worst_ms = max((f.delay_ms + f.jitter_ms for f in faults if isinstance(f, LinkFault)), default=0.0)
+    if worst_ms <= 0:
+        return 0
+    return min(math.ceil(worst_ms / (1000.0 * STEP_LENGTH_S) - 1e-9), MAX_LEAD_STEPS)
+
+
 def realtime_query_deadline_s(lead_steps: int, realtime_factor: float) -> float:
     """The ``query_deadline_s`` dsip run gives the planner in realtime (``REALTIME_PLAN_MARGIN_S``):
     at RTF 1 and a lead of 4 steps 0.25 s; at RTF 0.5 the planner's own 0.35 s; never below
@@ -302,12 +319,16 @@ class RunConfig:
                                  f"got {value!r}")
 
     def planner_param_values(self) -> dict[str, Any]:
-        """The planner parameters of this run: ``planner_params``, and in realtime ``lead_steps``
-        = ``REALTIME_LEAD_STEPS`` and, with a lead, ``query_deadline_s`` =
-        ``realtime_query_deadline_s`` unless they set them."""
+        """The planner parameters of this run: ``planner_params``; ``lead_steps`` covering the
+        delay of the plan link faults (``fault_lead_steps``), in realtime at least
+        ``REALTIME_LEAD_STEPS``; with a lead in realtime, ``query_deadline_s`` =
+        ``realtime_query_deadline_s``; each unless they set it."""
         values = dict(self.planner_params)
+        fault_lead = fault_lead_steps(self.faults) if self.scenario.planner_driven else 0
+        if fault_lead and self.sync != "realtime":
+            values.setdefault("lead_steps", fault_lead)
         if self.sync == "realtime" and self.scenario.planner_driven:
-            values.setdefault("lead_steps", REALTIME_LEAD_STEPS)
+            values.setdefault("lead_steps", max(REALTIME_LEAD_STEPS, fault_lead))
             lead = values["lead_steps"]
             # with no lead (lead_steps:=0, plans taken on arrival) no deadline could be in time
             if isinstance(lead, int) and not isinstance(lead, bool) and lead > 0:

@@ -193,3 +193,22 @@ def test_the_controller_lists_agree_with_the_scenario_generator() -> None:
     assert c.CONTROLLERS == scenario.CONTROLLERS
     assert c.SIGNAL_CONTROLLERS == scenario.SIGNAL_CONTROLLERS
     assert set(c.LEARNED_CONTROLLERS) == set(BASELINES) <= set(scenario.RUNTIME_SIGNALS)
+
+
+def test_a_delayed_plan_link_gives_the_planner_a_lead_that_covers_the_delay() -> None:
+    from dsip_ros.faults import parse_faults
+
+    assert c.fault_lead_steps(()) == 0
+    assert c.fault_lead_steps(parse_faults(["plan@executor:drop=0.3", "kill-planner@60"], 0)) == 0
+    assert c.fault_lead_steps(parse_faults(["plan@executor:delay=300~100"], 0)) == 4     # 400 ms
+    assert c.fault_lead_steps(parse_faults(["plan@executor:delay=100~50"], 0)) == 2      # 150 ms
+    assert c.fault_lead_steps(parse_faults(["plan@executor:delay=3000"], 0)) == c.MAX_LEAD_STEPS
+    dsip = c.ScenarioChoice(controller="dsip")
+    delayed = parse_faults(["plan@executor:delay=300~100"], 0)
+    assert c.RunConfig(scenario=dsip, out_dir=Path("o"), faults=delayed).planner_param_values() == {
+        "lead_steps": 4}
+    mine = c.RunConfig(scenario=dsip, out_dir=Path("o"), faults=delayed, planner_params=(("lead_steps", 0),))
+    assert mine.planner_param_values() == {"lead_steps": 0}                # what the user sets wins
+    long = parse_faults(["plan@executor:delay=700"], 0)
+    rt = c.RunConfig(scenario=dsip, out_dir=Path("o"), sync="realtime", faults=long)
+    assert rt.planner_param_values()["lead_steps"] == 7

@@ -60,3 +60,19 @@ def test_a_killed_planner_is_restarted_and_takes_over_within_a_second(tmp_path: 
     assert restarted["after_first_states_ms"] < 1000.0
     assert m["executors"]["plan_rejections"] == {}
     assert "restarted by the launcher" in (cfg.out_dir / "logs" / "planner.log").read_text()
+
+
+def test_a_delayed_plan_link_gets_a_planner_lead_that_covers_it(tmp_path: Path) -> None:
+    """300 +- 100 ms of link delay and no planner parameters: dsip run gives the planner a lead of
+    4 steps, so every plan reaches the executors before its start and none is taken late."""
+    cfg = RunConfig(scenario=ScenarioChoice(controller="dsip", duration_s=25.0), out_dir=tmp_path / "delay",
+                    progress=False, lockstep_timeout_s=10.0,
+                    faults=parse_faults(["plan@executor:delay=300~100"], run_seed=0))
+    m = launch(cfg).metrics
+    assert m["completed"] is True and m["vehicles_departed"] > 10
+    assert json.loads((cfg.out_dir / "run_config.json").read_text())["planner_params"] == {"lead_steps": 4}
+    assert m["gap_violations"] == 0 and m["sumo_collisions"] == 0, (m["min_gap_m"], m["sumo_collisions"])
+    ex = m["executors"]
+    (link,) = ex["plan_link_faults"]
+    assert link["delayed"] > 0
+    assert ex["late_switches"] == 0 and ex["late_plans_refused"] == 0
