@@ -3,7 +3,11 @@
 The plan topic carries a deadline tied to the planning period (4 steps of 0.1 s = 0.4 s), so a
 missed planning cycle is visible to both sides as a requested/offered deadline miss event.
 Deadlines are wall-clock, so they are meaningful in realtime mode; in lockstep the bridge's own
-timeout makes a miss visible instead.
+timeout makes a miss visible instead. It is transient-local with a history of 1, so a reader that
+joins late (a restarted executor host) gets the newest plan at once instead of waiting for the
+next; a transient-local writer also serves volatile readers (the live view), while a
+transient-local reader matches only transient-local writers, which every plan publisher here is
+(the planner, the player of a recorded plan topic, the test helpers).
 """
 
 from __future__ import annotations
@@ -43,14 +47,14 @@ MAP_QOS = QoSProfile(
 
 
 def plan_qos(planning_period_s: float = PLANNING_PERIOD_S, slack: float = 1.5) -> QoSProfile:
-    """Plan QoS with a deadline of ``slack`` planning periods."""
+    """Plan QoS with a deadline of ``slack`` planning periods; reliable, transient-local, keep last 1."""
     if planning_period_s <= 0 or slack < 1:
         raise ValueError(
             f"planning period must be > 0 and slack >= 1, got {planning_period_s} and {slack}"
         )
     return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST, depth=2,
-        reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
+        history=HistoryPolicy.KEEP_LAST, depth=1,
+        reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
         deadline=Duration(nanoseconds=int(planning_period_s * slack * 1e9)),
     )
 

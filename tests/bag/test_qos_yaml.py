@@ -53,10 +53,12 @@ def test_rclpy_conversion_round_trip() -> None:
     from dsip_ros.qos import PLAN_QOS
 
     data = qos_yaml.from_rclpy(PLAN_QOS)
-    assert data.depth == 2 and data.deadline_ns == PLAN_QOS.deadline.nanoseconds
+    assert data.depth == 1 and data.deadline_ns == PLAN_QOS.deadline.nanoseconds
+    assert data.durability == "transient_local"
     back = qos_yaml.to_rclpy(data)
     assert back.deadline.nanoseconds == PLAN_QOS.deadline.nanoseconds
-    assert back.reliability == PLAN_QOS.reliability and back.depth == 2
+    assert back.reliability == PLAN_QOS.reliability and back.depth == 1
+    assert back.durability == DurabilityPolicy.TRANSIENT_LOCAL
     latched = qos_yaml.to_rclpy(QosData(durability="transient_local", history="unknown", depth=0))
     assert isinstance(latched, QoSProfile) and latched.durability == DurabilityPolicy.TRANSIENT_LOCAL
     assert latched.depth == 1
