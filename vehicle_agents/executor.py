@@ -21,7 +21,7 @@ No ROS imports; numbers in, :class:`~dsip_ros.types.VehicleCommand` out.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -428,55 +428,32 @@ class SwitchConfig:
                              f"got {self.max_switch_accel_mps2}")
 
 
-@dataclass(frozen=True)
-class Motion:
-    """Where a vehicle is at one time and how it moves on: position, heading, speed."""
-
-    x_m: float
-    y_m: float
-    heading_rad: float
-    speed_mps: float
-
-
-def switch_accel_mps2(now: Motion, new: Trajectory, target_time_s: float, step_length_s: float) -> float:
-    """The acceleration a switch to ``new`` at ``target_time_s`` asks of a vehicle that is at
-    ``now`` one step earlier: its position error against going on at that speed and heading, over
-    dt^2, or its speed error over dt, whichever is larger; inf when ``new`` does not cover the time."""
-    target = target_at(new, target_time_s, now.heading_rad)
+def switch_accel_mps2(last: VehicleCommand, new: Trajectory, target_time_s: float,
+                      step_length_s: float) -> float:
+    """The acceleration a switch to ``new`` at ``target_time_s`` asks of a vehicle whose last
+    command was ``last`` (one step earlier): its position error against going on at the last
+    command's speed and heading, over dt^2, or its speed error over dt, whichever is larger; inf
+    when ``new`` does not cover the time."""
+    target = target_at(new, target_time_s, last.heading_rad)
     if target is None:
         return math.inf
     dt = step_length_s
-    x = now.x_m + now.speed_mps * dt * math.cos(now.heading_rad)
-    y = now.y_m + now.speed_mps * dt * math.sin(now.heading_rad)
+    x = last.x_m + last.speed_mps * dt * math.cos(last.heading_rad)
+    y = last.y_m + last.speed_mps * dt * math.sin(last.heading_rad)
     return max(math.hypot(target.x_m - x, target.y_m - y) / (dt * dt),
-               abs(target.speed_mps - now.speed_mps) / dt)
+               abs(target.speed_mps - last.speed_mps) / dt)
 
 
 def late_switch_refusal(executors: Mapping[str, VehicleExecutor], trajectories, plan_start_s: float,
-                        target_time_s: float, step_length_s: float, cfg: SwitchConfig,
-                        where: Callable[[str], Motion | None] | None = None) -> str | None:
+                        target_time_s: float, step_length_s: float, cfg: SwitchConfig) -> str | None:
     """Why a plan that starts at ``plan_start_s`` must not be taken on at ``target_time_s`` (None:
     take it). A plan on time (its start at most a step before) is always taken: its trajectories
-    begin where the vehicles are. A late one is taken only when no vehicle would have to jump to
-    its new trajectory (``switch_accel_mps2`` within ``max_switch_accel_mps2``): a vehicle on a
-    trajectory measured from its last command, one SUMO drives from where it is (``where``: its
-    state one step before ``target_time_s``; without it, such vehicles are not checked).
-    Otherwise the whole plan is refused for the host, whose vehicles stay on the plan they follow
+    begin where the vehicles are. A late one is taken only when no vehicle that is on a trajectory
+    would have to jump to its new one (``switch_accel_mps2`` within ``max_switch_accel_mps2``);
+    otherwise the whole plan is refused for the host, whose vehicles stay on the plan they follow
     (verified as a whole, unlike a mix of two plans), and it counts as no fresh plan."""
     if target_time_s <= plan_start_s + step_length_s + _TIME_EPS_S:
         return None
-    for traj in trajectories:
-        ex = executors.get(traj.vehicle_id)
-        last = ex.last_command if ex is not None and ex.trajectory is not None else None
-        if last is not None:
-            now: Motion | None = Motion(last.x_m, last.y_m, last.heading_rad, last.speed_mps)
-        else:
-            now = where(traj.vehicle_id) if where is not None else None
-        if now is None:
-            continue
-        if switch_accel_mps2(now, traj, target_time_s, step_length_s) > cfg.max_switch_accel_mps2:
-            return REASON_LATE_JUMP
-    return None
     for traj in trajectories:
         ex = executors.get(traj.vehicle_id)
         last = ex.last_command if ex is not None else None

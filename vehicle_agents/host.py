@@ -27,7 +27,6 @@ import json
 import sys
 import time
 from collections import Counter
-from collections.abc import Callable
 from dataclasses import dataclass, fields
 
 from dsip_ros import wire
@@ -42,7 +41,6 @@ from vehicle_agents.executor import (
     REASON_CONTROLLER,
     Bounds,
     HostManoeuvre,
-    Motion,
     SwitchConfig,
     VehicleExecutor,
     degraded_commands,
@@ -166,7 +164,6 @@ def build_host_node(config_overrides: HostConfig | None = None):
             self._now_s: float | None = None           # simulation time of the latest states
             self._newest_plan_s: float | None = None   # stamp of the newest plan taken on (with trajectories)
             self._step_length_s = 0.1                  # of the latest states
-            self._states_data: bytes | None = None     # the latest states (decoded only for a late plan)
             self._junction: JunctionArea | None = None
             self._degradation = DegradationConfig()
             self._manoeuvre = HostManoeuvre()
@@ -270,7 +267,6 @@ def build_host_node(config_overrides: HostConfig | None = None):
             step = header.step
             self._now_s = header.time_s
             self._step_length_s = header.step_length_s
-            self._states_data = data
             self._deliver_due()
             headings = {vid: h for vid, h in all_headings if self._owns(vid)}
             self._sync_vehicles(headings)
@@ -345,8 +341,7 @@ def build_host_node(config_overrides: HostConfig | None = None):
                     self.get_logger().warning(f"unreadable plan of step {step}: {exc}")
                     continue
                 refusal = late_switch_refusal(self._executors, plan.trajectories, plan.start_time_s,
-                                              target_time_s, self._step_length_s, self._switch,
-                                              self._where_now())
+                                              target_time_s, self._step_length_s, self._switch)
                 if refusal is not None:
                     self.stats.late_plans_refused += 1
                     self.get_logger().warning(
@@ -365,25 +360,6 @@ def build_host_node(config_overrides: HostConfig | None = None):
                 for vid, executor in self._executors.items():
                     if vid not in planned and executor.withdraw(plan.plan_id, plan.start_time_s):
                         self.stats.trajectories_withdrawn += 1
-
-        def _where_now(self) -> Callable[[str], Motion | None]:
-            """Where each vehicle is in the latest states, decoded on first use (late plans only)."""
-            cache: dict[str, Motion] | None = None
-
-            def where(vid: str) -> Motion | None:
-                nonlocal cache
-                if cache is None:
-                    cache = {}
-                    if self._states_data is not None:
-                        try:
-                            snap = wire.decode_states_without_routes(self._states_data)
-                        except wire.WireError:
-                            snap = None
-                        for v in snap.vehicles if snap is not None else ():
-                            cache[v.id] = Motion(v.x_m, v.y_m, v.heading_rad, v.speed_mps)
-                return cache.get(vid)
-
-            return where
 
         # --- output -------------------------------------------------------------------------
         def _answer(self, p: _Pending) -> None:

@@ -213,9 +213,7 @@ def test_a_late_plan_that_would_make_a_vehicle_jump_is_refused_for_the_host() ->
     # it would put the vehicle 1 m behind where it is going (and 5 m/s slower)
     slower = Trajectory("v0", 4, 10.2, 0.1, np.stack([2.0 + 5.0 * np.arange(64) * 0.1, np.zeros(64)], 1),
                         16.5)
-    last = execs["v0"].last_command
-    now = ex.Motion(last.x_m, last.y_m, last.heading_rad, last.speed_mps)
-    assert ex.switch_accel_mps2(now, slower, 10.4, 0.1) > cfg.max_switch_accel_mps2
+    assert ex.switch_accel_mps2(execs["v0"].last_command, slower, 10.4, 0.1) > cfg.max_switch_accel_mps2
     assert ex.late_switch_refusal(execs, [slower], 10.2, 10.4, 0.1, cfg) == ex.REASON_LATE_JUMP
     # on time (taken on one step after its start) it is always taken: it starts where the vehicle is
     assert ex.late_switch_refusal(execs, [slower], 10.3, 10.4, 0.1, cfg) is None
@@ -223,12 +221,7 @@ def test_a_late_plan_that_would_make_a_vehicle_jump_is_refused_for_the_host() ->
     same = Trajectory("v0", 4, 10.2, 0.1, np.stack([2.0 + 10.0 * np.arange(64) * 0.1, np.zeros(64)], 1),
                       16.5)
     assert ex.late_switch_refusal(execs, [same], 10.2, 10.4, 0.1, cfg) is None
-    # a vehicle SUMO drives (no trajectory yet, e.g. on a restarted host) is checked from where it is
-    sumo = {"v0": ex.VehicleExecutor("v0")}
-    assert ex.late_switch_refusal(sumo, [slower], 10.2, 10.4, 0.1, cfg) is None       # unknown: taken
-    at = {"v0": ex.Motion(2.5, 0.0, 0.0, 5.0)}.get           # where the slower trajectory has it
-    assert ex.late_switch_refusal(sumo, [slower], 10.2, 10.4, 0.1, cfg, at) is None
-    ahead = {"v0": ex.Motion(3.0, 0.0, 0.0, 5.0)}.get        # SUMO drove it half a metre further
-    assert ex.late_switch_refusal(sumo, [slower], 10.2, 10.4, 0.1, cfg, ahead) == ex.REASON_LATE_JUMP
+    # a vehicle SUMO drives (no trajectory yet) takes its first trajectory from where it is
+    assert ex.late_switch_refusal({"v0": ex.VehicleExecutor("v0")}, [slower], 10.2, 10.4, 0.1, cfg) is None
     with pytest.raises(ValueError, match="max_switch_accel"):
         ex.SwitchConfig(max_switch_accel_mps2=0.0)
