@@ -18,6 +18,7 @@ if TYPE_CHECKING:
     from planner_node.config import PlannerConfig
 
 A0_RANGE_MPS2 = (-4.5, 2.5)     # a new sample's start acceleration: its last trajectory's, within this
+KEEP_SPEED_TOLERANCE_MPS = 0.2  # a kept trajectory's speed now and the vehicle's agree this well
 STANDING_M = 0.05               # a kept trajectory moving less than this over its second half stands
 
 
@@ -66,10 +67,10 @@ class Trajectories:
     def kept(self, tasks: list[VehicleTask], changed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Incremental re-planning: (n, T, 2) trajectories and (n,) bool kept. A vehicle whose
         booking did not change (``changed``) keeps its last verified diffusion trajectory, shifted
-        by the time since and extended at its end at its last speed, while it is on it and for at
-        most ``keep_max_queries`` queries in a row (the extension stays a short tail), or longer
-        when it ends standing (a queued vehicle: its extension is that standstill); the rest are
-        sampled anew."""
+        by the time since and extended at its end at its last speed, while it is on it (in place
+        and in speed) and for at most ``keep_max_queries`` queries in a row (the extension stays a
+        short tail), or longer when it ends standing (a queued vehicle: its extension is that
+        standstill); the rest are sampled anew."""
         cfg = self.config
         n, n_pts, dt = len(tasks), cfg.horizon_points, cfg.time_step_s
         out = np.zeros((n, n_pts, 2))
@@ -87,6 +88,9 @@ class Trajectories:
             if not 0 < k < n_pts - 2:
                 continue
             if np.hypot(xy[k, 0] - task.state.x_m, xy[k, 1] - task.state.y_m) > cfg.keep_tolerance_m:
+                continue
+            # on it in speed too (a vehicle that drove another plan may pass close at another speed)
+            if abs((s_prev[k] - s_prev[k - 1]) / dt - task.state.speed_mps) > KEEP_SPEED_TOLERANCE_MPS:
                 continue
             part = xy[k:]
             s = s_prev[k:] - s_prev[k]
