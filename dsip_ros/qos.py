@@ -46,20 +46,25 @@ MAP_QOS = QoSProfile(
 )
 
 
-def plan_qos(planning_period_s: float = PLANNING_PERIOD_S, slack: float = 1.5) -> QoSProfile:
-    """Plan QoS with a deadline of ``slack`` planning periods; reliable, transient-local, keep last 1."""
-    if planning_period_s <= 0 or slack < 1:
+def plan_qos(planning_period_s: float = PLANNING_PERIOD_S, slack: float = 1.5, depth: int = 1) -> QoSProfile:
+    """Plan QoS with a deadline of ``slack`` planning periods; reliable, transient-local, keep last
+    ``depth``: 1 for the publisher (a reader that joins late gets the newest plan only), more for a
+    reader (plans from two publishers, the planner and a rogue, arriving within one callback are
+    each seen and counted, none overwritten unseen; depth is not part of QoS matching)."""
+    if planning_period_s <= 0 or slack < 1 or depth < 1:
         raise ValueError(
-            f"planning period must be > 0 and slack >= 1, got {planning_period_s} and {slack}"
+            f"planning period must be > 0, slack >= 1 and depth >= 1, "
+            f"got {planning_period_s}, {slack}, {depth}"
         )
     return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST, depth=1,
+        history=HistoryPolicy.KEEP_LAST, depth=depth,
         reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
         deadline=Duration(nanoseconds=int(planning_period_s * slack * 1e9)),
     )
 
 
-PLAN_QOS = plan_qos()
+PLAN_QOS = plan_qos()                 # the planner's publisher
+PLAN_READER_QOS = plan_qos(depth=10)  # executor hosts, the bridge
 
 STATUS_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=10,

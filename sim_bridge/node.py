@@ -78,8 +78,8 @@ def build_bridge_node(sumo=None):
             if s.planner_driven:
                 from dsip_msgs.msg import Plan
 
-                self._plan_sub = self.create_subscription(Plan, topics.PLAN, self._on_plan, qos.PLAN_QOS,
-                                                          raw=True)
+                self._plan_sub = self.create_subscription(Plan, topics.PLAN, self._on_plan,
+                                                          qos.PLAN_READER_QOS, raw=True)
                 self.create_subscription(PlannerStatus, topics.PLANNER_STATUS, self._on_status,
                                          qos.STATUS_QOS)
             self.tracker = StepTracker(c.executor_hosts)

@@ -186,7 +186,7 @@ def build_host_node(config_overrides: HostConfig | None = None):
             self.create_subscription(IntersectionMap, topics.MAP, self._on_map, qos.MAP_QOS)
             if c.planner_driven:
                 # raw: each host decodes only its own vehicles' trajectories (dsip_ros.wire)
-                self.create_subscription(Plan, topics.PLAN, self._on_plan, qos.PLAN_QOS, raw=True)
+                self.create_subscription(Plan, topics.PLAN, self._on_plan, qos.PLAN_READER_QOS, raw=True)
             # vehicle nodes: no ~/get_type_description service (2 DDS endpoints per node otherwise)
             self._no_type_service = Parameter("start_type_description_service", Parameter.Type.BOOL, False)
             self._steady = Clock(clock_type=ClockType.STEADY_TIME)

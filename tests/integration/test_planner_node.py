@@ -58,7 +58,7 @@ def test_planner_node_plans_reports_and_restarts(tmp_path: Path, spawn) -> None:
     try:
         map_pub = node.create_publisher(IntersectionMap, topics.MAP, qos.MAP_QOS)
         states_pub = node.create_publisher(VehicleStateArray, topics.VEHICLE_STATES, qos.STATES_QOS)
-        node.create_subscription(Plan, topics.PLAN, plans.append, qos.PLAN_QOS)
+        node.create_subscription(Plan, topics.PLAN, plans.append, qos.PLAN_READER_QOS)
         node.create_subscription(PlannerStatus, topics.PLANNER_STATUS, statuses.append, qos.STATUS_QOS)
         map_pub.publish(conversions.map_to_msg(crossing_map()))
 

@@ -109,7 +109,7 @@ def test_forged_unsigned_and_replayed_plans_are_all_rejected_and_counted(spawn, 
     def on_commands(msg: VehicleCommandArray) -> None:
         commanded_plan_ids.update(int(c.plan_id) for c in msg.commands)
 
-    node.create_subscription(Plan, topics.PLAN, on_plan, qos.PLAN_QOS, raw=True)
+    node.create_subscription(Plan, topics.PLAN, on_plan, qos.PLAN_READER_QOS, raw=True)
     node.create_subscription(VehicleStateArray, topics.VEHICLE_STATES, on_states, qos.STATES_QOS)
     node.create_subscription(VehicleCommandArray, topics.COMMANDS, on_commands, qos.COMMANDS_QOS)
     try:
