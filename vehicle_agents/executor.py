@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -333,7 +333,7 @@ class VehicleExecutor:
         if warp is None or tr is None or bounds is None:
             cmd = command_for_step(self.vehicle_id, step, target_time_s, tr, bounds, current_heading_rad)
             if cmd.mode == MODE_TRAJECTORY:
-                cmd = _with_reason(cmd, reason)
+                cmd = replace(cmd, reason=reason)
             return self._sent(cmd)
         tau, rate = warp.plan_time(target_time_s)
         tau = min(max(tau, tr.start_time_s), end_time_s(tr))
@@ -349,12 +349,6 @@ class VehicleExecutor:
 
 def _covers(tr: Trajectory, time_s: float) -> bool:
     return time_s <= tr.valid_until_s + _TIME_EPS_S and target_at(tr, time_s) is not None
-
-
-def _with_reason(cmd: VehicleCommand, reason: str) -> VehicleCommand:
-    return VehicleCommand(vehicle_id=cmd.vehicle_id, step=cmd.step, mode=cmd.mode, x_m=cmd.x_m, y_m=cmd.y_m,
-                          heading_rad=cmd.heading_rad, speed_mps=cmd.speed_mps, plan_id=cmd.plan_id,
-                          reason=reason)
 
 
 class HostManoeuvre:
